@@ -1,0 +1,1 @@
+"""cloud_mapper: see README (issue 3 builds this service)."""

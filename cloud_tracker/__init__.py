@@ -1,0 +1,1 @@
+"""cloud_tracker: see README (issue 3 builds this service)."""

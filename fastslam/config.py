@@ -1,0 +1,106 @@
+"""Frozen configuration passed explicitly to every numerical function."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+MotionKind = Literal["bicycle", "unicycle"]
+AssociationMode = Literal["known", "unknown"]
+ResamplerKind = Literal["systematic", "stratified"]
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    """The vehicle's motion model and the noise on its controls.
+
+    bicycle: controls (speed_mps, steer_rad), Bailey's front-wheel-steered vehicle.
+    unicycle: controls (speed_mps, yaw_rate_radps), the MRCLAM iRobot Create.
+    `control_std` holds the standard deviation of each control, in the controls' units.
+    """
+
+    kind: MotionKind = "bicycle"
+    wheelbase_m: float = 4.0
+    control_std: tuple[float, float] = (0.3, 0.05236)
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("bicycle", "unicycle"):
+            raise ValueError(f"motion kind must be 'bicycle' or 'unicycle', got {self.kind!r}")
+        if self.kind == "bicycle" and not self.wheelbase_m > 0:
+            raise ValueError(f"wheelbase_m must be > 0, got {self.wheelbase_m}")
+        if len(self.control_std) != 2 or not all(s >= 0 for s in self.control_std):
+            raise ValueError(f"control_std must be two values >= 0, got {self.control_std}")
+
+    @property
+    def control_cov(self) -> np.ndarray:
+        """Control noise covariance `(2, 2)`."""
+        return np.diag(np.square(np.asarray(self.control_std, dtype=float)))
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Range-bearing sensor: noise, maximum range and field of view (centred ahead)."""
+
+    range_std_m: float = 0.1
+    bearing_std_rad: float = 0.017453
+    max_range_m: float = 30.0
+    fov_rad: float = np.pi
+
+    def __post_init__(self) -> None:
+        for name in ("range_std_m", "bearing_std_rad", "max_range_m", "fov_rad"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value}")
+
+    @property
+    def obs_cov(self) -> np.ndarray:
+        """Observation noise covariance R `(2, 2)` of (range, bearing)."""
+        return np.diag([self.range_std_m**2, self.bearing_std_rad**2])
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """What a filter must know about a robot: motion, sensor and where it starts."""
+
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """FastSLAM 2.0 settings.
+
+    Gates are on the normalised innovation squared (chi-square, 2 degrees of freedom), as in
+    Bailey's EKF-SLAM data association: below `gate_accept` an observation is associated with
+    its maximum-likelihood landmark, above `gate_new` (for every landmark) it creates one, and
+    in between it is ambiguous and ignored. Candidates for unknown association are the
+    landmarks predicted within `max_range_m + candidate_margin_m`.
+    """
+
+    particles: int = 100
+    seed: int = 0
+    association: AssociationMode = "known"
+    resample_threshold: float = 0.75
+    resampler: ResamplerKind = "systematic"
+    gate_accept: float = 4.0
+    gate_new: float = 25.0
+    candidate_margin_m: float = 5.0
+
+    def __post_init__(self) -> None:
+        if self.particles < 1:
+            raise ValueError(f"particles must be >= 1, got {self.particles}")
+        if not 0 <= self.seed < 2**64:
+            raise ValueError(f"seed must be in [0, 2**64), got {self.seed}")
+        if self.association not in ("known", "unknown"):
+            raise ValueError(f"association must be 'known' or 'unknown', got {self.association!r}")
+        if self.resampler not in ("systematic", "stratified"):
+            raise ValueError(f"resampler must be 'systematic' or 'stratified', got {self.resampler!r}")
+        if not 0 <= self.resample_threshold <= 1:
+            raise ValueError(f"resample_threshold must be in [0, 1], got {self.resample_threshold}")
+        if not 0 < self.gate_accept <= self.gate_new:
+            raise ValueError("gates must satisfy 0 < gate_accept <= gate_new")
+        if not self.candidate_margin_m >= 0:
+            raise ValueError(f"candidate_margin_m must be >= 0, got {self.candidate_margin_m}")

@@ -1,0 +1,1 @@
+"""particle_workers: see README (issue 3 builds this service)."""

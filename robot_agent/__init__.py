@@ -1,0 +1,1 @@
+"""robot_agent: see README (issue 3 builds this service)."""
