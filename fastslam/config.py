@@ -97,7 +97,9 @@ class FilterConfig:
         if self.association not in ("known", "unknown"):
             raise ValueError(f"association must be 'known' or 'unknown', got {self.association!r}")
         if self.resampler not in ("systematic", "stratified"):
-            raise ValueError(f"resampler must be 'systematic' or 'stratified', got {self.resampler!r}")
+            raise ValueError(
+                f"resampler must be 'systematic' or 'stratified', got {self.resampler!r}"
+            )
         if not 0 <= self.resample_threshold <= 1:
             raise ValueError(f"resample_threshold must be in [0, 1], got {self.resample_threshold}")
         if not 0 < self.gate_accept <= self.gate_new:

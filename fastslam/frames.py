@@ -36,7 +36,8 @@ class Frame:
         )
         if len(ids) != len(z_arr):
             raise ValueError("z_ids must have one entry per observation")
-        return Frame(int(seq), float(t_s), float(dt_s), np.asarray(control, dtype=np.float64), z_arr, ids)
+        control_arr = np.asarray(control, dtype=np.float64)
+        return Frame(int(seq), float(t_s), float(dt_s), control_arr, z_arr, ids)
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,0 +1,98 @@
+"""The particle set: poses, log-weights and per-particle landmark maps as dense arrays.
+
+Maps are stored slot-wise, `lm_mean (P, M, 2)` and `lm_cov (P, M, 2, 2)`; slots below
+`lm_count[p]` hold particle p's landmarks. With known association every particle shares the
+slot layout and `lm_ids (M,)` names each slot's landmark; with unknown association `lm_ids`
+is -1 and slot s is the s-th landmark that particle created. Capacity grows by doubling.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from fastslam.config import FilterConfig, RobotModel
+
+_MIN_CAPACITY = 8
+
+
+@dataclass(frozen=True, eq=False)
+class ParticleState:
+    """poses `(P, 3)`, pose_cov `(P, 3, 3)`, log_w `(P,)` (normalised), lm_mean `(P, M, 2)`,
+    lm_cov `(P, M, 2, 2)`, lm_count `(P,)`, lm_ids `(M,)`."""
+
+    poses: np.ndarray
+    pose_cov: np.ndarray
+    log_w: np.ndarray
+    lm_mean: np.ndarray
+    lm_cov: np.ndarray
+    lm_count: np.ndarray
+    lm_ids: np.ndarray
+
+    @property
+    def particles(self) -> int:
+        return self.poses.shape[0]
+
+    @property
+    def capacity(self) -> int:
+        return self.lm_mean.shape[1]
+
+    def weights(self) -> np.ndarray:
+        """Normalised weights `(P,)`."""
+        w = np.exp(self.log_w - self.log_w.max())
+        return w / w.sum()
+
+    def select(self, ancestors: np.ndarray) -> ParticleState:
+        """The particle set made of copies of `ancestors (P,)`, with uniform weights."""
+        p = ancestors.shape[0]
+        return replace(
+            self,
+            poses=self.poses[ancestors],
+            pose_cov=self.pose_cov[ancestors],
+            log_w=np.full(p, -np.log(p)),
+            lm_mean=self.lm_mean[ancestors],
+            lm_cov=self.lm_cov[ancestors],
+            lm_count=self.lm_count[ancestors],
+        )
+
+
+def initial_state(robot: RobotModel, cfg: FilterConfig) -> ParticleState:
+    """Every particle at the known initial pose, zero covariance, equal weight, no map."""
+    p = cfg.particles
+    return ParticleState(
+        poses=np.tile(np.asarray(robot.initial_pose, dtype=np.float64), (p, 1)),
+        pose_cov=np.zeros((p, 3, 3)),
+        log_w=np.full(p, -np.log(p)),
+        lm_mean=np.zeros((p, _MIN_CAPACITY, 2)),
+        lm_cov=np.zeros((p, _MIN_CAPACITY, 2, 2)),
+        lm_count=np.zeros(p, dtype=np.int64),
+        lm_ids=np.full(_MIN_CAPACITY, -1, dtype=np.int64),
+    )
+
+
+def with_capacity(state: ParticleState, needed: int) -> ParticleState:
+    """The same state with room for at least `needed` landmark slots."""
+    m = state.capacity
+    if needed <= m:
+        return state
+    new_m = max(needed, 2 * m)
+    p = state.particles
+    lm_mean = np.zeros((p, new_m, 2))
+    lm_cov = np.zeros((p, new_m, 2, 2))
+    lm_ids = np.full(new_m, -1, dtype=np.int64)
+    lm_mean[:, :m] = state.lm_mean
+    lm_cov[:, :m] = state.lm_cov
+    lm_ids[:m] = state.lm_ids
+    return replace(state, lm_mean=lm_mean, lm_cov=lm_cov, lm_ids=lm_ids)
+
+
+def gather(
+    lm_mean: np.ndarray, lm_cov: np.ndarray, slots: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Map slices `(P, Z, 2)`, `(P, Z, 2, 2)` of the landmarks in `slots (P, Z)` (-1: zeros)."""
+    idx = np.clip(slots, 0, None)
+    rows = np.arange(lm_mean.shape[0])[:, None]
+    mean = np.where((slots >= 0)[..., None], lm_mean[rows, idx], 0.0)
+    cov = np.where((slots >= 0)[..., None, None], lm_cov[rows, idx], 0.0)
+    return mean, cov

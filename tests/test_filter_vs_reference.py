@@ -1,0 +1,67 @@
+"""The vectorised FastSLAM 2.0 step equals the plainly written per-particle reference.
+
+Both run on the same simulated frames with the same counter-based draws; every particle's pose,
+log-weight and map, the resampling ancestors and the estimates must agree to 1e-9, in both
+association modes, over steps that create landmarks and steps that resample.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fastslam.config import FilterConfig
+from fastslam.filter import step
+from fastslam.scenario import load_scenario
+from fastslam.simulator import simulate
+from fastslam.state import initial_state
+from tests.reference_fastslam2 import initial_particles, reference_step
+
+SCENARIO = Path(__file__).parent / "data" / "example_webmap.json"
+TOL = 1e-9
+
+
+def assert_same(state, particles, association):
+    for p, ref in enumerate(particles):
+        np.testing.assert_allclose(state.poses[p], ref.pose, rtol=0, atol=TOL)
+        np.testing.assert_allclose(state.pose_cov[p], ref.pose_cov, rtol=0, atol=TOL)
+        assert state.log_w[p] == pytest.approx(ref.log_w, abs=1e-8)
+        assert state.lm_count[p] == len(ref.landmarks)
+        for key, (mean, cov) in ref.landmarks.items():
+            slot = int(np.nonzero(state.lm_ids == key)[0][0]) if association == "known" else key
+            np.testing.assert_allclose(state.lm_mean[p, slot], mean, rtol=0, atol=TOL)
+            np.testing.assert_allclose(state.lm_cov[p, slot], cov, rtol=0, atol=TOL)
+
+
+@pytest.mark.parametrize(
+    ("association", "particles", "threshold"),
+    [("known", 16, 0.75), ("known", 9, 0.95), ("unknown", 12, 0.9)],
+)
+def test_vectorised_step_equals_reference(association, particles, threshold):
+    scenario = load_scenario(SCENARIO)
+    recording = simulate(scenario, seed=5, max_steps=8 * 45)
+    cfg = FilterConfig(
+        particles=particles, seed=11, association=association, resample_threshold=threshold
+    )
+    state = initial_state(recording.robot, cfg)
+    refs = initial_particles(recording.robot, cfg)
+    resampled = new_landmarks = 0
+    for frame in recording.frames:
+        state, info = step(state, frame, recording.robot, cfg)
+        ref = reference_step(refs, frame, recording.robot, cfg)
+        refs = ref.particles
+        np.testing.assert_allclose(info.estimate.mean, ref.mean_pose, rtol=0, atol=TOL)
+        np.testing.assert_allclose(info.estimate.cov, ref.mean_cov, rtol=0, atol=TOL)
+        if ref.weights is not None:
+            np.testing.assert_allclose(info.weights, ref.weights, rtol=1e-8, atol=1e-12)
+            assert info.estimate.best == ref.best
+        assert (info.ancestors is None) == (ref.ancestors is None), frame.seq
+        if ref.ancestors is not None:
+            np.testing.assert_array_equal(info.ancestors, ref.ancestors)
+            resampled += 1
+        if info.association is not None:
+            new_landmarks += int(info.association.new.sum())
+        assert_same(state, refs, association)
+    # The comparison covered what it is meant to cover.
+    assert resampled >= 3
+    assert new_landmarks >= particles

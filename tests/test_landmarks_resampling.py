@@ -1,0 +1,99 @@
+"""The landmark EKF against filterpy's EKF, and the resamplers' defining properties."""
+
+import numpy as np
+import pytest
+from filterpy.kalman import ExtendedKalmanFilter
+
+from fastslam.angles import wrap_angle
+from fastslam.config import FilterConfig
+from fastslam.landmarks import ekf_update
+from fastslam.observation import observe
+from fastslam.resampling import (
+    draw_ancestors,
+    effective_sample_size,
+    stratified_ancestors,
+    systematic_ancestors,
+)
+
+RNG = np.random.default_rng(7)
+R = np.diag([0.1**2, np.deg2rad(1.0) ** 2])
+
+
+def filterpy_update(pose, z, mean, cov):
+    ekf = ExtendedKalmanFilter(dim_x=2, dim_z=2)
+    ekf.x = mean.reshape(2, 1).copy()
+    ekf.P = cov.copy()
+    ekf.R = R
+
+    def h(x):
+        return observe(pose, x.ravel())[0].reshape(2, 1)
+
+    def jac(x):
+        return observe(pose, x.ravel())[2]
+
+    def residual(a, b):
+        d = a - b
+        d[1] = wrap_angle(d[1])
+        return d
+
+    ekf.update(z.reshape(2, 1), jac, h, residual=residual)
+    return ekf.x.ravel(), ekf.P
+
+
+def test_landmark_update_agrees_with_filterpy():
+    n = 40
+    poses = np.column_stack([RNG.normal(size=(n, 2)) * 5, RNG.uniform(-np.pi, np.pi, n)])
+    means = RNG.normal(size=(n, 2)) * 15
+    a = RNG.normal(size=(n, 2, 2))
+    covs = a @ a.transpose(0, 2, 1) * 0.5 + 0.01 * np.eye(2)
+    z = observe(poses, means + RNG.normal(size=(n, 2)) * 0.5)[0]
+    z[:, 1] = wrap_angle(z[:, 1] + np.pi * 0.999 * (RNG.random(n) > 0.8))  # some near +-pi
+    new_mean, new_cov = ekf_update(poses, z, means, covs, R)
+    for i in range(n):
+        ref_mean, ref_cov = filterpy_update(poses[i], z[i], means[i], covs[i])
+        np.testing.assert_allclose(new_mean[i], ref_mean, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(new_cov[i], ref_cov, rtol=1e-9, atol=1e-12)
+        assert np.all(np.linalg.eigvalsh(new_cov[i]) > 0)
+
+
+@pytest.mark.parametrize("p", [1, 7, 100, 1000])
+def test_systematic_gives_floor_or_ceil_copies(p):
+    for trial in range(20):
+        w = RNG.dirichlet(np.full(p, 0.3))
+        u = RNG.random()
+        counts = np.bincount(systematic_ancestors(w, u), minlength=p)
+        assert counts.sum() == p
+        assert np.all((counts == np.floor(p * w)) | (counts == np.ceil(p * w))), trial
+
+
+def test_stratified_is_unbiased_and_ordered():
+    p = 50
+    w = RNG.dirichlet(np.ones(p))
+    counts = np.zeros(p)
+    trials = 4000
+    for _ in range(trials):
+        anc = stratified_ancestors(w, RNG.random(p))
+        assert np.all(np.diff(anc) >= 0)
+        counts += np.bincount(anc, minlength=p)
+    # Mean copies equal P w; the per-particle variance is at most P w (1 - w) (multinomial).
+    se = np.sqrt(p * w * (1 - w) / trials) + 1e-9
+    assert np.all(np.abs(counts / trials - p * w) < 5 * se)
+
+
+def test_resampling_only_below_the_threshold_and_deterministic():
+    p = 100
+    cfg = FilterConfig(particles=p, seed=3, resample_threshold=0.75)
+    uniform = np.full(p, 1 / p)
+    assert draw_ancestors(uniform, 5, cfg) is None
+    w = RNG.dirichlet(np.full(p, 0.2))
+    assert effective_sample_size(w) < 0.75 * p
+    a1 = draw_ancestors(w, 5, cfg)
+    np.testing.assert_array_equal(a1, draw_ancestors(w, 5, cfg))
+    assert not np.array_equal(a1, draw_ancestors(w, 6, cfg))
+    strat = draw_ancestors(w, 5, FilterConfig(particles=p, seed=3, resampler="stratified"))
+    assert strat.shape == (p,) and strat.min() >= 0 and strat.max() < p
+
+
+def test_effective_sample_size_extremes():
+    assert effective_sample_size(np.full(10, 0.1)) == pytest.approx(10)
+    assert effective_sample_size(np.eye(10)[3]) == pytest.approx(1)

@@ -1,0 +1,121 @@
+"""Motion and observation models: Jacobians against finite differences, inverse model,
+closed-form linear algebra against numpy."""
+
+import numpy as np
+import pytest
+
+from fastslam.angles import wrap_angle
+from fastslam.config import MotionConfig, SensorConfig
+from fastslam.linalg import chol3_psd, gauss_logpdf2, inv2
+from fastslam.motion import motion_jacobians, predict
+from fastslam.observation import landmark_from_observation, observe, visible
+
+RNG = np.random.default_rng(2024)
+
+
+def numeric_jacobian(f, x, eps=1e-6):
+    cols = []
+    for k in range(len(x)):
+        d = np.zeros_like(x)
+        d[k] = eps
+        diff = f(x + d) - f(x - d)
+        cols.append(diff / (2 * eps))
+    return np.stack(cols, axis=-1)
+
+
+@pytest.mark.parametrize("kind", ["bicycle", "unicycle"])
+def test_motion_jacobians_match_finite_differences(kind):
+    motion = MotionConfig(kind=kind, wheelbase_m=2.5)
+    pose = np.array([1.0, -2.0, 0.7])
+    control = np.array([2.0, 0.3])
+    dt = 0.1
+    _, gv, gu = motion_jacobians(pose[None], control, dt, motion)
+
+    def moved(p, c=control):
+        out = motion_jacobians(p[None], c, dt, motion)[0][0]
+        return out
+
+    np.testing.assert_allclose(gv[0], numeric_jacobian(moved, pose), atol=1e-8)
+    np.testing.assert_allclose(
+        gu[0], numeric_jacobian(lambda c: moved(pose, c), control), atol=1e-8
+    )
+
+
+@pytest.mark.parametrize("kind", ["bicycle", "unicycle"])
+def test_predicted_covariance_is_the_linearised_propagation(kind):
+    motion = MotionConfig(kind=kind)
+    poses = RNG.normal(size=(20, 3))
+    a = RNG.normal(size=(20, 3, 3))
+    cov = a @ a.transpose(0, 2, 1)
+    control = np.array([3.0, 0.2])
+    _, gv, gu = motion_jacobians(poses, control, 0.025, motion)
+    _, new_cov = predict(poses, cov, control, 0.025, motion)
+    expected = gv @ cov @ gv.transpose(0, 2, 1) + gu @ motion.control_cov @ gu.transpose(0, 2, 1)
+    np.testing.assert_allclose(new_cov, expected, atol=1e-13)
+
+
+def test_observation_jacobians_match_finite_differences():
+    pose = np.array([0.5, 1.0, -2.9])
+    lm = np.array([-3.0, 4.0])
+    _, hv, hf = observe(pose, lm)
+
+    def h_pose(p):
+        z = observe(p, lm)[0]
+        return z
+
+    def h_lm(m):
+        return observe(pose, m)[0]
+
+    np.testing.assert_allclose(hv, numeric_jacobian(h_pose, pose), atol=1e-7)
+    np.testing.assert_allclose(hf, numeric_jacobian(h_lm, lm), atol=1e-7)
+
+
+def test_landmark_from_observation_inverts_the_observation():
+    poses = RNG.normal(size=(50, 3)) * [10, 10, 3]
+    lms = RNG.normal(size=(50, 2)) * 20
+    z = observe(poses, lms)[0]
+    mean, cov = landmark_from_observation(poses, z, np.diag([0.01, 0.0003]))
+    np.testing.assert_allclose(mean, lms, atol=1e-9)
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+def test_visibility_respects_range_and_field_of_view():
+    sensor = SensorConfig(max_range_m=10.0, fov_rad=np.pi / 2)
+    pose = np.array([0.0, 0.0, np.pi / 2])  # facing +y
+    lms = np.array([[0.0, 5.0], [0.0, 11.0], [5.0, 0.1], [3.0, 3.5], [-3.0, 2.0], [0.0, -5.0]])
+    np.testing.assert_array_equal(
+        visible(pose, lms, sensor), [True, False, False, True, False, False]
+    )
+
+
+def test_chol3_psd_equals_numpy_for_positive_definite_and_handles_rank_deficiency():
+    a = RNG.normal(size=(100, 3, 3))
+    spd = a @ a.transpose(0, 2, 1) + 1e-3 * np.eye(3)
+    np.testing.assert_allclose(chol3_psd(spd), np.linalg.cholesky(spd), rtol=1e-10, atol=1e-12)
+    g = RNG.normal(size=(100, 3, 2))
+    rank2 = g @ g.transpose(0, 2, 1)  # singular, as after one motion step
+    low = chol3_psd(rank2)
+    assert np.all(np.isfinite(low))
+    np.testing.assert_allclose(low @ low.transpose(0, 2, 1), rank2, atol=1e-9)
+    np.testing.assert_array_equal(chol3_psd(np.zeros((2, 3, 3))), np.zeros((2, 3, 3)))
+
+
+def test_inv2_and_gauss_logpdf2_against_numpy_and_scipy():
+    from scipy.stats import multivariate_normal
+
+    a = RNG.normal(size=(30, 2, 2))
+    spd = a @ a.transpose(0, 2, 1) + 0.1 * np.eye(2)
+    inv, det = inv2(spd)
+    np.testing.assert_allclose(inv, np.linalg.inv(spd), rtol=1e-10)
+    np.testing.assert_allclose(det, np.linalg.det(spd), rtol=1e-10)
+    v = RNG.normal(size=(30, 2))
+    expected = [multivariate_normal(np.zeros(2), c).logpdf(x) for x, c in zip(v, spd, strict=True)]
+    np.testing.assert_allclose(gauss_logpdf2(v, spd), expected, rtol=1e-10)
+
+
+def test_wrap_angle_range():
+    a = np.linspace(-20, 20, 10001)
+    w = wrap_angle(a)
+    assert np.all((w >= -np.pi) & (w <= np.pi))
+    np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
+    np.testing.assert_allclose(np.sin(w), np.sin(a), atol=1e-12)
