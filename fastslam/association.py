@@ -29,6 +29,12 @@ class Association:
     def any_new(self) -> bool:
         return bool(self.new.any())
 
+    def select(self, ancestors: np.ndarray) -> Association:
+        """The rows of `ancestors (P,)`: a resampled particle keeps its ancestor's association."""
+        return Association(
+            self.slots[ancestors], self.associated[ancestors], self.new[ancestors], self.new_ids
+        )
+
 
 def associate_known(
     z_ids: np.ndarray, lm_ids: np.ndarray, lm_used: int, particles: int

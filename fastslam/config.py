@@ -18,12 +18,17 @@ class MotionConfig:
 
     bicycle: controls (speed_mps, steer_rad), Bailey's front-wheel-steered vehicle.
     unicycle: controls (speed_mps, yaw_rate_radps), the MRCLAM iRobot Create.
-    `control_std` holds the standard deviation of each control, in the controls' units.
+    `control_std` holds the standard deviation of each control, in the controls' units: per
+    step when `noise_window_s` is None (Bailey's simulator, fixed dt), else of the control
+    error averaged over `noise_window_s`. The latter models the error as white noise of
+    spectral density `control_std^2 * noise_window_s`, so the drift over a stretch of time does
+    not depend on how a stream with irregular dt (MRCLAM) is cut into frames.
     """
 
     kind: MotionKind = "bicycle"
     wheelbase_m: float = 4.0
     control_std: tuple[float, float] = (0.3, 0.05236)
+    noise_window_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in ("bicycle", "unicycle"):
@@ -32,11 +37,20 @@ class MotionConfig:
             raise ValueError(f"wheelbase_m must be > 0, got {self.wheelbase_m}")
         if len(self.control_std) != 2 or not all(s >= 0 for s in self.control_std):
             raise ValueError(f"control_std must be two values >= 0, got {self.control_std}")
+        if self.noise_window_s is not None and not self.noise_window_s > 0:
+            raise ValueError(f"noise_window_s must be > 0 or None, got {self.noise_window_s}")
 
     @property
     def control_cov(self) -> np.ndarray:
-        """Control noise covariance `(2, 2)`."""
+        """Control noise covariance `(2, 2)` (per step, or over `noise_window_s`)."""
         return np.diag(np.square(np.asarray(self.control_std, dtype=float)))
+
+    def step_control_var(self, dt_s: float) -> np.ndarray:
+        """Per-step variance `(2,)` of each control over a step of `dt_s`."""
+        var = np.square(np.asarray(self.control_std, dtype=float))
+        if self.noise_window_s is None or dt_s <= 0:
+            return var
+        return var * (self.noise_window_s / dt_s)
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from fastslam.frames import Frame
 from fastslam.landmarks import ekf_update
 from fastslam.motion import predict
 from fastslam.observation import landmark_from_observation
-from fastslam.proposal import sample_proposal
+from fastslam.proposal import draw, proposal
 from fastslam.resampling import draw_ancestors
 from fastslam.rng import Stream, normals
 from fastslam.state import ParticleState, gather, with_capacity
@@ -49,8 +49,12 @@ def normalise_log_weights(log_w: np.ndarray) -> np.ndarray:
 
 
 def associate(
-    state: ParticleState, poses: np.ndarray, pose_cov: np.ndarray, frame: Frame,
-    robot: RobotModel, cfg: FilterConfig,
+    state: ParticleState,
+    poses: np.ndarray,
+    pose_cov: np.ndarray,
+    frame: Frame,
+    robot: RobotModel,
+    cfg: FilterConfig,
 ) -> Association:
     """Step 2 for the predicted particles `poses (P, 3)`, `pose_cov (P, 3, 3)`."""
     if cfg.association == "known":
@@ -61,8 +65,13 @@ def associate(
 
 
 def update_map(
-    state: ParticleState, sampled: np.ndarray, frame: Frame, assoc: Association,
-    sel_mean: np.ndarray, sel_cov: np.ndarray, obs_cov: np.ndarray,
+    state: ParticleState,
+    sampled: np.ndarray,
+    frame: Frame,
+    assoc: Association,
+    sel_mean: np.ndarray,
+    sel_cov: np.ndarray,
+    obs_cov: np.ndarray,
 ) -> ParticleState:
     """Step 5, the mapping half: EKF updates and new landmarks given the sampled poses
     `(P, 3)`; sel_mean `(P, Z, 2)`, sel_cov `(P, Z, 2, 2)` are the associated slices."""
@@ -74,7 +83,10 @@ def update_map(
     if assoc.associated.any():
         p_idx, j_idx = np.nonzero(assoc.associated)
         mean, cov = ekf_update(
-            poses_pz[p_idx, 0], z_pz[0, j_idx], sel_mean[p_idx, j_idx], sel_cov[p_idx, j_idx],
+            poses_pz[p_idx, 0],
+            z_pz[0, j_idx],
+            sel_mean[p_idx, j_idx],
+            sel_cov[p_idx, j_idx],
             obs_cov,
         )
         lm_mean[p_idx, assoc.slots[p_idx, j_idx]] = mean
@@ -110,22 +122,29 @@ def step(
     sel_mean, sel_cov = gather(
         state.lm_mean, state.lm_cov, np.where(assoc.associated, assoc.slots, -1)
     )
-    draws = normals(cfg.seed, Stream.PROPOSAL, frame.seq, np.arange(p), 3)
-    proposal = sample_proposal(
-        poses, pose_cov, frame.z, assoc.associated, sel_mean, sel_cov, obs_cov, draws
-    )
-    log_w = state.log_w + proposal.log_weight
+    prop = proposal(poses, pose_cov, frame.z, assoc.associated, sel_mean, sel_cov, obs_cov)
+    log_w = state.log_w + prop.log_weight
     if cfg.association == "unknown":
         unmatched = frame.z.shape[0] - assoc.associated.sum(axis=1)
         log_w = log_w + unmatched * log_new_landmark_density(robot, cfg)
     log_w = normalise_log_weights(log_w)
-
-    state = update_map(state, proposal.poses, frame, assoc, sel_mean, sel_cov, obs_cov)
-    zero_cov = np.zeros_like(pose_cov)
-    state = replace(state, poses=proposal.poses, pose_cov=zero_cov, log_w=log_w)
     weights = np.exp(log_w)
-    estimate = pose_estimate(state.poses, zero_cov, weights)
+    prop_cov = prop.chol @ np.swapaxes(prop.chol, 1, 2)
+    estimate = pose_estimate(prop.mean, prop_cov, weights)
+
+    # The weight does not depend on the draw, so resampling comes first and the copies of a
+    # particle then draw different poses (Bailey's fastslam2_sim: "resampling *before*
+    # computing proposal permits better particle diversity").
     ancestors = draw_ancestors(weights, frame.seq, cfg)
+    mean, chol = prop.mean, prop.chol
     if ancestors is not None:
         state = state.select(ancestors)
+        assoc = assoc.select(ancestors)
+        mean, chol = mean[ancestors], chol[ancestors]
+        sel_mean, sel_cov = sel_mean[ancestors], sel_cov[ancestors]
+        log_w = state.log_w
+    draws = normals(cfg.seed, Stream.PROPOSAL, frame.seq, np.arange(p), 3)
+    sampled = draw(mean, chol, draws)
+    state = update_map(state, sampled, frame, assoc, sel_mean, sel_cov, obs_cov)
+    state = replace(state, poses=sampled, pose_cov=np.zeros_like(pose_cov), log_w=log_w)
     return state, StepInfo(estimate, weights, ancestors, assoc)

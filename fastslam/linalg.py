@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from fastslam import smallmat
+
 
 def sym(a: np.ndarray) -> np.ndarray:
     """Symmetric part of `(..., n, n)` matrices."""
@@ -44,22 +46,5 @@ def chol3_psd(a: np.ndarray) -> np.ndarray:
     rank 2) gets a valid factor L with L L^T = A instead of a failure. For positive definite
     input this is the unique Cholesky factor, equal to `numpy.linalg.cholesky`.
     """
-    a00, a10, a11 = a[..., 0, 0], a[..., 1, 0], a[..., 1, 1]
-    a20, a21, a22 = a[..., 2, 0], a[..., 2, 1], a[..., 2, 2]
-    tiny = 1e-300
-    l00 = np.sqrt(np.maximum(a00, 0.0))
-    r00 = np.where(l00 > tiny, 1.0 / np.maximum(l00, tiny), 0.0)
-    l10 = a10 * r00
-    l20 = a20 * r00
-    l11 = np.sqrt(np.maximum(a11 - l10 * l10, 0.0))
-    r11 = np.where(l11 > tiny, 1.0 / np.maximum(l11, tiny), 0.0)
-    l21 = (a21 - l20 * l10) * r11
-    l22 = np.sqrt(np.maximum(a22 - l20 * l20 - l21 * l21, 0.0))
-    out = np.zeros_like(a)
-    out[..., 0, 0] = l00
-    out[..., 1, 0] = l10
-    out[..., 1, 1] = l11
-    out[..., 2, 0] = l20
-    out[..., 2, 1] = l21
-    out[..., 2, 2] = l22
-    return out
+    factor = smallmat.chol3(smallmat.split(a))
+    return smallmat.join(factor, a.shape[:-2])

@@ -63,8 +63,9 @@ def predict(
     """Move every particle by the (noisy) control; grow its prediction covariance.
 
     poses `(P, 3)`, pose_cov `(P, 3, 3)`; returns new arrays of the same shapes with
-    `Pv = Gv Pv Gv^T + Gu Q Gu^T` (Bailey's fastslam2 `predict`: the pose is not sampled here;
-    FastSLAM 2.0 samples it from the proposal once observations arrive).
+    `Pv = Gv Pv Gv^T + Gu Q Gu^T`, Q from `MotionConfig.step_control_var` (Bailey's fastslam2
+    `predict`: the pose is not sampled here; FastSLAM 2.0 samples it from the proposal once
+    observations arrive).
     """
     new_poses, gv, gu = motion_jacobians(poses, control, dt_s, motion)
     # Gv = I + a e0 e2^T + b e1 e2^T, so Gv Pv Gv^T is two row and two column updates;
@@ -76,7 +77,7 @@ def predict(
     new_cov = rows.copy()
     new_cov[:, :, 0] += a * rows[:, :, 2]
     new_cov[:, :, 1] += b * rows[:, :, 2]
-    for k, var in enumerate(np.square(motion.control_std)):
+    for k, var in enumerate(motion.step_control_var(dt_s)):
         g = gu[:, :, k]
         new_cov += var * (g[:, :, None] * g[:, None, :])
     return new_poses, 0.5 * (new_cov + np.swapaxes(new_cov, 1, 2))

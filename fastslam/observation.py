@@ -8,9 +8,7 @@ from fastslam.angles import wrap_angle
 from fastslam.config import SensorConfig
 
 
-def observe(
-    poses: np.ndarray, lm_xy: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def observe(poses: np.ndarray, lm_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Predicted observation and Jacobians (Bailey's `compute_jacobians`).
 
     poses `(..., 3)` broadcast against landmark positions `lm_xy (..., 2)`. Returns

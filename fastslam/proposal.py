@@ -10,6 +10,9 @@ covariance Su has eigenvalues in (0, 1], and the weight `like * prior / proposal
 inverse of Pv. Pv is singular right after a sample (a single motion step has rank 2), which
 breaks Bailey's `inv(Pv)` form; in exact arithmetic both give the same sample,
 `x_m + chol(Pm) n` with `chol(Pm) = L0 chol(Su)`, and the same weight.
+
+The arithmetic is written on per-particle component arrays (fastslam.smallmat): the 2x3 and
+3x3 blocks are too small for numpy's stacked matmul to be efficient.
 """
 
 from __future__ import annotations
@@ -18,20 +21,46 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fastslam import smallmat as sm
 from fastslam.angles import wrap_angle
-from fastslam.linalg import chol3_psd, gauss_logpdf2, inv2, sym
-from fastslam.observation import innovation, observe
 
 
 @dataclass(frozen=True, eq=False)
-class ProposalResult:
-    """poses `(P, 3)`: the samples; log_weight `(P,)`: log(like * prior / proposal)."""
+class Proposal:
+    """Per particle: the proposal's mean `(P, 3)`, the lower Cholesky factor of its covariance
+    `(P, 3, 3)`, and the log marginal likelihood of the frame's associated observations `(P,)`,
+    log N(z; h(x), L) of the linearised model, which is the FastSLAM 2.0 importance weight
+    (Montemerlo et al. 2003; the paper's eq. 7)."""
 
-    poses: np.ndarray
+    mean: np.ndarray
+    chol: np.ndarray
     log_weight: np.ndarray
 
 
-def sample_proposal(
+def observe_components(x: list, mean: list) -> tuple[list, sm.Mat, sm.Mat]:
+    """Predicted (range, bearing) and Jacobians Hv (2x3), Hf (2x2) as component arrays.
+
+    x: [x, y, phi] arrays; mean: [mx, my] arrays (ALGORITHM.md, observation model).
+    """
+    dx = mean[0] - x[0]
+    dy = mean[1] - x[1]
+    d2 = dx * dx + dy * dy
+    d = np.sqrt(d2)
+    a, b = dx / d, dy / d
+    c, e = -dy / d2, dx / d2
+    z_hat = [d, wrap_angle(np.arctan2(dy, dx) - x[2])]
+    return z_hat, [[-a, -b, 0.0], [-c, -e, -1.0]], [[a, b], [c, e]]
+
+
+def _innovation(z: np.ndarray, z_hat: list) -> list:
+    return [z[..., 0] - z_hat[0], wrap_angle(z[..., 1] - z_hat[1])]
+
+
+def _masked(mask: np.ndarray | None, new, old):
+    return new if mask is None else np.where(mask, new, old)
+
+
+def proposal(
     poses: np.ndarray,
     pose_cov: np.ndarray,
     z: np.ndarray,
@@ -39,68 +68,63 @@ def sample_proposal(
     lm_mean: np.ndarray,
     lm_cov: np.ndarray,
     obs_cov: np.ndarray,
-    normals: np.ndarray,
-) -> ProposalResult:
-    """Refine each particle's pose through its associated observations, then draw once.
+) -> Proposal:
+    """Refine each particle's pose through its associated observations, in frame order.
 
     poses `(P, 3)`, pose_cov `(P, 3, 3)`: the prediction. z `(Z, 2)`: the frame's
     observations. associated `(P, Z)` bool: which observations each particle folds in (rows of
-    `lm_mean (P, Z, 2)` and `lm_cov (P, Z, 2, 2)` elsewhere are ignored). normals `(P, 3)`:
-    standard normal draws for the sample.
+    `lm_mean (P, Z, 2)` and `lm_cov (P, Z, 2, 2)` elsewhere are ignored).
+
+    The weight is the chain rule p(z_1..z_n) = prod_j p(z_j | z_<j) of the linearised model:
+    each factor N(v_j; 0, S_j) uses the innovation and covariance of refinement step j, so
+    the product equals likelihood x prior / proposal exactly for the linearised model and
+    does not depend on the draw.
     """
     p = poses.shape[0]
     lm_mean, lm_cov = _safe_slices(poses, associated, lm_mean, lm_cov)
-    l0 = chol3_psd(pose_cov)
-    u = np.zeros((p, 3))
-    su = np.broadcast_to(np.eye(3), (p, 3, 3)).copy()
-    log_det_ratio = np.zeros(p)
+    r = [[float(obs_cov[0, 0]), float(obs_cov[0, 1])], [float(obs_cov[1, 0]), float(obs_cov[1, 1])]]
+    x0 = [np.ascontiguousarray(poses[:, k]) for k in range(3)]
+    l0 = sm.chol3(sm.split(pose_cov))
+    zeros, ones = np.zeros(p), np.ones(p)
+    u = [zeros, zeros, zeros]
+    su = [[ones, zeros, zeros], [zeros, ones, zeros], [zeros, zeros, ones]]
+    log_weight = zeros
     for j in range(z.shape[0]):
         mask = associated[:, j]
         if not mask.any():
             continue
-        x_m = poses + np.einsum("pij,pj->pi", l0, u)
-        z_hat, hv, hf = observe(x_m, lm_mean[:, j])
-        v = innovation(z[j], z_hat)
-        sf = sym(hf @ lm_cov[:, j] @ np.swapaxes(hf, 1, 2) + obs_cov)
-        ht = hv @ l0
-        ht_t = np.swapaxes(ht, 1, 2)
-        s = sym(ht @ su @ ht_t + sf)
-        s_inv, s_det = inv2(s)
-        _, sf_det = inv2(sf)
-        gain = su @ ht_t @ s_inv
-        u = u + np.where(mask[:, None], np.einsum("pij,pj->pi", gain, v), 0.0)
-        su = np.where(mask[:, None, None], sym(su - gain @ ht @ su), su)
-        # det(Pm)/det(Pv) = prod_j det(Sf_j)/det(S_j) (matrix determinant lemma).
-        log_det_ratio += np.where(mask, np.log(sf_det) - np.log(s_det), 0.0)
-    lu = chol3_psd(su)
-    u_s = u + np.einsum("pij,pj->pi", lu, normals)
-    samples = poses + np.einsum("pij,pj->pi", l0, u_s)
+        mask = None if mask.all() else mask
+        x_m = [x0[k] + d for k, d in enumerate(sm.mv(l0, u))]
+        z_hat, hv, hf = observe_components(x_m, [lm_mean[:, j, 0], lm_mean[:, j, 1]])
+        v = _innovation(z[j], z_hat)
+        sf = sm.add(sm.sym_sandwich(hf, sm.split(lm_cov[:, j])), r)
+        ht = sm.mm(hv, l0)
+        t = sm.mm(ht, su)  # Ht Su, (2x3)
+        s = sm.add(sm.mm_t(t, ht), sf)  # Hv Pm Hv^T + Sf
+        s_inv, s_det = sm.inv_sym2(s)
+        gain = sm.t_mm(t, s_inv)  # Su Ht^T S^-1, (3x2)
+        du = sm.mv(gain, v)
+        u = [_masked(mask, u[k] + du[k], u[k]) for k in range(3)]
+        dsu = sm.mm(gain, t)
+        su = [
+            [_masked(mask, su[i][k] - 0.5 * (dsu[i][k] + dsu[k][i]), su[i][k]) for k in range(3)]
+            for i in range(3)
+        ]
+        logpdf = -0.5 * sm.quad_sym2(v, s_inv) - np.log(2.0 * np.pi) - 0.5 * np.log(s_det)
+        log_weight = log_weight + _masked(mask, logpdf, 0.0)
+    mean = np.empty((p, 3))
+    for k, d in enumerate(sm.mv(l0, u)):
+        mean[:, k] = x0[k] + d
+    # chol(Pm) = L0 chol(Su): a product of lower-triangular factors.
+    chol = sm.join(sm.mm(l0, sm.chol3(su)), (p,))
+    return Proposal(mean, chol, log_weight)
+
+
+def draw(mean: np.ndarray, chol: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Poses `(P, 3)` drawn from N(mean, chol chol^T) with standard normals `(P, 3)`."""
+    samples = mean + np.einsum("pij,pj->pi", chol, normals)
     samples[:, 2] = wrap_angle(samples[:, 2])
-    # log prior - log proposal = -|u_s|^2/2 + |n|^2/2 + (log det Pm - log det Pv)/2.
-    log_weight = -0.5 * np.sum(u_s * u_s, axis=1) + 0.5 * np.sum(normals * normals, axis=1)
-    log_weight += 0.5 * log_det_ratio
-    log_weight += log_likelihood(samples, z, associated, lm_mean, lm_cov, obs_cov)
-    return ProposalResult(samples, log_weight)
-
-
-def log_likelihood(
-    poses: np.ndarray,
-    z: np.ndarray,
-    associated: np.ndarray,
-    lm_mean: np.ndarray,
-    lm_cov: np.ndarray,
-    obs_cov: np.ndarray,
-) -> np.ndarray:
-    """sum_j log N(z_j - h(x, mu_j); 0, Hf Sigma_j Hf^T + R) over associated j, `(P,)`.
-
-    Bailey's `likelihood_given_xv`, with the Jacobians at the given poses `(P, 3)`.
-    """
-    if not associated.any():
-        return np.zeros(poses.shape[0])
-    z_hat, _, hf = observe(poses[:, None, :], lm_mean)
-    v = innovation(z[None, :, :], z_hat)
-    sf = sym(hf @ lm_cov @ np.swapaxes(hf, -1, -2) + obs_cov)
-    return np.sum(np.where(associated, gauss_logpdf2(v, sf), 0.0), axis=1)
+    return samples
 
 
 def _safe_slices(

@@ -58,7 +58,11 @@ def run_filter(recording: Recording, cfg: FilterConfig, progress: bool | None = 
         resamples += info.ancestors is not None
     wall_s = time.perf_counter() - start
     landmarks = map_estimate(
-        state.lm_mean, state.lm_cov, state.lm_count, state.lm_ids, state.weights(),
+        state.lm_mean,
+        state.lm_cov,
+        state.lm_count,
+        state.lm_ids,
+        state.weights(),
         cfg.association,
     )
     t_s = np.array([f.t_s for f in frames])
@@ -70,10 +74,16 @@ def evaluate(result: RunResult) -> dict:
     rec, cfg = result.recording, result.config
     truth = rec.truth_poses
     if cfg.association == "known":
-        lm_rmse = metrics.landmark_rmse_known_m(
-            result.landmarks.ids, result.landmarks.means, rec.truth_landmark_ids,
-            rec.truth_landmarks,
-        ) if len(result.landmarks.ids) else float("nan")
+        lm_rmse = (
+            metrics.landmark_rmse_known_m(
+                result.landmarks.ids,
+                result.landmarks.means,
+                rec.truth_landmark_ids,
+                rec.truth_landmarks,
+            )
+            if len(result.landmarks.ids)
+            else float("nan")
+        )
         matched = int(np.isin(result.landmarks.ids, rec.truth_landmark_ids).sum())
     else:
         lm_rmse, matched = metrics.landmark_rmse_assigned_m(

@@ -8,26 +8,43 @@ time, with small numpy matrices and np.linalg.inv / det / cholesky. Speed does n
 Only the random draws (`fastslam.rng`), the parameter dataclasses (`fastslam.config`) and the
 frame type (`fastslam.frames`) come from the project.
 
+The order of one frame with observations (docs/ALGORITHM.md steps 1-7):
+predict -> associate -> proposal, recording the factors log N(v_j; 0, S_j) -> weight = sum of
+the factors (+ log p0, unknown association) -> normalise, estimates -> resample (copies carry
+the ancestor's xm, Pm, association and pre-frame map) -> draw xs with the particle's index
+after resampling -> map update at xs.
+
 Reading of the specification where it leaves room (see also the notes in the functions):
 - "a frame with observations" is a frame with `len(frame.z) > 0`, even if every observation
-  ends up ignored: every particle then samples (from its prior) and resampling is considered.
-- xm is not wrapped during the proposal updates; only the sample's heading is wrapped. Every
-  heading difference (innovations, prior/proposal residuals, estimate spreads) is wrapped.
-- With no associated observation the prior and proposal terms cancel exactly and are not
-  evaluated (so a singular `Pv` there only has to admit a Cholesky factor).
+  ends up ignored: every particle then draws (from its prediction) and resampling is
+  considered.
+- The factor of refinement step j is evaluated with v_j, Hv, Hf at the running xm and the
+  running Pm BEFORE step j updates them (that is what makes the product the chain rule
+  prod_j p(z_j | z_<j)).
+- xm is not wrapped during the proposal updates; only the drawn heading is wrapped. Every
+  heading difference (innovations, estimate spreads) is wrapped.
+- The estimates use the proposal moments (xm, Pm) of every particle before resampling; a
+  particle with no associated observation contributes its prediction (x, Pv), which is its
+  xm, Pm.
+- The draw index is the position i in the particle array after resampling (without
+  resampling, i = p), never the ancestor's index.
 - Unknown association: landmarks created earlier in the same frame are not candidates (the
   association is made against the map before the frame, with the predicted pose). The gate
   decision is made over all candidates first; an observation whose maximum-likelihood
   candidate is accepted but already taken in this frame is then ignored. Ties of
   `nis + log det S` go to the candidate created first. "below gate_accept" is `nis <
-  gate_accept`, "exceeds gate_new" is `nis > gate_new`.
-- Sampling uses np.linalg.cholesky(Pm) and the densities np.linalg.inv / det, literally. They
-  need a positive definite Pm / Pv. NOTE: after sampling Pv = 0, and one prediction gives
-  Pv = Gu Q Gu^T, which has rank <= 2. So on consecutive frames with observations Pm is singular,
-  and this reference raises LinAlgError (or returns rounding noise) exactly where the spec is
-  ill-posed. Tests must build positive definite covariances.
+  gate_accept`, "exceeds gate_new" is `nis > gate_new`. "new or ignored" in the p0 term
+  includes ambiguous observations (they are ignored).
+- The draw uses np.linalg.cholesky(Pm) literally, so it needs a positive definite Pm. NOTE:
+  after a draw Pv = 0, and one prediction gives Pv = Gu Q Gu^T, which has rank <= 2; on two
+  consecutive frames with observations Pm is singular and this reference raises LinAlgError
+  exactly where the spec's "lower Cholesky factor" is not unique. Tests must build positive
+  definite covariances (the simulated runs predict several times between observations).
 - After normalisation without resampling the log-weights are `l - logsumexp(l)` (equal to
   `log w` but without underflow to -inf).
+- `RefStepResult.map_estimate` is the map estimate from the FINAL particles of the step with
+  their final normalised weights (i.e. the map if the run ended after this frame; after
+  resampling all weights are equal, so with unknown association it is particle 0's map).
 """
 
 from __future__ import annotations
@@ -61,19 +78,19 @@ class RefParticle:
 
 @dataclass
 class RefStepResult:
-    particles: list[RefParticle]  # after the whole step (incl. resampling)
-    weights: np.ndarray | None  # (P,) normalised weights before resampling
+    particles: list[RefParticle]  # after the whole step (resampling, draw, map update)
+    weights: np.ndarray | None  # (P,) normalised weights before resampling; None: no obs.
     ancestors: np.ndarray | None  # (P,) int, None when no resampling happened
-    sampled_poses: np.ndarray | None  # (P, 3) the sampled poses xs before resampling
-    mean_pose: np.ndarray  # (3,)
+    sampled_poses: np.ndarray | None  # (P, 3) drawn poses xs after resampling (= final poses)
+    mean_pose: np.ndarray  # (3,) mixture-of-proposals mean (predictions without obs.)
     mean_cov: np.ndarray  # (3, 3)
     best: int  # index of the best particle (before resampling)
-    map_estimate: dict[int, tuple[np.ndarray, np.ndarray]]
+    map_estimate: dict[int, tuple[np.ndarray, np.ndarray]]  # from the final particles
 
 
 @dataclass
-class ParticleStepDetail:
-    """Everything one particle went through in steps 1-5 of a frame (for tests)."""
+class ParticleProposal:
+    """Steps 1-4 of one particle: everything decided before resampling and the draw."""
 
     predicted_pose: np.ndarray  # x after step 1
     predicted_cov: np.ndarray  # Pv after step 1
@@ -81,14 +98,21 @@ class ParticleStepDetail:
     keys: list[int | None]  # per observation: the landmark key (associated or new) or None
     proposal_mean: np.ndarray  # xm
     proposal_cov: np.ndarray  # Pm
-    normals: np.ndarray  # the (3,) standard normal draws
+    log_factors: list[float]  # log N(v_j; 0, S_j) per associated observation, frame order
+    log_like: float  # sum of log_factors
+    log_p0_total: float  # unknown association: log p0 per new or ignored observation
+    log_increment: float  # log_like + log_p0_total
+    log_w: float  # old log_w + log_increment (unnormalised)
+    landmarks: dict[int, tuple[np.ndarray, np.ndarray]]  # the map before this frame (a copy)
+
+
+@dataclass
+class ParticleStepDetail(ParticleProposal):
+    """Steps 1-7 of one particle drawn with a given index, without resampling (for tests)."""
+
+    normals: np.ndarray  # the (3,) standard normal draws of the index
     sampled_pose: np.ndarray  # xs
-    log_like: float
-    log_prior: float
-    log_proposal: float
-    log_p0_total: float
-    log_increment: float  # log_like + log_prior - log_proposal + log_p0_total
-    particle: RefParticle  # after step 5, log_w = old log_w + log_increment (unnormalised)
+    particle: RefParticle  # after step 7, log_w = old log_w + log_increment (unnormalised)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -296,7 +320,7 @@ def associate(
 
 
 # ---------------------------------------------------------------------------------------------
-# steps 3-5 for one particle
+# steps 3-4 for one particle
 
 
 def proposal(
@@ -304,22 +328,77 @@ def proposal(
     pose_cov: np.ndarray,
     observations: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
     R: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Step 3's proposal: observations = [(z, mu, Sigma)] of the associated ones, in order.
+) -> tuple[np.ndarray, np.ndarray, list[float]]:
+    """Step 3: observations = [(z, mu, Sigma)] of the associated ones, in frame order.
 
-    Jacobians at the current xm, Kalman form.
+    Jacobians at the current xm, Kalman form. Returns xm, Pm and the factors log N(v; 0, S)
+    of the refinement steps, each evaluated before its update of xm and Pm.
     """
     xm = np.array(pose, dtype=float)
     Pm = np.array(pose_cov, dtype=float)
+    factors: list[float] = []
     for z, mu, sigma in observations:
         h, Hv, Hf, _ = observe(xm, mu)
         v = innovation(z, h)
         Sf = Hf @ sigma @ Hf.T + R
         S = Hv @ Pm @ Hv.T + Sf
+        factors.append(gauss_logpdf(v, S))
         K = Pm @ Hv.T @ np.linalg.inv(S)
         xm = xm + K @ v
         Pm = Pm - K @ Hv @ Pm
-    return xm, Pm
+    return xm, Pm, factors
+
+
+def log_p0(robot: RobotModel, cfg: FilterConfig) -> float:
+    R = obs_cov(robot)
+    return -cfg.gate_new / 2.0 - math.log(TWO_PI) - math.log(np.linalg.det(R)) / 2.0
+
+
+def propose_particle(
+    particle: RefParticle, frame: Frame, robot: RobotModel, cfg: FilterConfig
+) -> ParticleProposal:
+    """Steps 1-4 for one particle on a frame with observations. Does not mutate `particle`."""
+    R = obs_cov(robot)
+    x, Pv = predict(particle.pose, particle.pose_cov, frame.control, frame.dt_s, robot)
+    status, keys = associate(particle, x, Pv, frame, robot, cfg)
+
+    # 3. proposal over the associated observations in frame order, landmarks before the frame
+    obs = [
+        (frame.z[j], particle.landmarks[keys[j]][0], particle.landmarks[keys[j]][1])
+        for j in range(len(frame.z))
+        if status[j] == ASSOCIATED
+    ]
+    xm, Pm, factors = proposal(x, Pv, obs, R)
+
+    # 4. importance weight: the chain-rule marginal likelihood (+ p0 terms, unknown mode)
+    log_like = 0.0
+    for f in factors:
+        log_like += f
+    log_p0_total = 0.0
+    if cfg.association == "unknown":
+        lp0 = log_p0(robot, cfg)
+        for j in range(len(frame.z)):
+            if status[j] != ASSOCIATED:
+                log_p0_total += lp0
+    increment = log_like + log_p0_total
+    return ParticleProposal(
+        predicted_pose=x,
+        predicted_cov=Pv,
+        status=status,
+        keys=keys,
+        proposal_mean=xm,
+        proposal_cov=Pm,
+        log_factors=factors,
+        log_like=log_like,
+        log_p0_total=log_p0_total,
+        log_increment=increment,
+        log_w=float(particle.log_w) + increment,
+        landmarks=copy.deepcopy(particle.landmarks),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# steps 6-7 for one particle
 
 
 def new_landmark(pose: np.ndarray, z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -342,85 +421,51 @@ def landmark_update(
     return mu + K @ v, sigma - K @ S @ K.T
 
 
-def log_p0(robot: RobotModel, cfg: FilterConfig) -> float:
+def draw_pose(
+    prop: ParticleProposal, index: int, seq: int, cfg: FilterConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Step 6: xs = xm + chol(Pm) n, n the PROPOSAL draws of `index`. Returns (n, xs)."""
+    n = normals(cfg.seed, Stream.PROPOSAL, seq, np.array([index]), 3)[0]
+    L = np.linalg.cholesky(prop.proposal_cov)
+    xs = prop.proposal_mean + L @ n
+    xs[2] = wrap(xs[2])
+    return n, xs
+
+
+def update_map(
+    prop: ParticleProposal, xs: np.ndarray, frame: Frame, robot: RobotModel
+) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Step 7 at the drawn pose, from the proposal's (pre-frame) map and association."""
     R = obs_cov(robot)
-    return -cfg.gate_new / 2.0 - math.log(TWO_PI) - math.log(np.linalg.det(R)) / 2.0
+    landmarks = {k: (m.copy(), s.copy()) for k, (m, s) in prop.landmarks.items()}
+    for j in range(len(frame.z)):
+        if prop.status[j] == ASSOCIATED:
+            mu, sigma = prop.landmarks[prop.keys[j]]
+            landmarks[prop.keys[j]] = landmark_update(xs, mu, sigma, frame.z[j], R)
+    for j in range(len(frame.z)):
+        if prop.status[j] == NEW:
+            landmarks[prop.keys[j]] = new_landmark(xs, frame.z[j], R)
+    return landmarks
 
 
 def step_particle(
     particle: RefParticle, index: int, frame: Frame, robot: RobotModel, cfg: FilterConfig
 ) -> ParticleStepDetail:
-    """Steps 1-5 for one particle on a frame with observations. Does not mutate `particle`."""
-    R = obs_cov(robot)
-    x, Pv = predict(particle.pose, particle.pose_cov, frame.control, frame.dt_s, robot)
-    status, keys = associate(particle, x, Pv, frame, robot, cfg)
-
-    # 3. proposal, over the associated observations in frame order
-    assoc = [j for j in range(len(frame.z)) if status[j] == ASSOCIATED]
-    obs = [
-        (frame.z[j], particle.landmarks[keys[j]][0], particle.landmarks[keys[j]][1]) for j in assoc
-    ]
-    xm, Pm = proposal(x, Pv, obs, R)
-    n = normals(cfg.seed, Stream.PROPOSAL, frame.seq, np.array([index]), 3)[0]
-    L = np.linalg.cholesky(Pm)
-    xs = xm + L @ n
-    xs[2] = wrap(xs[2])
-
-    # 4. importance weight
-    log_like = 0.0
-    for z, mu, sigma in obs:
-        h, _, Hf, _ = observe(xs, mu)
-        v = innovation(z, h)
-        log_like += gauss_logpdf(v, Hf @ sigma @ Hf.T + R)
-    if assoc:
-        log_prior = gauss_logpdf(pose_difference(xs, x), Pv)
-        log_prop = gauss_logpdf(pose_difference(xs, xm), Pm)
-    else:  # xm = x, Pm = Pv: the two terms cancel
-        log_prior = 0.0
-        log_prop = 0.0
-    log_p0_total = 0.0
-    if cfg.association == "unknown":
-        lp0 = log_p0(robot, cfg)
-        for j in range(len(frame.z)):
-            if status[j] != ASSOCIATED:
-                log_p0_total += lp0
-    increment = log_like + log_prior - log_prop + log_p0_total
-
-    # 5. map update with the sampled pose; landmarks as before this frame
-    landmarks = {k: (m.copy(), s.copy()) for k, (m, s) in particle.landmarks.items()}
-    for j in assoc:
-        mu, sigma = particle.landmarks[keys[j]]
-        landmarks[keys[j]] = landmark_update(xs, mu, sigma, frame.z[j], R)
-    for j in range(len(frame.z)):
-        if status[j] == NEW:
-            landmarks[keys[j]] = new_landmark(xs, frame.z[j], R)
-
+    """Steps 1-4, 6 and 7 for one particle drawn with `index` (no resampling; for tests)."""
+    prop = propose_particle(particle, frame, robot, cfg)
+    n, xs = draw_pose(prop, index, frame.seq, cfg)
     updated = RefParticle(
         pose=xs.copy(),
         pose_cov=np.zeros((3, 3)),
-        log_w=float(particle.log_w) + increment,
-        landmarks=landmarks,
+        log_w=prop.log_w,
+        landmarks=update_map(prop, xs, frame, robot),
     )
-    return ParticleStepDetail(
-        predicted_pose=x,
-        predicted_cov=Pv,
-        status=status,
-        keys=keys,
-        proposal_mean=xm,
-        proposal_cov=Pm,
-        normals=n,
-        sampled_pose=xs,
-        log_like=log_like,
-        log_prior=log_prior,
-        log_proposal=log_prop,
-        log_p0_total=log_p0_total,
-        log_increment=increment,
-        particle=updated,
-    )
+    fields = {name: getattr(prop, name) for name in ParticleProposal.__dataclass_fields__}
+    return ParticleStepDetail(**fields, normals=n, sampled_pose=xs, particle=updated)
 
 
 # ---------------------------------------------------------------------------------------------
-# step 6 and the estimates
+# step 5 and the estimates
 
 
 def resample_ancestors(weights: np.ndarray, cfg: FilterConfig, seq: int) -> np.ndarray:
@@ -456,38 +501,39 @@ def best_index(weights: np.ndarray) -> int:
 
 
 def pose_estimate(
-    particles: list[RefParticle], weights: np.ndarray
+    means: list[np.ndarray], covs: list[np.ndarray], weights: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
+    """Moments of the Gaussian mixture sum_p w_p N(means_p, covs_p), circular in heading."""
     sx = sy = ss = sc = 0.0
-    for p, part in enumerate(particles):
+    for p, m in enumerate(means):
         w = float(weights[p])
-        sx += w * float(part.pose[0])
-        sy += w * float(part.pose[1])
-        ss += w * math.sin(float(part.pose[2]))
-        sc += w * math.cos(float(part.pose[2]))
+        sx += w * float(m[0])
+        sy += w * float(m[1])
+        ss += w * math.sin(float(m[2]))
+        sc += w * math.cos(float(m[2]))
     mean = np.array([sx, sy, math.atan2(ss, sc)])
     cov = np.zeros((3, 3))
-    for p, part in enumerate(particles):
-        d = pose_difference(part.pose, mean)
-        cov += float(weights[p]) * (np.outer(d, d) + part.pose_cov)
+    for p, m in enumerate(means):
+        d = pose_difference(m, mean)
+        cov += float(weights[p]) * (np.outer(d, d) + covs[p])
     return mean, cov
 
 
 def reference_map(
-    particles_before_resampling: list[RefParticle], weights: np.ndarray, cfg: FilterConfig
+    particles: list[RefParticle], weights: np.ndarray, cfg: FilterConfig
 ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """Map estimate: known -> per-identity weighted mixture; unknown -> best particle's map."""
     if cfg.association == "unknown":
-        best = particles_before_resampling[best_index(weights)]
+        best = particles[best_index(weights)]
         return {k: (m.copy(), s.copy()) for k, (m, s) in best.landmarks.items()}
     identities: set[int] = set()
-    for part in particles_before_resampling:
+    for part in particles:
         identities.update(part.landmarks)
     result: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for ident in sorted(identities):
         having = [
             (float(weights[p]), part.landmarks[ident])
-            for p, part in enumerate(particles_before_resampling)
+            for p, part in enumerate(particles)
             if ident in part.landmarks
         ]
         total = sum(w for w, _ in having)
@@ -529,7 +575,7 @@ def reference_step(
 ) -> RefStepResult:
     P = len(particles)
     if len(frame.z) == 0:
-        # 1. predict only: no sampling, no weight change, no resampling
+        # 1. predict only: no draw, no weight change, no resampling
         predicted = []
         for part in particles:
             x, Pv = predict(part.pose, part.pose_cov, frame.control, frame.dt_s, robot)
@@ -542,7 +588,7 @@ def reference_step(
                 )
             )
         w, _ = normalised_weights([p.log_w for p in predicted])
-        mean, cov = pose_estimate(predicted, w)
+        mean, cov = pose_estimate([p.pose for p in predicted], [p.pose_cov for p in predicted], w)
         return RefStepResult(
             particles=predicted,
             weights=None,
@@ -554,38 +600,43 @@ def reference_step(
             map_estimate=reference_map(predicted, w, cfg),
         )
 
-    # 1-5 per particle
-    updated = [
-        step_particle(part, p, frame, robot, cfg).particle for p, part in enumerate(particles)
-    ]
-    sampled = np.array([part.pose for part in updated])
+    # 1-4 per particle: prediction, association, proposal and its chain-rule weight
+    props = [propose_particle(part, frame, robot, cfg) for part in particles]
 
-    # 6. normalise
-    log_ws = [part.log_w for part in updated]
-    w, lse = normalised_weights(log_ws)
-    for part, lw in zip(updated, log_ws, strict=True):
-        part.log_w = lw - lse
-    mean, cov = pose_estimate(updated, w)
+    # 4. normalise; the estimates: mixture of the proposals with the weights before resampling
+    w, lse = normalised_weights([prop.log_w for prop in props])
+    mean, cov = pose_estimate(
+        [prop.proposal_mean for prop in props], [prop.proposal_cov for prop in props], w
+    )
     best = best_index(w)
-    map_estimate = reference_map(updated, w, cfg)
 
-    # 6. resample
+    # 5. resample: particle i becomes a copy of its ancestor's proposal (xm, Pm, association,
+    #    pre-frame map); l = -log P. Otherwise l = log w.
     ess = 1.0 / float(sum(wi * wi for wi in w))
     ancestors = None
-    result_particles = updated
     if ess < cfg.resample_threshold * P:
         ancestors = resample_ancestors(w, cfg, frame.seq)
-        result_particles = []
-        for i in range(P):
-            src = updated[int(ancestors[i])]
-            result_particles.append(
-                RefParticle(
-                    pose=src.pose.copy(),
-                    pose_cov=src.pose_cov.copy(),
-                    log_w=-math.log(P),
-                    landmarks=copy.deepcopy(src.landmarks),
-                )
+        chosen = [copy.deepcopy(props[int(ancestors[i])]) for i in range(P)]
+        log_ws = [-math.log(P)] * P
+    else:
+        chosen = props
+        log_ws = [prop.log_w - lse for prop in props]
+
+    # 6-7. every particle i draws with ITS index i (after resampling), then its map update
+    result_particles = []
+    sampled = np.zeros((P, 3))
+    for i in range(P):
+        _, xs = draw_pose(chosen[i], i, frame.seq, cfg)
+        sampled[i] = xs
+        result_particles.append(
+            RefParticle(
+                pose=xs.copy(),
+                pose_cov=np.zeros((3, 3)),
+                log_w=log_ws[i],
+                landmarks=update_map(chosen[i], xs, frame, robot),
             )
+        )
+    final_w, _ = normalised_weights(log_ws)
     return RefStepResult(
         particles=result_particles,
         weights=w,
@@ -594,5 +645,5 @@ def reference_step(
         mean_pose=mean,
         mean_cov=cov,
         best=best,
-        map_estimate=map_estimate,
+        map_estimate=reference_map(result_particles, final_w, cfg),
     )

@@ -15,6 +15,7 @@ import pytest
 from fastslam.config import MotionConfig, RobotModel
 from fastslam.mrclam import (
     MRCLAM_ROBOT_MODEL,
+    estimate_control_noise,
     estimate_noise,
     interpolate_poses,
     load_mrclam,
@@ -307,9 +308,15 @@ def test_robot_model_constants_are_the_estimate():
     est = estimate_noise(FULL)
     model = MRCLAM_ROBOT_MODEL
     np.testing.assert_allclose(
-        [*model.motion.control_std, model.sensor.range_std_m, model.sensor.bearing_std_rad],
-        [est.speed_std_mps, est.yaw_rate_std_radps, est.range_std_m, est.bearing_std_rad],
+        [model.sensor.range_std_m, model.sensor.bearing_std_rad],
+        [est.range_std_m, est.bearing_std_rad],
         rtol=0.02,
+    )
+    controls = estimate_control_noise(FULL, window_s=model.motion.noise_window_s)
+    np.testing.assert_allclose(
+        model.motion.control_std,
+        [controls["speed_std_mps"], controls["yaw_rate_std_radps"]],
+        rtol=0.04,
     )
     assert est.max_range_m <= model.sensor.max_range_m
     assert est.max_abs_bearing_rad <= 0.5 * model.sensor.fov_rad

@@ -1,0 +1,111 @@
+"""Time per FastSLAM 2.0 observation step on the example_webmap world, against the
+plainly written per-particle reference (tests/reference_fastslam2.py) in the same run.
+
+    python -m benchmarks.bench_step [--particles 100 1000 10000 100000] [--reference-max 1000]
+
+The filter first runs onboard over the first `--warmup-s` seconds (to build a map), then the
+next observation frames with at least one observation are timed, each from the same starting
+state, for the vectorised core and, up to `--reference-max` particles, for the reference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fastslam.config import FilterConfig
+from fastslam.filter import step
+from fastslam.scenario import load_scenario
+from fastslam.simulator import simulate
+from fastslam.state import initial_state
+from tests.reference_fastslam2 import RefParticle, reference_step
+
+SCENARIO = Path(__file__).parents[1] / "tests" / "data" / "example_webmap.json"
+
+
+def to_reference(state) -> list[RefParticle]:
+    """The core's particle set as reference particles (known association)."""
+    out = []
+    for p in range(state.particles):
+        lms = {
+            int(state.lm_ids[s]): (state.lm_mean[p, s].copy(), state.lm_cov[p, s].copy())
+            for s in range(int(state.lm_count[p]))
+        }
+        out.append(
+            RefParticle(state.poses[p].copy(), state.pose_cov[p].copy(), float(state.log_w[p]), lms)
+        )
+    return out
+
+
+def time_calls(fn, repeats: int) -> float:
+    """Median wall time of `fn()` in seconds."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--particles", type=int, nargs="+", default=[100, 1000, 10000, 100000])
+    parser.add_argument("--reference-max", type=int, default=1000)
+    parser.add_argument("--warmup-s", type=float, default=30.0)
+    parser.add_argument("--frames", type=int, default=10, help="observation frames timed")
+    args = parser.parse_args()
+
+    scenario = load_scenario(SCENARIO)
+    recording = simulate(scenario, seed=1)
+    robot = recording.robot
+    warm = [f for f in recording.frames if f.t_s <= args.warmup_s]
+    timed = [f for f in recording.frames[len(warm) :] if len(f.z)][: args.frames]
+    print(
+        f"# {len(timed)} observation frames, {np.mean([len(f.z) for f in timed]):.2f} "
+        f"observations each, after {args.warmup_s:.0f} s of warm-up"
+    )
+    print("| particles | core ms/step | reference ms/step | ratio | predict-only ms/step |")
+    print("|---:|---:|---:|---:|---:|")
+    for p in args.particles:
+        cfg = FilterConfig(particles=p, seed=1)
+        state = initial_state(robot, cfg)
+        for f in warm:
+            state, _ = step(state, f, robot, cfg)
+        before = [state]
+        # Time each observation frame from the state just before it (predict-only frames in
+        # between are applied untimed), so both implementations see identical inputs.
+        core_s, ref_s, pred_s = [], [], []
+        idle = next(f for f in recording.frames[len(warm) :] if not len(f.z))
+        repeats = 5 if p <= 10000 else 2
+        pred_s.append(time_calls(lambda s=before[0], f=idle, c=cfg: step(s, f, robot, c), repeats))
+        current = state
+        frames = recording.frames[len(warm) :]
+        k = 0
+        for f in frames:
+            if k >= len(timed):
+                break
+            if not len(f.z):
+                current, _ = step(current, f, robot, cfg)
+                continue
+            core_s.append(time_calls(lambda s=current, f=f, c=cfg: step(s, f, robot, c), repeats))
+            if p <= args.reference_max:
+                refs = to_reference(current)
+                ref_s.append(
+                    time_calls(lambda r=refs, f=f, c=cfg: reference_step(r, f, robot, c), 1)
+                )
+            current, _ = step(current, f, robot, cfg)
+            k += 1
+        core = statistics.mean(core_s) * 1e3
+        if ref_s:
+            ref = statistics.mean(ref_s) * 1e3
+            print(f"| {p:,} | {core:.2f} | {ref:.1f} | {ref / core:.0f}x | {pred_s[0] * 1e3:.3f} |")
+        else:
+            print(f"| {p:,} | {core:.2f} | - | - | {pred_s[0] * 1e3:.3f} |")
+
+
+if __name__ == "__main__":
+    main()
