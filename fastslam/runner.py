@@ -23,6 +23,9 @@ from fastslam.outputs import write_json, write_map_json, write_tum
 from fastslam.state import initial_state
 
 
+ASSIGNMENT_GATE_M = 5.0
+
+
 @dataclass(frozen=True, eq=False)
 class RunResult:
     """One run: per frame `t_s (T,)`, `poses (T, 3)` and `pose_covs (T, 3, 3)` (the mean
@@ -86,8 +89,10 @@ def evaluate(result: RunResult) -> dict:
         )
         matched = int(np.isin(result.landmarks.ids, rec.truth_landmark_ids).sum())
     else:
+        # Pairs farther apart than this are a duplicate or a landmark never seen, not an
+        # estimate of it.
         lm_rmse, matched = metrics.landmark_rmse_assigned_m(
-            result.landmarks.means, rec.truth_landmarks
+            result.landmarks.means, rec.truth_landmarks, max_distance_m=ASSIGNMENT_GATE_M
         )
     nees = metrics.pose_nees(result.poses, result.pose_covs, truth)
     return {
