@@ -22,7 +22,6 @@ from fastslam.frames import Recording
 from fastslam.outputs import write_json, write_map_json, write_tum
 from fastslam.state import initial_state
 
-
 ASSIGNMENT_GATE_M = 5.0
 
 
