@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from fastslam import smallmat as sm
-from fastslam.proposal import observe_components
+from fastslam.observation import observe_components
 
 
 def ekf_update(

@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from fastslam import smallmat
-
 
 def sym(a: np.ndarray) -> np.ndarray:
     """Symmetric part of `(..., n, n)` matrices."""
@@ -30,21 +28,3 @@ def inv2(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def quad2(v: np.ndarray, a_inv: np.ndarray) -> np.ndarray:
     """v^T A^-1 v for `v (..., 2)` and `a_inv (..., 2, 2)`."""
     return np.einsum("...i,...ij,...j->...", v, a_inv, v)
-
-
-def gauss_logpdf2(v: np.ndarray, cov: np.ndarray) -> np.ndarray:
-    """log N(v; 0, cov) for innovations `v (..., 2)` and covariances `cov (..., 2, 2)`."""
-    cov_inv, det = inv2(cov)
-    return -0.5 * quad2(v, cov_inv) - np.log(2.0 * np.pi) - 0.5 * np.log(det)
-
-
-def chol3_psd(a: np.ndarray) -> np.ndarray:
-    """Lower Cholesky factor of symmetric positive semi-definite `(..., 3, 3)` matrices.
-
-    Pivots that round-off drives to zero or below are clamped to zero and their column is
-    zeroed, so a rank-deficient covariance (the pose prediction after a single motion step has
-    rank 2) gets a valid factor L with L L^T = A instead of a failure. For positive definite
-    input this is the unique Cholesky factor, equal to `numpy.linalg.cholesky`.
-    """
-    factor = smallmat.chol3(smallmat.split(a))
-    return smallmat.join(factor, a.shape[:-2])

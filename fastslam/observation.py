@@ -6,33 +6,36 @@ import numpy as np
 
 from fastslam.angles import wrap_angle
 from fastslam.config import SensorConfig
+from fastslam.smallmat import Mat, join
+
+
+def observe_components(x: list, mean: list) -> tuple[list, Mat, Mat]:
+    """Predicted (range, bearing) and Jacobians Hv (2x3), Hf (2x2) as component arrays.
+
+    x: [x, y, phi] arrays; mean: [mx, my] arrays (ALGORITHM.md, observation model).
+    """
+    dx = mean[0] - x[0]
+    dy = mean[1] - x[1]
+    d2 = dx * dx + dy * dy
+    d = np.sqrt(d2)
+    a, b = dx / d, dy / d
+    c, e = -dy / d2, dx / d2
+    z_hat = [d, wrap_angle(np.arctan2(dy, dx) - x[2])]
+    return z_hat, [[-a, -b, 0.0], [-c, -e, -1.0]], [[a, b], [c, e]]
 
 
 def observe(poses: np.ndarray, lm_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Predicted observation and Jacobians (Bailey's `compute_jacobians`).
+    """Predicted observation and Jacobians (Bailey's `compute_jacobians`), as stacked arrays.
 
     poses `(..., 3)` broadcast against landmark positions `lm_xy (..., 2)`. Returns
     `z_hat (..., 2)` as (range, wrapped bearing), `Hv (..., 2, 3)` with respect to the pose and
     `Hf (..., 2, 2)` with respect to the landmark.
     """
-    dx = lm_xy[..., 0] - poses[..., 0]
-    dy = lm_xy[..., 1] - poses[..., 1]
-    d2 = dx * dx + dy * dy
-    d = np.sqrt(d2)
-    shape = np.broadcast_shapes(dx.shape, poses[..., 2].shape)
-    z_hat = np.empty((*shape, 2))
-    z_hat[..., 0] = d
-    z_hat[..., 1] = wrap_angle(np.arctan2(dy, dx) - poses[..., 2])
-    hf = np.empty((*shape, 2, 2))
-    hf[..., 0, 0] = dx / d
-    hf[..., 0, 1] = dy / d
-    hf[..., 1, 0] = -dy / d2
-    hf[..., 1, 1] = dx / d2
-    hv = np.empty((*shape, 2, 3))
-    hv[..., :, :2] = -hf
-    hv[..., 0, 2] = 0.0
-    hv[..., 1, 2] = -1.0
-    return z_hat, hv, hf
+    x = [poses[..., 0], poses[..., 1], poses[..., 2]]
+    z_hat, hv, hf = observe_components(x, [lm_xy[..., 0], lm_xy[..., 1]])
+    shape = np.broadcast_shapes(lm_xy[..., 0].shape, poses[..., 0].shape)
+    hv = [[np.broadcast_to(e, shape) for e in row] for row in hv]
+    return np.stack(np.broadcast_arrays(*z_hat), axis=-1), join(hv, shape), join(hf, shape)
 
 
 def innovation(z: np.ndarray, z_hat: np.ndarray) -> np.ndarray:

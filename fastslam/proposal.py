@@ -23,6 +23,7 @@ import numpy as np
 
 from fastslam import smallmat as sm
 from fastslam.angles import wrap_angle
+from fastslam.observation import observe_components
 
 
 @dataclass(frozen=True, eq=False)
@@ -35,21 +36,6 @@ class Proposal:
     mean: np.ndarray
     chol: np.ndarray
     log_weight: np.ndarray
-
-
-def observe_components(x: list, mean: list) -> tuple[list, sm.Mat, sm.Mat]:
-    """Predicted (range, bearing) and Jacobians Hv (2x3), Hf (2x2) as component arrays.
-
-    x: [x, y, phi] arrays; mean: [mx, my] arrays (ALGORITHM.md, observation model).
-    """
-    dx = mean[0] - x[0]
-    dy = mean[1] - x[1]
-    d2 = dx * dx + dy * dy
-    d = np.sqrt(d2)
-    a, b = dx / d, dy / d
-    c, e = -dy / d2, dx / d2
-    z_hat = [d, wrap_angle(np.arctan2(dy, dx) - x[2])]
-    return z_hat, [[-a, -b, 0.0], [-c, -e, -1.0]], [[a, b], [c, e]]
 
 
 def _innovation(z: np.ndarray, z_hat: list) -> list:

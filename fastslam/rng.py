@@ -65,15 +65,23 @@ def _key(seed: int) -> np.ndarray:
     return np.array([seed & 0xFFFFFFFF, seed >> 32], dtype=np.uint64)
 
 
-def uniforms(seed: int, stream: Stream, step: int, index: np.ndarray, n: int) -> np.ndarray:
-    """`(N, n)` uniforms in the open interval (0, 1), 53-bit resolution, one row per index."""
+def uniforms(
+    seed: int, stream: Stream, step: int | np.ndarray, index: np.ndarray, n: int
+) -> np.ndarray:
+    """`(N, n)` uniforms in the open interval (0, 1), 53-bit resolution, one row per index.
+
+    `step` is one step for every row, or `(N,)` steps, one per row (the simulator draws a
+    whole run's noise in one call).
+    """
     index = np.asarray(index, dtype=np.uint64).reshape(-1)
-    if not 0 <= step < 2**32:
+    step_arr = np.asarray(step, dtype=np.int64)
+    if step_arr.size and not (step_arr.min() >= 0 and step_arr.max() < 2**32):
         raise ValueError(f"step must be in [0, 2**32), got {step}")
+    rows = np.broadcast_to(step_arr.astype(np.uint64).reshape(-1), index.shape)
     blocks = (n + 1) // 2
     ctr = np.zeros((index.size, blocks, 4), dtype=np.uint64)
     ctr[..., 0] = index[:, None]
-    ctr[..., 1] = step
+    ctr[..., 1] = rows[:, None]
     ctr[..., 2] = int(stream)
     ctr[..., 3] = np.arange(blocks, dtype=np.uint64)[None, :]
     words = philox4x32(ctr, _key(seed))
@@ -84,7 +92,9 @@ def uniforms(seed: int, stream: Stream, step: int, index: np.ndarray, n: int) ->
     return u.reshape(index.size, 2 * blocks)[:, :n]
 
 
-def normals(seed: int, stream: Stream, step: int, index: np.ndarray, n: int) -> np.ndarray:
+def normals(
+    seed: int, stream: Stream, step: int | np.ndarray, index: np.ndarray, n: int
+) -> np.ndarray:
     """`(N, n)` standard normal draws (Box-Muller on pairs of uniforms)."""
     pairs = (n + 1) // 2
     u = uniforms(seed, stream, step, index, 2 * pairs).reshape(-1, pairs, 2)

@@ -22,7 +22,7 @@ import numpy as np
 
 from fastslam.angles import wrap_angle
 from fastslam.frames import Frame, Recording
-from fastslam.rng import Stream, philox4x32
+from fastslam.rng import Stream, normals
 from fastslam.scenario import Scenario, ScenarioError, ScenarioSensor
 
 
@@ -158,42 +158,6 @@ def true_observations(
     return range_m, bearing_rad, visible
 
 
-def _normals_per_row(
-    seed: int, stream: Stream, steps: np.ndarray, indices: np.ndarray, n: int
-) -> np.ndarray:
-    """Row i equals `rng.normals(seed, stream, steps[i], [indices[i]], n)[0]`, bit for bit.
-
-    `rng.normals` takes one step per call and costs ~0.2 ms a call, which over ~22k control
-    steps would dominate the simulation; this builds the same Philox counters with a step per
-    row and applies the same conversions (genrand_res53 uniforms, Box-Muller) in one call.
-    The tests check it against `rng.normals`. Returns `(N, n)`.
-    """
-    steps = np.asarray(steps, dtype=np.uint64).reshape(-1)
-    indices = np.asarray(indices, dtype=np.uint64).reshape(-1)
-    if not 0 <= seed < 2**64:
-        raise ValueError(f"seed must be in [0, 2**64), got {seed}")
-    if steps.size and int(steps.max()) >= 2**32:
-        raise ValueError("step must be in [0, 2**32)")
-    pairs = (n + 1) // 2
-    n_uniform = 2 * pairs
-    blocks = (n_uniform + 1) // 2
-    ctr = np.zeros((indices.size, blocks, 4), dtype=np.uint64)
-    ctr[..., 0] = indices[:, None]
-    ctr[..., 1] = steps[:, None]
-    ctr[..., 2] = int(stream)
-    ctr[..., 3] = np.arange(blocks, dtype=np.uint64)[None, :]
-    key = np.array([seed & 0xFFFFFFFF, seed >> 32], dtype=np.uint64)
-    words = philox4x32(ctr, key)
-    hi = (words[..., 0::2] >> np.uint64(5)).astype(np.float64)
-    lo = (words[..., 1::2] >> np.uint64(6)).astype(np.float64)
-    u = (hi * 67108864.0 + lo + 0.5) / 9007199254740992.0
-    u = u.reshape(indices.size, 2 * blocks)[:, :n_uniform].reshape(-1, pairs, 2)
-    radius = np.sqrt(-2.0 * np.log(u[..., 0]))
-    angle = 2.0 * np.pi * u[..., 1]
-    z = np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=-1)
-    return z.reshape(-1, 2 * pairs)[:, :n]
-
-
 def _steps_for(scenario: Scenario, max_steps: int | None, max_time_s: float | None) -> int | None:
     limits = []
     if max_steps is not None:
@@ -231,9 +195,7 @@ def simulate(
     dt = scenario.vehicle.dt_controls_s
     seqs = np.arange(n_steps)
 
-    control_noise = _normals_per_row(
-        seed, Stream.SIM_CONTROL, seqs, np.zeros(n_steps, dtype=np.int64), 2
-    )
+    control_noise = normals(seed, Stream.SIM_CONTROL, seqs, np.zeros(n_steps, dtype=np.int64), 2)
     controls = np.empty((n_steps, 2))
     controls[:, 0] = path.speed_mps + scenario.control_noise.speed_std_mps * control_noise[:, 0]
     controls[:, 1] = path.steer_rad + scenario.control_noise.steer_std_rad * control_noise[:, 1]
@@ -247,7 +209,7 @@ def simulate(
         path.poses[obs_seqs], scenario.landmarks, scenario.sensor
     )
     rows, lm_ids = np.nonzero(visible)  # row-major: each frame's landmarks in index order
-    obs_noise = _normals_per_row(seed, Stream.SIM_OBSERVATION, obs_seqs[rows], lm_ids, 2)
+    obs_noise = normals(seed, Stream.SIM_OBSERVATION, obs_seqs[rows], lm_ids, 2)
     z_all = np.empty((len(rows), 2))
     z_all[:, 0] = range_m[rows, lm_ids] + scenario.sensor.range_std_m * obs_noise[:, 0]
     z_all[:, 1] = bearing_rad[rows, lm_ids] + scenario.sensor.bearing_std_rad * obs_noise[:, 1]

@@ -104,7 +104,13 @@ def quad_sym2(v: list, s_inv: Mat) -> np.ndarray:
 
 
 def chol3(a: Mat) -> Mat:
-    """Lower Cholesky factor of a symmetric PSD 3x3, zero pivots clamped (see linalg.chol3_psd)."""
+    """Lower Cholesky factor of a symmetric PSD 3x3.
+
+    Pivots that round-off drives to zero or below are clamped to zero and their column is
+    zeroed, so a rank-deficient covariance (the pose prediction after a single motion step has
+    rank 2) gets a valid factor L with L L^T = A; for positive definite input it is the
+    unique Cholesky factor.
+    """
     tiny = 1e-300
 
     def recip(x):

@@ -6,9 +6,10 @@ import pytest
 
 from fastslam.angles import wrap_angle
 from fastslam.config import MotionConfig, SensorConfig
-from fastslam.linalg import chol3_psd, gauss_logpdf2, inv2
+from fastslam.linalg import inv2
 from fastslam.motion import motion_jacobians, predict
 from fastslam.observation import landmark_from_observation, observe, visible
+from fastslam.smallmat import chol3, join, split
 
 RNG = np.random.default_rng(2024)
 
@@ -88,7 +89,11 @@ def test_visibility_respects_range_and_field_of_view():
     )
 
 
-def test_chol3_psd_equals_numpy_for_positive_definite_and_handles_rank_deficiency():
+def chol3_psd(a):
+    return join(chol3(split(a)), a.shape[:-2])
+
+
+def test_chol3_equals_numpy_for_positive_definite_and_handles_rank_deficiency():
     a = RNG.normal(size=(100, 3, 3))
     spd = a @ a.transpose(0, 2, 1) + 1e-3 * np.eye(3)
     np.testing.assert_allclose(chol3_psd(spd), np.linalg.cholesky(spd), rtol=1e-10, atol=1e-12)
@@ -100,17 +105,12 @@ def test_chol3_psd_equals_numpy_for_positive_definite_and_handles_rank_deficienc
     np.testing.assert_array_equal(chol3_psd(np.zeros((2, 3, 3))), np.zeros((2, 3, 3)))
 
 
-def test_inv2_and_gauss_logpdf2_against_numpy_and_scipy():
-    from scipy.stats import multivariate_normal
-
+def test_inv2_against_numpy():
     a = RNG.normal(size=(30, 2, 2))
     spd = a @ a.transpose(0, 2, 1) + 0.1 * np.eye(2)
     inv, det = inv2(spd)
     np.testing.assert_allclose(inv, np.linalg.inv(spd), rtol=1e-10)
     np.testing.assert_allclose(det, np.linalg.det(spd), rtol=1e-10)
-    v = RNG.normal(size=(30, 2))
-    expected = [multivariate_normal(np.zeros(2), c).logpdf(x) for x, c in zip(v, spd, strict=True)]
-    np.testing.assert_allclose(gauss_logpdf2(v, spd), expected, rtol=1e-10)
 
 
 def test_wrap_angle_range():

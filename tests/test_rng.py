@@ -72,3 +72,14 @@ def test_bad_seed_or_step_is_rejected():
         uniforms(-1, Stream.PROPOSAL, 0, np.arange(2), 1)
     with pytest.raises(ValueError, match="step"):
         uniforms(0, Stream.PROPOSAL, 2**32, np.arange(2), 1)
+
+
+def test_per_row_steps_equal_one_step_calls():
+    for seed in (0, 7, 2**40 + 3, 2**64 - 1):
+        for n in (1, 2, 3, 5):
+            steps = np.array([0, 1, 17, 2**32 - 1, 5, 5])
+            idx = np.array([0, 3, 2, 9, 0, 1])
+            got = normals(seed, Stream.SIM_CONTROL, steps, idx, n)
+            for i in range(len(steps)):
+                want = normals(seed, Stream.SIM_CONTROL, int(steps[i]), [int(idx[i])], n)[0]
+                assert got[i].tobytes() == want.tobytes()

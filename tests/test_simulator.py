@@ -11,7 +11,7 @@ import pytest
 
 from fastslam import rng
 from fastslam.scenario import ScenarioError, load_scenario, parse_scenario
-from fastslam.simulator import _normals_per_row, simulate, true_path
+from fastslam.simulator import simulate, true_path
 
 EXAMPLE = Path(__file__).parent / "data" / "example_webmap.json"
 SEEDS = (1, 2)
@@ -52,18 +52,6 @@ def _wrap(angle):
 def _sigma_tolerances(n: int) -> tuple[float, float]:
     """5-sigma bounds for a sample mean (in stds) and a sample std (relative), n samples."""
     return 5.0 / math.sqrt(n), 5.0 / math.sqrt(2 * n)
-
-
-def test_normals_per_row_equals_rng_normals():
-    for seed in (0, 7, 2**40 + 3, 2**64 - 1):
-        for stream in (rng.Stream.SIM_CONTROL, rng.Stream.SIM_OBSERVATION):
-            for n in (1, 2, 3, 5):
-                steps = np.array([0, 1, 17, 2**32 - 1, 5, 5])
-                idx = np.array([0, 3, 2, 9, 0, 1])
-                got = _normals_per_row(seed, stream, steps, idx, n)
-                for i in range(len(steps)):
-                    want = rng.normals(seed, stream, int(steps[i]), [int(idx[i])], n)[0]
-                    assert got[i].tobytes() == want.tobytes()
 
 
 def test_deterministic_for_a_seed(scenario, runs):
