@@ -75,13 +75,12 @@ def main() -> None:
         state = initial_state(robot, cfg)
         for f in warm:
             state, _ = step(state, f, robot, cfg)
-        before = [state]
         # Time each observation frame from the state just before it (predict-only frames in
         # between are applied untimed), so both implementations see identical inputs.
         core_s, ref_s, pred_s = [], [], []
         idle = next(f for f in recording.frames[len(warm) :] if not len(f.z))
         repeats = 5 if p <= 10000 else 2
-        pred_s.append(time_calls(lambda s=before[0], f=idle, c=cfg: step(s, f, robot, c), repeats))
+        pred_s.append(time_calls(lambda s=state, f=idle, c=cfg: step(s, f, robot, c), repeats))
         current = state
         frames = recording.frames[len(warm) :]
         k = 0

@@ -107,7 +107,7 @@ def test_bad_arguments_are_rejected_clearly(tmp_path):
     assert proc.returncode == 2 and "particles" in proc.stderr
 
 
-def test_mrclam_excerpt_runs_and_beats_dead_reckoning(tmp_path):
+def test_mrclam_excerpt_runs_and_stays_within_a_metre(tmp_path):
     out = tmp_path / "mr"
     proc = fastslam(
         "run", "--mrclam", DATA / "mrclam6_excerpt", "--robot", 1, "--particles", 50, "--out", out
