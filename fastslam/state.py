@@ -91,6 +91,8 @@ def gather(
     lm_mean: np.ndarray, lm_cov: np.ndarray, slots: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Map slices `(P, Z, 2)`, `(P, Z, 2, 2)` of the landmarks in `slots (P, Z)` (-1: zeros)."""
+    if lm_mean.shape[1] == 0:
+        return np.zeros((*slots.shape, 2)), np.zeros((*slots.shape, 2, 2))
     idx = np.clip(slots, 0, None)
     rows = np.arange(lm_mean.shape[0])[:, None]
     mean = np.where((slots >= 0)[..., None], lm_mean[rows, idx], 0.0)
