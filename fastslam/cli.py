@@ -1,4 +1,7 @@
-"""The umbrella command line: `fastslam run ...` (more subcommands join as services land)."""
+"""The umbrella command line: `fastslam run | demo | router | worker | tracker | mapper | robot`.
+
+`run` is the onboard filter over a recording; `demo` starts the whole cloud on this machine;
+the others start one service each (the same as `python -m <service package>`)."""
 
 from __future__ import annotations
 
@@ -78,6 +81,72 @@ def cmd_run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     return 0
 
 
+def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from fastslam import demo
+
+    if args.workers < 1:
+        parser.error("--workers must be >= 1")
+    try:
+        m = demo.run(
+            scenario=args.scenario,
+            workers=args.workers,
+            particles=args.particles,
+            seed=args.seed,
+            association=args.association,
+            out=args.out,
+            staleness=args.staleness,
+            max_time_s=args.max_time_s,
+            realtime_factor=args.realtime_factor,
+            mrclam=args.mrclam,
+            robot=args.robot,
+        )
+    except (RuntimeError, TimeoutError) as exc:
+        print(f"demo failed: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("demo interrupted; every process stopped", file=sys.stderr)
+        return 130
+    print(
+        f"{m['source']}: {m['steps']} steps through the cloud ({args.workers} workers, "
+        f"{m['particles']} particles), ATE {m['ate_rmse_m']:.3f} m, landmarks "
+        f"{m['landmarks_mapped']} (RMSE {m['landmark_rmse_m']:.3f} m)\n"
+        f"latency per step p50 {m['latency_p50_ms']:.2f} ms, p95 {m['latency_p95_ms']:.2f} ms; "
+        f"observation steps p50 {m['obs_latency_p50_ms']:.2f} ms, "
+        f"p95 {m['obs_latency_p95_ms']:.2f} ms; {m['wall_s']:.1f} s -> {args.out}"
+    )
+    return 0
+
+
+def cmd_router(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    import threading
+
+    from fastslam.transport import run_router, stop_on_signals
+
+    with stop_on_signals(threading.Event()) as stop:
+        run_router(args.listen, args.config, stop)
+    return 0
+
+
+def _service(module: str):
+    """A subcommand that hands its arguments to a service package's own CLI."""
+
+    def add(parser: argparse.ArgumentParser) -> None:
+        import importlib
+
+        cli = importlib.import_module(f"{module}.__main__")
+        cli.add_arguments(parser)
+
+        def handler(args, parser):
+            import inspect
+
+            params = inspect.signature(cli.handle).parameters
+            return cli.handle(args, parser) if len(params) == 2 else cli.handle(args)
+
+        parser.set_defaults(handler=handler)
+
+    return add
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fastslam", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -87,6 +156,39 @@ def build_parser() -> argparse.ArgumentParser:
     add_filter_arguments(run)
     run.add_argument("--out", type=Path, default=Path("out/run"), help="output directory")
     run.set_defaults(handler=cmd_run)
+
+    demo = sub.add_parser("demo", help="router, mapper, tracker, workers and robot on this machine")
+    source = demo.add_mutually_exclusive_group()
+    source.add_argument("--scenario", type=Path, help="scenario JSON (default: example_webmap)")
+    source.add_argument("--mrclam", type=Path, help="UTIAS MRCLAM dataset directory")
+    demo.add_argument("--robot", type=int, help="MRCLAM robot number 1-5 (with --mrclam)")
+    demo.add_argument(
+        "--max-time-s", type=float, default=None, help="use only the first seconds of the source"
+    )
+    add_filter_arguments(demo)
+    demo.add_argument("--workers", type=int, default=2, help="particle workers (default 2)")
+    demo.add_argument("--staleness", type=int, default=0, help="tracker staleness K")
+    demo.add_argument(
+        "--realtime-factor",
+        type=float,
+        default=0.0,
+        help="robot pace: 0 lock-step (default), X > 0 X times real time",
+    )
+    demo.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory")
+    demo.set_defaults(handler=cmd_demo)
+
+    router = sub.add_parser("router", help="a Zenoh router through the Python API")
+    router.add_argument("--config", type=Path, default=None, help="router config (JSON5)")
+    router.add_argument("--listen", default=None, help="endpoint, e.g. tcp/127.0.0.1:7447")
+    router.set_defaults(handler=cmd_router)
+
+    for name, module, text in (
+        ("worker", "particle_workers", "a stateless particle worker"),
+        ("tracker", "cloud_tracker", "the tracking service"),
+        ("mapper", "cloud_mapper", "the mapping service"),
+        ("robot", "robot_agent", "a robot streaming a source to the cloud"),
+    ):
+        _service(module)(sub.add_parser(name, help=text))
     return parser
 
 

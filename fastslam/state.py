@@ -40,8 +40,7 @@ class ParticleState:
 
     def weights(self) -> np.ndarray:
         """Normalised weights `(P,)`."""
-        w = np.exp(self.log_w - self.log_w.max())
-        return w / w.sum()
+        return weights_from_log(self.log_w)
 
     def select(self, ancestors: np.ndarray) -> ParticleState:
         """The particle set made of copies of `ancestors (P,)`, with uniform weights."""
@@ -55,6 +54,12 @@ class ParticleState:
             lm_cov=self.lm_cov[ancestors],
             lm_count=self.lm_count[ancestors],
         )
+
+
+def weights_from_log(log_w: np.ndarray) -> np.ndarray:
+    """Normalised weights `(P,)` from log-weights `(P,)`."""
+    w = np.exp(log_w - log_w.max())
+    return w / w.sum()
 
 
 def initial_state(robot: RobotModel, cfg: FilterConfig) -> ParticleState:

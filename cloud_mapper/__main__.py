@@ -1,0 +1,33 @@
+"""python -m cloud_mapper [--connect ENDPOINT]: the map service (per-particle maps)."""
+
+from __future__ import annotations
+
+import argparse
+import threading
+
+from fastslam.service_args import add_connection_arguments, setup_logging
+from fastslam.transport import stop_on_signals
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_connection_arguments(parser)
+
+
+def handle(args: argparse.Namespace) -> int:
+    from cloud_mapper.service import run
+
+    setup_logging(args.verbose)
+    with stop_on_signals(threading.Event()) as stop:
+        stats = run(args.connect, stop, args.config)
+    print(f"mapper stopped: {stats.robots} {stats.counters}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="cloud_mapper", description=__doc__)
+    add_arguments(parser)
+    return handle(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

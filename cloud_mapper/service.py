@@ -1,0 +1,290 @@
+"""The mapper: owns each robot's per-particle maps, applies step records strictly in order,
+serves map slices to the tracker and the assembled map to anyone.
+
+Three threads share one lock: the *receiver* validates, orders and acknowledges records (so the
+tracker never waits for a landmark update), the *applier* applies them in sequence, and the
+*server* answers slice and map queries from the newest applied map. A slice request waits for
+the map after record `min_seq` (staleness 0: the record just before it) and maps the tracker's
+particles onto this map through the ancestry of the records received but not yet applied, so
+tracking may run on a map a few steps old (the paper's "previous sub-optimal map").
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections import deque
+from dataclasses import dataclass, field
+from urllib.parse import parse_qs
+
+import numpy as np
+
+from fastslam import keys, wire
+from fastslam.config import FilterConfig, RobotModel
+from fastslam.estimate import map_estimate
+from fastslam.mapping import StepRecord, apply_record, candidates, known_slices
+from fastslam.messages import record_from, slices_fields
+from fastslam.state import ParticleState, initial_state
+from fastslam.transport import Counters, Inbox, open_client, payload_bytes, reject, reply
+
+log = logging.getLogger("cloud_mapper")
+
+MAP_PAGE = 10_000  # landmarks per map reply unless the query asks for fewer
+READY_TIMEOUT_S = 10.0
+MAX_FUTURE_RECORDS = 10_000
+
+
+@dataclass
+class RobotMap:
+    """One robot's maps. `state` is the map after record `seq` (-1: none yet); `received`
+    holds acknowledged records after it, in order; `future` those that arrived early."""
+
+    robot: str
+    model: RobotModel
+    cfg: FilterConfig
+    state: ParticleState
+    seq: int = -1
+    received: deque[StepRecord] = field(default_factory=deque)
+    future: dict[int, StepRecord] = field(default_factory=dict)
+    applying: StepRecord | None = None
+
+    @property
+    def last_seq(self) -> int:
+        """The newest record in order (applied, being applied or waiting)."""
+        if self.received:
+            return self.received[-1].seq
+        if self.applying is not None:
+            return self.applying.seq
+        return self.seq
+
+    def pending_ancestry(self) -> list[np.ndarray]:
+        records = ([self.applying] if self.applying is not None else []) + list(self.received)
+        return [r.ancestors for r in records if r.ancestors is not None]
+
+
+@dataclass
+class MapperStats:
+    robots: dict[str, int]
+    counters: dict[str, int]
+
+
+def _rows_through(ancestry: list[np.ndarray], p: int) -> np.ndarray:
+    """The particle of the older map that each current particle descends from."""
+    rows = np.arange(p)
+    for ancestors in reversed(ancestry):
+        rows = ancestors[rows]
+    return rows
+
+
+def slices_reply(
+    state: ParticleState, cfg: FilterConfig, model: RobotModel, request, map_seq, rows: np.ndarray
+) -> bytes:
+    if rows.shape[0] != request["poses"].shape[0]:
+        raise wire.WireError("slice_request: particle count does not match the robot's")
+    view = state if np.array_equal(rows, np.arange(state.particles)) else state.select(rows)
+    if cfg.association == "known":
+        slices = known_slices(view, request["z_ids"])
+    else:
+        slices = candidates(view, request["poses"], model.sensor, cfg.candidate_margin_m)
+    kind, fields = slices_fields(slices, map_seq)
+    return wire.encode(kind, fields)
+
+
+class Mapper:
+    def __init__(self, session, stop: threading.Event) -> None:
+        self.session = session
+        self.stop = stop
+        self.robots: dict[str, RobotMap] = {}
+        self.cond = threading.Condition()
+        self.counters = Counters()
+        self.writes = Inbox()
+        self.reads = Inbox()
+
+    # receiver thread
+
+    def receive(self) -> None:
+        while not self.stop.is_set():
+            item = self.writes.get(0.2)
+            if item is None:
+                continue
+            tag, query = item
+            key = str(query.key_expr)
+            try:
+                answer = self._start(query, key) if tag == "start" else self._record(query, key)
+            except (wire.WireError, ValueError) as exc:
+                reject(log, self.counters, key, str(exc))
+                answer = wire.ack(False, str(exc))
+            reply(query, answer)
+
+    def _start(self, query, key: str) -> bytes:
+        msg = wire.decode(payload_bytes(query), "start")
+        robot = keys.robot_of(key)
+        if msg["robot"] != robot:
+            raise wire.WireError(f"start.robot {msg['robot']!r} on the key of {robot!r}")
+        model, cfg = wire.robot_from(msg), wire.filter_from(msg)
+        with self.cond:
+            self.robots[robot] = RobotMap(robot, model, cfg, initial_state(model, cfg))
+            self.cond.notify_all()
+        log.info("robot %s: %d particles, %s association", robot, cfg.particles, cfg.association)
+        return wire.ack(True, "started")
+
+    def _record(self, query, key: str) -> bytes:
+        msg = wire.decode(payload_bytes(query), "record")
+        record = record_from(msg)
+        robot = keys.robot_of(key)
+        with self.cond:
+            rm = self.robots.get(robot)
+            if rm is None:
+                raise wire.WireError(f"no session for robot {robot!r}")
+            if record.poses.shape[0] != rm.cfg.particles:
+                raise wire.WireError(
+                    f"record has {record.poses.shape[0]} particles, robot has {rm.cfg.particles}"
+                )
+            last = rm.last_seq
+            if record.seq <= last or record.seq in {r.seq for r in rm.future.values()}:
+                self.counters.add("repeated_records")
+                return wire.ack(True, "already have it")
+            if msg["prev_seq"] != last:
+                if msg["prev_seq"] < last:
+                    raise wire.WireError(
+                        f"record {record.seq} follows {msg['prev_seq']}, but {last} came since"
+                    )
+                if len(rm.future) >= MAX_FUTURE_RECORDS:
+                    raise wire.WireError("too many records out of order")
+                rm.future[msg["prev_seq"]] = record
+                return wire.ack(True, "held until the records before it arrive")
+            rm.received.append(record)
+            while rm.received[-1].seq in rm.future:
+                rm.received.append(rm.future.pop(rm.received[-1].seq))
+            self.cond.notify_all()
+        return wire.ack(True, "queued")
+
+    # applier thread
+
+    def apply(self) -> None:
+        while not self.stop.is_set():
+            with self.cond:
+                work = next((rm for rm in self.robots.values() if rm.received), None)
+                if work is None:
+                    self.cond.wait(0.2)
+                    continue
+                record = work.received.popleft()
+                work.applying = record
+                state, cfg, model = work.state, work.cfg, work.model
+            new_state = apply_record(state, record, model.sensor.obs_cov, cfg.association)
+            with self.cond:
+                if self.robots.get(work.robot) is work:
+                    work.state, work.seq, work.applying = new_state, record.seq, None
+                self.cond.notify_all()
+
+    # server thread
+
+    def serve(self) -> None:
+        while not self.stop.is_set():
+            item = self.reads.get(0.2)
+            if item is None:
+                continue
+            tag, query = item
+            key = str(query.key_expr)
+            try:
+                answer = self._slices(query, key) if tag == "slices" else self._map(query, key)
+            except (wire.WireError, ValueError) as exc:
+                reject(log, self.counters, key, str(exc))
+                answer = wire.ack(False, str(exc))
+            reply(query, answer)
+
+    def _ready(self, robot: str, min_seq: int) -> RobotMap:
+        with self.cond:
+            ok = self.cond.wait_for(
+                lambda: (rm := self.robots.get(robot)) is not None and rm.seq >= min_seq,
+                timeout=READY_TIMEOUT_S,
+            )
+            if not ok:
+                rm = self.robots.get(robot)
+                have = "no session" if rm is None else f"the map after record {rm.seq}"
+                raise wire.WireError(f"map after record {min_seq} not ready ({have})")
+            return self.robots[robot]
+
+    def _slices(self, query, key: str) -> bytes:
+        msg = wire.decode(payload_bytes(query), "slice_request")
+        robot = keys.robot_of(key)
+        rm = self._ready(robot, msg["min_seq"])
+        with self.cond:
+            state, seq, ancestry = rm.state, rm.seq, rm.pending_ancestry()
+        rows = _rows_through(ancestry, state.particles)
+        return slices_reply(state, rm.cfg, rm.model, msg, seq, rows)
+
+    def _map(self, query, key: str) -> bytes:
+        robot = keys.robot_of(key)
+        params = {k: v[-1] for k, v in parse_qs(str(query.parameters)).items()}
+        try:
+            start = int(params.get("start", 0))
+            count = int(params.get("count", MAP_PAGE))
+            min_seq = int(params.get("min_seq", -1))
+        except ValueError:
+            raise wire.WireError(f"map parameters must be integers: {params}") from None
+        if start < 0 or not 0 < count <= MAP_PAGE:
+            raise wire.WireError(f"map page start={start} count={count} out of range")
+        rm = self._ready(robot, min_seq)
+        with self.cond:
+            state, seq, cfg = rm.state, rm.seq, rm.cfg
+        est = map_estimate(
+            state.lm_mean,
+            state.lm_cov,
+            state.lm_count,
+            state.lm_ids,
+            state.weights(),
+            cfg.association,
+        )
+        page = slice(start, start + count)
+        return wire.encode(
+            "map",
+            {
+                "robot": robot,
+                "map_seq": seq,
+                "association": cfg.association,
+                "total": len(est.ids),
+                "start": start,
+                "ids": est.ids[page],
+                "mean": est.means[page],
+                "cov": est.covs[page],
+            },
+        )
+
+
+def run(
+    connect: str = "tcp/127.0.0.1:7447",
+    stop: threading.Event | None = None,
+    config_file=None,
+    service_id: str = "mapper",
+) -> MapperStats:
+    """Serve every robot's maps until `stop` is set."""
+    stop = stop or threading.Event()
+    session = open_client(connect, config_file)
+    mapper = Mapper(session, stop)
+    threads = [
+        threading.Thread(target=fn, name=f"mapper-{fn.__name__}", daemon=True)
+        for fn in (mapper.receive, mapper.apply, mapper.serve)
+    ]
+    held: list = []
+    try:
+        # Declared entities live as long as their Python objects: hold them.
+        held += [
+            session.declare_queryable(keys.ALL_MAPPER_STARTS, mapper.writes.callback("start")),
+            session.declare_queryable(keys.ALL_MAPPER_RECORDS, mapper.writes.callback("record")),
+            session.declare_queryable(keys.ALL_MAPPER_SLICES, mapper.reads.callback("slices")),
+            session.declare_queryable(keys.ALL_MAPS, mapper.reads.callback("map")),
+            session.liveliness().declare_token(keys.service_token("mapper", service_id)),
+        ]
+        for t in threads:
+            t.start()
+        log.info("mapper ready")
+        stop.wait()
+    finally:
+        for t in threads:
+            t.join(timeout=2.0)
+        held.clear()
+        session.close()
+    with mapper.cond:
+        robots = {r: rm.seq for r, rm in mapper.robots.items()}
+    return MapperStats(robots, mapper.counters.snapshot())

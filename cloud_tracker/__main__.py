@@ -1,0 +1,56 @@
+"""python -m cloud_tracker [--particles P] [--seed S] [--association known|unknown]
+[--staleness K] [--connect ENDPOINT]: the tracking service."""
+
+from __future__ import annotations
+
+import argparse
+import threading
+
+from fastslam.service_args import add_connection_arguments, setup_logging
+from fastslam.transport import stop_on_signals
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_connection_arguments(parser)
+    parser.add_argument("--particles", type=int, default=100, help="number of particles")
+    parser.add_argument("--seed", type=int, default=0, help="filter random seed")
+    parser.add_argument("--association", choices=("known", "unknown"), default="known")
+    parser.add_argument(
+        "--staleness",
+        type=int,
+        default=0,
+        help="track on a map up to K records old (0: exact FastSLAM 2.0)",
+    )
+    parser.add_argument(
+        "--job-timeout-s",
+        type=float,
+        default=30.0,
+        help="give a worker this long for a shard before retrying elsewhere",
+    )
+
+
+def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from cloud_tracker.service import run
+    from fastslam.config import FilterConfig
+
+    setup_logging(args.verbose)
+    if args.staleness < 0:
+        parser.error("--staleness must be >= 0")
+    try:
+        cfg = FilterConfig(particles=args.particles, seed=args.seed, association=args.association)
+    except ValueError as exc:
+        parser.error(str(exc))
+    with stop_on_signals(threading.Event()) as stop:
+        stats = run(args.connect, cfg, args.staleness, stop, args.config, args.job_timeout_s)
+    print(f"tracker stopped: {stats.frames} {stats.counters}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="cloud_tracker", description=__doc__)
+    add_arguments(parser)
+    return handle(parser.parse_args(argv), parser)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

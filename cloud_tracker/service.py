@@ -1,0 +1,383 @@
+"""The tracker: owns each robot's step sequence (poses, log-weights, resampling ancestry).
+
+Per frame it predicts every particle (cheap, closed form); on frames with observations it asks
+the mapper for the map slices of the landmarks in view, sends shards of particles to the
+workers, gathers their weighted proposals, normalises and resamples over the whole set, draws
+the poses, publishes the pose, and hands the mapper a step record. With staleness K it asks for
+the map after the K-th most recent record instead of the newest, so it need not wait while the
+mapper applies the last K records (K = 0 is exact FastSLAM 2.0, identical to onboard).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+import uuid
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cloud_tracker.workers import Shard, WorkerPool, run_shards, shard_bounds
+from fastslam import keys, wire
+from fastslam.association import Association
+from fastslam.config import FilterConfig, RobotModel
+from fastslam.estimate import pose_estimate
+from fastslam.frames import Frame
+from fastslam.messages import frame_from, record_fields, slices_fields, slices_from
+from fastslam.motion import predict
+from fastslam.proposal import Proposal
+from fastslam.state import weights_from_log
+from fastslam.tracking import conclude
+from fastslam.transport import (
+    Counters,
+    Inbox,
+    Refused,
+    open_client,
+    payload_bytes,
+    reject,
+    reply,
+    request_until,
+)
+
+log = logging.getLogger("cloud_tracker")
+
+MAX_FUTURE_FRAMES = 10_000
+
+
+@dataclass
+class Track:
+    """One robot's particle set as the tracker holds it: poses `(P, 3)`, the prediction
+    covariance since the last draw `(P, 3, 3)`, normalised log-weights `(P,)`."""
+
+    robot: str
+    model: RobotModel
+    cfg: FilterConfig
+    poses: np.ndarray
+    pose_cov: np.ndarray
+    log_w: np.ndarray
+    next_seq: int = 0
+    record_seqs: deque[int] = field(default_factory=deque)
+    future: dict[int, tuple[Frame, float]] = field(default_factory=dict)
+    last_pose: bytes | None = None
+
+    @staticmethod
+    def start(robot: str, model: RobotModel, cfg: FilterConfig) -> Track:
+        p = cfg.particles
+        return Track(
+            robot,
+            model,
+            cfg,
+            np.tile(np.asarray(model.initial_pose, dtype=float), (p, 1)),
+            np.zeros((p, 3, 3)),
+            np.full(p, -np.log(p)),
+        )
+
+    @property
+    def last_record(self) -> int:
+        return self.record_seqs[-1] if self.record_seqs else -1
+
+
+@dataclass
+class TrackerStats:
+    frames: dict[str, int]
+    counters: dict[str, int]
+
+
+class Tracker:
+    def __init__(
+        self,
+        session,
+        cfg: FilterConfig,
+        staleness: int,
+        stop: threading.Event,
+        job_timeout_s: float,
+    ) -> None:
+        self.session = session
+        self.cfg = cfg
+        self.staleness = staleness
+        self.stop = stop
+        self.job_timeout_s = job_timeout_s
+        self.tracks: dict[str, Track] = {}
+        self.counters = Counters()
+        self.inbox = Inbox()
+        self.pose_queries = Inbox()
+        self.pool = WorkerPool(session)
+        self._poses_lock = threading.Lock()
+        self._latest: dict[str, bytes] = {}
+        self._publishers: dict[str, object] = {}
+
+    # main thread
+
+    def loop(self) -> None:
+        while not self.stop.is_set():
+            item = self.inbox.get(0.2)
+            if item is None:
+                continue
+            tag, obj = item
+            key = str(obj.key_expr)
+            try:
+                if tag == "hello":
+                    reply(obj, self._hello(obj, key))
+                else:
+                    self._frame(obj, key)
+            except (wire.WireError, ValueError) as exc:
+                reject(log, self.counters, key, str(exc))
+                if tag == "hello":
+                    reply(obj, wire.ack(False, str(exc)))
+
+    def _hello(self, query, key: str) -> bytes:
+        msg = wire.decode(payload_bytes(query), "hello")
+        robot = keys.robot_of(key)
+        if msg["robot"] != robot:
+            raise wire.WireError(f"hello.robot {msg['robot']!r} on the key of {robot!r}")
+        model = wire.robot_from(msg)
+        if not self._start_mapper(robot, model):
+            return wire.ack(False, "tracker stopping")
+        self.tracks[robot] = Track.start(robot, model, self.cfg)
+        self._publishers[robot] = self.session.declare_publisher(keys.pose(robot), express=True)
+        log.info("robot %s: session started (%s motion)", robot, model.motion.kind)
+        return wire.encode("welcome", {"robot": robot, **wire.filter_fields(self.cfg)})
+
+    def _start_mapper(self, robot: str, model: RobotModel) -> bool:
+        start = wire.encode(
+            "start", {"robot": robot, **wire.robot_fields(model), **wire.filter_fields(self.cfg)}
+        )
+        msg = request_until(
+            self.session, keys.mapper_start(robot), start, "ack", self.stop, what="the mapper"
+        )
+        return msg is not None and msg["ok"]
+
+    def _frame(self, sample, key: str) -> None:
+        robot = keys.robot_of(key)
+        msg = wire.decode(payload_bytes(sample), "frame")
+        frame = frame_from(msg)
+        tr = self.tracks.get(robot)
+        if tr is None:
+            raise wire.WireError(f"frame {frame.seq} from robot {robot!r} before its hello")
+        if frame.seq < tr.next_seq:
+            self.counters.add("repeated_frames")
+            if frame.seq == tr.next_seq - 1 and tr.last_pose is not None:
+                self._publishers[robot].put(tr.last_pose)  # the robot may have missed it
+            raise wire.WireError(f"frame {frame.seq} repeated (next is {tr.next_seq})")
+        if frame.seq > tr.next_seq:
+            if len(tr.future) >= MAX_FUTURE_FRAMES:
+                raise wire.WireError(f"frame {frame.seq}: too many frames ahead of {tr.next_seq}")
+            tr.future[frame.seq] = (frame, msg["sent_s"])
+            return
+        self._process(tr, frame)
+        while tr.next_seq in tr.future and not self.stop.is_set():
+            self._process(tr, tr.future.pop(tr.next_seq)[0])
+
+    def _process(self, tr: Track, frame: Frame) -> None:
+        start = time.perf_counter()
+        poses, pose_cov = predict(tr.poses, tr.pose_cov, frame.control, frame.dt_s, tr.model.motion)
+        if frame.z.shape[0] == 0:
+            tr.poses, tr.pose_cov = poses, pose_cov
+            est = pose_estimate(poses, pose_cov, weights_from_log(tr.log_w))
+            self._publish(tr, frame, est.mean, est.cov, tr.last_record, False, start, 0.0)
+            tr.next_seq = frame.seq + 1
+            return
+        k = self.staleness
+        min_seq = tr.record_seqs[-1 - k] if len(tr.record_seqs) > k else -1
+        got = self._slices(tr, frame, poses, min_seq)
+        if got is None:
+            return
+        slices_msg, slices = got
+        results = self._track(tr, frame, poses, pose_cov, slices_msg, slices)
+        if results is None:
+            return
+        prop, assoc, workers_s = results
+        done = conclude(tr.log_w, prop, assoc, frame.seq, frame.z, frame.z_ids, tr.cfg)
+        record = done.record
+        prev = tr.last_record
+        tr.poses, tr.pose_cov, tr.log_w = record.poses, np.zeros_like(pose_cov), record.log_w
+        tr.record_seqs.append(frame.seq)
+        while len(tr.record_seqs) > k + 1:
+            tr.record_seqs.popleft()
+        tr.next_seq = frame.seq + 1
+        self._publish(
+            tr,
+            frame,
+            done.estimate.mean,
+            done.estimate.cov,
+            slices_msg["map_seq"],
+            record.ancestors is not None,
+            start,
+            workers_s,
+        )
+        ack = request_until(
+            self.session,
+            keys.mapper_record(tr.robot),
+            wire.encode("record", record_fields(record, prev)),
+            "ack",
+            self.stop,
+            what="the mapper",
+        )
+        if ack is not None and not ack["ok"]:
+            self.counters.add("records_refused")
+            log.error("robot %s: mapper refused record %d: %s", tr.robot, frame.seq, ack["detail"])
+
+    def _slices(self, tr: Track, frame: Frame, poses: np.ndarray, min_seq: int):
+        request = wire.encode(
+            "slice_request",
+            {"seq": frame.seq, "min_seq": min_seq, "poses": poses, "z_ids": frame.z_ids},
+        )
+        expected = "known_slices" if tr.cfg.association == "known" else "candidates"
+        while not self.stop.is_set():
+            try:
+                msg = request_until(
+                    self.session,
+                    keys.mapper_slices(tr.robot),
+                    request,
+                    expected,
+                    self.stop,
+                    what="the mapper's slices",
+                )
+            except Refused as exc:
+                log.warning("robot %s, frame %d: %s", tr.robot, frame.seq, exc)
+                self.stop.wait(0.1)
+                continue
+            if msg is None:
+                return None
+            if msg["mean"].shape[0] != tr.cfg.particles:
+                log.error("mapper sent slices for %d particles", msg["mean"].shape[0])
+                continue
+            return msg, slices_from(msg)
+        return None
+
+    def _track(self, tr, frame, poses, pose_cov, slices_msg, slices):
+        p = tr.cfg.particles
+        sensor = wire.sensor_fields(tr.model.sensor)
+        gates = {
+            "association": tr.cfg.association,
+            "gate_accept": tr.cfg.gate_accept,
+            "gate_new": tr.cfg.gate_new,
+            "candidate_margin_m": tr.cfg.candidate_margin_m,
+        }
+        shards = []
+        for lo, hi in shard_bounds(p, max(1, len(self.pool.live()))):
+            kind, fields = slices_fields(slices.rows(lo, hi), slices_msg["map_seq"])
+            job = wire.encode(
+                "track_job",
+                {
+                    "robot": tr.robot,
+                    "seq": frame.seq,
+                    "lo": lo,
+                    "hi": hi,
+                    **sensor,
+                    **gates,
+                    "poses": poses[lo:hi],
+                    "pose_cov": pose_cov[lo:hi],
+                    "z": frame.z,
+                    "slices": (kind, fields),
+                },
+            )
+            shards.append(Shard(lo, hi, job))
+        done = run_shards(
+            self.session,
+            self.pool,
+            shards,
+            tr.robot,
+            frame.seq,
+            self.stop,
+            self.counters,
+            self.job_timeout_s,
+        )
+        if done is None:
+            return None
+        parts = [done[lo] for lo in sorted(done)]
+        cat = lambda name: np.concatenate([m[name] for m in parts])  # noqa: E731
+        prop = Proposal(cat("mean"), cat("chol"), cat("log_weight"))
+        new_ids = (
+            slices.association.new_ids
+            if tr.cfg.association == "known"
+            else np.full(frame.z.shape[0], -1, dtype=np.int64)
+        )
+        assoc = Association(cat("slots"), cat("associated"), cat("new"), new_ids)
+        return prop, assoc, max(m["compute_s"] for m in parts)
+
+    def _publish(self, tr, frame, mean, cov, map_seq, resampled, start, workers_s) -> None:
+        data = wire.encode(
+            "pose",
+            {
+                "robot": tr.robot,
+                "seq": frame.seq,
+                "t_s": frame.t_s,
+                "mean": mean,
+                "cov": cov,
+                "particles": tr.cfg.particles,
+                "map_seq": map_seq,
+                "resampled": resampled,
+                "tracker_s": time.perf_counter() - start,
+                "workers_s": workers_s,
+            },
+        )
+        tr.last_pose = data
+        with self._poses_lock:
+            self._latest[tr.robot] = data
+        self._publishers[tr.robot].put(data)
+
+    # pose query thread
+
+    def answer_pose_queries(self) -> None:
+        while not self.stop.is_set():
+            item = self.pose_queries.get(0.2)
+            if item is None:
+                continue
+            _, query = item
+            try:
+                robot = keys.robot_of(str(query.key_expr))
+            except ValueError as exc:
+                reply(query, wire.ack(False, str(exc)))
+                continue
+            with self._poses_lock:
+                data = self._latest.get(robot)
+            reply(query, data if data is not None else wire.ack(False, f"no pose of {robot}"))
+
+
+def run(
+    connect: str = "tcp/127.0.0.1:7447",
+    cfg: FilterConfig | None = None,
+    staleness: int = 0,
+    stop: threading.Event | None = None,
+    config_file=None,
+    job_timeout_s: float = 30.0,
+    service_id: str | None = None,
+) -> TrackerStats:
+    """Track every robot that says hello, until `stop` is set."""
+    if staleness < 0:
+        raise ValueError(f"staleness must be >= 0, got {staleness}")
+    cfg = cfg or FilterConfig()
+    stop = stop or threading.Event()
+    session = open_client(connect, config_file)
+    tracker = Tracker(session, cfg, staleness, stop, job_timeout_s)
+    poses_thread = threading.Thread(target=tracker.answer_pose_queries, daemon=True)
+    held: list = []
+    try:
+        # Declared entities live as long as their Python objects: hold them.
+        held += [
+            session.declare_queryable(keys.ALL_SESSIONS, tracker.inbox.callback("hello")),
+            session.declare_subscriber(keys.ALL_FRAMES, tracker.inbox.callback("frame")),
+            session.declare_queryable(keys.ALL_POSES, tracker.pose_queries.callback("pose")),
+            session.liveliness().declare_token(
+                keys.service_token("tracker", service_id or f"t{uuid.uuid4().hex[:8]}")
+            ),
+        ]
+        poses_thread.start()
+        log.info(
+            "tracker ready: %d particles, seed %d, %s association, staleness %d",
+            cfg.particles,
+            cfg.seed,
+            cfg.association,
+            staleness,
+        )
+        tracker.loop()
+    finally:
+        poses_thread.join(timeout=2.0)
+        held.clear()
+        session.close()
+    return TrackerStats(
+        {r: t.next_seq for r, t in tracker.tracks.items()}, tracker.counters.snapshot()
+    )

@@ -1,0 +1,99 @@
+"""The one table of Zenoh key expressions every service uses (documented in the README).
+
+Robots live at `fastslam/<robot>/...`; the names `workers` and `services` are reserved for
+the compute pool and the services' liveliness tokens.
+"""
+
+from __future__ import annotations
+
+import re
+
+ROOT = "fastslam"
+RESERVED_NAMES = frozenset({"workers", "services"})
+_NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+def check_name(name: str, what: str = "robot id") -> str:
+    """A robot or worker id usable as one key chunk: 1-64 of [A-Za-z0-9_-], not reserved."""
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise ValueError(f"{what} must be 1-64 characters of [A-Za-z0-9_-], got {name!r}")
+    if what == "robot id" and name in RESERVED_NAMES:
+        raise ValueError(f"robot id {name!r} is reserved")
+    return name
+
+
+def session(robot: str) -> str:
+    """Queryable (tracker): a robot's hello with its description; the reply welcomes it."""
+    return f"{ROOT}/{check_name(robot)}/session"
+
+
+def frame(robot: str) -> str:
+    """Publication (robot -> tracker): one sensor frame."""
+    return f"{ROOT}/{check_name(robot)}/frame"
+
+
+def pose(robot: str) -> str:
+    """Publication of every pose (tracker -> robot, anyone) and queryable of the latest one."""
+    return f"{ROOT}/{check_name(robot)}/pose"
+
+
+def map_(robot: str) -> str:
+    """Queryable (mapper): the assembled map, in pages (`?start=&count=&min_seq=`)."""
+    return f"{ROOT}/{check_name(robot)}/map"
+
+
+def mapper_start(robot: str) -> str:
+    """Queryable (mapper): the tracker configures a robot's maps."""
+    return f"{ROOT}/{check_name(robot)}/mapper/start"
+
+
+def mapper_record(robot: str) -> str:
+    """Queryable (mapper): the tracker delivers one step record; the reply acknowledges it."""
+    return f"{ROOT}/{check_name(robot)}/mapper/record"
+
+
+def mapper_slices(robot: str) -> str:
+    """Queryable (mapper): the tracker asks for the map slices of one frame."""
+    return f"{ROOT}/{check_name(robot)}/mapper/slices"
+
+
+def worker_token(worker: str) -> str:
+    """Liveliness token of a particle worker."""
+    return f"{ROOT}/workers/{check_name(worker, 'worker id')}"
+
+
+def worker_job(worker: str) -> str:
+    """Queryable (worker): one tracking job for a shard of particles; the reply is the result."""
+    return f"{ROOT}/workers/{check_name(worker, 'worker id')}/job"
+
+
+def service_token(kind: str, ident: str) -> str:
+    """Liveliness token of a tracker or mapper process."""
+    return f"{ROOT}/services/{kind}/{check_name(ident, 'service id')}"
+
+
+# Wildcards the services declare on.
+ALL_SESSIONS = f"{ROOT}/*/session"
+ALL_FRAMES = f"{ROOT}/*/frame"
+ALL_POSES = f"{ROOT}/*/pose"
+ALL_MAPS = f"{ROOT}/*/map"
+ALL_MAPPER_STARTS = f"{ROOT}/*/mapper/start"
+ALL_MAPPER_RECORDS = f"{ROOT}/*/mapper/record"
+ALL_MAPPER_SLICES = f"{ROOT}/*/mapper/slices"
+ALL_WORKERS = f"{ROOT}/workers/*"
+
+
+def robot_of(key: str) -> str:
+    """The robot id in a robot key `fastslam/<robot>/...`; ValueError for any other key."""
+    parts = str(key).split("/")
+    if len(parts) < 3 or parts[0] != ROOT:
+        raise ValueError(f"not a robot key: {key!r}")
+    return check_name(parts[1])
+
+
+def worker_of(key: str) -> str:
+    """The worker id in `fastslam/workers/<id>[/...]`."""
+    parts = str(key).split("/")
+    if len(parts) < 3 or parts[:2] != [ROOT, "workers"]:
+        raise ValueError(f"not a worker key: {key!r}")
+    return check_name(parts[2], "worker id")

@@ -1,0 +1,33 @@
+"""python -m particle_workers [--connect ENDPOINT] [--id ID]: one stateless particle worker."""
+
+from __future__ import annotations
+
+import argparse
+import threading
+
+from fastslam.service_args import add_connection_arguments, setup_logging
+from fastslam.transport import stop_on_signals
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_connection_arguments(parser)
+    parser.add_argument("--id", default=None, help="worker id (default: random)")
+
+
+def handle(args: argparse.Namespace) -> int:
+    from particle_workers.service import run
+
+    setup_logging(args.verbose)
+    with stop_on_signals(threading.Event()) as stop:
+        run(args.connect, args.id, stop, args.config)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="particle_workers", description=__doc__)
+    add_arguments(parser)
+    return handle(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

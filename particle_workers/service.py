@@ -1,0 +1,95 @@
+"""A stateless particle worker: serves tracking jobs on its own key until stopped.
+
+A job carries everything it needs (the shard's predicted poses, their map slices, the frame's
+observations, the sensor model and the gates) and the reply carries the shard's proposals,
+weights and association. Randomness is not drawn here: the tracker draws with counter-based
+streams keyed by global particle index, so which worker served which rows never matters.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+import uuid
+from dataclasses import dataclass
+
+from fastslam import keys, wire
+from fastslam.config import FilterConfig
+from fastslam.messages import check_rows, result_fields, slices_from
+from fastslam.tracking import track_particles
+from fastslam.transport import Counters, Inbox, open_client, payload_bytes, reject, reply
+
+log = logging.getLogger("particle_workers")
+
+
+@dataclass
+class WorkerStats:
+    worker_id: str
+    jobs: int
+    counters: dict[str, int]
+
+
+def compute(job: wire.Message) -> bytes:
+    """The reply to one decoded track_job (raises WireError on inconsistent content)."""
+    start = time.perf_counter()
+    poses = job["poses"]
+    check_rows(job, poses.shape[0])
+    slices = slices_from(job["slices"])
+    if (job["association"] == "known") != (job["slices"].kind == "known_slices"):
+        raise wire.WireError("track_job: slices do not match the association mode")
+    sensor = wire.sensor_from(job)
+    cfg = FilterConfig(
+        association=job["association"],
+        gate_accept=job["gate_accept"],
+        gate_new=max(job["gate_new"], job["gate_accept"]),
+        candidate_margin_m=job["candidate_margin_m"],
+    )
+    prop, assoc = track_particles(poses, job["pose_cov"], job["z"], slices, sensor, cfg)
+    fields = result_fields(job["robot"], job["seq"], job["lo"], prop, assoc)
+    fields["compute_s"] = time.perf_counter() - start
+    return wire.encode("track_result", fields)
+
+
+def run(
+    connect: str = "tcp/127.0.0.1:7447",
+    worker_id: str | None = None,
+    stop: threading.Event | None = None,
+    config_file=None,
+) -> WorkerStats:
+    """Serve jobs on `fastslam/workers/<id>/job` and hold the liveliness token
+    `fastslam/workers/<id>` until `stop` is set."""
+    stop = stop or threading.Event()
+    worker_id = keys.check_name(worker_id or f"w{uuid.uuid4().hex[:8]}", "worker id")
+    counters = Counters()
+    inbox = Inbox()
+    session = open_client(connect, config_file)
+    jobs = 0
+    held: list = []
+    try:
+        key = keys.worker_job(worker_id)
+        # Declared entities live as long as their Python objects: hold them.
+        held += [
+            session.declare_queryable(key, inbox.callback("job")),
+            session.liveliness().declare_token(keys.worker_token(worker_id)),
+        ]
+        log.info("worker %s serving %s", worker_id, key)
+        while not stop.is_set():
+            item = inbox.get(0.2)
+            if item is None:
+                continue
+            _, query = item
+            try:
+                job = wire.decode(payload_bytes(query), "track_job")
+                answer = compute(job)
+            except (wire.WireError, ValueError) as exc:
+                reject(log, counters, key, str(exc))
+                reply(query, wire.ack(False, str(exc)))
+                continue
+            reply(query, answer)
+            jobs += 1
+    finally:
+        held.clear()
+        session.close()
+    log.info("worker %s stopped after %d jobs", worker_id, jobs)
+    return WorkerStats(worker_id, jobs, counters.snapshot())

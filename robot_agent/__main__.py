@@ -1,0 +1,78 @@
+"""python -m robot_agent (--scenario FILE | --mrclam DIR --robot N) [--realtime-factor X]
+[--robot-id ID] [--out DIR] [--connect ENDPOINT]: a robot streaming to the cloud."""
+
+from __future__ import annotations
+
+import argparse
+import threading
+from pathlib import Path
+
+from fastslam.service_args import add_connection_arguments, setup_logging
+from fastslam.transport import stop_on_signals
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from fastslam.cli import add_source_arguments
+
+    add_source_arguments(parser)
+    add_connection_arguments(parser)
+    parser.add_argument("--seed", type=int, default=0, help="simulation seed (scenario)")
+    parser.add_argument("--robot-id", default="robot1", help="this robot's key chunk")
+    parser.add_argument(
+        "--realtime-factor",
+        type=float,
+        default=1.0,
+        help="X > 0: X times real time; 0: lock-step, as fast as the cloud answers",
+    )
+    parser.add_argument("--out", type=Path, default=None, help="write the run's files here")
+    parser.add_argument(
+        "--resend-s", type=float, default=2.0, help="send a frame again when its pose is this late"
+    )
+
+
+def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from fastslam.cli import load_source
+    from fastslam.keys import check_name
+    from robot_agent.service import run
+
+    setup_logging(args.verbose)
+    if args.realtime_factor < 0:
+        parser.error("--realtime-factor must be >= 0")
+    try:
+        check_name(args.robot_id)
+    except ValueError as exc:
+        parser.error(str(exc))
+    recording = load_source(args, parser)
+    with stop_on_signals(threading.Event()) as stop:
+        done = run(
+            recording,
+            args.robot_id,
+            args.connect,
+            args.realtime_factor,
+            args.out,
+            stop,
+            args.config,
+            args.resend_s,
+        )
+    if done is None:
+        print("robot stopped before the end of its run")
+        return 130
+    m = done.metrics
+    print(
+        f"{args.robot_id}: {len(recording.frames)} frames, "
+        f"ATE {m.get('ate_rmse_m', float('nan')):.3f} m, "
+        f"latency p50 {m['latency_p50_ms']:.2f} ms p95 {m['latency_p95_ms']:.2f} ms "
+        f"(observation frames p50 {m['obs_latency_p50_ms']:.2f} ms)"
+        + (f" -> {args.out}" if args.out else "")
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="robot_agent", description=__doc__)
+    add_arguments(parser)
+    return handle(parser.parse_args(argv), parser)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

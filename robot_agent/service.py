@@ -1,0 +1,291 @@
+"""The robot: streams its frames to the cloud, collects the poses, and writes the same files
+as `fastslam run` (plus latency.csv) for the run it drove.
+
+It says hello with its own description (motion and sensor model, noise, initial pose), so the
+cloud needs no copy of its configuration. Frames go out at the sensor's pace scaled by the
+real-time factor (0: lock-step, each frame once the previous pose is back). A frame whose
+pose does not come back within `resend_s` is sent again (the tracker ignores repeats and
+re-publishes their pose), so a lost message delays a step but never loses one.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fastslam import keys, wire
+from fastslam.config import FilterConfig
+from fastslam.estimate import MapEstimate
+from fastslam.frames import Recording
+from fastslam.messages import frame_fields
+from fastslam.runner import RunResult, write_outputs
+from fastslam.transport import Counters, Inbox, open_client, payload_bytes, reject, request_until
+
+log = logging.getLogger("robot_agent")
+
+LATENCY_COLUMNS = (
+    "seq",
+    "t_s",
+    "observations",
+    "sent_s",
+    "received_s",
+    "latency_s",
+    "compute_s",
+    "workers_s",
+    "transport_s",
+    "map_seq",
+    "resends",
+)
+
+
+@dataclass(frozen=True)
+class PoseRecord:
+    mean: np.ndarray
+    cov: np.ndarray
+    received_s: float
+    tracker_s: float
+    workers_s: float
+    map_seq: int
+    resampled: bool
+
+
+@dataclass
+class RobotRun:
+    """What the robot saw: the run (same shape as `fastslam run`'s), per-frame latency rows,
+    the metrics written, and counters."""
+
+    result: RunResult
+    latency: list[dict]
+    metrics: dict
+    counters: dict[str, int]
+
+
+class _Link:
+    """The robot's side of the conversation: send frames, collect poses."""
+
+    def __init__(self, session, robot_id: str, counters: Counters) -> None:
+        self.robot_id = robot_id
+        self.counters = counters
+        self.inbox = Inbox()
+        self.key = keys.pose(robot_id)
+        self._sub = session.declare_subscriber(self.key, self.inbox.callback("pose"))
+        self._pub = session.declare_publisher(keys.frame(robot_id), express=True)
+        self.t0 = time.monotonic()
+        self.poses: dict[int, PoseRecord] = {}
+        self.sent: dict[int, float] = {}
+        self.resends: dict[int, int] = {}
+
+    def now(self) -> float:
+        return time.monotonic() - self.t0
+
+    def send(self, frame) -> None:
+        if frame.seq in self.sent:
+            self.resends[frame.seq] = self.resends.get(frame.seq, 0) + 1
+            self.counters.add("resent_frames")
+        else:
+            self.sent[frame.seq] = self.now()
+        self._pub.put(wire.encode("frame", frame_fields(frame, self.now())))
+
+    def drain(self, timeout_s: float) -> None:
+        """Take the poses that arrived, waiting up to `timeout_s` for the first."""
+        item = self.inbox.get(max(timeout_s, 0.0))
+        while item is not None:
+            self._take(item[1])
+            item = self.inbox.get(0.0)
+
+    def _take(self, sample) -> None:
+        try:
+            msg = wire.decode(payload_bytes(sample), "pose")
+            if msg["robot"] != self.robot_id:
+                raise wire.WireError(f"pose of robot {msg['robot']!r}")
+        except wire.WireError as exc:
+            reject(log, self.counters, self.key, str(exc))
+            return
+        seq = msg["seq"]
+        if seq in self.poses or seq not in self.sent:
+            return
+        self.poses[seq] = PoseRecord(
+            msg["mean"],
+            msg["cov"],
+            self.now(),
+            msg["tracker_s"],
+            msg["workers_s"],
+            msg["map_seq"],
+            msg["resampled"],
+        )
+
+
+def run(
+    recording: Recording,
+    robot_id: str = "robot1",
+    connect: str = "tcp/127.0.0.1:7447",
+    realtime_factor: float = 1.0,
+    out_dir: Path | None = None,
+    stop: threading.Event | None = None,
+    config_file=None,
+    resend_s: float = 2.0,
+) -> RobotRun | None:
+    """Drive one run through the cloud; None if stopped before it ended."""
+    if realtime_factor < 0:
+        raise ValueError(f"realtime factor must be >= 0, got {realtime_factor}")
+    keys.check_name(robot_id)
+    stop = stop or threading.Event()
+    counters = Counters()
+    session = open_client(connect, config_file)
+    try:
+        link = _Link(session, robot_id, counters)
+        hello = wire.encode("hello", {"robot": robot_id, **wire.robot_fields(recording.robot)})
+        welcome = request_until(
+            session, keys.session(robot_id), hello, "welcome", stop, what="the tracker"
+        )
+        if welcome is None:
+            return None
+        cfg = wire.filter_from(welcome)
+        log.info(
+            "robot %s: welcomed (%d particles), %d frames to send",
+            robot_id,
+            cfg.particles,
+            len(recording.frames),
+        )
+        start = time.perf_counter()
+        if not _stream(link, recording, realtime_factor, resend_s, stop):
+            return None
+        wall_s = time.perf_counter() - start
+        last_obs = max((f.seq for f in recording.frames if f.z.shape[0]), default=-1)
+        landmarks = fetch_map(session, robot_id, last_obs, stop)
+        if landmarks is None:
+            return None
+    finally:
+        session.close()
+    return _finish(recording, cfg, link, landmarks, wall_s, out_dir, counters)
+
+
+def _stream(
+    link: _Link, recording: Recording, factor: float, resend_s: float, stop: threading.Event
+) -> bool:
+    frames = recording.frames
+    t_first = frames[0].t_s if frames else 0.0
+    origin = link.now()
+    for i, frame in enumerate(frames):
+        if stop.is_set():
+            return False
+        if factor == 0:
+            link.send(frame)
+            _await(link, frames[i : i + 1], resend_s, stop)
+            continue
+        due = origin + (frame.t_s - t_first) / factor
+        while (wait := due - link.now()) > 0 and not stop.is_set():
+            link.drain(wait)
+        link.send(frame)
+        link.drain(0.0)
+        _resend_overdue(link, frames[: i + 1], resend_s)
+    return _await(link, frames, resend_s, stop)
+
+
+def _resend_overdue(link: _Link, frames, resend_s: float) -> None:
+    now = link.now()
+    for frame in frames:
+        overdue = now - link.sent[frame.seq] > resend_s * (1 + link.resends.get(frame.seq, 0))
+        if frame.seq not in link.poses and overdue:
+            link.send(frame)
+
+
+def _await(link: _Link, frames, resend_s: float, stop: threading.Event) -> bool:
+    """Wait until every frame's pose is back, sending overdue ones again."""
+    missing = [f for f in frames if f.seq not in link.poses]
+    while missing and not stop.is_set():
+        link.drain(0.05)
+        _resend_overdue(link, missing, resend_s)
+        missing = [f for f in missing if f.seq not in link.poses]
+    return not missing
+
+
+def fetch_map(session, robot_id: str, min_seq: int, stop: threading.Event) -> MapEstimate | None:
+    """The mapper's map after record `min_seq`, page by page."""
+    ids, means, covs = [], [], []
+    start, total = 0, None
+    while total is None or start < total:
+        msg = request_until(
+            session,
+            keys.map_(robot_id),
+            b"",
+            "map",
+            stop,
+            what="the map",
+            parameters=f"start={start}&min_seq={min_seq}",
+        )
+        if msg is None:
+            return None
+        total = msg["total"]
+        ids.append(msg["ids"])
+        means.append(msg["mean"])
+        covs.append(msg["cov"])
+        start += msg["ids"].shape[0]
+        if msg["ids"].shape[0] == 0:
+            break
+    return MapEstimate(
+        np.concatenate(ids),
+        np.concatenate(means).reshape(-1, 2),
+        np.concatenate(covs).reshape(-1, 2, 2),
+    )
+
+
+def _finish(recording, cfg: FilterConfig, link: _Link, landmarks, wall_s, out_dir, counters):
+    frames = recording.frames
+    poses = np.array([link.poses[f.seq].mean for f in frames]).reshape(-1, 3)
+    covs = np.array([link.poses[f.seq].cov for f in frames]).reshape(-1, 3, 3)
+    t_s = np.array([f.t_s for f in frames])
+    resamples = sum(link.poses[f.seq].resampled for f in frames)
+    result = RunResult(recording, cfg, t_s, poses, covs, landmarks, resamples, wall_s)
+    rows = []
+    for f in frames:
+        pr = link.poses[f.seq]
+        latency = pr.received_s - link.sent[f.seq]
+        rows.append(
+            {
+                "seq": f.seq,
+                "t_s": f.t_s,
+                "observations": f.z.shape[0],
+                "sent_s": link.sent[f.seq],
+                "received_s": pr.received_s,
+                "latency_s": latency,
+                "compute_s": pr.tracker_s,
+                "workers_s": pr.workers_s,
+                "transport_s": max(latency - pr.tracker_s, 0.0),
+                "map_seq": pr.map_seq,
+                "resends": link.resends.get(f.seq, 0),
+            }
+        )
+    obs = np.array([r["latency_s"] for r in rows if r["observations"]]) * 1e3
+    every = np.array([r["latency_s"] for r in rows]) * 1e3
+    extra = {
+        "mode": "cloud",
+        "robot_id": link.robot_id,
+        "latency_p50_ms": float(np.median(every)) if every.size else float("nan"),
+        "latency_p95_ms": float(np.percentile(every, 95)) if every.size else float("nan"),
+        "obs_latency_p50_ms": float(np.median(obs)) if obs.size else float("nan"),
+        "obs_latency_p95_ms": float(np.percentile(obs, 95)) if obs.size else float("nan"),
+        **{f"count_{k}": v for k, v in counters.snapshot().items()},
+    }
+    metrics = extra
+    if out_dir is not None:
+        metrics = write_outputs(out_dir, result, extra)
+        write_latency_csv(Path(out_dir) / "latency.csv", rows)
+    return RobotRun(result, rows, metrics, counters.snapshot())
+
+
+def write_latency_csv(path: Path, rows: list[dict]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=LATENCY_COLUMNS)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow(
+                {k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in row.items()}
+            )
