@@ -4,6 +4,7 @@ another worker, never a particle."""
 
 from __future__ import annotations
 
+import itertools
 import logging
 import threading
 import time
@@ -72,7 +73,7 @@ def shard_bounds(particles: int, shards: int) -> list[tuple[int, int]]:
     """Contiguous row ranges of near-equal size."""
     shards = max(1, min(shards, particles))
     edges = [particles * i // shards for i in range(shards + 1)]
-    return list(zip(edges[:-1], edges[1:], strict=True))
+    return list(itertools.pairwise(edges))
 
 
 def run_shards(

@@ -1,0 +1,167 @@
+"""Real processes on loopback for the integration tests: a router on a free port, services,
+and a plain Zenoh client session for the test itself. No mocks."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from fastslam.angles import wrap_angle
+from fastslam.config import FilterConfig
+from fastslam.outputs import read_map_json, read_tum
+from fastslam.runner import run_filter
+from fastslam.scenario import load_scenario
+from fastslam.simulator import simulate
+
+DATA = Path(__file__).parent / "data"
+SCENARIO = DATA / "example_webmap.json"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_until(predicate, timeout_s: float, what: str, interval_s: float = 0.02) -> None:
+    deadline = time.monotonic() + timeout_s
+    event = threading.Event()
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        event.wait(interval_s)
+
+
+@dataclass
+class Cloud:
+    """Processes started by one test, all stopped at the end (SIGINT, then SIGKILL)."""
+
+    log_dir: Path
+    port: int = field(default_factory=free_port)
+    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+
+    @property
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.port}"
+
+    def start(self, name: str, *args) -> subprocess.Popen:
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        out = open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 (closed by the process end)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", *map(str, args)],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            env=os.environ | {"PYTHONUNBUFFERED": "1"},
+        )
+        out.close()
+        self.procs[name] = proc
+        return proc
+
+    def router(self) -> subprocess.Popen:
+        proc = self.start("router", "fastslam", "router", "--listen", self.endpoint)
+
+        def listening() -> bool:
+            assert proc.poll() is None, self.log("router")
+            with socket.socket() as s:
+                return s.connect_ex(("127.0.0.1", self.port)) == 0
+
+        wait_until(listening, 20.0, "the router to listen")
+        return proc
+
+    def service(self, name: str, module: str, *args) -> subprocess.Popen:
+        return self.start(name, module, "--connect", self.endpoint, *args)
+
+    def worker(self, name: str) -> subprocess.Popen:
+        return self.service(name, "particle_workers", "--id", name)
+
+    def log(self, name: str) -> str:
+        path = self.log_dir / f"{name}.log"
+        return path.read_text() if path.exists() else ""
+
+    def wait_log(self, name: str, pattern: str, timeout_s: float = 30.0) -> re.Match:
+        found: list[re.Match] = []
+
+        def seen() -> bool:
+            m = re.search(pattern, self.log(name))
+            if m:
+                found.append(m)
+            return bool(m)
+
+        wait_until(seen, timeout_s, f"{pattern!r} in {name}.log")
+        return found[0]
+
+    def kill(self, name: str) -> None:
+        proc = self.procs[name]
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+
+    def stop(self, name: str, timeout_s: float = 10.0) -> int:
+        proc = self.procs[name]
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+        return proc.wait(timeout=timeout_s)
+
+    def wait(self, name: str, timeout_s: float) -> int:
+        try:
+            return self.procs[name].wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(
+                f"{name} still running after {timeout_s} s:\n" + self.tails()
+            ) from None
+
+    def tails(self, lines: int = 15) -> str:
+        return "\n".join(
+            f"== {name}\n" + "\n".join(self.log(name).splitlines()[-lines:]) for name in self.procs
+        )
+
+    def close(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        for proc in self.procs.values():
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+    def client(self) -> zenoh.Session:
+        """A plain Zenoh client session for the test itself."""
+        cfg = {
+            "mode": "client",
+            "connect": {"endpoints": [self.endpoint]},
+            "scouting": {"delay": 0, "multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        }
+        return zenoh.open(zenoh.Config.from_json5(json.dumps(cfg)))
+
+
+def onboard(max_time_s: float, particles: int, seed: int, association: str):
+    """The onboard run the cloud must reproduce (same scenario, seed and particles)."""
+    recording = simulate(load_scenario(SCENARIO), seed, max_time_s=max_time_s)
+    cfg = FilterConfig(particles=particles, seed=seed, association=association)
+    return run_filter(recording, cfg, progress=False)
+
+
+def assert_same_run(out_dir: Path, result, tol: float = 1e-9) -> None:
+    """The robot's files hold the onboard run's trajectory and map, to `tol`."""
+    t_s, poses = read_tum(out_dir / "estimate.tum")
+    np.testing.assert_array_equal(t_s, result.t_s)
+    np.testing.assert_allclose(poses[:, :2], result.poses[:, :2], rtol=0, atol=tol)
+    heading_diff = wrap_angle(poses[:, 2] - result.poses[:, 2])
+    np.testing.assert_allclose(heading_diff, 0.0, rtol=0, atol=tol)
+    ids, means, covs = read_map_json(out_dir / "map.json")
+    np.testing.assert_array_equal(ids, result.landmarks.ids)
+    np.testing.assert_allclose(means, result.landmarks.means, rtol=0, atol=tol)
+    np.testing.assert_allclose(covs, result.landmarks.covs, rtol=0, atol=tol)

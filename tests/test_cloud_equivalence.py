@@ -1,0 +1,62 @@
+"""`fastslam demo` (router, mapper, tracker, workers and robot as real processes on loopback)
+reproduces `fastslam run` exactly, whatever the number of workers, in both association
+modes."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from tests.cloud_harness import SCENARIO, assert_same_run, onboard
+
+MAX_TIME_S = 25.0
+PARTICLES = 40
+SEED = 3
+
+
+@pytest.mark.parametrize("association", ["known", "unknown"])
+@pytest.mark.parametrize("workers", [1, 3])
+def test_demo_equals_onboard(tmp_path, workers, association):
+    out = tmp_path / "demo"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fastslam",
+            "demo",
+            "--workers",
+            str(workers),
+            "--scenario",
+            str(SCENARIO),
+            "--max-time-s",
+            str(MAX_TIME_S),
+            "--particles",
+            str(PARTICLES),
+            "--seed",
+            str(SEED),
+            "--association",
+            association,
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    result = onboard(MAX_TIME_S, PARTICLES, SEED, association)
+    # The stretch must exercise what could break: resampling and new landmarks.
+    assert result.resamples > 0
+    assert len(result.landmarks.ids) >= 3
+    assert_same_run(out, result)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["resamples"] == result.resamples
+    assert metrics["steps"] == len(result.t_s)
+    lines = (out / "latency.csv").read_text().splitlines()
+    assert lines[0].startswith("seq,t_s,observations,sent_s,received_s,latency_s,compute_s")
+    assert len(lines) == len(result.t_s) + 1
+    # Every worker served shards.
+    for i in range(workers):
+        log = (out / "logs" / f"worker{i}.log").read_text()
+        assert "stopped after 0 jobs" not in log and "stopped after" in log, log

@@ -1,0 +1,106 @@
+"""Workers come and go mid-run (SIGKILL, late start, none at all for a while): the run
+finishes with no step lost and equals the fault-free (onboard) run."""
+
+import re
+
+import pytest
+
+from tests.cloud_harness import SCENARIO, Cloud, assert_same_run, onboard, wait_until
+
+MAX_TIME_S = 60.0
+PARTICLES = 60
+SEED = 5
+
+
+class PoseWatch:
+    """The newest pose sequence number a robot's tracker published, seen by a plain client."""
+
+    def __init__(self, cloud: Cloud, robot: str = "robot1") -> None:
+        self.seq = -1
+        self.session = cloud.client()
+        self._sub = self.session.declare_subscriber(f"fastslam/{robot}/pose", self._on)
+
+    def _on(self, sample) -> None:
+        import msgpack
+
+        msg = msgpack.unpackb(sample.payload.to_bytes())
+        self.seq = max(self.seq, msg["seq"])
+
+    def close(self) -> None:
+        self.session.close()
+
+
+@pytest.fixture
+def cloud(tmp_path):
+    c = Cloud(tmp_path / "logs")
+    c.router()
+    c.service("mapper", "cloud_mapper")
+    c.service("tracker", "cloud_tracker", "--particles", PARTICLES, "--seed", SEED)
+    yield c
+    c.close()
+
+
+def start_robot(cloud: Cloud, out):
+    return cloud.service(
+        "robot",
+        "robot_agent",
+        "--scenario",
+        SCENARIO,
+        "--max-time-s",
+        MAX_TIME_S,
+        "--seed",
+        SEED,
+        "--realtime-factor",
+        0,
+        "--out",
+        out,
+    )
+
+
+def jobs_served(cloud: Cloud, name: str) -> int:
+    cloud.stop(name)
+    m = re.search(r"stopped after (\d+) jobs", cloud.log(name))
+    assert m, cloud.log(name)
+    return int(m.group(1))
+
+
+def test_worker_killed_mid_run_and_worker_joining(cloud, tmp_path):
+    cloud.worker("w0")
+    cloud.worker("w1")
+    watch = PoseWatch(cloud)
+    try:
+        start_robot(cloud, tmp_path / "out")
+        wait_until(lambda: watch.seq >= 600, 60.0, "the run to get going")
+        cloud.kill("w0")
+        at_kill = watch.seq
+        cloud.worker("w2")
+        cloud.wait_log("tracker", r"worker w2 joined")
+        assert cloud.wait("robot", 120.0) == 0, cloud.tails()
+    finally:
+        watch.close()
+    frames = int(MAX_TIME_S / 0.025)
+    assert at_kill < frames - 200, "the kill came too late to test anything"
+    assert_same_run(tmp_path / "out", onboard(MAX_TIME_S, PARTICLES, SEED, "known"))
+    assert jobs_served(cloud, "w2") > 0
+    assert "worker w0 left" in cloud.log("tracker")
+
+
+def test_all_workers_gone_then_one_returns(cloud, tmp_path):
+    cloud.worker("w0")
+    watch = PoseWatch(cloud)
+    try:
+        start_robot(cloud, tmp_path / "out")
+        wait_until(lambda: watch.seq >= 400, 60.0, "the run to get going")
+        cloud.kill("w0")
+        cloud.wait_log("tracker", r"no particle workers alive: frame \d+ of robot robot1 waits")
+        stalled = watch.seq
+        # Only frames without observations can pass while no worker is alive (at most 7).
+        assert cloud.procs["robot"].poll() is None
+        cloud.worker("w1")
+        cloud.wait_log("tracker", r"workers back after [\d.]+ s")
+        assert cloud.wait("robot", 120.0) == 0, cloud.tails()
+    finally:
+        watch.close()
+    assert stalled < int(MAX_TIME_S / 0.025) - 1
+    assert_same_run(tmp_path / "out", onboard(MAX_TIME_S, PARTICLES, SEED, "known"))
+    assert jobs_served(cloud, "w1") > 0
