@@ -43,8 +43,6 @@ from fastslam.transport import (
 
 log = logging.getLogger("cloud_tracker")
 
-MAX_FUTURE_FRAMES = 10_000
-
 
 @dataclass
 class Track:
@@ -59,7 +57,6 @@ class Track:
     log_w: np.ndarray
     next_seq: int = 0
     record_seqs: deque[int] = field(default_factory=deque)
-    future: dict[int, tuple[Frame, float]] = field(default_factory=dict)
     last_pose: bytes | None = None
 
     @staticmethod
@@ -162,13 +159,11 @@ class Tracker:
                 self._publishers[robot].put(tr.last_pose)  # the robot may have missed it
             raise wire.WireError(f"frame {frame.seq} repeated (next is {tr.next_seq})")
         if frame.seq > tr.next_seq:
-            if len(tr.future) >= MAX_FUTURE_FRAMES:
-                raise wire.WireError(f"frame {frame.seq}: too many frames ahead of {tr.next_seq}")
-            tr.future[frame.seq] = (frame, msg["sent_s"])
-            return
+            # Frames from one publisher arrive in order; a gap means a lost frame, which the
+            # robot sends again, and the ones after it with it.
+            self.counters.add("out_of_order_frames")
+            raise wire.WireError(f"frame {frame.seq} out of order (next is {tr.next_seq})")
         self._process(tr, frame)
-        while tr.next_seq in tr.future and not self.stop.is_set():
-            self._process(tr, tr.future.pop(tr.next_seq)[0])
 
     def _process(self, tr: Track, frame: Frame) -> None:
         start = time.perf_counter()

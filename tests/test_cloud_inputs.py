@@ -1,0 +1,208 @@
+"""Bad input on every key of a running cloud is rejected (a reply saying why, a logged error,
+a counter) and changes nothing: the run it was thrown at still equals the onboard run. Then a
+client that is not part of the project, written from the README's schema alone (zenoh,
+msgpack and numpy, no fastslam import), gets the pose and the map and decodes them."""
+
+import re
+import threading
+
+import msgpack
+import numpy as np
+import pytest
+
+from fastslam import wire
+from fastslam.frames import Frame
+from fastslam.messages import frame_fields
+from fastslam.outputs import read_map_json, read_tum
+from tests.cloud_harness import SCENARIO, Cloud, assert_same_run, onboard
+
+MAX_TIME_S = 40.0
+PARTICLES = 30
+SEED = 2
+ROBOT = "robot1"
+
+
+def mutate(data: bytes, **changes) -> bytes:
+    raw = msgpack.unpackb(data)
+    for key, value in changes.items():
+        if value is None:
+            raw.pop(key)
+        else:
+            raw[key] = value
+    return msgpack.packb(raw, use_bin_type=True)
+
+
+def array(dtype: str, shape: list[int], values) -> dict:
+    return {"dtype": dtype, "shape": shape, "data": np.asarray(values).astype(dtype).tobytes()}
+
+
+def bad_frames() -> dict[str, bytes]:
+    good = wire.encode(
+        "frame", frame_fields(Frame.make(10**9, 1.0, 0.025, [3.0, 0.0], [[5.0, 0.1]], [1]), 0.0)
+    )
+    return {
+        "garbage": b"\x00\xffnot a message",
+        "empty": b"",
+        "wrong version": mutate(good, v=2),
+        "wrong type": mutate(good, type="pose"),
+        "missing field": mutate(good, control=None),
+        "wrong dtype": mutate(good, control=array("<f4", [2], [3.0, 0.0])),
+        "wrong shape": mutate(good, z=array("<f8", [1, 3], [[5.0, 0.1, 0.0]])),
+        "NaN": mutate(good, z=array("<f8", [1, 2], [[np.nan, 0.1]])),
+        "inf": mutate(good, control=array("<f8", [2], [np.inf, 0.0])),
+        "negative dt": mutate(good, dt_s=-0.025),
+        "oversized": mutate(
+            good,
+            z=array("<f8", [70_000, 2], np.ones((70_000, 2))),
+            z_ids=array("<i8", [70_000], np.ones(70_000)),
+        ),
+        "repeated": mutate(good, seq=0),
+        "out of order": good,
+    }
+
+
+def query(session, key: str, payload: bytes = b"", timeout_s: float = 10.0) -> list[bytes]:
+    return [
+        r.ok.payload.to_bytes()
+        for r in session.get(key, payload=payload, timeout=timeout_s)
+        if r.ok
+    ]
+
+
+def refused(replies: list[bytes]) -> str:
+    assert len(replies) == 1, replies
+    msg = msgpack.unpackb(replies[0])
+    assert msg["type"] == "ack" and msg["ok"] is False, msg
+    return msg["detail"]
+
+
+@pytest.fixture(scope="module")
+def attacked_run(tmp_path_factory):
+    """A run with every kind of bad input thrown at every key while it goes on."""
+    tmp = tmp_path_factory.mktemp("inputs")
+    cloud = Cloud(tmp / "logs")
+    out = tmp / "out"
+    try:
+        cloud.router()
+        cloud.service("mapper", "cloud_mapper")
+        cloud.service("tracker", "cloud_tracker", "--particles", PARTICLES, "--seed", SEED)
+        cloud.worker("w0")
+        session = cloud.client()
+        seen = {"seq": -1}
+        progress = threading.Event()
+
+        def on_pose(sample):
+            msg = msgpack.unpackb(sample.payload.to_bytes())
+            if msg.get("type") == "pose":
+                seen["seq"] = max(seen["seq"], msg["seq"])
+                if seen["seq"] >= 100:
+                    progress.set()
+
+        sub = session.declare_subscriber(f"fastslam/{ROBOT}/pose", on_pose)
+        cloud.service(
+            "robot",
+            "robot_agent",
+            "--scenario",
+            SCENARIO,
+            "--max-time-s",
+            MAX_TIME_S,
+            "--seed",
+            SEED,
+            "--realtime-factor",
+            8,
+            "--out",
+            out,
+        )
+        assert progress.wait(60), cloud.tails()
+        details = {}
+        for data in bad_frames().values():
+            session.put(f"fastslam/{ROBOT}/frame", data)
+        session.put(f"fastslam/{ROBOT}/pose", b"garbage pose for the robot")
+        record = wire.encode("ack", {"ok": True, "detail": ""})
+        for key, payload in {
+            f"fastslam/{ROBOT}/session": b"garbage",
+            f"fastslam/{ROBOT}/mapper/start": mutate(record, v=0),
+            f"fastslam/{ROBOT}/mapper/record": record,
+            f"fastslam/{ROBOT}/mapper/slices": b"\x93\x01\x02",
+            f"fastslam/{ROBOT}/map?start=-1": b"",
+            f"fastslam/{ROBOT}/map?count=abc": b"",
+            "fastslam/workers/w0/job": b"\xc1",
+        }.items():
+            details[key] = refused(query(session, key, payload))
+        assert cloud.wait("robot", 120.0) == 0, cloud.tails()
+        plain = {
+            "pose": query(session, f"fastslam/{ROBOT}/pose"),
+            "map": [
+                query(session, f"fastslam/{ROBOT}/map?start={s}&count=3") for s in range(0, 30, 3)
+            ],
+        }
+        sub.undeclare()
+        session.close()
+        for name in ("tracker", "mapper", "w0"):
+            cloud.stop(name)
+        yield cloud, out, details, plain
+    finally:
+        cloud.close()
+
+
+def test_bad_input_is_rejected_and_changes_nothing(attacked_run):
+    cloud, out, details, _ = attacked_run
+    assert_same_run(out, onboard(MAX_TIME_S, PARTICLES, SEED, "known"))
+    tracker = cloud.log("tracker")
+    frame_rejections = re.findall(r"rejected message on fastslam/robot1/frame: (.*)", tracker)
+    reasons = "\n".join(frame_rejections)
+    for expected in (
+        "not msgpack",
+        "wire version 2",
+        "message type 'pose'",
+        "frame.control",
+        "'<f4'",
+        "dimension is 3, expected 2",
+        "NaN or infinite",
+        "-0.025",
+        "exceeds the limit",
+        "repeated",
+        "out of order",
+    ):
+        assert expected in reasons, (expected, reasons)
+    # Every rejection counted.
+    counts = re.search(r"tracker stopped: .* (\{.*\})", tracker).group(1)
+    assert "'rejected:frame': 13" in counts, counts
+    assert "'rejected:session': 1" in counts, counts
+    for key, detail in details.items():
+        assert detail, key
+    mapper = cloud.log("mapper")
+    for key in ("mapper/start", "mapper/record", "mapper/slices", "map"):
+        assert f"rejected message on fastslam/robot1/{key}" in mapper, key
+    assert "rejected message on fastslam/workers/w0/job" in cloud.log("w0")
+    assert re.search(r"rejected message on fastslam/robot1/pose", cloud.log("robot"))
+
+
+def decode_array(raw: dict) -> np.ndarray:
+    """From the README: arrays are {dtype, shape, data} with raw little-endian bytes."""
+    return np.frombuffer(raw["data"], dtype=np.dtype(raw["dtype"])).reshape(raw["shape"])
+
+
+def test_plain_client_gets_pose_and_map(attacked_run):
+    _, out, _, plain = attacked_run
+    (pose_bytes,) = plain["pose"]
+    pose = msgpack.unpackb(pose_bytes)
+    assert pose["v"] == 1 and pose["type"] == "pose" and pose["robot"] == ROBOT
+    t_s, poses = read_tum(out / "estimate.tum")
+    assert pose["seq"] == len(t_s) - 1 and pose["t_s"] == t_s[-1]
+    np.testing.assert_allclose(decode_array(pose["mean"])[:2], poses[-1, :2], atol=1e-12)
+    assert decode_array(pose["cov"]).shape == (3, 3)
+    ids, means, covs = [], [], []
+    total = None
+    for (page,) in plain["map"]:
+        msg = msgpack.unpackb(page)
+        assert msg["type"] == "map"
+        total = msg["total"]
+        ids += list(decode_array(msg["ids"]))
+        means += list(decode_array(msg["mean"]))
+        covs += list(decode_array(msg["cov"]))
+    want_ids, want_means, want_covs = read_map_json(out / "map.json")
+    assert total == len(want_ids) and 3 < total <= 30
+    np.testing.assert_array_equal(ids, want_ids)
+    np.testing.assert_allclose(np.array(means), want_means, atol=1e-12)
+    np.testing.assert_allclose(np.array(covs).reshape(-1, 2, 2), want_covs, atol=1e-12)
