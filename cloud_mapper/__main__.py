@@ -11,6 +11,12 @@ from fastslam.transport import stop_on_signals
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_connection_arguments(parser)
+    parser.add_argument(
+        "--apply-delay-s",
+        type=float,
+        default=0.0,
+        help="delay each record's application, standing for a slower mapper (studies, tests)",
+    )
 
 
 def handle(args: argparse.Namespace) -> int:
@@ -18,7 +24,7 @@ def handle(args: argparse.Namespace) -> int:
 
     setup_logging(args.verbose)
     with stop_on_signals(threading.Event()) as stop:
-        stats = run(args.connect, stop, args.config)
+        stats = run(args.connect, stop, args.config, apply_delay_s=args.apply_delay_s)
     print(f"mapper stopped: {stats.robots} {stats.counters}")
     return 0
 

@@ -91,9 +91,10 @@ def slices_reply(
 
 
 class Mapper:
-    def __init__(self, session, stop: threading.Event) -> None:
+    def __init__(self, session, stop: threading.Event, apply_delay_s: float = 0.0) -> None:
         self.session = session
         self.stop = stop
+        self.apply_delay_s = apply_delay_s
         self.robots: dict[str, RobotMap] = {}
         self.cond = threading.Condition()
         self.counters = Counters()
@@ -171,6 +172,8 @@ class Mapper:
                 record = work.received.popleft()
                 work.applying = record
                 state, cfg, model = work.state, work.cfg, work.model
+            if self.apply_delay_s:
+                self.stop.wait(self.apply_delay_s)  # stands for a slower mapper (study, tests)
             new_state = apply_record(state, record, model.sensor.obs_cov, cfg.association)
             with self.cond:
                 if self.robots.get(work.robot) is work:
@@ -257,11 +260,13 @@ def run(
     stop: threading.Event | None = None,
     config_file=None,
     service_id: str = "mapper",
+    apply_delay_s: float = 0.0,
 ) -> MapperStats:
-    """Serve every robot's maps until `stop` is set."""
+    """Serve every robot's maps until `stop` is set. `apply_delay_s` delays each record's
+    application, standing for a slower mapper (the staleness study)."""
     stop = stop or threading.Event()
     session = open_client(connect, config_file)
-    mapper = Mapper(session, stop)
+    mapper = Mapper(session, stop, apply_delay_s)
     threads = [
         threading.Thread(target=fn, name=f"mapper-{fn.__name__}", daemon=True)
         for fn in (mapper.receive, mapper.apply, mapper.serve)

@@ -171,14 +171,16 @@ class Tracker:
         if frame.z.shape[0] == 0:
             tr.poses, tr.pose_cov = poses, pose_cov
             est = pose_estimate(poses, pose_cov, weights_from_log(tr.log_w))
-            self._publish(tr, frame, est.mean, est.cov, tr.last_record, False, start, 0.0)
+            self._publish(tr, frame, est.mean, est.cov, tr.last_record, False, start, 0.0, 0.0)
             tr.next_seq = frame.seq + 1
             return
         k = self.staleness
         min_seq = tr.record_seqs[-1 - k] if len(tr.record_seqs) > k else -1
+        asked = time.perf_counter()
         got = self._slices(tr, frame, poses, min_seq)
         if got is None:
             return
+        map_wait_s = time.perf_counter() - asked
         slices_msg, slices = got
         results = self._track(tr, frame, poses, pose_cov, slices_msg, slices)
         if results is None:
@@ -201,6 +203,7 @@ class Tracker:
             record.ancestors is not None,
             start,
             workers_s,
+            map_wait_s,
         )
         ack = request_until(
             self.session,
@@ -293,7 +296,7 @@ class Tracker:
         assoc = Association(cat("slots"), cat("associated"), cat("new"), new_ids)
         return prop, assoc, max(m["compute_s"] for m in parts)
 
-    def _publish(self, tr, frame, mean, cov, map_seq, resampled, start, workers_s) -> None:
+    def _publish(self, tr, frame, mean, cov, map_seq, resampled, start, workers_s, map_wait_s):
         data = wire.encode(
             "pose",
             {
@@ -307,6 +310,7 @@ class Tracker:
                 "resampled": resampled,
                 "tracker_s": time.perf_counter() - start,
                 "workers_s": workers_s,
+                "map_wait_s": map_wait_s,
             },
         )
         tr.last_pose = data

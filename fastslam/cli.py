@@ -99,6 +99,7 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             realtime_factor=args.realtime_factor,
             mrclam=args.mrclam,
             robot=args.robot,
+            mapper_delay_s=args.mapper_delay_s,
         )
     except (RuntimeError, TimeoutError) as exc:
         print(f"demo failed: {exc}", file=sys.stderr)
@@ -173,6 +174,10 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=0.0,
         help="robot pace: 0 lock-step (default), X > 0 X times real time",
+    )
+    demo.add_argument(
+        "--mapper-delay-s", type=float, default=0.0,
+        help="delay the mapper's record application (stands for a slower mapper)",
     )
     demo.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory")
     demo.set_defaults(handler=cmd_demo)

@@ -91,6 +91,7 @@ def run(
     realtime_factor: float = 0.0,
     mrclam: Path | None = None,
     robot: int | None = None,
+    mapper_delay_s: float = 0.0,
 ) -> dict:
     """Run the demo; returns the robot's metrics (also in `out/metrics.json`)."""
     out = Path(out)
@@ -103,7 +104,9 @@ def run(
     try:
         router = cloud.start("router", ["fastslam", "router", "--listen", endpoint], log_dir)
         wait_for_port(port, 15.0, router)
-        cloud.start("mapper", ["cloud_mapper", *conn], log_dir)
+        cloud.start(
+            "mapper", ["cloud_mapper", *conn, "--apply-delay-s", str(mapper_delay_s)], log_dir
+        )
         cloud.start(
             "tracker",
             [

@@ -15,7 +15,7 @@ _NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 def check_name(name: str, what: str = "robot id") -> str:
     """A robot or worker id usable as one key chunk: 1-64 of [A-Za-z0-9_-], not reserved."""
-    if not isinstance(name, str) or not _NAME.match(name):
+    if not isinstance(name, str) or not _NAME.fullmatch(name):  # `$` would allow "x\n"
         raise ValueError(f"{what} must be 1-64 characters of [A-Za-z0-9_-], got {name!r}")
     if what == "robot id" and name in RESERVED_NAMES:
         raise ValueError(f"robot id {name!r} is reserved")

@@ -134,6 +134,7 @@ SCHEMAS: dict[str, Schema] = {
             "resampled": Num(bool),
             "tracker_s": Num(float, lo=0.0),
             "workers_s": Num(float, lo=0.0),
+            "map_wait_s": Num(float, lo=0.0),
         },
         max_bytes=64 * 1024,
     ),
@@ -334,6 +335,8 @@ def _encode_fields(kind: str, fields: Mapping[str, Any]) -> dict:
             out[name] = str(value)
     nested = NESTED.get(kind)
     if nested is not None:
+        if nested[0] not in fields:
+            raise WireError(f"{kind}.{nested[0]}: missing")
         sub_kind, sub = fields[nested[0]]
         if sub_kind not in nested[1]:
             raise WireError(f"{kind}.{nested[0]}: cannot nest {sub_kind!r}")
@@ -354,7 +357,7 @@ def _decode_fields(raw: Any, expected: tuple[str, ...], dims: dict[str, int]) ->
     if not isinstance(raw, dict):
         raise WireError("message is not a map")
     version = raw.get("v")
-    if version != WIRE_VERSION:
+    if type(version) is not int or version != WIRE_VERSION:  # not True or 1.0
         raise WireError(f"wire version {version!r}, this build speaks {WIRE_VERSION}")
     kind = raw.get("type")
     if kind not in expected:
@@ -379,7 +382,10 @@ def _decode_fields(raw: Any, expected: tuple[str, ...], dims: dict[str, int]) ->
     if nested is not None:
         if nested[0] not in raw:
             raise WireError(f"{kind}.{nested[0]}: missing")
-        out[nested[0]] = _decode_fields(raw[nested[0]], nested[1], dims)
+        try:
+            out[nested[0]] = _decode_fields(raw[nested[0]], nested[1], dims)
+        except WireError as exc:
+            raise WireError(f"{kind}.{nested[0]}: {exc}") from None
     return Message(kind, out)
 
 
@@ -400,15 +406,16 @@ def decode(data: bytes, expected: str | tuple[str, ...]) -> Message:
     if not isinstance(data, bytes | bytearray | memoryview):
         raise WireError("payload is not bytes")
     limit = max(SCHEMAS[k].max_bytes for k in expected)
-    if len(data) > limit:
-        raise WireError(f"payload of {len(data)} bytes exceeds the limit of {limit}")
+    size = memoryview(data).nbytes  # len() of a memoryview counts items, not bytes
+    if size > limit:
+        raise WireError(f"payload of {size} bytes exceeds the limit of {limit}")
     try:
         raw = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types on garbage
         raise WireError(f"not msgpack: {type(exc).__name__}: {exc}") from None
     msg = _decode_fields(raw, expected, {})
-    if len(data) > SCHEMAS[msg.kind].max_bytes:
-        raise WireError(f"{msg.kind} of {len(data)} bytes exceeds its limit")
+    if size > SCHEMAS[msg.kind].max_bytes:
+        raise WireError(f"{msg.kind} of {size} bytes exceeds its limit")
     return msg
 
 

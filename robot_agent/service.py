@@ -38,8 +38,10 @@ LATENCY_COLUMNS = (
     "latency_s",
     "compute_s",
     "workers_s",
+    "map_wait_s",
     "transport_s",
     "map_seq",
+    "map_lag",
     "resends",
 )
 
@@ -51,6 +53,7 @@ class PoseRecord:
     received_s: float
     tracker_s: float
     workers_s: float
+    map_wait_s: float
     map_seq: int
     resampled: bool
 
@@ -116,6 +119,7 @@ class _Link:
             self.now(),
             msg["tracker_s"],
             msg["workers_s"],
+            msg["map_wait_s"],
             msg["map_seq"],
             msg["resampled"],
         )
@@ -244,8 +248,13 @@ def _finish(recording, cfg: FilterConfig, link: _Link, landmarks, wall_s, out_di
     resamples = sum(link.poses[f.seq].resampled for f in frames)
     result = RunResult(recording, cfg, t_s, poses, covs, landmarks, resamples, wall_s)
     rows = []
+    records: list[int] = []  # frames with observations so far: the tracker's step records
     for f in frames:
         pr = link.poses[f.seq]
+        # How many records before this frame its map did not include (0: the newest map).
+        lag = sum(1 for s in records[-64:] if s > pr.map_seq) if f.z.shape[0] else 0
+        if f.z.shape[0]:
+            records.append(f.seq)
         latency = pr.received_s - link.sent[f.seq]
         rows.append(
             {
@@ -257,8 +266,10 @@ def _finish(recording, cfg: FilterConfig, link: _Link, landmarks, wall_s, out_di
                 "latency_s": latency,
                 "compute_s": pr.tracker_s,
                 "workers_s": pr.workers_s,
+                "map_wait_s": pr.map_wait_s,
                 "transport_s": max(latency - pr.tracker_s, 0.0),
                 "map_seq": pr.map_seq,
+                "map_lag": lag,
                 "resends": link.resends.get(f.seq, 0),
             }
         )
