@@ -147,10 +147,14 @@ class Cloud:
         return zenoh.open(zenoh.Config.from_json5(json.dumps(cfg)))
 
 
-def onboard(max_time_s: float, particles: int, seed: int, association: str):
-    """The onboard run the cloud must reproduce (same scenario, seed and particles)."""
+def onboard(
+    max_time_s: float, particles: int, seed: int, association: str, filter_seed: int | None = None
+):
+    """The onboard run the cloud must reproduce (same scenario, seed and particles); the
+    simulation uses `seed`, the filter `filter_seed` (default the same)."""
     recording = simulate(load_scenario(SCENARIO), seed, max_time_s=max_time_s)
-    cfg = FilterConfig(particles=particles, seed=seed, association=association)
+    filter_seed = seed if filter_seed is None else filter_seed
+    cfg = FilterConfig(particles=particles, seed=filter_seed, association=association)
     return run_filter(recording, cfg, progress=False)
 
 

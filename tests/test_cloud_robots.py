@@ -1,0 +1,50 @@
+"""Several robots share one cloud without mixing: each gets exactly its own onboard run."""
+
+from tests.cloud_harness import SCENARIO, Cloud, assert_same_run, onboard
+
+MAX_TIME_S = 30.0
+PARTICLES = 30
+FILTER_SEED = 7
+
+
+def test_two_robots_share_one_cloud(tmp_path):
+    cloud = Cloud(tmp_path / "logs")
+    try:
+        cloud.router()
+        cloud.service("mapper", "cloud_mapper")
+        cloud.service(
+            "tracker",
+            "cloud_tracker",
+            "--particles",
+            PARTICLES,
+            "--seed",
+            FILTER_SEED,
+            "--association",
+            "unknown",
+        )
+        cloud.worker("w0")
+        cloud.worker("w1")
+        for robot, seed in (("alpha", 1), ("bravo", 2)):
+            cloud.service(
+                robot,
+                "robot_agent",
+                "--robot-id",
+                robot,
+                "--scenario",
+                SCENARIO,
+                "--max-time-s",
+                MAX_TIME_S,
+                "--seed",
+                seed,
+                "--realtime-factor",
+                0,
+                "--out",
+                tmp_path / robot,
+            )
+        for robot in ("alpha", "bravo"):
+            assert cloud.wait(robot, 120.0) == 0, cloud.tails()
+    finally:
+        cloud.close()
+    for robot, seed in (("alpha", 1), ("bravo", 2)):
+        want = onboard(MAX_TIME_S, PARTICLES, seed, "unknown", filter_seed=FILTER_SEED)
+        assert_same_run(tmp_path / robot, want)
