@@ -1,0 +1,111 @@
+"""Per-step tracking latency through the cloud against the onboard filter, in the same run.
+
+    python -m benchmarks.cloud_latency [--particles 100 500 1000 10000] [--workers 1 2 4]
+                                       [--max-time-s 20] [--staleness 0]
+
+For each particle count the onboard filter (`fastslam.filter.step`) is timed frame by frame
+over the first `--max-time-s` seconds of example_webmap; then for each worker count a whole
+cloud (`fastslam demo`: router, mapper, tracker, workers and a lock-step robot, each its own
+process on loopback) runs the same frames, and the robot's latency.csv gives, per frame, the
+time from sending the frame to receiving its pose. Reported over the frames with
+observations (the tracking steps that go to the workers) and over the others (prediction only,
+answered by the tracker alone):
+- latency p50 / p95, and onboard p50 / p95 of the same frames;
+- overhead p50: latency minus the onboard time of the same frame (serialisation, transport,
+  the mapper's slices and the job round trips);
+- the parts: workers (the slowest shard's compute), tracker (frame in to pose out) and
+  transport (latency minus tracker).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fastslam import demo
+from fastslam.config import FilterConfig
+from fastslam.filter import step
+from fastslam.scenario import load_scenario
+from fastslam.simulator import simulate
+from fastslam.state import initial_state
+
+SCENARIO = Path(__file__).parents[1] / "tests" / "data" / "example_webmap.json"
+
+
+def onboard_times(recording, particles: int, seed: int) -> np.ndarray:
+    """Seconds per frame of the onboard filter, `(T,)`."""
+    cfg = FilterConfig(particles=particles, seed=seed)
+    state = initial_state(recording.robot, cfg)
+    times = np.empty(len(recording.frames))
+    for i, frame in enumerate(recording.frames):
+        start = time.perf_counter()
+        state, _ = step(state, frame, recording.robot, cfg)
+        times[i] = time.perf_counter() - start
+    return times
+
+
+def read_latency(path: Path) -> dict[str, np.ndarray]:
+    with open(path) as fh:
+        rows = list(csv.DictReader(fh))
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+def ms(values: np.ndarray, q: float) -> float:
+    return float(np.percentile(values, q) * 1e3) if values.size else float("nan")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--particles", type=int, nargs="+", default=[100, 500, 1000, 10000])
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4])
+    parser.add_argument("--max-time-s", type=float, default=20.0)
+    parser.add_argument("--staleness", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=1)
+    args = parser.parse_args()
+
+    recording = simulate(load_scenario(SCENARIO), args.seed, max_time_s=args.max_time_s)
+    obs = np.array([f.z.shape[0] > 0 for f in recording.frames])
+    print(
+        f"example_webmap, first {args.max_time_s:g} s: {len(obs)} frames, {obs.sum()} with "
+        f"observations; staleness {args.staleness}; times in ms\n"
+    )
+    print(
+        "| P | workers | obs p50 | obs p95 | onboard obs p50 | onboard obs p95 | overhead p50 "
+        "| workers p50 | tracker p50 | transport p50 | predict-only p50 | onboard predict p50 |"
+    )
+    print("|---:" * 12 + "|")
+    with tempfile.TemporaryDirectory() as tmp:
+        for p in args.particles:
+            onboard = onboard_times(recording, p, args.seed)
+            for w in args.workers:
+                out = Path(tmp) / f"p{p}_w{w}"
+                demo.run(
+                    scenario=SCENARIO,
+                    workers=w,
+                    particles=p,
+                    seed=args.seed,
+                    out=out,
+                    staleness=args.staleness,
+                    max_time_s=args.max_time_s,
+                )
+                lat = read_latency(out / "latency.csv")
+                o = lat["observations"] > 0
+                overhead = lat["latency_s"][o] - onboard[o]
+                print(
+                    f"| {p:,} | {w} | {ms(lat['latency_s'][o], 50):.2f} | "
+                    f"{ms(lat['latency_s'][o], 95):.2f} | {ms(onboard[o], 50):.2f} | "
+                    f"{ms(onboard[o], 95):.2f} | {ms(overhead, 50):.2f} | "
+                    f"{ms(lat['workers_s'][o], 50):.2f} | {ms(lat['compute_s'][o], 50):.2f} | "
+                    f"{ms(lat['transport_s'][o], 50):.2f} | {ms(lat['latency_s'][~o], 50):.2f} | "
+                    f"{ms(onboard[~o], 50):.2f} |",
+                    flush=True,
+                )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,105 @@
+"""Does a tracking step grow with the map? Time the pieces of one observation step with M
+landmarks in every particle's map and the same two in view.
+
+    python -m benchmarks.map_size [--particles 100 1000] [--landmarks 35 500 5000]
+
+The pieces are the ones the services run (fastslam.mapping, fastslam.tracking): the mapper's
+slices for the frame (known: by identity; unknown: the candidates in range), a worker's
+association + proposal + weight, the tracker's weighing, resampling and draw, and, off the
+tracking path, the mapper's application of the step record (landmark updates, following the
+ancestry). The robot stands at the origin with 35 landmarks within 25 m; the other M - 35
+lie on a grid 1 km away, out of range.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+from fastslam.config import FilterConfig, RobotModel
+from fastslam.frames import Frame
+from fastslam.mapping import apply_record, map_slices
+from fastslam.observation import observe
+from fastslam.state import ParticleState
+from fastslam.tracking import conclude, track_particles
+
+NEAR = 35
+
+
+def synthetic_state(p: int, m: int, rng: np.random.Generator) -> ParticleState:
+    near = rng.uniform(-25, 25, (NEAR, 2))
+    side = int(np.ceil(np.sqrt(max(m - NEAR, 1))))
+    grid = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2) * 5.0
+    far = 1000.0 + grid[: m - NEAR]
+    truth = np.concatenate([near, far])[:m]
+    lm_mean = truth[None] + rng.normal(0, 0.1, (p, m, 2))
+    lm_cov = np.tile(np.eye(2) * 0.01, (p, m, 1, 1))
+    poses = rng.normal(0, 0.05, (p, 3))
+    return ParticleState(
+        poses=poses,
+        pose_cov=np.tile(np.diag([0.01, 0.01, 0.001]), (p, 1, 1)),
+        log_w=np.full(p, -np.log(p)),
+        lm_mean=lm_mean,
+        lm_cov=lm_cov,
+        lm_count=np.full(p, m, dtype=np.int64),
+        lm_ids=np.arange(m, dtype=np.int64),
+    ), truth
+
+
+def median_ms(fn, repeats: int = 7) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times) * 1e3
+
+
+def time_pieces(association: str, p: int, m: int) -> tuple[float, float, float, float]:
+    """Median ms of: the mapper's slices, a worker's job, the tracker's conclusion, and the
+    mapper's application of the record."""
+    sensor = RobotModel().sensor
+    state, truth = synthetic_state(p, m, np.random.default_rng(0))
+    seen = [0, 1]
+    z, _, _ = observe(np.zeros((1, 3)), truth[seen][None])
+    frame = Frame.make(1, 0.2, 0.025, [3.0, 0.0], z[0], seen)
+    # Threshold 1: every step resamples, so the record's application follows an ancestry.
+    cfg = FilterConfig(particles=p, association=association, resample_threshold=1.0)
+    margin = cfg.candidate_margin_m
+    sl = map_slices(state, state.poses, frame.z_ids, sensor, association, margin)
+    prop, assoc = track_particles(state.poses, state.pose_cov, frame.z, sl, sensor, cfg)
+    record = conclude(state.log_w, prop, assoc, 1, frame.z, frame.z_ids, cfg).record
+    return (
+        median_ms(lambda: map_slices(state, state.poses, frame.z_ids, sensor, association, margin)),
+        median_ms(lambda: track_particles(state.poses, state.pose_cov, frame.z, sl, sensor, cfg)),
+        median_ms(lambda: conclude(state.log_w, prop, assoc, 1, frame.z, frame.z_ids, cfg)),
+        median_ms(lambda: apply_record(state, record, sensor.obs_cov, association)),
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--particles", type=int, nargs="+", default=[100, 1000])
+    parser.add_argument("--landmarks", type=int, nargs="+", default=[35, 500, 5000])
+    args = parser.parse_args()
+    print(
+        "| association | P | M | mapper slices ms | worker ms | tracker ms | tracking total ms "
+        "| mapper apply ms |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    for association in ("known", "unknown"):
+        for p in args.particles:
+            for m in args.landmarks:
+                t_sl, t_w, t_c, t_a = time_pieces(association, p, m)
+                print(
+                    f"| {association} | {p:,} | {m:,} | {t_sl:.2f} | {t_w:.2f} | {t_c:.2f} | "
+                    f"{t_sl + t_w + t_c:.2f} | {t_a:.2f} |",
+                    flush=True,
+                )
+
+
+if __name__ == "__main__":
+    main()
