@@ -46,6 +46,7 @@ def synthetic_state(p: int, m: int, rng: np.random.Generator) -> ParticleState:
         lm_cov=lm_cov,
         lm_count=np.full(p, m, dtype=np.int64),
         lm_ids=np.arange(m, dtype=np.int64),
+        lm_box=np.stack([lm_mean.min(axis=0), lm_mean.max(axis=0)], axis=1),
     ), truth
 
 

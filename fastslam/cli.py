@@ -176,7 +176,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="robot pace: 0 lock-step (default), X > 0 X times real time",
     )
     demo.add_argument(
-        "--mapper-delay-s", type=float, default=0.0,
+        "--mapper-delay-s",
+        type=float,
+        default=0.0,
         help="delay the mapper's record application (stands for a slower mapper)",
     )
     demo.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory")

@@ -17,7 +17,7 @@ from fastslam.association import Association, associate_known
 from fastslam.config import AssociationMode, SensorConfig
 from fastslam.landmarks import ekf_update
 from fastslam.observation import landmark_from_observation
-from fastslam.state import ParticleState, gather, with_capacity
+from fastslam.state import ParticleState, gather, widen_boxes, with_capacity
 
 # The mapper's range filter is looser than the association's exact candidate test, so that
 # round-off in either never drops a landmark the association would consider.
@@ -71,17 +71,26 @@ def candidates(
     """Each particle's landmarks within `max_range_m + margin_m` (plus a slack) of its
     predicted position `poses (P, 3)`."""
     p, m = state.particles, state.capacity
-    exists = np.arange(m)[None, :] < state.lm_count[:, None]
     reach = sensor.max_range_m + margin_m + CANDIDATE_SLACK_M
-    d = state.lm_mean - poses[:, None, :2]
+    if state.lm_box is None:
+        pool = np.arange(m)
+    else:
+        # Slots whose box meets the particles' positions grown by the reach: O(M), not O(P M).
+        lo = poses[:, :2].min(axis=0) - reach
+        hi = poses[:, :2].max(axis=0) + reach
+        box = state.lm_box
+        pool = np.nonzero(np.all((box[:, 0] <= hi) & (box[:, 1] >= lo), axis=1))[0]
+    exists = pool[None, :] < state.lm_count[:, None]
+    d = state.lm_mean[:, pool] - poses[:, None, :2]
     near = exists & (np.einsum("pmi,pmi->pm", d, d) <= reach * reach)
-    width = int(near.sum(axis=1).max()) if m else 0
+    width = int(near.sum(axis=1).max()) if pool.size else 0
     slots = np.full((p, width), -1, dtype=np.int64)
     mean = np.zeros((p, width, 2))
     cov = np.zeros((p, width, 2, 2))
     if width:
-        p_idx, s_idx = np.nonzero(near)  # row-major: slot order within each particle
-        col = (np.cumsum(near, axis=1) - 1)[p_idx, s_idx]
+        p_idx, k_idx = np.nonzero(near)  # row-major: slot order within each particle
+        col = (np.cumsum(near, axis=1) - 1)[p_idx, k_idx]
+        s_idx = pool[k_idx]
         slots[p_idx, col] = s_idx
         mean[p_idx, col] = state.lm_mean[p_idx, s_idx]
         cov[p_idx, col] = state.lm_cov[p_idx, s_idx]
@@ -176,6 +185,7 @@ def update_map(
     n_new = assoc.new.sum(axis=1)
     state = with_capacity(state, int((state.lm_count + n_new).max()))
     lm_mean, lm_cov = state.lm_mean.copy(), state.lm_cov.copy()
+    lm_box = None if state.lm_box is None else state.lm_box.copy()
     if assoc.associated.any():
         p_idx, j_idx = np.nonzero(assoc.associated)
         mean, cov = ekf_update(
@@ -183,16 +193,23 @@ def update_map(
         )
         lm_mean[p_idx, assoc.slots[p_idx, j_idx]] = mean
         lm_cov[p_idx, assoc.slots[p_idx, j_idx]] = cov
+        widen_boxes(lm_box, assoc.slots[p_idx, j_idx], mean)
     lm_ids = state.lm_ids
     if assoc.any_new:
         p_idx, j_idx = np.nonzero(assoc.new)
         mean, cov = landmark_from_observation(sampled[p_idx], z[j_idx], obs_cov)
         lm_mean[p_idx, assoc.slots[p_idx, j_idx]] = mean
         lm_cov[p_idx, assoc.slots[p_idx, j_idx]] = cov
+        widen_boxes(lm_box, assoc.slots[p_idx, j_idx], mean)
         new_cols = np.nonzero(assoc.new_ids >= 0)[0]
         if new_cols.size:
             lm_ids = lm_ids.copy()
             lm_ids[assoc.slots[0, new_cols]] = assoc.new_ids[new_cols]
     return replace(
-        state, lm_mean=lm_mean, lm_cov=lm_cov, lm_count=state.lm_count + n_new, lm_ids=lm_ids
+        state,
+        lm_mean=lm_mean,
+        lm_cov=lm_cov,
+        lm_count=state.lm_count + n_new,
+        lm_ids=lm_ids,
+        lm_box=lm_box,
     )

@@ -20,7 +20,13 @@ _MIN_CAPACITY = 8
 @dataclass(frozen=True, eq=False)
 class ParticleState:
     """poses `(P, 3)`, pose_cov `(P, 3, 3)`, log_w `(P,)` (normalised), lm_mean `(P, M, 2)`,
-    lm_cov `(P, M, 2, 2)`, lm_count `(P,)`, lm_ids `(M,)`."""
+    lm_cov `(P, M, 2, 2)`, lm_count `(P,)`, lm_ids `(M,)`.
+
+    lm_box `(M, 2, 2)`, optional: per slot a box `[lo, hi]` holding that slot's mean in every
+    particle (empty, lo > hi, for an unused slot). It is kept conservative, never tight: updates
+    widen it and resampling leaves it, so a range search can skip every slot whose box is out
+    of reach without looking at the particles (the mapper's candidate search, flat in M).
+    """
 
     poses: np.ndarray
     pose_cov: np.ndarray
@@ -29,6 +35,7 @@ class ParticleState:
     lm_cov: np.ndarray
     lm_count: np.ndarray
     lm_ids: np.ndarray
+    lm_box: np.ndarray | None = None
 
     @property
     def particles(self) -> int:
@@ -73,7 +80,23 @@ def initial_state(robot: RobotModel, cfg: FilterConfig) -> ParticleState:
         lm_cov=np.zeros((p, _MIN_CAPACITY, 2, 2)),
         lm_count=np.zeros(p, dtype=np.int64),
         lm_ids=np.full(_MIN_CAPACITY, -1, dtype=np.int64),
+        lm_box=empty_boxes(_MIN_CAPACITY),
     )
+
+
+def empty_boxes(m: int) -> np.ndarray:
+    """`(m, 2, 2)` empty boxes: lo = +inf, hi = -inf."""
+    box = np.empty((m, 2, 2))
+    box[:, 0], box[:, 1] = np.inf, -np.inf
+    return box
+
+
+def widen_boxes(box: np.ndarray | None, slots: np.ndarray, means: np.ndarray) -> None:
+    """Grow `box (M, 2, 2)` in place to hold `means (N, 2)` at `slots (N,)`."""
+    if box is None or slots.size == 0:
+        return
+    np.minimum.at(box[:, 0], slots, means)
+    np.maximum.at(box[:, 1], slots, means)
 
 
 def with_capacity(state: ParticleState, needed: int) -> ParticleState:
@@ -89,7 +112,11 @@ def with_capacity(state: ParticleState, needed: int) -> ParticleState:
     lm_mean[:, :m] = state.lm_mean
     lm_cov[:, :m] = state.lm_cov
     lm_ids[:m] = state.lm_ids
-    return replace(state, lm_mean=lm_mean, lm_cov=lm_cov, lm_ids=lm_ids)
+    lm_box = None
+    if state.lm_box is not None:
+        lm_box = empty_boxes(new_m)
+        lm_box[:m] = state.lm_box
+    return replace(state, lm_mean=lm_mean, lm_cov=lm_cov, lm_ids=lm_ids, lm_box=lm_box)
 
 
 def gather(
