@@ -174,7 +174,14 @@ class Mapper:
                 state, cfg, model = work.state, work.cfg, work.model
             if self.apply_delay_s:
                 self.stop.wait(self.apply_delay_s)  # stands for a slower mapper (study, tests)
-            new_state = apply_record(state, record, model.sensor.obs_cov, cfg.association)
+            try:
+                new_state = apply_record(state, record, model.sensor.obs_cov, cfg.association)
+            except (ValueError, IndexError) as exc:
+                # A record that passed decoding but does not fit this map: keep the map as it
+                # is and go on (the step is lost for the map, and said so).
+                self.counters.add("bad_records")
+                log.error("robot %s: record %d not applied: %s", work.robot, record.seq, exc)
+                new_state = state
             with self.cond:
                 if self.robots.get(work.robot) is work:
                     work.state, work.seq, work.applying = new_state, record.seq, None

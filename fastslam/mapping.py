@@ -143,6 +143,11 @@ def _record_association(
     """
     if association == "known":
         return associate_known(record.z_ids, state.lm_ids, int(state.lm_count[0]), state.particles)
+    if record.slots.shape != record.associated.shape or record.poses.shape[0] != state.particles:
+        raise ValueError("record does not match the map's particles")
+    beyond = record.associated & (record.slots >= state.lm_count[:, None])
+    if beyond.any():
+        raise ValueError("record associates an observation with a landmark the map lacks")
     new = record.new
     new_slots = state.lm_count[:, None] + np.cumsum(new, axis=1) - 1
     slots = np.where(record.associated, record.slots, np.where(new, new_slots, -1))
