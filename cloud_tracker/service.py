@@ -14,10 +14,11 @@ import logging
 import threading
 import time
 import uuid
-from collections import deque
+from collections import OrderedDict, deque
 from dataclasses import dataclass, field
 
 import numpy as np
+import zenoh
 
 from cloud_tracker.workers import Shard, WorkerPool, run_shards, shard_bounds
 from fastslam import keys, wire
@@ -43,6 +44,10 @@ from fastslam.transport import (
 
 log = logging.getLogger("cloud_tracker")
 
+# Poses kept to answer a frame sent again (its pose was lost); frames further back than this
+# are not resent by a robot that waits `resend_s` for each.
+RECENT_POSES = 4096
+
 
 @dataclass
 class Track:
@@ -57,7 +62,7 @@ class Track:
     log_w: np.ndarray
     next_seq: int = 0
     record_seqs: deque[int] = field(default_factory=deque)
-    last_pose: bytes | None = None
+    recent_poses: OrderedDict[int, bytes] = field(default_factory=OrderedDict)
 
     @staticmethod
     def start(robot: str, model: RobotModel, cfg: FilterConfig) -> Track:
@@ -133,7 +138,10 @@ class Tracker:
         if not self._start_mapper(robot, model):
             return wire.ack(False, "tracker stopping")
         self.tracks[robot] = Track.start(robot, model, self.cfg)
-        self._publishers[robot] = self.session.declare_publisher(keys.pose(robot), express=True)
+        # Block rather than drop under congestion: a dropped pose costs the robot a resend.
+        self._publishers[robot] = self.session.declare_publisher(
+            keys.pose(robot), express=True, congestion_control=zenoh.CongestionControl.BLOCK
+        )
         log.info("robot %s: session started (%s motion)", robot, model.motion.kind)
         return wire.encode("welcome", {"robot": robot, **wire.filter_fields(self.cfg)})
 
@@ -155,8 +163,9 @@ class Tracker:
             raise wire.WireError(f"frame {frame.seq} from robot {robot!r} before its hello")
         if frame.seq < tr.next_seq:
             self.counters.add("repeated_frames")
-            if frame.seq == tr.next_seq - 1 and tr.last_pose is not None:
-                self._publishers[robot].put(tr.last_pose)  # the robot may have missed it
+            again = tr.recent_poses.get(frame.seq)
+            if again is not None:
+                self._publishers[robot].put(again)  # the robot may have missed it
             raise wire.WireError(f"frame {frame.seq} repeated (next is {tr.next_seq})")
         if frame.seq > tr.next_seq:
             # Frames from one publisher arrive in order; a gap means a lost frame, which the
@@ -313,7 +322,9 @@ class Tracker:
                 "map_wait_s": map_wait_s,
             },
         )
-        tr.last_pose = data
+        tr.recent_poses[frame.seq] = data
+        while len(tr.recent_poses) > RECENT_POSES:
+            tr.recent_poses.popitem(last=False)
         with self._poses_lock:
             self._latest[tr.robot] = data
         self._publishers[tr.robot].put(data)

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from fastslam import keys, wire
 from fastslam.config import FilterConfig
@@ -25,7 +26,15 @@ from fastslam.estimate import MapEstimate
 from fastslam.frames import Recording
 from fastslam.messages import frame_fields
 from fastslam.runner import RunResult, write_outputs
-from fastslam.transport import Counters, Inbox, open_client, payload_bytes, reject, request_until
+from fastslam.transport import (
+    Counters,
+    Inbox,
+    Refused,
+    open_client,
+    payload_bytes,
+    reject,
+    request_until,
+)
 
 log = logging.getLogger("robot_agent")
 
@@ -78,7 +87,9 @@ class _Link:
         self.inbox = Inbox()
         self.key = keys.pose(robot_id)
         self._sub = session.declare_subscriber(self.key, self.inbox.callback("pose"))
-        self._pub = session.declare_publisher(keys.frame(robot_id), express=True)
+        self._pub = session.declare_publisher(
+            keys.frame(robot_id), express=True, congestion_control=zenoh.CongestionControl.BLOCK
+        )
         self.t0 = time.monotonic()
         self.poses: dict[int, PoseRecord] = {}
         self.sent: dict[int, float] = {}
@@ -215,15 +226,20 @@ def fetch_map(session, robot_id: str, min_seq: int, stop: threading.Event) -> Ma
     ids, means, covs = [], [], []
     start, total = 0, None
     while total is None or start < total:
-        msg = request_until(
-            session,
-            keys.map_(robot_id),
-            b"",
-            "map",
-            stop,
-            what="the map",
-            parameters=f"start={start}&min_seq={min_seq}",
-        )
+        try:
+            msg = request_until(
+                session,
+                keys.map_(robot_id),
+                b"",
+                "map",
+                stop,
+                what="the map",
+                parameters=f"start={start}&min_seq={min_seq}",
+            )
+        except Refused as exc:  # e.g. not ready yet: ask again
+            log.warning("map: %s", exc)
+            stop.wait(0.2)
+            continue
         if msg is None:
             return None
         total = msg["total"]
