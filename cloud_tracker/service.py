@@ -11,6 +11,7 @@ mapper applies the last K records (K = 0 is exact FastSLAM 2.0, identical to onb
 from __future__ import annotations
 
 import logging
+import queue
 import threading
 import time
 import uuid
@@ -105,6 +106,7 @@ class Tracker:
         self.counters = Counters()
         self.inbox = Inbox()
         self.pose_queries = Inbox()
+        self.records: queue.Queue[tuple[str, int, bytes]] = queue.Queue()
         self.pool = WorkerPool(session)
         self._poses_lock = threading.Lock()
         self._latest: dict[str, bytes] = {}
@@ -214,17 +216,30 @@ class Tracker:
             workers_s,
             map_wait_s,
         )
-        ack = request_until(
-            self.session,
-            keys.mapper_record(tr.robot),
-            wire.encode("record", record_fields(record, prev)),
-            "ack",
-            self.stop,
-            what="the mapper",
-        )
-        if ack is not None and not ack["ok"]:
-            self.counters.add("records_refused")
-            log.error("robot %s: mapper refused record %d: %s", tr.robot, frame.seq, ack["detail"])
+        # Off this thread: the next frame need not wait for the acknowledgement (the mapper
+        # orders records by prev_seq, and the next slice request waits for the map it needs).
+        self.records.put((tr.robot, frame.seq, wire.encode("record", record_fields(record, prev))))
+
+    # record sender thread
+
+    def send_records(self) -> None:
+        """Deliver step records to the mapper in order, each until acknowledged."""
+        while not self.stop.is_set():
+            try:
+                robot, seq, data = self.records.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            ack = request_until(
+                self.session,
+                keys.mapper_record(robot),
+                data,
+                "ack",
+                self.stop,
+                what="the mapper",
+            )
+            if ack is not None and not ack["ok"]:
+                self.counters.add("records_refused")
+                log.error("robot %s: mapper refused record %d: %s", robot, seq, ack["detail"])
 
     def _slices(self, tr: Track, frame: Frame, poses: np.ndarray, min_seq: int):
         request = wire.encode(
@@ -363,7 +378,10 @@ def run(
     stop = stop or threading.Event()
     session = open_client(connect, config_file)
     tracker = Tracker(session, cfg, staleness, stop, job_timeout_s)
-    poses_thread = threading.Thread(target=tracker.answer_pose_queries, daemon=True)
+    threads = [
+        threading.Thread(target=tracker.answer_pose_queries, daemon=True),
+        threading.Thread(target=tracker.send_records, daemon=True),
+    ]
     held: list = []
     try:
         # Declared entities live as long as their Python objects: hold them.
@@ -375,7 +393,8 @@ def run(
                 keys.service_token("tracker", service_id or f"t{uuid.uuid4().hex[:8]}")
             ),
         ]
-        poses_thread.start()
+        for t in threads:
+            t.start()
         log.info(
             "tracker ready: %d particles, seed %d, %s association, staleness %d",
             cfg.particles,
@@ -385,7 +404,8 @@ def run(
         )
         tracker.loop()
     finally:
-        poses_thread.join(timeout=2.0)
+        for t in threads:
+            t.join(timeout=2.0)
         held.clear()
         session.close()
     return TrackerStats(
