@@ -32,6 +32,8 @@ class Stream(IntEnum):
     RESAMPLE = 2
     SIM_CONTROL = 3
     SIM_OBSERVATION = 4
+    LINK_UP = 5
+    LINK_DOWN = 6
 
 
 def philox4x32(counter: np.ndarray, key: np.ndarray, rounds: int = 10) -> np.ndarray:
