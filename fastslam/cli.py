@@ -12,6 +12,7 @@ from pathlib import Path
 
 from fastslam.config import FilterConfig
 from fastslam.frames import Recording
+from fastslam.service_args import add_link_arguments, link_argv
 
 
 def add_source_arguments(parser: argparse.ArgumentParser) -> None:
@@ -100,6 +101,7 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             mrclam=args.mrclam,
             robot=args.robot,
             mapper_delay_s=args.mapper_delay_s,
+            robot_args=link_argv(args),
         )
     except (RuntimeError, TimeoutError) as exc:
         print(f"demo failed: {exc}", file=sys.stderr)
@@ -182,6 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="delay the mapper's record application (stands for a slower mapper)",
     )
     demo.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory")
+    add_link_arguments(demo)
     demo.set_defaults(handler=cmd_demo)
 
     router = sub.add_parser("router", help="a Zenoh router through the Python API")

@@ -92,6 +92,7 @@ def run(
     mrclam: Path | None = None,
     robot: int | None = None,
     mapper_delay_s: float = 0.0,
+    robot_args: list[str] | None = None,
 ) -> dict:
     """Run the demo; returns the robot's metrics (also in `out/metrics.json`)."""
     out = Path(out)
@@ -144,6 +145,7 @@ def run(
                 str(out),
                 "--realtime-factor",
                 str(realtime_factor),
+                *(robot_args or []),
             ],
             log_dir,
         )

@@ -9,6 +9,7 @@ from __future__ import annotations
 import re
 
 ROOT = "fastslam"
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # where services look for the router by default
 RESERVED_NAMES = frozenset({"workers", "services"})
 _NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 

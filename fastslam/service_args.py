@@ -7,7 +7,7 @@ import logging
 import threading
 from pathlib import Path
 
-from fastslam.transport import DEFAULT_ENDPOINT
+from fastslam.keys import DEFAULT_ENDPOINT
 
 
 def add_connection_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,3 +33,79 @@ def setup_logging(verbose: bool) -> None:
 
 def new_stop() -> threading.Event:
     return threading.Event()
+
+
+def add_link_arguments(parser: argparse.ArgumentParser) -> None:
+    """The emulated robot link (fastslam.link), the same model each way, one-way figures."""
+    g = parser.add_argument_group("emulated network link (each direction, one way)")
+    g.add_argument("--delay-ms", type=float, default=0.0, help="constant delay")
+    g.add_argument("--jitter-ms", type=float, default=0.0, help="jitter standard deviation")
+    g.add_argument("--jitter", choices=("normal", "pareto"), default="normal")
+    g.add_argument("--loss", type=float, default=0.0, help="independent loss probability")
+    g.add_argument(
+        "--burst",
+        type=float,
+        nargs=2,
+        metavar=("P_GOOD_BAD", "P_BAD_GOOD"),
+        default=None,
+        help="Gilbert-Elliott bursty loss (all lost in the bad state)",
+    )
+    g.add_argument("--bandwidth-kbps", type=float, default=0.0, help="0: unlimited")
+    g.add_argument(
+        "--trace",
+        type=Path,
+        default=None,
+        help="replay one-way delays from a file (ms, one per line)",
+    )
+    g.add_argument("--link-seed", type=int, default=0, help="seed of the link's randomness")
+    g.add_argument(
+        "--resend-s",
+        type=float,
+        default=0.5,
+        help="the robot sends a frame again when its pose is this late",
+    )
+
+
+def link_config(args: argparse.Namespace, parser: argparse.ArgumentParser):
+    """The LinkConfig named by the link arguments (parser errors for bad values)."""
+    from fastslam.link import GilbertElliott, LinkConfig, load_trace
+
+    try:
+        burst = GilbertElliott(*args.burst) if args.burst else None
+        trace = load_trace(args.trace) if args.trace else ()
+        return LinkConfig(
+            delay_ms=args.delay_ms,
+            jitter_ms=args.jitter_ms,
+            jitter=args.jitter,
+            loss=args.loss,
+            burst=burst,
+            bandwidth_kbps=args.bandwidth_kbps,
+            trace_ms=trace,
+        )
+    except (OSError, ValueError) as exc:
+        parser.error(str(exc))
+
+
+def link_argv(args: argparse.Namespace) -> list[str]:
+    """The link arguments again, to pass on to a robot process."""
+    argv = [
+        "--delay-ms",
+        str(args.delay_ms),
+        "--jitter-ms",
+        str(args.jitter_ms),
+        "--jitter",
+        args.jitter,
+        "--loss",
+        str(args.loss),
+        "--bandwidth-kbps",
+        str(args.bandwidth_kbps),
+        "--link-seed",
+        str(args.link_seed),
+        "--resend-s",
+        str(args.resend_s),
+    ]
+    if args.burst:
+        argv += ["--burst", *map(str, args.burst)]
+    if args.trace:
+        argv += ["--trace", str(args.trace)]
+    return argv

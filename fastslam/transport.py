@@ -23,10 +23,10 @@ from typing import Any
 import zenoh
 
 from fastslam import wire
+from fastslam.keys import DEFAULT_ENDPOINT
 
 log = logging.getLogger("fastslam.transport")
 
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 # Scouting off: the services always name their router (fast open, no stray peers in tests).
 _NO_SCOUTING = {"delay": 0, "multicast": {"enabled": False}, "gossip": {"enabled": False}}
 

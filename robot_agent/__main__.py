@@ -7,7 +7,12 @@ import argparse
 import threading
 from pathlib import Path
 
-from fastslam.service_args import add_connection_arguments, setup_logging
+from fastslam.service_args import (
+    add_connection_arguments,
+    add_link_arguments,
+    link_config,
+    setup_logging,
+)
 from fastslam.transport import stop_on_signals
 
 
@@ -25,9 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="X > 0: X times real time; 0: lock-step, as fast as the cloud answers",
     )
     parser.add_argument("--out", type=Path, default=None, help="write the run's files here")
-    parser.add_argument(
-        "--resend-s", type=float, default=2.0, help="send a frame again when its pose is this late"
-    )
+    add_link_arguments(parser)
 
 
 def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -43,6 +46,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     except ValueError as exc:
         parser.error(str(exc))
     recording = load_source(args, parser)
+    link = link_config(args, parser)
     with stop_on_signals(threading.Event()) as stop:
         done = run(
             recording,
@@ -53,6 +57,9 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             stop,
             args.config,
             args.resend_s,
+            uplink=link,
+            downlink=link,
+            link_seed=args.link_seed,
         )
     if done is None:
         print("robot stopped before the end of its run")

@@ -11,6 +11,7 @@ re-publishes their pose), so a lost message delays a step but never loses one.
 from __future__ import annotations
 
 import csv
+import heapq
 import logging
 import threading
 import time
@@ -24,7 +25,9 @@ from fastslam import keys, wire
 from fastslam.config import FilterConfig
 from fastslam.estimate import MapEstimate
 from fastslam.frames import Recording
+from fastslam.link import Link, LinkConfig
 from fastslam.messages import frame_fields
+from fastslam.rng import Stream
 from fastslam.runner import RunResult, write_outputs
 from fastslam.transport import (
     Counters,
@@ -55,6 +58,20 @@ LATENCY_COLUMNS = (
 )
 
 
+@dataclass
+class NetLink:
+    """The emulated link's two directions (fastslam.link), each with its own random stream."""
+
+    up: Link
+    down: Link
+
+    @staticmethod
+    def make(up: LinkConfig, down: LinkConfig, seed: int) -> NetLink | None:
+        if up.ideal and down.ideal:
+            return None
+        return NetLink(Link(up, seed, Stream.LINK_UP), Link(down, seed, Stream.LINK_DOWN))
+
+
 @dataclass(frozen=True)
 class PoseRecord:
     mean: np.ndarray
@@ -79,11 +96,29 @@ class RobotRun:
 
 
 class _Link:
-    """The robot's side of the conversation: send frames, collect poses."""
+    """The robot's side of the conversation: send frames, collect poses, through the emulated
+    network link when there is one.
 
-    def __init__(self, session, robot_id: str, counters: Counters) -> None:
+    The emulation is in-process, on the robot's side: a frame is put on Zenoh when the uplink
+    model says it reaches the router, and a pose is taken in when the downlink model says it
+    reaches the robot (lost ones never are). In-process rather than a TCP proxy because it
+    needs no extra process or port, is exact to the model (a proxy adds its own scheduling),
+    and delays only the robot's link, not the cloud's internal traffic.
+    """
+
+    def __init__(
+        self,
+        session,
+        robot_id: str,
+        counters: Counters,
+        net: NetLink | None = None,
+    ) -> None:
         self.robot_id = robot_id
         self.counters = counters
+        self.net = net
+        self._up: list[tuple[float, int, bytes]] = []
+        self._down: list[tuple[float, int, object]] = []
+        self._held = 0
         self.inbox = Inbox()
         self.key = keys.pose(robot_id)
         self._sub = session.declare_subscriber(self.key, self.inbox.callback("pose"))
@@ -104,14 +139,54 @@ class _Link:
             self.counters.add("resent_frames")
         else:
             self.sent[frame.seq] = self.now()
-        self._pub.put(wire.encode("frame", frame_fields(frame, self.now())))
+        data = wire.encode("frame", frame_fields(frame, self.now()))
+        if self.net is None:
+            self._pub.put(data)
+            return
+        due = self.net.up.send(len(data), self.now())
+        if due is None:
+            self.counters.add("lost_uplink")
+            return
+        self._held += 1
+        heapq.heappush(self._up, (due, self._held, data))
+        self._pump()
+
+    def _pump(self) -> None:
+        """Release what the emulated link has delivered by now."""
+        now = self.now()
+        while self._up and self._up[0][0] <= now:
+            self._pub.put(heapq.heappop(self._up)[2])
+        while self._down and self._down[0][0] <= now:
+            self._take(heapq.heappop(self._down)[2])
+
+    def _next_due(self) -> float:
+        return min((h[0][0] for h in (self._up, self._down) if h), default=np.inf)
 
     def drain(self, timeout_s: float) -> None:
         """Take the poses that arrived, waiting up to `timeout_s` for the first."""
-        item = self.inbox.get(max(timeout_s, 0.0))
-        while item is not None:
-            self._take(item[1])
-            item = self.inbox.get(0.0)
+        until = self.now() + max(timeout_s, 0.0)
+        while True:
+            before = len(self.poses)
+            self._pump()
+            wait = min(until, self._next_due()) - self.now()
+            item = self.inbox.get(max(wait, 0.0))
+            while item is not None:
+                self._arrive(item[1])
+                item = self.inbox.get(0.0)
+            self._pump()
+            if len(self.poses) > before or self.now() >= until:
+                return
+
+    def _arrive(self, sample) -> None:
+        if self.net is None:
+            self._take(sample)
+            return
+        due = self.net.down.send(len(payload_bytes(sample)), self.now())
+        if due is None:
+            self.counters.add("lost_downlink")
+            return
+        self._held += 1
+        heapq.heappush(self._down, (due, self._held, sample))
 
     def _take(self, sample) -> None:
         try:
@@ -144,9 +219,13 @@ def run(
     out_dir: Path | None = None,
     stop: threading.Event | None = None,
     config_file=None,
-    resend_s: float = 2.0,
+    resend_s: float = 0.5,
+    uplink: LinkConfig | None = None,
+    downlink: LinkConfig | None = None,
+    link_seed: int = 0,
 ) -> RobotRun | None:
-    """Drive one run through the cloud; None if stopped before it ended."""
+    """Drive one run through the cloud; None if stopped before it ended. `uplink` and
+    `downlink` model the robot's network link (default: ideal)."""
     if realtime_factor < 0:
         raise ValueError(f"realtime factor must be >= 0, got {realtime_factor}")
     keys.check_name(robot_id)
@@ -154,7 +233,8 @@ def run(
     counters = Counters()
     session = open_client(connect, config_file)
     try:
-        link = _Link(session, robot_id, counters)
+        net = NetLink.make(uplink or LinkConfig(), downlink or LinkConfig(), link_seed)
+        link = _Link(session, robot_id, counters, net)
         hello = wire.encode("hello", {"robot": robot_id, **wire.robot_fields(recording.robot)})
         welcome = request_until(
             session, keys.session(robot_id), hello, "welcome", stop, what="the tracker"
