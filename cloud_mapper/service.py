@@ -21,11 +21,11 @@ import numpy as np
 
 from fastslam import keys, wire
 from fastslam.config import FilterConfig, RobotModel
-from fastslam.estimate import map_estimate
+from fastslam.estimate import state_map
 from fastslam.mapping import StepRecord, apply_record, candidates, known_slices
 from fastslam.messages import record_from, slices_fields
 from fastslam.state import ParticleState, initial_state
-from fastslam.transport import Counters, Inbox, open_client, payload_bytes, reject, reply
+from fastslam.transport import Counters, Inbox, answer_queries, open_client, payload_bytes
 
 log = logging.getLogger("cloud_mapper")
 
@@ -104,18 +104,8 @@ class Mapper:
     # receiver thread
 
     def receive(self) -> None:
-        while not self.stop.is_set():
-            item = self.writes.get(0.2)
-            if item is None:
-                continue
-            tag, query = item
-            key = str(query.key_expr)
-            try:
-                answer = self._start(query, key) if tag == "start" else self._record(query, key)
-            except (wire.WireError, ValueError) as exc:
-                reject(log, self.counters, key, str(exc))
-                answer = wire.ack(False, str(exc))
-            reply(query, answer)
+        handlers = {"start": self._start, "record": self._record}
+        answer_queries(self.writes, self.stop, handlers, log, self.counters)
 
     def _start(self, query, key: str) -> bytes:
         msg = wire.decode(payload_bytes(query), "start")
@@ -190,18 +180,8 @@ class Mapper:
     # server thread
 
     def serve(self) -> None:
-        while not self.stop.is_set():
-            item = self.reads.get(0.2)
-            if item is None:
-                continue
-            tag, query = item
-            key = str(query.key_expr)
-            try:
-                answer = self._slices(query, key) if tag == "slices" else self._map(query, key)
-            except (wire.WireError, ValueError) as exc:
-                reject(log, self.counters, key, str(exc))
-                answer = wire.ack(False, str(exc))
-            reply(query, answer)
+        handlers = {"slices": self._slices, "map": self._map}
+        answer_queries(self.reads, self.stop, handlers, log, self.counters)
 
     def _ready(self, robot: str, min_seq: int) -> RobotMap:
         with self.cond:
@@ -238,14 +218,7 @@ class Mapper:
         rm = self._ready(robot, min_seq)
         with self.cond:
             state, seq, cfg = rm.state, rm.seq, rm.cfg
-        est = map_estimate(
-            state.lm_mean,
-            state.lm_cov,
-            state.lm_count,
-            state.lm_ids,
-            state.weights(),
-            cfg.association,
-        )
+        est = state_map(state, cfg.association)
         page = slice(start, start + count)
         return wire.encode(
             "map",

@@ -60,3 +60,10 @@ def map_estimate(
     m = int(lm_count[best])
     ids = np.arange(m, dtype=np.int64)
     return MapEstimate(ids, lm_mean[best, :m].copy(), lm_cov[best, :m].copy())
+
+
+def state_map(state, association: AssociationMode) -> MapEstimate:
+    """The map of a particle set (`fastslam.state.ParticleState`) with its own weights."""
+    return map_estimate(
+        state.lm_mean, state.lm_cov, state.lm_count, state.lm_ids, state.weights(), association
+    )

@@ -16,7 +16,7 @@ from tqdm import tqdm
 
 from fastslam import metrics
 from fastslam.config import FilterConfig
-from fastslam.estimate import MapEstimate, map_estimate
+from fastslam.estimate import MapEstimate, state_map
 from fastslam.filter import step
 from fastslam.frames import Recording
 from fastslam.outputs import write_json, write_map_json, write_tum
@@ -59,14 +59,7 @@ def run_filter(recording: Recording, cfg: FilterConfig, progress: bool | None = 
         covs[i] = info.estimate.cov
         resamples += info.ancestors is not None
     wall_s = time.perf_counter() - start
-    landmarks = map_estimate(
-        state.lm_mean,
-        state.lm_cov,
-        state.lm_count,
-        state.lm_ids,
-        state.weights(),
-        cfg.association,
-    )
+    landmarks = state_map(state, cfg.association)
     t_s = np.array([f.t_s for f in frames])
     return RunResult(recording, cfg, t_s, poses, covs, landmarks, resamples, wall_s)
 

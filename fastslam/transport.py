@@ -106,6 +106,29 @@ class Inbox:
             return None
 
 
+def answer_queries(
+    inbox: Inbox,
+    stop: threading.Event,
+    handlers: dict[str, Callable[[Any, str], bytes]],
+    logger: logging.Logger,
+    counters: Counters,
+) -> None:
+    """Answer the queries in `inbox` until `stop`: `handlers[tag](query, key)` returns the
+    reply; a WireError or ValueError is counted, logged and answered with a refusal."""
+    while not stop.is_set():
+        item = inbox.get(0.2)
+        if item is None:
+            continue
+        tag, query = item
+        key = str(query.key_expr)
+        try:
+            answer = handlers[tag](query, key)
+        except (wire.WireError, ValueError) as exc:
+            reject(logger, counters, key, str(exc))
+            answer = wire.ack(False, str(exc))
+        reply(query, answer)
+
+
 def payload_bytes(obj: Any) -> bytes:
     """The payload of a sample or query as bytes (empty if none)."""
     payload = getattr(obj, "payload", None)

@@ -18,7 +18,7 @@ from fastslam import keys, wire
 from fastslam.config import FilterConfig
 from fastslam.messages import check_rows, result_fields, slices_from
 from fastslam.tracking import track_particles
-from fastslam.transport import Counters, Inbox, open_client, payload_bytes, reject, reply
+from fastslam.transport import Counters, Inbox, answer_queries, open_client, payload_bytes
 
 log = logging.getLogger("particle_workers")
 
@@ -64,7 +64,13 @@ def run(
     counters = Counters()
     inbox = Inbox()
     session = open_client(connect, config_file)
-    jobs = 0
+    jobs = [0]
+
+    def serve(query, key: str) -> bytes:
+        answer = compute(wire.decode(payload_bytes(query), "track_job"))
+        jobs[0] += 1
+        return answer
+
     held: list = []
     try:
         key = keys.worker_job(worker_id)
@@ -74,22 +80,9 @@ def run(
             session.liveliness().declare_token(keys.worker_token(worker_id)),
         ]
         log.info("worker %s serving %s", worker_id, key)
-        while not stop.is_set():
-            item = inbox.get(0.2)
-            if item is None:
-                continue
-            _, query = item
-            try:
-                job = wire.decode(payload_bytes(query), "track_job")
-                answer = compute(job)
-            except (wire.WireError, ValueError) as exc:
-                reject(log, counters, key, str(exc))
-                reply(query, wire.ack(False, str(exc)))
-                continue
-            reply(query, answer)
-            jobs += 1
+        answer_queries(inbox, stop, {"job": serve}, log, counters)
     finally:
         held.clear()
         session.close()
-    log.info("worker %s stopped after %d jobs", worker_id, jobs)
-    return WorkerStats(worker_id, jobs, counters.snapshot())
+    log.info("worker %s stopped after %d jobs", worker_id, jobs[0])
+    return WorkerStats(worker_id, jobs[0], counters.snapshot())

@@ -83,6 +83,23 @@ class Cloud:
     def service(self, name: str, module: str, *args) -> subprocess.Popen:
         return self.start(name, module, "--connect", self.endpoint, *args)
 
+    def robot(self, out: Path, max_time_s: float, seed: int, *args, name: str = "robot"):
+        """A robot driving the first `max_time_s` of the example world (lock-step unless
+        `args` say otherwise)."""
+        return self.service(
+            name,
+            "robot_agent",
+            "--scenario",
+            SCENARIO,
+            "--max-time-s",
+            max_time_s,
+            "--seed",
+            seed,
+            "--out",
+            out,
+            *(args or ("--realtime-factor", 0)),
+        )
+
     def worker(self, name: str) -> subprocess.Popen:
         return self.service(name, "particle_workers", "--id", name)
 
@@ -145,6 +162,33 @@ class Cloud:
             "scouting": {"delay": 0, "multicast": {"enabled": False}, "gossip": {"enabled": False}},
         }
         return zenoh.open(zenoh.Config.from_json5(json.dumps(cfg)))
+
+
+def run_demo(out: Path, max_time_s: float, particles: int, seed: int, *args) -> None:
+    """`fastslam demo` on the first `max_time_s` of the example world, as a real process."""
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fastslam",
+            "demo",
+            "--scenario",
+            str(SCENARIO),
+            "--max-time-s",
+            str(max_time_s),
+            "--particles",
+            str(particles),
+            "--seed",
+            str(seed),
+            "--out",
+            str(out),
+            *map(str, args),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
 def onboard(

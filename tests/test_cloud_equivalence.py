@@ -3,12 +3,10 @@ reproduces `fastslam run` exactly, whatever the number of workers, in both assoc
 modes."""
 
 import json
-import subprocess
-import sys
 
 import pytest
 
-from tests.cloud_harness import SCENARIO, assert_same_run, onboard
+from tests.cloud_harness import assert_same_run, onboard, run_demo
 
 MAX_TIME_S = 25.0
 PARTICLES = 40
@@ -19,32 +17,7 @@ SEED = 3
 @pytest.mark.parametrize("workers", [1, 3])
 def test_demo_equals_onboard(tmp_path, workers, association):
     out = tmp_path / "demo"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "fastslam",
-            "demo",
-            "--workers",
-            str(workers),
-            "--scenario",
-            str(SCENARIO),
-            "--max-time-s",
-            str(MAX_TIME_S),
-            "--particles",
-            str(PARTICLES),
-            "--seed",
-            str(SEED),
-            "--association",
-            association,
-            "--out",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=240,
-    )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    run_demo(out, MAX_TIME_S, PARTICLES, SEED, "--workers", workers, "--association", association)
     result = onboard(MAX_TIME_S, PARTICLES, SEED, association)
     # The stretch must exercise what could break: resampling and new landmarks.
     assert result.resamples > 0

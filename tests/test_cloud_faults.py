@@ -5,7 +5,7 @@ import re
 
 import pytest
 
-from tests.cloud_harness import SCENARIO, Cloud, assert_same_run, onboard, wait_until
+from tests.cloud_harness import Cloud, assert_same_run, onboard, wait_until
 
 MAX_TIME_S = 60.0
 PARTICLES = 60
@@ -41,20 +41,7 @@ def cloud(tmp_path):
 
 
 def start_robot(cloud: Cloud, out):
-    return cloud.service(
-        "robot",
-        "robot_agent",
-        "--scenario",
-        SCENARIO,
-        "--max-time-s",
-        MAX_TIME_S,
-        "--seed",
-        SEED,
-        "--realtime-factor",
-        0,
-        "--out",
-        out,
-    )
+    return cloud.robot(out, MAX_TIME_S, SEED)
 
 
 def jobs_served(cloud: Cloud, name: str) -> int:

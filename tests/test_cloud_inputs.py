@@ -14,7 +14,7 @@ from fastslam import wire
 from fastslam.frames import Frame
 from fastslam.messages import frame_fields
 from fastslam.outputs import read_map_json, read_tum
-from tests.cloud_harness import SCENARIO, Cloud, assert_same_run, onboard
+from tests.cloud_harness import Cloud, assert_same_run, onboard
 
 MAX_TIME_S = 40.0
 PARTICLES = 30
@@ -99,20 +99,7 @@ def attacked_run(tmp_path_factory):
                     progress.set()
 
         sub = session.declare_subscriber(f"fastslam/{ROBOT}/pose", on_pose)
-        cloud.service(
-            "robot",
-            "robot_agent",
-            "--scenario",
-            SCENARIO,
-            "--max-time-s",
-            MAX_TIME_S,
-            "--seed",
-            SEED,
-            "--realtime-factor",
-            8,
-            "--out",
-            out,
-        )
+        cloud.robot(out, MAX_TIME_S, SEED, "--realtime-factor", 8)
         assert progress.wait(60), cloud.tails()
         details = {}
         for data in bad_frames().values():

@@ -7,7 +7,7 @@ import signal
 import subprocess
 import sys
 
-from tests.cloud_harness import SCENARIO, Cloud, assert_same_run, onboard, wait_until
+from tests.cloud_harness import Cloud, assert_same_run, onboard, wait_until
 
 MAX_TIME_S = 15.0
 PARTICLES = 30
@@ -18,20 +18,7 @@ def test_services_start_in_any_order(tmp_path):
     cloud = Cloud(tmp_path / "logs")
     try:
         # The robot first, the router last: each waits for what it needs.
-        cloud.service(
-            "robot",
-            "robot_agent",
-            "--scenario",
-            SCENARIO,
-            "--max-time-s",
-            MAX_TIME_S,
-            "--seed",
-            SEED,
-            "--realtime-factor",
-            0,
-            "--out",
-            tmp_path / "out",
-        )
+        cloud.robot(tmp_path / "out", MAX_TIME_S, SEED)
         cloud.worker("w0")
         cloud.service("tracker", "cloud_tracker", "--particles", PARTICLES, "--seed", SEED)
         cloud.service("mapper", "cloud_mapper")

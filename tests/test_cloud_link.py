@@ -2,12 +2,10 @@
 sent again, and the run stays exactly the onboard run."""
 
 import csv
-import subprocess
-import sys
 
 import numpy as np
 
-from tests.cloud_harness import SCENARIO, assert_same_run, onboard
+from tests.cloud_harness import assert_same_run, onboard, run_demo
 
 MAX_TIME_S = 12.0
 PARTICLES = 30
@@ -17,38 +15,24 @@ DELAY_MS = 8.0
 
 def test_delay_and_loss_on_the_robot_link(tmp_path):
     out = tmp_path / "demo"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "fastslam",
-            "demo",
-            "--workers",
-            "1",
-            "--scenario",
-            str(SCENARIO),
-            "--max-time-s",
-            str(MAX_TIME_S),
-            "--particles",
-            str(PARTICLES),
-            "--seed",
-            str(SEED),
-            "--out",
-            str(out),
-            "--delay-ms",
-            str(DELAY_MS),
-            "--jitter-ms",
-            "1",
-            "--loss",
-            "0.02",
-            "--link-seed",
-            "3",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
+    run_demo(
+        out,
+        MAX_TIME_S,
+        PARTICLES,
+        SEED,
+        "--workers",
+        1,
+        "--delay-ms",
+        DELAY_MS,
+        "--jitter-ms",
+        1,
+        "--loss",
+        0.02,
+        "--link-seed",
+        3,
+        "--resend-s",
+        0.1,
     )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
     assert_same_run(out, onboard(MAX_TIME_S, PARTICLES, SEED, "known"))
     with open(out / "latency.csv") as fh:
         rows = list(csv.DictReader(fh))

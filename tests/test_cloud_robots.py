@@ -1,6 +1,6 @@
 """Several robots share one cloud without mixing: each gets exactly its own onboard run."""
 
-from tests.cloud_harness import SCENARIO, Cloud, assert_same_run, onboard
+from tests.cloud_harness import Cloud, assert_same_run, onboard
 
 MAX_TIME_S = 30.0
 PARTICLES = 30
@@ -25,21 +25,15 @@ def test_two_robots_share_one_cloud(tmp_path):
         cloud.worker("w0")
         cloud.worker("w1")
         for robot, seed in (("alpha", 1), ("bravo", 2)):
-            cloud.service(
-                robot,
-                "robot_agent",
+            cloud.robot(
+                tmp_path / robot,
+                MAX_TIME_S,
+                seed,
                 "--robot-id",
                 robot,
-                "--scenario",
-                SCENARIO,
-                "--max-time-s",
-                MAX_TIME_S,
-                "--seed",
-                seed,
                 "--realtime-factor",
                 0,
-                "--out",
-                tmp_path / robot,
+                name=robot,
             )
         for robot in ("alpha", "bravo"):
             assert cloud.wait(robot, 120.0) == 0, cloud.tails()

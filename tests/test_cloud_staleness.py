@@ -3,13 +3,11 @@ K > 0 tracks on maps up to K records old (never older) instead of waiting."""
 
 import csv
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
-from tests.cloud_harness import SCENARIO, assert_same_run, onboard
+from tests.cloud_harness import assert_same_run, onboard, run_demo
 
 MAX_TIME_S = 25.0
 PARTICLES = 40
@@ -18,34 +16,18 @@ MAPPER_DELAY_S = 0.02  # longer than the tracker needs between two observation f
 
 
 def demo(out, staleness):
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "fastslam",
-            "demo",
-            "--workers",
-            "1",
-            "--scenario",
-            str(SCENARIO),
-            "--max-time-s",
-            str(MAX_TIME_S),
-            "--particles",
-            str(PARTICLES),
-            "--seed",
-            str(SEED),
-            "--staleness",
-            str(staleness),
-            "--mapper-delay-s",
-            str(MAPPER_DELAY_S),
-            "--out",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=240,
+    run_demo(
+        out,
+        MAX_TIME_S,
+        PARTICLES,
+        SEED,
+        "--workers",
+        1,
+        "--staleness",
+        staleness,
+        "--mapper-delay-s",
+        MAPPER_DELAY_S,
     )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
     with open(out / "latency.csv") as fh:
         rows = [r for r in csv.DictReader(fh) if int(r["observations"])]
     lags = np.array([int(r["map_lag"]) for r in rows])
