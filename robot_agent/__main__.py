@@ -30,17 +30,45 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="X > 0: X times real time; 0: lock-step, as fast as the cloud answers",
     )
     parser.add_argument("--out", type=Path, default=None, help="write the run's files here")
+    policy = parser.add_argument_group("offloading")
+    policy.add_argument(
+        "--policy",
+        choices=("cloud", "onboard"),
+        default="cloud",
+        help="cloud: the cloud tracks; onboard: the robot tracks itself, no network",
+    )
+    policy.add_argument(
+        "--robot-cpu-factor",
+        type=float,
+        default=1.0,
+        help="the robot's computer is F times slower than this one (F >= 1)",
+    )
+    policy.add_argument(
+        "--onboard-particles", type=int, default=100, help="particles of the onboard filter"
+    )
+    policy.add_argument(
+        "--association",
+        choices=("known", "unknown"),
+        default="known",
+        help="the onboard filter's data association",
+    )
+    policy.add_argument(
+        "--filter-seed", type=int, default=None, help="the onboard filter's seed (default: --seed)"
+    )
     add_link_arguments(parser)
 
 
 def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from fastslam.cli import load_source
+    from fastslam.config import FilterConfig
     from fastslam.keys import check_name
-    from robot_agent.service import run
+    from robot_agent.service import run, run_onboard
 
     setup_logging(args.verbose)
     if args.realtime_factor < 0:
         parser.error("--realtime-factor must be >= 0")
+    if not args.robot_cpu_factor >= 1:
+        parser.error("--robot-cpu-factor must be >= 1")
     try:
         check_name(args.robot_id)
     except ValueError as exc:
@@ -48,19 +76,39 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     recording = load_source(args, parser)
     link = link_config(args, parser)
     with stop_on_signals(threading.Event()) as stop:
-        done = run(
-            recording,
-            args.robot_id,
-            args.connect,
-            args.realtime_factor,
-            args.out,
-            stop,
-            args.config,
-            args.resend_s,
-            uplink=link,
-            downlink=link,
-            link_seed=args.link_seed,
-        )
+        if args.policy == "onboard":
+            try:
+                cfg = FilterConfig(
+                    particles=args.onboard_particles,
+                    seed=args.seed if args.filter_seed is None else args.filter_seed,
+                    association=args.association,
+                )
+            except ValueError as exc:
+                parser.error(str(exc))
+            done = run_onboard(
+                recording,
+                cfg,
+                args.realtime_factor,
+                args.robot_cpu_factor,
+                args.out,
+                stop,
+                args.robot_id,
+            )
+        else:
+            done = run(
+                recording,
+                args.robot_id,
+                args.connect,
+                args.realtime_factor,
+                args.out,
+                stop,
+                args.config,
+                args.resend_s,
+                uplink=link,
+                downlink=link,
+                link_seed=args.link_seed,
+                cpu_factor=args.robot_cpu_factor,
+            )
     if done is None:
         print("robot stopped before the end of its run")
         return 130

@@ -23,7 +23,7 @@ import zenoh
 
 from fastslam import keys, wire
 from fastslam.config import FilterConfig
-from fastslam.estimate import MapEstimate
+from fastslam.estimate import MapEstimate, state_map
 from fastslam.frames import Recording
 from fastslam.link import Link, LinkConfig
 from fastslam.messages import frame_fields
@@ -38,6 +38,7 @@ from fastslam.transport import (
     reject,
     request_until,
 )
+from robot_agent.onboard import OnboardFilter
 
 log = logging.getLogger("robot_agent")
 
@@ -223,9 +224,11 @@ def run(
     uplink: LinkConfig | None = None,
     downlink: LinkConfig | None = None,
     link_seed: int = 0,
+    cpu_factor: float = 1.0,
 ) -> RobotRun | None:
-    """Drive one run through the cloud; None if stopped before it ended. `uplink` and
-    `downlink` model the robot's network link (default: ideal)."""
+    """Drive one run through the cloud (the `cloud` policy); None if stopped before it ended.
+    `uplink` and `downlink` model the robot's network link (default: ideal). The robot's CPU
+    time (its process, Zenoh's threads included, times `cpu_factor`) is in the metrics."""
     if realtime_factor < 0:
         raise ValueError(f"realtime factor must be >= 0, got {realtime_factor}")
     keys.check_name(robot_id)
@@ -248,10 +251,11 @@ def run(
             cfg.particles,
             len(recording.frames),
         )
-        start = time.perf_counter()
+        start, cpu0 = time.perf_counter(), time.process_time()
         if not _stream(link, recording, realtime_factor, resend_s, stop):
             return None
         wall_s = time.perf_counter() - start
+        counters.add("cpu_us", int(1e6 * cpu_factor * (time.process_time() - cpu0)))
         last_obs = max((f.seq for f in recording.frames if f.z.shape[0]), default=-1)
         landmarks = fetch_map(session, robot_id, last_obs, stop)
         if landmarks is None:
@@ -259,6 +263,84 @@ def run(
     finally:
         session.close()
     return _finish(recording, cfg, link, landmarks, wall_s, out_dir, counters)
+
+
+def run_onboard(
+    recording: Recording,
+    cfg: FilterConfig,
+    realtime_factor: float = 0.0,
+    cpu_factor: float = 1.0,
+    out_dir: Path | None = None,
+    stop: threading.Event | None = None,
+    robot_id: str = "robot1",
+) -> RobotRun | None:
+    """The `onboard` policy: the robot runs the filter itself and never touches the network.
+    Frames are paced as for the cloud (0: each as soon as the previous pose is ready)."""
+    stop = stop or threading.Event()
+    counters = Counters()
+    onboard = OnboardFilter(recording.robot, cfg, cpu_factor)
+    frames = recording.frames
+    t_first = frames[0].t_s if frames else 0.0
+    origin = time.monotonic()
+    poses = np.empty((len(frames), 3))
+    covs = np.empty((len(frames), 3, 3))
+    rows, resamples, cpu_s = [], 0, 0.0
+    start = time.perf_counter()
+    for i, frame in enumerate(frames):
+        if stop.is_set():
+            return None
+        if realtime_factor > 0:
+            stop.wait(max(origin + (frame.t_s - t_first) / realtime_factor - time.monotonic(), 0))
+        sent = time.monotonic() - origin
+        done = onboard.step(frame)
+        poses[i], covs[i] = done.estimate.mean, done.estimate.cov
+        resamples += done.resampled
+        cpu_s += done.cpu_s
+        rows.append(
+            {
+                "seq": frame.seq,
+                "t_s": frame.t_s,
+                "observations": frame.z.shape[0],
+                "sent_s": sent,
+                "received_s": time.monotonic() - origin,
+                "latency_s": done.latency_s,
+                "compute_s": done.latency_s,
+                "workers_s": 0.0,
+                "map_wait_s": 0.0,
+                "transport_s": 0.0,
+                "map_seq": -1,
+                "map_lag": 0,
+                "resends": 0,
+            }
+        )
+    wall_s = time.perf_counter() - start
+    t_s = np.array([f.t_s for f in frames])
+    landmarks = state_map(onboard.state, cfg.association)
+    result = RunResult(recording, cfg, t_s, poses, covs, landmarks, resamples, wall_s)
+    extra = {
+        "mode": "onboard",
+        "robot_id": robot_id,
+        "robot_cpu_factor": cpu_factor,
+        "robot_cpu_s": cpu_s,
+        **_latency_summary(rows),
+    }
+    metrics = extra
+    if out_dir is not None:
+        metrics = write_outputs(out_dir, result, extra)
+        write_latency_csv(Path(out_dir) / "latency.csv", rows)
+    return RobotRun(result, rows, metrics, counters.snapshot())
+
+
+def _latency_summary(rows: list[dict]) -> dict:
+    obs = np.array([r["latency_s"] for r in rows if r["observations"]]) * 1e3
+    every = np.array([r["latency_s"] for r in rows]) * 1e3
+    pct = lambda v, q: float(np.percentile(v, q)) if v.size else float("nan")  # noqa: E731
+    return {
+        "latency_p50_ms": pct(every, 50),
+        "latency_p95_ms": pct(every, 95),
+        "obs_latency_p50_ms": pct(obs, 50),
+        "obs_latency_p95_ms": pct(obs, 95),
+    }
 
 
 def _stream(
@@ -369,15 +451,11 @@ def _finish(recording, cfg: FilterConfig, link: _Link, landmarks, wall_s, out_di
                 "resends": link.resends.get(f.seq, 0),
             }
         )
-    obs = np.array([r["latency_s"] for r in rows if r["observations"]]) * 1e3
-    every = np.array([r["latency_s"] for r in rows]) * 1e3
     extra = {
         "mode": "cloud",
         "robot_id": link.robot_id,
-        "latency_p50_ms": float(np.median(every)) if every.size else float("nan"),
-        "latency_p95_ms": float(np.percentile(every, 95)) if every.size else float("nan"),
-        "obs_latency_p50_ms": float(np.median(obs)) if obs.size else float("nan"),
-        "obs_latency_p95_ms": float(np.percentile(obs, 95)) if obs.size else float("nan"),
+        "robot_cpu_s": counters.snapshot().get("cpu_us", 0) / 1e6,
+        **_latency_summary(rows),
         **{f"count_{k}": v for k, v in counters.snapshot().items()},
     }
     metrics = extra
