@@ -101,7 +101,7 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             mrclam=args.mrclam,
             robot=args.robot,
             mapper_delay_s=args.mapper_delay_s,
-            robot_args=link_argv(args),
+            robot_args=link_argv(args) + policy_argv(args),
         )
     except (RuntimeError, TimeoutError) as exc:
         print(f"demo failed: {exc}", file=sys.stderr)
@@ -118,6 +118,16 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         f"p95 {m['obs_latency_p95_ms']:.2f} ms; {m['wall_s']:.1f} s -> {args.out}"
     )
     return 0
+
+
+def policy_argv(args: argparse.Namespace) -> list[str]:
+    """The demo's policy options, passed on to its robot."""
+    argv = ["--policy", args.policy, "--robot-cpu-factor", str(args.robot_cpu_factor)]
+    if args.deadline_ms is not None:
+        argv += ["--deadline-ms", str(args.deadline_ms)]
+    if args.onboard_particles is not None:
+        argv += ["--onboard-particles", str(args.onboard_particles)]
+    return argv
 
 
 def cmd_router(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -184,6 +194,25 @@ def build_parser() -> argparse.ArgumentParser:
         help="delay the mapper's record application (stands for a slower mapper)",
     )
     demo.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory")
+    demo.add_argument(
+        "--policy",
+        choices=("cloud", "deadline"),
+        default="cloud",
+        help="the robot's offloading policy",
+    )
+    demo.add_argument("--deadline-ms", type=float, default=None, help="per-step deadline")
+    demo.add_argument(
+        "--onboard-particles",
+        type=int,
+        default=None,
+        help="particles of the robot's fallback filter",
+    )
+    demo.add_argument(
+        "--robot-cpu-factor",
+        type=float,
+        default=1.0,
+        help="the robot's computer is F times slower than this one",
+    )
     add_link_arguments(demo)
     demo.set_defaults(handler=cmd_demo)
 

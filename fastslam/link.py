@@ -12,7 +12,8 @@ network is a pure function of its seed, like the filter's randomness:
 - bandwidth: a message of b bytes occupies the link for 8 b / bandwidth, after the messages
   before it (a FIFO queue);
 - order: Zenoh runs over TCP, so messages arrive in the order sent (a delayed message holds
-  back the ones behind it) unless `reorder` is set.
+  back the ones behind it) unless `reorder` is set;
+- outages: every message sent within an `outages_s` window is lost (the cloud cut off).
 """
 
 from __future__ import annotations
@@ -65,6 +66,7 @@ class LinkConfig:
     bandwidth_kbps: float = 0.0  # 0: unlimited
     trace_ms: tuple[float, ...] = field(default=())
     reorder: bool = False
+    outages_s: tuple[tuple[float, float], ...] = field(default=())  # [start, end) on the clock
 
     def __post_init__(self) -> None:
         if not (self.delay_ms >= 0 and self.jitter_ms >= 0 and self.bandwidth_kbps >= 0):
@@ -75,6 +77,12 @@ class LinkConfig:
             raise ValueError(f"loss must be in [0, 1], got {self.loss}")
         if any(not (d >= 0 and np.isfinite(d)) for d in self.trace_ms):
             raise ValueError("trace delays must be finite and >= 0")
+        if any(not (0 <= a < b) for a, b in self.outages_s):
+            raise ValueError("outages must be (start_s, end_s) with 0 <= start < end")
+
+    def out(self, now_s: float) -> bool:
+        """Whether the link is cut off at `now_s` (every message sent then is lost)."""
+        return any(a <= now_s < b for a, b in self.outages_s)
 
     @property
     def ideal(self) -> bool:
@@ -168,7 +176,7 @@ class Link:
                 self.cfg.bandwidth_kbps * 1e3
             )
             self._busy_until_s = start
-        if self._lost[i]:
+        if self._lost[i] or self.cfg.out(now_s):
             return None
         arrival = start + float(self._delay_s[i])
         if not self.cfg.reorder:

@@ -34,6 +34,7 @@ class Stream(IntEnum):
     SIM_OBSERVATION = 4
     LINK_UP = 5
     LINK_DOWN = 6
+    FALLBACK = 7
 
 
 def philox4x32(counter: np.ndarray, key: np.ndarray, rounds: int = 10) -> np.ndarray:

@@ -59,6 +59,15 @@ def add_link_arguments(parser: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--link-seed", type=int, default=0, help="seed of the link's randomness")
     g.add_argument(
+        "--outage",
+        type=float,
+        nargs=2,
+        action="append",
+        default=None,
+        metavar=("START_S", "END_S"),
+        help="cut the link off from START_S to END_S on the robot's clock (repeatable)",
+    )
+    g.add_argument(
         "--resend-s",
         type=float,
         default=0.5,
@@ -81,6 +90,7 @@ def link_config(args: argparse.Namespace, parser: argparse.ArgumentParser):
             burst=burst,
             bandwidth_kbps=args.bandwidth_kbps,
             trace_ms=trace,
+            outages_s=tuple(tuple(w) for w in args.outage or ()),
         )
     except (OSError, ValueError) as exc:
         parser.error(str(exc))
@@ -108,4 +118,6 @@ def link_argv(args: argparse.Namespace) -> list[str]:
         argv += ["--burst", *map(str, args.burst)]
     if args.trace:
         argv += ["--trace", str(args.trace)]
+    for start, end in args.outage or ():
+        argv += ["--outage", str(start), str(end)]
     return argv

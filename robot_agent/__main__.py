@@ -33,15 +33,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     policy = parser.add_argument_group("offloading")
     policy.add_argument(
         "--policy",
-        choices=("cloud", "onboard"),
+        choices=("cloud", "onboard", "deadline"),
         default="cloud",
-        help="cloud: the cloud tracks; onboard: the robot tracks itself, no network",
+        help="cloud: the cloud tracks; onboard: the robot tracks itself, no network; deadline: "
+        "the cloud, and the onboard fallback when its pose misses the deadline",
     )
     policy.add_argument(
         "--robot-cpu-factor",
         type=float,
         default=1.0,
         help="the robot's computer is F times slower than this one (F >= 1)",
+    )
+    policy.add_argument(
+        "--deadline-ms",
+        type=float,
+        default=None,
+        help="per-step deadline (needed by --policy deadline)",
     )
     policy.add_argument(
         "--onboard-particles", type=int, default=100, help="particles of the onboard filter"
@@ -75,19 +82,22 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         parser.error(str(exc))
     recording = load_source(args, parser)
     link = link_config(args, parser)
+    try:
+        onboard_cfg = FilterConfig(
+            particles=args.onboard_particles,
+            seed=args.seed if args.filter_seed is None else args.filter_seed,
+            association=args.association,
+        )
+    except ValueError as exc:
+        parser.error(str(exc))
+    if args.policy == "deadline" and not (args.deadline_ms or 0) > 0:
+        parser.error("--policy deadline needs --deadline-ms D > 0")
+    deadline_s = None if args.deadline_ms is None else args.deadline_ms / 1e3
     with stop_on_signals(threading.Event()) as stop:
         if args.policy == "onboard":
-            try:
-                cfg = FilterConfig(
-                    particles=args.onboard_particles,
-                    seed=args.seed if args.filter_seed is None else args.filter_seed,
-                    association=args.association,
-                )
-            except ValueError as exc:
-                parser.error(str(exc))
             done = run_onboard(
                 recording,
-                cfg,
+                onboard_cfg,
                 args.realtime_factor,
                 args.robot_cpu_factor,
                 args.out,
@@ -108,6 +118,8 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 downlink=link,
                 link_seed=args.link_seed,
                 cpu_factor=args.robot_cpu_factor,
+                deadline_s=deadline_s,
+                fallback_cfg=onboard_cfg if args.policy == "deadline" else None,
             )
     if done is None:
         print("robot stopped before the end of its run")

@@ -36,8 +36,10 @@ from fastslam.transport import (
     open_client,
     payload_bytes,
     reject,
+    request,
     request_until,
 )
+from robot_agent.deadline import Fallback
 from robot_agent.onboard import OnboardFilter
 
 log = logging.getLogger("robot_agent")
@@ -56,6 +58,9 @@ LATENCY_COLUMNS = (
     "map_seq",
     "map_lag",
     "resends",
+    "decision",
+    "used_latency_s",
+    "deadline_miss",
 )
 
 
@@ -130,6 +135,8 @@ class _Link:
         self.poses: dict[int, PoseRecord] = {}
         self.sent: dict[int, float] = {}
         self.resends: dict[int, int] = {}
+        self.outstanding: dict[int, object] = {}  # frames sent whose pose is not back
+        self.last_sent: dict[int, float] = {}
 
     def now(self) -> float:
         return time.monotonic() - self.t0
@@ -140,6 +147,8 @@ class _Link:
             self.counters.add("resent_frames")
         else:
             self.sent[frame.seq] = self.now()
+            self.outstanding[frame.seq] = frame
+        self.last_sent[frame.seq] = self.now()
         data = wire.encode("frame", frame_fields(frame, self.now()))
         if self.net is None:
             self._pub.put(data)
@@ -200,6 +209,7 @@ class _Link:
         seq = msg["seq"]
         if seq in self.poses or seq not in self.sent:
             return
+        self.outstanding.pop(seq, None)
         self.poses[seq] = PoseRecord(
             msg["mean"],
             msg["cov"],
@@ -225,10 +235,17 @@ def run(
     downlink: LinkConfig | None = None,
     link_seed: int = 0,
     cpu_factor: float = 1.0,
+    deadline_s: float | None = None,
+    fallback_cfg: FilterConfig | None = None,
+    map_refresh_s: float = 2.0,
 ) -> RobotRun | None:
     """Drive one run through the cloud (the `cloud` policy); None if stopped before it ended.
     `uplink` and `downlink` model the robot's network link (default: ideal). The robot's CPU
-    time (its process, Zenoh's threads included, times `cpu_factor`) is in the metrics."""
+    time (its process, Zenoh's threads included, times `cpu_factor`) is in the metrics.
+
+    With `fallback_cfg` (the `deadline` policy) a frame whose pose is not back within
+    `deadline_s` is answered by the onboard fallback (robot_agent.deadline); without it, a
+    `deadline_s` only counts the misses."""
     if realtime_factor < 0:
         raise ValueError(f"realtime factor must be >= 0, got {realtime_factor}")
     keys.check_name(robot_id)
@@ -251,8 +268,20 @@ def run(
             cfg.particles,
             len(recording.frames),
         )
+        decider = None
+        if fallback_cfg is not None:
+            if deadline_s is None:
+                raise ValueError("the deadline policy needs a deadline")
+            fallback = Fallback(recording.robot, fallback_cfg, cpu_factor)
+            decider = Decider(deadline_s, fallback)
+            refresher = threading.Thread(
+                target=_refresh_map,
+                args=(session, robot_id, fallback, link, map_refresh_s, stop),
+                daemon=True,
+            )
+            refresher.start()
         start, cpu0 = time.perf_counter(), time.process_time()
-        if not _stream(link, recording, realtime_factor, resend_s, stop):
+        if not _stream(link, recording, realtime_factor, resend_s, stop, decider):
             return None
         wall_s = time.perf_counter() - start
         counters.add("cpu_us", int(1e6 * cpu_factor * (time.process_time() - cpu0)))
@@ -262,7 +291,20 @@ def run(
             return None
     finally:
         session.close()
-    return _finish(recording, cfg, link, landmarks, wall_s, out_dir, counters)
+    return _finish(recording, cfg, link, landmarks, wall_s, out_dir, counters, deadline_s, decider)
+
+
+def _refresh_map(session, robot_id, fallback: Fallback, link: _Link, every_s, stop) -> None:
+    """Keep the fallback's copy of the cloud's map fresh while the link is up."""
+    while not stop.wait(every_s):
+        if link.net is not None and (link.net.up.cfg.out(link.now())):
+            continue
+        try:
+            page = request(session, keys.map_(robot_id), b"", "map", timeout_s=2.0)
+        except Refused:
+            continue
+        if page is not None and page["total"] == page["ids"].shape[0]:
+            fallback.set_map(MapEstimate(page["ids"], page["mean"], page["cov"]))
 
 
 def run_onboard(
@@ -311,6 +353,9 @@ def run_onboard(
                 "map_seq": -1,
                 "map_lag": 0,
                 "resends": 0,
+                "decision": "onboard",
+                "used_latency_s": done.latency_s,
+                "deadline_miss": 0,
             }
         )
     wall_s = time.perf_counter() - start
@@ -343,34 +388,86 @@ def _latency_summary(rows: list[dict]) -> dict:
     }
 
 
+class Decider:
+    """Which estimate the robot uses for each frame (robot_agent.deadline explains the
+    `deadline` policy); with the `cloud` policy, always the cloud's, however late."""
+
+    def __init__(self, deadline_s: float | None, fallback: Fallback | None) -> None:
+        self.deadline_s = deadline_s
+        self.fallback = fallback
+        self.used: dict[int, tuple[np.ndarray, np.ndarray, str, float]] = {}
+
+    def decide(self, link: _Link, frames, i: int, stop: threading.Event) -> None:
+        frame = frames[i]
+        fb = self.fallback
+        if fb.live:
+            behind = i - fb.at
+        else:
+            behind = i - max((s for s in link.poses if s < frame.seq), default=-1)
+        # Start the fallback early enough to be ready by the deadline (1 ms to spare).
+        until = link.sent[frame.seq] + self.deadline_s - fb.expected_s(behind) - 1e-3
+        while frame.seq not in link.poses and (wait := until - link.now()) > 0:
+            if stop.is_set():
+                return
+            link.drain(wait)
+        if frame.seq in link.poses:
+            pr = link.poses[frame.seq]
+            self.used[frame.seq] = (pr.mean, pr.cov, "cloud", pr.received_s)
+            fb.sleep()
+            return
+        if not fb.live:
+            newest = max((s for s in link.poses if s < frame.seq), default=None)
+            if newest is None:
+                init = np.asarray(fb.robot.initial_pose, dtype=float)
+                fb.seed(0, init, np.zeros((3, 3)))
+                fb.at = -1
+            else:
+                fb.seed(newest, link.poses[newest].mean, link.poses[newest].cov)
+        est = fb.catch_up(frames[fb.at + 1 : i + 1])
+        self.used[frame.seq] = (est.mean, est.cov, "onboard", link.now())
+
+
 def _stream(
-    link: _Link, recording: Recording, factor: float, resend_s: float, stop: threading.Event
+    link: _Link,
+    recording: Recording,
+    factor: float,
+    resend_s: float,
+    stop: threading.Event,
+    decider: Decider | None = None,
 ) -> bool:
     frames = recording.frames
+    if any(f.seq != i for i, f in enumerate(frames)):
+        raise ValueError("frames must be numbered 0, 1, 2, ... in order")
     t_first = frames[0].t_s if frames else 0.0
     origin = link.now()
     for i, frame in enumerate(frames):
         if stop.is_set():
             return False
-        if factor == 0:
-            link.send(frame)
-            _await(link, frames[i : i + 1], resend_s, stop)
-            continue
-        due = origin + (frame.t_s - t_first) / factor
-        while (wait := due - link.now()) > 0 and not stop.is_set():
-            link.drain(wait)
+        if factor > 0:
+            due = origin + (frame.t_s - t_first) / factor
+            while (wait := due - link.now()) > 0 and not stop.is_set():
+                link.drain(wait)
         link.send(frame)
+        if decider is not None:
+            decider.decide(link, frames, i, stop)
+        elif factor == 0:
+            _await(link, frames[i : i + 1], resend_s, stop)
         link.drain(0.0)
-        _resend_overdue(link, frames[: i + 1], resend_s)
+        _resend_overdue(link, resend_s)
     return _await(link, frames, resend_s, stop)
 
 
-def _resend_overdue(link: _Link, frames, resend_s: float) -> None:
-    now = link.now()
-    for frame in frames:
-        overdue = now - link.sent[frame.seq] > resend_s * (1 + link.resends.get(frame.seq, 0))
-        if frame.seq not in link.poses and overdue:
-            link.send(frame)
+def _resend_overdue(link: _Link, resend_s: float) -> None:
+    """Go-back-N: when the oldest outstanding frame has waited `resend_s` since it was last
+    sent, send it and every outstanding frame after it again, in order (the tracker takes
+    frames strictly in order, so the ones after a lost frame were refused too)."""
+    if not link.outstanding:
+        return
+    oldest = min(link.outstanding)
+    if link.now() - link.last_sent[oldest] <= resend_s:
+        return
+    for seq in sorted(link.outstanding):
+        link.send(link.outstanding[seq])
 
 
 def _await(link: _Link, frames, resend_s: float, stop: threading.Event) -> bool:
@@ -378,7 +475,7 @@ def _await(link: _Link, frames, resend_s: float, stop: threading.Event) -> bool:
     missing = [f for f in frames if f.seq not in link.poses]
     while missing and not stop.is_set():
         link.drain(0.05)
-        _resend_overdue(link, missing, resend_s)
+        _resend_overdue(link, resend_s)
         missing = [f for f in missing if f.seq not in link.poses]
     return not missing
 
@@ -418,10 +515,32 @@ def fetch_map(session, robot_id: str, min_seq: int, stop: threading.Event) -> Ma
     )
 
 
-def _finish(recording, cfg: FilterConfig, link: _Link, landmarks, wall_s, out_dir, counters):
+def _finish(
+    recording,
+    cfg: FilterConfig,
+    link: _Link,
+    landmarks,
+    wall_s,
+    out_dir,
+    counters,
+    deadline_s: float | None = None,
+    decider: Decider | None = None,
+):
     frames = recording.frames
-    poses = np.array([link.poses[f.seq].mean for f in frames]).reshape(-1, 3)
-    covs = np.array([link.poses[f.seq].cov for f in frames]).reshape(-1, 3, 3)
+    if decider is None:
+        used = {
+            f.seq: (
+                link.poses[f.seq].mean,
+                link.poses[f.seq].cov,
+                "cloud",
+                link.poses[f.seq].received_s,
+            )
+            for f in frames
+        }
+    else:
+        used = decider.used
+    poses = np.array([used[f.seq][0] for f in frames]).reshape(-1, 3)
+    covs = np.array([used[f.seq][1] for f in frames]).reshape(-1, 3, 3)
     t_s = np.array([f.t_s for f in frames])
     resamples = sum(link.poses[f.seq].resampled for f in frames)
     result = RunResult(recording, cfg, t_s, poses, covs, landmarks, resamples, wall_s)
@@ -448,6 +567,9 @@ def _finish(recording, cfg: FilterConfig, link: _Link, landmarks, wall_s, out_di
                 "transport_s": max(latency - pr.tracker_s, 0.0),
                 "map_seq": pr.map_seq,
                 "map_lag": lag,
+                "decision": used[f.seq][2],
+                "used_latency_s": used[f.seq][3] - link.sent[f.seq],
+                "deadline_miss": int(deadline_s is not None and latency > deadline_s),
                 "resends": link.resends.get(f.seq, 0),
             }
         )
@@ -455,6 +577,10 @@ def _finish(recording, cfg: FilterConfig, link: _Link, landmarks, wall_s, out_di
         "mode": "cloud",
         "robot_id": link.robot_id,
         "robot_cpu_s": counters.snapshot().get("cpu_us", 0) / 1e6,
+        "policy": "cloud" if decider is None else "deadline",
+        "deadline_ms": None if deadline_s is None else deadline_s * 1e3,
+        "deadline_misses": sum(r["deadline_miss"] for r in rows),
+        "onboard_frames": sum(r["decision"] == "onboard" for r in rows),
         **_latency_summary(rows),
         **{f"count_{k}": v for k, v in counters.snapshot().items()},
     }

@@ -1,0 +1,126 @@
+"""The `deadline` policy: ask the cloud, and when its pose is not back in time, answer from
+an onboard fallback filter instead.
+
+- Which estimate wins: for frame k, the cloud's pose if it arrives within the deadline D of
+  sending the frame (decision `cloud`); otherwise the fallback's estimate, computed so that it
+  is ready by D (decision `onboard`). A cloud pose that arrives later is kept (its latency is
+  logged) but does not replace the estimate already used for its frame.
+- The fallback sleeps while the cloud keeps its deadlines. At the first miss it is seeded from
+  the cloud: `Q` particles drawn from the newest cloud pose N(mean, cov) (frame j), each with
+  the newest map the robot has fetched from the mapper (landmark means and covariances; fetched
+  in the background every few seconds while the link is up), equal weights; it then replays the
+  frames j+1 .. k and goes on, frame by frame, while the cloud stays late. When a cloud pose is
+  back in time again the robot resyncs: the cloud's estimate is used and the fallback sleeps
+  until the next miss, when it is seeded afresh.
+- The fallback starts computing at D minus its expected time (the cpu factor times the median
+  of its recent steps), so its estimate is ready by the deadline.
+"""
+
+from __future__ import annotations
+
+import logging
+import statistics
+import threading
+from collections import deque
+from dataclasses import replace
+
+import numpy as np
+
+from fastslam.config import FilterConfig, RobotModel
+from fastslam.estimate import MapEstimate, PoseEstimate
+from fastslam.filter import step
+from fastslam.rng import Stream, normals
+from fastslam.state import ParticleState, empty_boxes, initial_state
+
+log = logging.getLogger("robot_agent.deadline")
+
+
+def seeded_state(
+    robot: RobotModel,
+    cfg: FilterConfig,
+    mean: np.ndarray,
+    cov: np.ndarray,
+    landmarks,
+    seq: int,
+) -> ParticleState:
+    """Q particles drawn from N(mean, cov), each holding the map `landmarks` (MapEstimate or
+    None); draws from Philox keyed by (seed, FALLBACK stream, frame seq, particle)."""
+    state = initial_state(robot, cfg)
+    p = cfg.particles
+    chol = np.linalg.cholesky(0.5 * (cov + cov.T) + 1e-12 * np.eye(3))
+    n = normals(cfg.seed, Stream.FALLBACK, seq, np.arange(p), 3)
+    poses = mean[None, :] + n @ chol.T
+    poses[:, 2] = np.arctan2(np.sin(poses[:, 2]), np.cos(poses[:, 2]))
+    state = replace(state, poses=poses)
+    if landmarks is None or len(landmarks.ids) == 0:
+        return state
+    m = len(landmarks.ids)
+    lm_mean = np.tile(landmarks.means[None], (p, 1, 1))
+    box = empty_boxes(m)
+    box[:, 0] = box[:, 1] = landmarks.means
+    return replace(
+        state,
+        lm_mean=lm_mean,
+        lm_cov=np.tile(landmarks.covs[None], (p, 1, 1, 1)),
+        lm_count=np.full(p, m, dtype=np.int64),
+        lm_ids=(
+            landmarks.ids.copy() if cfg.association == "known" else np.full(m, -1, dtype=np.int64)
+        ),
+        lm_box=box,
+    )
+
+
+class Fallback:
+    """The onboard fallback filter (see the module docstring)."""
+
+    def __init__(self, robot: RobotModel, cfg: FilterConfig, cpu_factor: float) -> None:
+        self.robot = robot
+        self.cfg = cfg
+        self.cpu_factor = cpu_factor
+        self.state: ParticleState | None = None
+        self.at = -1  # the last frame the fallback has taken in
+        self.recent_s: deque[float] = deque(maxlen=20)
+        self.cpu_s = 0.0
+        self.seedings = 0
+        self._map: MapEstimate | None = None
+        self._lock = threading.Lock()
+
+    def set_map(self, landmarks: MapEstimate) -> None:
+        with self._lock:
+            self._map = landmarks
+
+    @property
+    def live(self) -> bool:
+        return self.state is not None
+
+    def sleep(self) -> None:
+        self.state = None
+
+    def expected_s(self, frames: int = 1) -> float:
+        """How long taking in `frames` frames should take, on the robot's computer."""
+        per_frame = statistics.median(self.recent_s) if self.recent_s else 0.0
+        return self.cpu_factor * per_frame * frames
+
+    def seed(self, seq: int, mean: np.ndarray, cov: np.ndarray) -> None:
+        with self._lock:
+            landmarks = self._map
+        self.state = seeded_state(self.robot, self.cfg, mean, cov, landmarks, seq)
+        self.at = seq
+        self.seedings += 1
+
+    def catch_up(self, frames) -> PoseEstimate:
+        """Take in `frames` (those after `self.at`, in order); the last one's estimate."""
+        import time
+
+        est = None
+        for frame in frames:
+            wall0, cpu0 = time.perf_counter(), time.thread_time()
+            self.state, info = step(self.state, frame, self.robot, self.cfg)
+            wall = time.perf_counter() - wall0
+            self.recent_s.append(wall)
+            self.cpu_s += self.cpu_factor * (time.thread_time() - cpu0)
+            if self.cpu_factor > 1:
+                time.sleep((self.cpu_factor - 1) * wall)
+            self.at = frame.seq
+            est = info.estimate
+        return est

@@ -1,0 +1,77 @@
+"""Offloading policies with the cloud cut off for a while: `deadline` keeps answering within
+its deadline from the onboard fallback and goes back to the cloud when the link returns;
+`cloud` misses every deadline while the link is down."""
+
+import csv
+
+import numpy as np
+import pytest
+
+from tests.cloud_harness import run_demo
+
+MAX_TIME_S = 10.0
+# Shorter than the 25 ms between frames: the robot takes one frame at a time, so a longer
+# deadline would hold back the next frame.
+DEADLINE_MS = 20.0
+OUTAGE = (3.0, 5.0)  # seconds on the robot's clock (real time)
+RESUMED_S = 6.0  # the link is back and the cloud has caught up by then
+
+
+def run(tmp_path, policy):
+    out = tmp_path / policy
+    run_demo(
+        out,
+        MAX_TIME_S,
+        60,
+        2,
+        "--workers",
+        1,
+        "--realtime-factor",
+        1,
+        "--policy",
+        policy,
+        "--deadline-ms",
+        DEADLINE_MS,
+        "--onboard-particles",
+        30,
+        "--delay-ms",
+        2,
+        "--outage",
+        *OUTAGE,
+        "--resend-s",
+        0.2,
+    )
+    with open(out / "latency.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    sent = np.array([float(r["sent_s"]) for r in rows])
+    return rows, sent
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("policies")
+    return {policy: run(tmp, policy) for policy in ("deadline", "cloud")}
+
+
+def test_deadline_answers_from_the_fallback_while_the_cloud_is_cut_off(runs):
+    rows, sent = runs["deadline"]
+    during = (sent >= OUTAGE[0]) & (sent < OUTAGE[1])
+    after = sent >= RESUMED_S
+    assert during.sum() > 70 and after.sum() > 140
+    decision = np.array([r["decision"] for r in rows])
+    used_ms = np.array([float(r["used_latency_s"]) for r in rows]) * 1e3
+    assert (decision[during] == "onboard").all()
+    # Every pose within the deadline (2 ms for the sleep's and the scheduler's slack).
+    assert used_ms[during].max() <= DEADLINE_MS + 2.0, used_ms[during].max()
+    # Resynced: back on the cloud once the link is up again.
+    assert (decision[after] == "cloud").mean() > 0.95
+
+
+def test_cloud_misses_every_deadline_while_cut_off(runs):
+    rows, sent = runs["cloud"]
+    during = (sent >= OUTAGE[0]) & (sent < OUTAGE[1])
+    after = sent >= RESUMED_S
+    miss = np.array([int(r["deadline_miss"]) for r in rows])
+    assert miss[during].all()
+    assert {r["decision"] for r in rows} == {"cloud"}
+    assert miss[after].mean() < 0.05
