@@ -40,7 +40,12 @@ def add_link_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("emulated network link (each direction, one way)")
     g.add_argument("--delay-ms", type=float, default=0.0, help="constant delay")
     g.add_argument("--jitter-ms", type=float, default=0.0, help="jitter standard deviation")
-    g.add_argument("--jitter", choices=("normal", "pareto"), default="normal")
+    g.add_argument(
+        "--jitter",
+        choices=("normal", "pareto"),
+        default="normal",
+        help="jitter distribution (pareto: heavy-tailed, same mean and deviation)",
+    )
     g.add_argument("--loss", type=float, default=0.0, help="independent loss probability")
     g.add_argument(
         "--burst",

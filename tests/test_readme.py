@@ -39,3 +39,16 @@ def test_every_key_is_in_the_key_table():
     assert "`fastslam/workers/<id>/job`" in table
     assert "`fastslam/workers/<id>`" in table
     assert "`fastslam/services/<kind>/<id>`" in table
+
+
+def test_readme_is_rendered_from_its_template_and_the_code():
+    """Options, keys and message tables come from the code: regenerate with
+    `.venv/bin/python tools/readme/gen.py README.md` after changing them."""
+    import importlib.util
+
+    path = Path(__file__).parents[1] / "tools" / "readme" / "gen.py"
+    spec = importlib.util.spec_from_file_location("readme_gen", path)
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    template = (path.parent / "README.tmpl").read_text()
+    assert gen.render(template) == README
