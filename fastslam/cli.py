@@ -54,7 +54,7 @@ def load_source(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Re
     except (OSError, ValueError) as exc:
         parser.error(str(exc))
     if args.max_time_s is not None:
-        from fastslam.mrclam import truncate
+        from fastslam.frames import truncate
 
         recording = truncate(recording, args.max_time_s)
     return recording
@@ -128,6 +128,26 @@ def policy_argv(args: argparse.Namespace) -> list[str]:
     if args.onboard_particles is not None:
         argv += ["--onboard-particles", str(args.onboard_particles)]
     return argv
+
+
+def cmd_study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from fastslam.study import StudyConfig, run
+
+    if not args.cpu_factor >= 1:
+        parser.error("--cpu-factor must be >= 1")
+    cfg = StudyConfig.make(
+        args.quick,
+        seed=args.seed,
+        cpu_factor=args.cpu_factor,
+        deadline_ms=args.deadline_ms,
+    )
+    try:
+        report = run(cfg, args.out)
+    except KeyboardInterrupt:
+        print("study interrupted; every process stopped", file=sys.stderr)
+        return 130
+    print(f"study written to {report}")
+    return 0
 
 
 def cmd_router(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -215,6 +235,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_link_arguments(demo)
     demo.set_defaults(handler=cmd_demo)
+
+    study = sub.add_parser("study", help="the offloading study: CSV, plots and report.md")
+    study.add_argument("--quick", action="store_true", help="a small study, under 3 minutes")
+    study.add_argument("--out", type=Path, default=Path("out/study"), help="output directory")
+    study.add_argument("--seed", type=int, default=1, help="seed of simulation, filter and link")
+    study.add_argument(
+        "--cpu-factor",
+        type=float,
+        default=8.0,
+        help="the robot's computer is F times slower than this machine",
+    )
+    study.add_argument(
+        "--deadline-ms", type=float, default=20.0, help="the deadline policy's per-step deadline"
+    )
+    study.set_defaults(handler=cmd_study)
 
     router = sub.add_parser("router", help="a Zenoh router through the Python API")
     router.add_argument("--config", type=Path, default=None, help="router config (JSON5)")

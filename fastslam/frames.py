@@ -54,3 +54,20 @@ class Recording:
     truth_poses: np.ndarray
     truth_landmark_ids: np.ndarray
     truth_landmarks: np.ndarray
+
+
+def truncate(recording: Recording, max_time_s: float) -> Recording:
+    """The first `max_time_s` seconds of a recording (from its first frame's time)."""
+    frames = recording.frames
+    if not frames:
+        return recording
+    t0 = frames[0].t_s
+    n = sum(1 for f in frames if f.t_s - t0 <= max_time_s)
+    return Recording(
+        recording.name,
+        recording.robot,
+        frames[:n],
+        recording.truth_poses[:n],
+        recording.truth_landmark_ids,
+        recording.truth_landmarks,
+    )

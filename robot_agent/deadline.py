@@ -79,7 +79,9 @@ class Fallback:
         self.cpu_factor = cpu_factor
         self.state: ParticleState | None = None
         self.at = -1  # the last frame the fallback has taken in
-        self.recent_s: deque[float] = deque(maxlen=20)
+        # Recent step times, apart for frames with and without observations (the first cost
+        # several times the second).
+        self.recent_s = {True: deque(maxlen=20), False: deque(maxlen=20)}
         self.cpu_s = 0.0
         self.seedings = 0
         self._map: MapEstimate | None = None
@@ -96,10 +98,12 @@ class Fallback:
     def sleep(self) -> None:
         self.state = None
 
-    def expected_s(self, frames: int = 1) -> float:
-        """How long taking in `frames` frames should take, on the robot's computer."""
-        per_frame = statistics.median(self.recent_s) if self.recent_s else 0.0
-        return self.cpu_factor * per_frame * frames
+    def expected_s(self, frames) -> float:
+        """How long taking in `frames` should take, on the robot's computer."""
+        median = {k: statistics.median(v) if v else 0.0 for k, v in self.recent_s.items()}
+        if not median[True]:
+            median[True] = 4.0 * median[False]  # a guess until an observation frame is timed
+        return self.cpu_factor * sum(median[f.z.shape[0] > 0] for f in frames)
 
     def seed(self, seq: int, mean: np.ndarray, cov: np.ndarray) -> None:
         with self._lock:
@@ -117,7 +121,7 @@ class Fallback:
             wall0, cpu0 = time.perf_counter(), time.thread_time()
             self.state, info = step(self.state, frame, self.robot, self.cfg)
             wall = time.perf_counter() - wall0
-            self.recent_s.append(wall)
+            self.recent_s[frame.z.shape[0] > 0].append(wall)
             self.cpu_s += self.cpu_factor * (time.thread_time() - cpu0)
             if self.cpu_factor > 1:
                 time.sleep((self.cpu_factor - 1) * wall)

@@ -252,6 +252,8 @@ def run(
     stop = stop or threading.Event()
     counters = Counters()
     session = open_client(connect, config_file)
+    refresh_stop = threading.Event()
+    refresher = None
     try:
         net = NetLink.make(uplink or LinkConfig(), downlink or LinkConfig(), link_seed)
         link = _Link(session, robot_id, counters, net)
@@ -269,6 +271,7 @@ def run(
             len(recording.frames),
         )
         decider = None
+        refresher = None
         if fallback_cfg is not None:
             if deadline_s is None:
                 raise ValueError("the deadline policy needs a deadline")
@@ -276,7 +279,7 @@ def run(
             decider = Decider(deadline_s, fallback)
             refresher = threading.Thread(
                 target=_refresh_map,
-                args=(session, robot_id, fallback, link, map_refresh_s, stop),
+                args=(session, robot_id, fallback, link, map_refresh_s, refresh_stop),
                 daemon=True,
             )
             refresher.start()
@@ -290,6 +293,9 @@ def run(
         if landmarks is None:
             return None
     finally:
+        refresh_stop.set()
+        if refresher is not None:
+            refresher.join(timeout=5.0)
         session.close()
     return _finish(recording, cfg, link, landmarks, wall_s, out_dir, counters, deadline_s, decider)
 
@@ -400,12 +406,11 @@ class Decider:
     def decide(self, link: _Link, frames, i: int, stop: threading.Event) -> None:
         frame = frames[i]
         fb = self.fallback
-        if fb.live:
-            behind = i - fb.at
-        else:
-            behind = i - max((s for s in link.poses if s < frame.seq), default=-1)
+        newest_cloud = max((s for s in link.poses if s < frame.seq), default=-1)
+        since = fb.at if fb.live else newest_cloud
         # Start the fallback early enough to be ready by the deadline (1 ms to spare).
-        until = link.sent[frame.seq] + self.deadline_s - fb.expected_s(behind) - 1e-3
+        todo = frames[since + 1 : i + 1]
+        until = link.sent[frame.seq] + self.deadline_s - fb.expected_s(todo) - 1e-3
         while frame.seq not in link.poses and (wait := until - link.now()) > 0:
             if stop.is_set():
                 return
@@ -466,8 +471,8 @@ def _resend_overdue(link: _Link, resend_s: float) -> None:
     oldest = min(link.outstanding)
     if link.now() - link.last_sent[oldest] <= resend_s:
         return
-    for seq in sorted(link.outstanding):
-        link.send(link.outstanding[seq])
+    for _, frame in sorted(link.outstanding.items()):  # a copy: sending may take poses in
+        link.send(frame)
 
 
 def _await(link: _Link, frames, resend_s: float, stop: threading.Event) -> bool:

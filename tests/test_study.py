@@ -1,0 +1,42 @@
+"""The study's trade-off experiment is reproducible: the same seed gives the same numbers for
+everything that is not a wall-clock time (the cloud and onboard policies' ATE); and the
+break-even delay is read off its table correctly."""
+
+import pytest
+
+from fastslam.study import StudyConfig, break_even, exp_tradeoff, webmap
+
+
+def test_same_seed_same_numbers(tmp_path):
+    cfg = StudyConfig.make(True, particles=(30,), run_s=2.0, delays_ms=(0.0, 10.0), losses=(0.0,))
+    rec = webmap(cfg, cfg.run_s)
+    first = exp_tradeoff(cfg, tmp_path / "one", rec, "t")
+    again = exp_tradeoff(cfg, tmp_path / "two", rec, "t")
+    assert len(first) == len(again) == 6
+    for a, b in zip(first, again, strict=True):
+        assert (a["delay_ms"], a["loss"], a["policy"]) == (b["delay_ms"], b["loss"], b["policy"])
+        if a["policy"] != "deadline":  # deadline decisions follow the wall clock
+            assert a["ate_rmse_m"] == b["ate_rmse_m"]
+    # The link's delay shows in the cloud's latency, not onboard's.
+    cloud = {r["delay_ms"]: r for r in first if r["policy"] == "cloud"}
+    assert cloud[10.0]["latency_p50_ms"] > cloud[0.0]["latency_p50_ms"] + 15.0
+
+
+def test_break_even_interpolates_where_the_cloud_gets_slower_than_onboard():
+    rows = [
+        {"particles": 100, "loss": 0.0, "policy": "cloud", "delay_ms": d, "obs_latency_p50_ms": v}
+        for d, v in ((0.0, 8.0), (20.0, 48.0), (100.0, 208.0))
+    ] + [
+        {
+            "particles": 100,
+            "loss": 0.0,
+            "policy": "onboard",
+            "delay_ms": 0.0,
+            "obs_latency_p50_ms": 28.0,
+        }
+    ]
+    assert break_even(rows, 100) == pytest.approx(10.0)
+    rows[-1]["obs_latency_p50_ms"] = 5.0
+    assert break_even(rows, 100) == 0.0
+    rows[-1]["obs_latency_p50_ms"] = 500.0
+    assert break_even(rows, 100) is None
