@@ -72,7 +72,18 @@ def cmd_run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
     recording = load_source(args, parser)
     cfg = filter_config(args, parser)
-    result = run_filter(recording, cfg)
+    viewer = None
+    if args.rerun is not None:
+        from fastslam.viz import RerunTarget, Viewer
+
+        try:
+            target = RerunTarget.parse(args.rerun)
+        except ValueError as exc:
+            parser.error(str(exc))
+        viewer = Viewer(target, recording_id=f"{recording.name}-seed{cfg.seed}")
+    result = run_filter(recording, cfg, viewer=viewer)
+    if viewer is not None:
+        viewer.close()
     summary = write_outputs(args.out, result)
     print(
         f"{recording.name}: {summary['steps']} steps, {cfg.particles} particles, "
@@ -188,6 +199,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_source_arguments(run)
     add_filter_arguments(run)
     run.add_argument("--out", type=Path, default=Path("out/run"), help="output directory")
+    run.add_argument(
+        "--rerun",
+        default=None,
+        metavar="spawn|save:PATH|connect[:URL]|serve",
+        help="show the run in Rerun (nothing is logged, nor rerun imported, without)",
+    )
     run.set_defaults(handler=cmd_run)
 
     demo = sub.add_parser("demo", help="router, mapper, tracker, workers and robot on this machine")

@@ -40,8 +40,11 @@ class RunResult:
     wall_s: float
 
 
-def run_filter(recording: Recording, cfg: FilterConfig, progress: bool | None = None) -> RunResult:
-    """Run FastSLAM 2.0 over every frame of `recording`."""
+def run_filter(
+    recording: Recording, cfg: FilterConfig, progress: bool | None = None, viewer=None
+) -> RunResult:
+    """Run FastSLAM 2.0 over every frame of `recording`; `viewer` (fastslam.viz.Viewer), if
+    given, is shown every frame (its time is not counted in `wall_s`)."""
     if progress is None:
         progress = sys.stderr.isatty()
     frames = recording.frames
@@ -50,6 +53,9 @@ def run_filter(recording: Recording, cfg: FilterConfig, progress: bool | None = 
     covs = np.empty((n, 3, 3))
     state = initial_state(recording.robot, cfg)
     resamples = 0
+    viewing_s = 0.0
+    if viewer is not None:
+        viewer.static(recording.truth_landmarks)
     start = time.perf_counter()
     for i, frame in enumerate(
         tqdm(frames, desc=recording.name, unit="frame", disable=not progress, mininterval=0.5)
@@ -58,7 +64,21 @@ def run_filter(recording: Recording, cfg: FilterConfig, progress: bool | None = 
         poses[i] = info.estimate.mean
         covs[i] = info.estimate.cov
         resamples += info.ancestors is not None
-    wall_s = time.perf_counter() - start
+        if viewer is not None:
+            shown = time.perf_counter()
+            landmarks = state_map(state, cfg.association) if frame.z.shape[0] else None
+            viewer.frame(
+                frame.seq,
+                frame.t_s,
+                state.poses,
+                info.weights,
+                info.estimate.mean,
+                recording.truth_poses[i],
+                frame.z,
+                landmarks,
+            )
+            viewing_s += time.perf_counter() - shown
+    wall_s = time.perf_counter() - start - viewing_s
     landmarks = state_map(state, cfg.association)
     t_s = np.array([f.t_s for f in frames])
     return RunResult(recording, cfg, t_s, poses, covs, landmarks, resamples, wall_s)

@@ -1,0 +1,144 @@
+"""Rerun views of a run: `--rerun spawn | save:PATH | connect[:URL] | serve`.
+
+Rerun is imported only when a view is asked for (the wheel is large and slow to import). One
+recording per run; processes that pass the same recording id merge into one recording.
+
+Entities (2-D, metres):
+- `world/truth/landmarks` (static), `world/truth/trajectory`, `world/truth/pose`;
+- `world/estimate/trajectory`, `world/estimate/pose`, `world/particles` (coloured by weight);
+- `world/map/landmarks` and `world/map/ellipses` (2-sigma covariance ellipses);
+- `world/observations` (rays from the estimated pose to each observation);
+- `metrics/ate_m` (position error over time).
+Timelines: `step` (frame sequence number) and `sim_time` (the frame's time).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+ELLIPSE_POINTS = 24
+
+
+@dataclass(frozen=True)
+class RerunTarget:
+    """Where a recording goes: mode `spawn`, `save` (path), `connect` (url or None), `serve`."""
+
+    mode: str
+    arg: str | None = None
+
+    @staticmethod
+    def parse(spec: str) -> RerunTarget:
+        mode, _, arg = spec.partition(":")
+        if mode == "save" and arg:
+            return RerunTarget("save", arg)
+        if mode in ("spawn", "serve") and not arg:
+            return RerunTarget(mode)
+        if mode == "connect":
+            return RerunTarget("connect", arg or None)
+        raise ValueError(f"--rerun must be spawn, save:PATH, connect[:URL] or serve, got {spec!r}")
+
+
+def ellipse_strips(means: np.ndarray, covs: np.ndarray, sigma: float = 2.0) -> np.ndarray:
+    """`(M, K, 2)` closed polylines of the `sigma` ellipses of `means (M, 2)`, `covs (M, 2, 2)`
+    (Rerun's Ellipses2D is axis-aligned only, so rotated ellipses are drawn as line strips)."""
+    angles = np.linspace(0.0, 2.0 * np.pi, ELLIPSE_POINTS)
+    circle = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (K, 2)
+    vals, vecs = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, 1, 2)))
+    axes = vecs * np.sqrt(np.clip(vals, 0.0, None))[:, None, :]  # columns scaled
+    return means[:, None, :] + sigma * np.einsum("mij,kj->mki", axes, circle)
+
+
+def weight_colours(weights: np.ndarray) -> np.ndarray:
+    """`(P, 3)` uint8: dark blue for the lightest particle to yellow for the heaviest."""
+    w = np.asarray(weights, dtype=float)
+    span = w.max() - w.min()
+    t = (w - w.min()) / span if span > 0 else np.full_like(w, 0.5)
+    low, high = np.array([40, 40, 160]), np.array([250, 220, 40])
+    return (low + t[:, None] * (high - low)).astype(np.uint8)
+
+
+class Viewer:
+    """Logs a run to one Rerun recording (see the module docstring)."""
+
+    def __init__(self, target: RerunTarget, app_id: str = "fastslam", recording_id=None):
+        import rerun as rr
+
+        self.rr = rr
+        self.stream = rr.RecordingStream(app_id, recording_id=recording_id)
+        if target.mode == "save":
+            self.stream.save(target.arg)
+        elif target.mode == "spawn":
+            self.stream.spawn()
+        elif target.mode == "connect":
+            self.stream.connect_grpc(target.arg) if target.arg else self.stream.connect_grpc()
+        else:
+            self.stream.serve_grpc()
+        self._estimate: list[np.ndarray] = []
+        self._truth: list[np.ndarray] = []
+
+    def static(self, truth_landmarks: np.ndarray) -> None:
+        rr = self.rr
+        if len(truth_landmarks):
+            self.stream.log(
+                "world/truth/landmarks",
+                rr.Points2D(truth_landmarks, colors=[120, 120, 120], radii=0.4),
+                static=True,
+            )
+
+    def frame(self, seq, t_s, particles, weights, mean, truth_pose, z, landmarks=None):
+        """One frame: `particles (P, 3)`, `weights (P,)`, the mean pose `(3,)`, the true pose
+        `(3,)` (NaN where unknown), observations `z (Z, 2)`, the map (MapEstimate) if new."""
+        rr, s = self.rr, self.stream
+        s.set_time("step", sequence=int(seq))
+        s.set_time("sim_time", duration=float(t_s))
+        self._estimate.append(mean[:2].copy())
+        s.log(
+            "world/particles",
+            rr.Points2D(particles[:, :2], colors=weight_colours(weights), radii=0.15),
+        )
+        s.log("world/estimate/pose", rr.Points2D(mean[None, :2], colors=[230, 60, 60], radii=0.5))
+        s.log(
+            "world/estimate/trajectory",
+            rr.LineStrips2D([np.array(self._estimate)], colors=[230, 60, 60]),
+        )
+        if np.all(np.isfinite(truth_pose)):
+            self._truth.append(truth_pose[:2].copy())
+            s.log(
+                "world/truth/pose",
+                rr.Points2D(truth_pose[None, :2], colors=[60, 200, 60], radii=0.5),
+            )
+            s.log(
+                "world/truth/trajectory",
+                rr.LineStrips2D([np.array(self._truth)], colors=[60, 200, 60]),
+            )
+            s.log("metrics/ate_m", rr.Scalars(float(np.hypot(*(mean[:2] - truth_pose[:2])))))
+        if len(z):
+            ends = mean[None, :2] + z[:, :1] * np.stack(
+                [np.cos(mean[2] + z[:, 1]), np.sin(mean[2] + z[:, 1])], axis=-1
+            )
+            rays = np.stack([np.repeat(mean[None, :2], len(z), axis=0), ends], axis=1)
+            s.log("world/observations", rr.LineStrips2D(rays, colors=[250, 160, 30]))
+        else:
+            s.log("world/observations", rr.Clear(recursive=False))
+        if landmarks is not None and len(landmarks.ids):
+            s.log(
+                "world/map/landmarks",
+                rr.Points2D(
+                    landmarks.means,
+                    colors=[60, 120, 250],
+                    radii=0.3,
+                    labels=[str(i) for i in landmarks.ids],
+                ),
+            )
+            s.log(
+                "world/map/ellipses",
+                rr.LineStrips2D(
+                    ellipse_strips(landmarks.means, landmarks.covs), colors=[60, 120, 250]
+                ),
+            )
+
+    def close(self) -> None:
+        self.stream.flush()
+        self.stream.disconnect()

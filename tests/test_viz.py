@@ -1,0 +1,72 @@
+"""The Rerun view of a run: saved to a file, read back with Rerun's own reader; rerun is not
+imported without --rerun; covariance ellipses have the right size and orientation."""
+
+import subprocess
+import sys
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from fastslam.config import FilterConfig
+from fastslam.runner import run_filter
+from fastslam.scenario import load_scenario
+from fastslam.simulator import simulate
+from fastslam.viz import RerunTarget, Viewer, ellipse_strips
+from tests.cloud_harness import SCENARIO
+
+PER_FRAME = (
+    "/world/particles",
+    "/world/estimate/pose",
+    "/world/estimate/trajectory",
+    "/world/truth/pose",
+    "/world/truth/trajectory",
+    "/world/observations",
+    "/metrics/ate_m",
+)
+
+
+def test_saved_recording_reads_back_with_every_entity(tmp_path):
+    from rerun.chunk import RrdReader
+
+    rec = simulate(load_scenario(SCENARIO), 2, max_time_s=8.0)
+    path = tmp_path / "run.rrd"
+    viewer = Viewer(RerunTarget.parse(f"save:{path}"), recording_id="test")
+    run_filter(rec, FilterConfig(particles=25, seed=2), progress=False, viewer=viewer)
+    viewer.close()
+    rows = Counter()
+    for chunk in RrdReader(str(path)).stream():
+        rows[str(chunk.entity_path)] += chunk.num_rows
+    for entity in PER_FRAME:
+        assert rows[entity] == len(rec.frames), entity
+    observing = sum(1 for f in rec.frames if f.z.shape[0])
+    assert rows["/world/map/landmarks"] == rows["/world/map/ellipses"] == observing
+    assert rows["/world/truth/landmarks"] == 1  # static, logged once
+
+
+def test_rerun_is_not_imported_without_the_flag(tmp_path):
+    code = (
+        "import sys; from fastslam.cli import main; "
+        f"main(['run', '--scenario', r'{SCENARIO}', '--max-time-s', '2', '--out', r'{tmp_path}']);"
+        " print('rerun' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_ellipse_extents_and_orientation():
+    c = np.array([[[4.0, 0.0], [0.0, 1.0]]])
+    strip = ellipse_strips(np.array([[1.0, 2.0]]), c)[0]
+    np.testing.assert_allclose(strip[:, 0].max() - 1.0, 4.0, atol=1e-2)  # 2 sigma of 2 m
+    np.testing.assert_allclose(strip[:, 1].max() - 2.0, 2.0, atol=1e-2)  # 2 sigma of 1 m
+    rot = np.array([[np.cos(0.5), -np.sin(0.5)], [np.sin(0.5), np.cos(0.5)]])
+    turned = ellipse_strips(np.zeros((1, 2)), (rot @ c[0] @ rot.T)[None])[0]
+    back = turned @ rot  # rotate the points back by -0.5 rad
+    np.testing.assert_allclose(np.abs(back[:, 0]).max(), 4.0, atol=1e-2)
+
+
+@pytest.mark.parametrize("spec", ["save:", "nope", "spawn:x"])
+def test_bad_rerun_targets_are_refused(spec):
+    with pytest.raises(ValueError, match="--rerun"):
+        RerunTarget.parse(spec)
