@@ -19,6 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 
 ELLIPSE_POINTS = 24
+# A trajectory is a growing polyline: logging it whole every frame would cost O(T^2). The
+# pose is logged every frame, the polyline every TRAJECTORY_EVERY frames and at the end.
+TRAJECTORY_EVERY = 200
 
 
 @dataclass(frozen=True)
@@ -99,19 +102,13 @@ class Viewer:
             rr.Points2D(particles[:, :2], colors=weight_colours(weights), radii=0.15),
         )
         s.log("world/estimate/pose", rr.Points2D(mean[None, :2], colors=[230, 60, 60], radii=0.5))
-        s.log(
-            "world/estimate/trajectory",
-            rr.LineStrips2D([np.array(self._estimate)], colors=[230, 60, 60]),
-        )
+        if len(self._estimate) % TRAJECTORY_EVERY == 1:
+            self._trajectories()
         if np.all(np.isfinite(truth_pose)):
             self._truth.append(truth_pose[:2].copy())
             s.log(
                 "world/truth/pose",
                 rr.Points2D(truth_pose[None, :2], colors=[60, 200, 60], radii=0.5),
-            )
-            s.log(
-                "world/truth/trajectory",
-                rr.LineStrips2D([np.array(self._truth)], colors=[60, 200, 60]),
             )
             s.log("metrics/ate_m", rr.Scalars(float(np.hypot(*(mean[:2] - truth_pose[:2])))))
         if len(z):
@@ -139,6 +136,136 @@ class Viewer:
                 ),
             )
 
+    def _trajectories(self) -> None:
+        rr, s = self.rr, self.stream
+        s.log(
+            "world/estimate/trajectory",
+            rr.LineStrips2D([np.array(self._estimate)], colors=[230, 60, 60]),
+        )
+        if self._truth:
+            s.log(
+                "world/truth/trajectory",
+                rr.LineStrips2D([np.array(self._truth)], colors=[60, 200, 60]),
+            )
+
     def close(self) -> None:
+        if self._estimate:
+            self._trajectories()
         self.stream.flush()
         self.stream.disconnect()
+
+
+class BackgroundLog:
+    """Rerun logging off the hot path: callers enqueue (never block; a full queue drops the item
+    and counts it), one thread logs. For the services (tracker, mapper, robot)."""
+
+    def __init__(self, target: RerunTarget, recording_id: str, app_id: str = "fastslam"):
+        import queue
+        import threading
+
+        self.viewer = Viewer(target, app_id, recording_id)
+        self.rr = self.viewer.rr
+        self.stream = self.viewer.stream
+        self.dropped = 0
+        self._queue: queue.Queue = queue.Queue(maxsize=256)
+        self._thread = threading.Thread(target=self._run, name="rerun-log", daemon=True)
+        self._thread.start()
+
+    def put(self, fn, *args) -> None:
+        import queue
+
+        try:
+            self._queue.put_nowait((fn, args))
+        except queue.Full:
+            self.dropped += 1
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            fn, args = item
+            fn(self, *args)
+
+    def close(self) -> None:
+        self._queue.put(None)
+        self._thread.join(timeout=10.0)
+        self.viewer.close()
+
+
+def _at(log: BackgroundLog, seq: int, t_s: float | None) -> None:
+    log.stream.set_time("step", sequence=int(seq))
+    if t_s is not None:
+        log.stream.set_time("sim_time", duration=float(t_s))
+
+
+def log_particles(log: BackgroundLog, robot, seq, t_s, poses, weights, mean, shard_s) -> None:
+    """Tracker: the particle cloud of a frame, the mean pose, each worker shard's time."""
+    rr = log.rr
+    _at(log, seq, t_s)
+    log.stream.log(
+        f"robots/{robot}/estimate/pose",
+        rr.Points2D(mean[None, :2], colors=[230, 60, 60], radii=0.5),
+    )
+    log.stream.log(
+        f"robots/{robot}/particles",
+        rr.Points2D(poses[:, :2], colors=weight_colours(weights), radii=0.15),
+    )
+    for lo, seconds in shard_s:
+        log.stream.log(f"robots/{robot}/timing/shard_{lo}_ms", rr.Scalars(1e3 * seconds))
+
+
+def log_robot_run(log: BackgroundLog, robot, result, rows) -> None:
+    """Robot, at the end of its run: true and used trajectories, and per frame the decision,
+    the pose latency, deadline misses and the position error."""
+    rr, s = log.rr, log.stream
+    truth = result.recording.truth_poses
+    if len(truth):
+        s.log(
+            f"robots/{robot}/truth/landmarks",
+            rr.Points2D(result.recording.truth_landmarks, colors=[120, 120, 120], radii=0.4),
+            static=True,
+        )
+    for i, row in enumerate(rows):
+        _at(log, row["seq"], row["t_s"])
+        s.log(
+            f"robots/{robot}/pose",
+            rr.Points2D(result.poses[i : i + 1, :2], colors=[230, 60, 60], radii=0.5),
+        )
+        if i % TRAJECTORY_EVERY == 0 or i == len(rows) - 1:
+            known = truth[: i + 1, :2][np.isfinite(truth[: i + 1, 0])]
+            s.log(
+                f"robots/{robot}/trajectory",
+                rr.LineStrips2D([result.poses[: i + 1, :2]], colors=[230, 60, 60]),
+            )
+            s.log(
+                f"robots/{robot}/truth/trajectory", rr.LineStrips2D([known], colors=[60, 200, 60])
+            )
+        if np.all(np.isfinite(truth[i, :2])):
+            s.log(
+                f"robots/{robot}/metrics/position_error_m",
+                rr.Scalars(float(np.hypot(*(result.poses[i, :2] - truth[i, :2])))),
+            )
+        s.log(f"robots/{robot}/metrics/latency_ms", rr.Scalars(1e3 * row["used_latency_s"]))
+        s.log(f"robots/{robot}/metrics/deadline_miss", rr.Scalars(float(row["deadline_miss"])))
+        s.log(f"robots/{robot}/decision", rr.TextLog(row["decision"]))
+
+
+def log_map(log: BackgroundLog, robot, seq, t_s, landmarks) -> None:
+    """Mapper: the map after a step record (means and 2-sigma ellipses)."""
+    rr = log.rr
+    _at(log, seq, t_s)
+    if len(landmarks.ids):
+        log.stream.log(
+            f"robots/{robot}/map/landmarks",
+            rr.Points2D(
+                landmarks.means,
+                colors=[60, 120, 250],
+                radii=0.3,
+                labels=[str(i) for i in landmarks.ids],
+            ),
+        )
+        log.stream.log(
+            f"robots/{robot}/map/ellipses",
+            rr.LineStrips2D(ellipse_strips(landmarks.means, landmarks.covs), colors=[60, 120, 250]),
+        )

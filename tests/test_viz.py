@@ -18,9 +18,7 @@ from tests.cloud_harness import SCENARIO
 PER_FRAME = (
     "/world/particles",
     "/world/estimate/pose",
-    "/world/estimate/trajectory",
     "/world/truth/pose",
-    "/world/truth/trajectory",
     "/world/observations",
     "/metrics/ate_m",
 )
@@ -42,6 +40,8 @@ def test_saved_recording_reads_back_with_every_entity(tmp_path):
     observing = sum(1 for f in rec.frames if f.z.shape[0])
     assert rows["/world/map/landmarks"] == rows["/world/map/ellipses"] == observing
     assert rows["/world/truth/landmarks"] == 1  # static, logged once
+    # Trajectories: every 200 frames and at the end (a whole polyline each frame is O(T^2)).
+    assert rows["/world/estimate/trajectory"] == len(rec.frames) // 200 + 2
 
 
 def test_rerun_is_not_imported_without_the_flag(tmp_path):
