@@ -5,12 +5,18 @@ from __future__ import annotations
 import argparse
 import threading
 
-from fastslam.service_args import add_connection_arguments, setup_logging
+from fastslam.service_args import (
+    add_connection_arguments,
+    add_rerun_arguments,
+    open_rerun,
+    setup_logging,
+)
 from fastslam.transport import stop_on_signals
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_connection_arguments(parser)
+    add_rerun_arguments(parser)
     parser.add_argument(
         "--apply-delay-s",
         type=float,
@@ -19,12 +25,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def handle(args: argparse.Namespace) -> int:
+def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from cloud_mapper.service import run
 
     setup_logging(args.verbose)
+    viz = open_rerun(args, parser)
     with stop_on_signals(threading.Event()) as stop:
-        stats = run(args.connect, stop, args.config, apply_delay_s=args.apply_delay_s)
+        stats = run(args.connect, stop, args.config, apply_delay_s=args.apply_delay_s, viz=viz)
+    if viz is not None:
+        viz.close()
     print(f"mapper stopped: {stats.robots} {stats.counters}")
     return 0
 
@@ -32,7 +41,7 @@ def handle(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="cloud_mapper", description=__doc__)
     add_arguments(parser)
-    return handle(parser.parse_args(argv))
+    return handle(parser.parse_args(argv), parser)
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ from fastslam.mapping import StepRecord, apply_record, candidates, known_slices
 from fastslam.messages import record_from, slices_fields
 from fastslam.state import ParticleState, initial_state
 from fastslam.transport import Counters, Inbox, answer_queries, open_client, payload_bytes
+from fastslam.viz import log_map
 
 log = logging.getLogger("cloud_mapper")
 
@@ -76,6 +77,10 @@ def _rows_through(ancestry: list[np.ndarray], p: int) -> np.ndarray:
     return rows
 
 
+def _log_state_map(log, robot: str, seq: int, state: ParticleState, association) -> None:
+    log_map(log, robot, seq, None, state_map(state, association))
+
+
 def slices_reply(
     state: ParticleState, cfg: FilterConfig, model: RobotModel, request, map_seq, rows: np.ndarray
 ) -> bytes:
@@ -91,8 +96,11 @@ def slices_reply(
 
 
 class Mapper:
-    def __init__(self, session, stop: threading.Event, apply_delay_s: float = 0.0) -> None:
+    def __init__(
+        self, session, stop: threading.Event, apply_delay_s: float = 0.0, viz=None
+    ) -> None:
         self.session = session
+        self.viz = viz  # fastslam.viz.BackgroundLog, or None
         self.stop = stop
         self.apply_delay_s = apply_delay_s
         self.robots: dict[str, RobotMap] = {}
@@ -176,6 +184,8 @@ class Mapper:
                 if self.robots.get(work.robot) is work:
                     work.state, work.seq, work.applying = new_state, record.seq, None
                 self.cond.notify_all()
+            if self.viz is not None:  # the map is computed and logged on the logging thread
+                self.viz.put(_log_state_map, work.robot, record.seq, new_state, cfg.association)
 
     # server thread
 
@@ -241,12 +251,13 @@ def run(
     config_file=None,
     service_id: str = "mapper",
     apply_delay_s: float = 0.0,
+    viz=None,
 ) -> MapperStats:
     """Serve every robot's maps until `stop` is set. `apply_delay_s` delays each record's
     application, standing for a slower mapper (the staleness study)."""
     stop = stop or threading.Event()
     session = open_client(connect, config_file)
-    mapper = Mapper(session, stop, apply_delay_s)
+    mapper = Mapper(session, stop, apply_delay_s, viz)
     threads = [
         threading.Thread(target=fn, name=f"mapper-{fn.__name__}", daemon=True)
         for fn in (mapper.receive, mapper.apply, mapper.serve)

@@ -6,12 +6,18 @@ from __future__ import annotations
 import argparse
 import threading
 
-from fastslam.service_args import add_connection_arguments, setup_logging
+from fastslam.service_args import (
+    add_connection_arguments,
+    add_rerun_arguments,
+    open_rerun,
+    setup_logging,
+)
 from fastslam.transport import stop_on_signals
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_connection_arguments(parser)
+    add_rerun_arguments(parser)
     parser.add_argument("--particles", type=int, default=100, help="number of particles")
     parser.add_argument("--seed", type=int, default=0, help="filter random seed")
     parser.add_argument("--association", choices=("known", "unknown"), default="known")
@@ -30,6 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    viz = open_rerun(args, parser)
     from cloud_tracker.service import run
     from fastslam.config import FilterConfig
 
@@ -41,7 +48,11 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     except ValueError as exc:
         parser.error(str(exc))
     with stop_on_signals(threading.Event()) as stop:
-        stats = run(args.connect, cfg, args.staleness, stop, args.config, args.job_timeout_s)
+        stats = run(
+            args.connect, cfg, args.staleness, stop, args.config, args.job_timeout_s, viz=viz
+        )
+    if viz is not None:
+        viz.close()
     print(f"tracker stopped: {stats.frames} {stats.counters}")
     return 0
 

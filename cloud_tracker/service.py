@@ -42,6 +42,7 @@ from fastslam.transport import (
     reply,
     request_until,
 )
+from fastslam.viz import log_particles
 
 log = logging.getLogger("cloud_tracker")
 
@@ -96,8 +97,10 @@ class Tracker:
         staleness: int,
         stop: threading.Event,
         job_timeout_s: float,
+        viz=None,
     ) -> None:
         self.session = session
+        self.viz = viz  # fastslam.viz.BackgroundLog, or None
         self.cfg = cfg
         self.staleness = staleness
         self.stop = stop
@@ -181,7 +184,12 @@ class Tracker:
         poses, pose_cov = predict(tr.poses, tr.pose_cov, frame.control, frame.dt_s, tr.model.motion)
         if frame.z.shape[0] == 0:
             tr.poses, tr.pose_cov = poses, pose_cov
-            est = pose_estimate(poses, pose_cov, weights_from_log(tr.log_w))
+            weights = weights_from_log(tr.log_w)
+            est = pose_estimate(poses, pose_cov, weights)
+            if self.viz is not None:
+                self.viz.put(
+                    log_particles, tr.robot, frame.seq, frame.t_s, poses, weights, est.mean, []
+                )
             self._publish(tr, frame, est.mean, est.cov, tr.last_record, False, start, 0.0, 0.0)
             tr.next_seq = frame.seq + 1
             return
@@ -196,8 +204,20 @@ class Tracker:
         results = self._track(tr, frame, poses, pose_cov, slices_msg, slices)
         if results is None:
             return
-        prop, assoc, workers_s = results
+        prop, assoc, shard_s = results
+        workers_s = max(t for _, t in shard_s)
         done = conclude(tr.log_w, prop, assoc, frame.seq, frame.z, frame.z_ids, tr.cfg)
+        if self.viz is not None:  # the proposals, coloured by their weights, off this thread
+            self.viz.put(
+                log_particles,
+                tr.robot,
+                frame.seq,
+                frame.t_s,
+                prop.mean,
+                done.weights,
+                done.estimate.mean,
+                shard_s,
+            )
         record = done.record
         prev = tr.last_record
         tr.poses, tr.pose_cov, tr.log_w = record.poses, np.zeros_like(pose_cov), record.log_w
@@ -318,7 +338,7 @@ class Tracker:
             else np.full(frame.z.shape[0], -1, dtype=np.int64)
         )
         assoc = Association(cat("slots"), cat("associated"), cat("new"), new_ids)
-        return prop, assoc, max(m["compute_s"] for m in parts)
+        return prop, assoc, [(m["lo"], m["compute_s"]) for m in parts]
 
     def _publish(self, tr, frame, mean, cov, map_seq, resampled, start, workers_s, map_wait_s):
         data = wire.encode(
@@ -370,14 +390,16 @@ def run(
     config_file=None,
     job_timeout_s: float = 30.0,
     service_id: str | None = None,
+    viz=None,
 ) -> TrackerStats:
-    """Track every robot that says hello, until `stop` is set."""
+    """Track every robot that says hello, until `stop` is set. `viz`: a
+    fastslam.viz.BackgroundLog to show the particles in Rerun."""
     if staleness < 0:
         raise ValueError(f"staleness must be >= 0, got {staleness}")
     cfg = cfg or FilterConfig()
     stop = stop or threading.Event()
     session = open_client(connect, config_file)
-    tracker = Tracker(session, cfg, staleness, stop, job_timeout_s)
+    tracker = Tracker(session, cfg, staleness, stop, job_timeout_s, viz)
     threads = [
         threading.Thread(target=tracker.answer_pose_queries, daemon=True),
         threading.Thread(target=tracker.send_records, daemon=True),

@@ -113,6 +113,7 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             robot=args.robot,
             mapper_delay_s=args.mapper_delay_s,
             robot_args=link_argv(args) + policy_argv(args),
+            rerun_dir=args.rerun_dir,
         )
     except (RuntimeError, TimeoutError) as exc:
         print(f"demo failed: {exc}", file=sys.stderr)
@@ -249,6 +250,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=1.0,
         help="the robot's computer is F times slower than this one",
+    )
+    demo.add_argument(
+        "--rerun-dir",
+        type=Path,
+        default=None,
+        help="save one Rerun recording (robot.rrd, tracker.rrd, mapper.rrd: open them together)",
     )
     add_link_arguments(demo)
     demo.set_defaults(handler=cmd_demo)

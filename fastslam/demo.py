@@ -93,6 +93,7 @@ def run(
     robot: int | None = None,
     mapper_delay_s: float = 0.0,
     robot_args: list[str] | None = None,
+    rerun_dir: Path | None = None,
 ) -> dict:
     """Run the demo; returns the robot's metrics (also in `out/metrics.json`)."""
     out = Path(out)
@@ -101,17 +102,29 @@ def run(
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     conn = ["--connect", endpoint]
+
+    def rerun(name: str) -> list[str]:
+        """One recording (id of this demo) from three processes, a file each."""
+        if rerun_dir is None:
+            return []
+        Path(rerun_dir).mkdir(parents=True, exist_ok=True)
+        path = Path(rerun_dir) / f"{name}.rrd"
+        return ["--rerun", f"save:{path}", "--recording-id", f"demo-{port}"]
+
     cloud = Cloud([])
     try:
         router = cloud.start("router", ["fastslam", "router", "--listen", endpoint], log_dir)
         wait_for_port(port, 15.0, router)
         cloud.start(
-            "mapper", ["cloud_mapper", *conn, "--apply-delay-s", str(mapper_delay_s)], log_dir
+            "mapper",
+            ["cloud_mapper", *conn, "--apply-delay-s", str(mapper_delay_s), *rerun("mapper")],
+            log_dir,
         )
         cloud.start(
             "tracker",
             [
                 "cloud_tracker",
+                *rerun("tracker"),
                 *conn,
                 "--particles",
                 str(particles),
@@ -137,6 +150,7 @@ def run(
             "robot",
             [
                 "robot_agent",
+                *rerun("robot"),
                 *conn,
                 *source,
                 "--seed",

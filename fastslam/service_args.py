@@ -126,3 +126,30 @@ def link_argv(args: argparse.Namespace) -> list[str]:
     for start, end in args.outage or ():
         argv += ["--outage", str(start), str(end)]
     return argv
+
+
+def add_rerun_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--rerun",
+        default=None,
+        metavar="spawn|save:PATH|connect[:URL]|serve",
+        help="log to Rerun (nothing is logged, nor rerun imported, without)",
+    )
+    parser.add_argument(
+        "--recording-id",
+        default="fastslam",
+        help="Rerun recording id: processes with the same id make one recording",
+    )
+
+
+def open_rerun(args: argparse.Namespace, parser: argparse.ArgumentParser):
+    """A fastslam.viz.BackgroundLog for --rerun, or None."""
+    if args.rerun is None:
+        return None
+    from fastslam.viz import BackgroundLog, RerunTarget
+
+    try:
+        target = RerunTarget.parse(args.rerun)
+    except ValueError as exc:
+        parser.error(str(exc))
+    return BackgroundLog(target, args.recording_id)

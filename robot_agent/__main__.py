@@ -10,7 +10,9 @@ from pathlib import Path
 from fastslam.service_args import (
     add_connection_arguments,
     add_link_arguments,
+    add_rerun_arguments,
     link_config,
+    open_rerun,
     setup_logging,
 )
 from fastslam.transport import stop_on_signals
@@ -63,6 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--filter-seed", type=int, default=None, help="the onboard filter's seed (default: --seed)"
     )
     add_link_arguments(parser)
+    add_rerun_arguments(parser)
 
 
 def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -121,6 +124,12 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 deadline_s=deadline_s,
                 fallback_cfg=onboard_cfg if args.policy == "deadline" else None,
             )
+    if done is not None and args.rerun is not None:
+        from fastslam.viz import log_robot_run
+
+        viz = open_rerun(args, parser)
+        viz.put(log_robot_run, args.robot_id, done.result, done.latency)
+        viz.close()
     if done is None:
         print("robot stopped before the end of its run")
         return 130

@@ -70,3 +70,25 @@ def test_ellipse_extents_and_orientation():
 def test_bad_rerun_targets_are_refused(spec):
     with pytest.raises(ValueError, match="--rerun"):
         RerunTarget.parse(spec)
+
+
+def test_demo_records_robot_tracker_and_mapper(tmp_path):
+    from rerun.chunk import RrdReader
+
+    from tests.cloud_harness import run_demo
+
+    run_demo(tmp_path / "out", 6.0, 20, 1, "--workers", 2, "--rerun-dir", tmp_path / "rr")
+    rows = {}
+    for name in ("robot", "tracker", "mapper"):
+        counts = Counter()
+        for chunk in RrdReader(str(tmp_path / "rr" / f"{name}.rrd")).stream():
+            counts[str(chunk.entity_path)] += chunk.num_rows
+        rows[name] = counts
+    frames = 240
+    observing = rows["mapper"]["/robots/robot1/map/landmarks"]
+    assert 20 <= observing <= frames // 8
+    assert rows["tracker"]["/robots/robot1/particles"] == frames
+    shards = [k for k in rows["tracker"] if "/timing/shard_" in k]
+    assert len(shards) == 2 and all(rows["tracker"][k] == observing for k in shards)
+    for entity in ("decision", "metrics/latency_ms", "metrics/deadline_miss", "pose"):
+        assert rows["robot"][f"/robots/robot1/{entity}"] == frames, entity
