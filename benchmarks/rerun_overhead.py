@@ -1,5 +1,5 @@
 """Does logging to Rerun slow tracking? The tracker's per-step latency with and without
-`--rerun-dir` (tracker, mapper and robot logging to files), in the same run.
+`--rerun save:DIR` (tracker, mapper and robot logging to files), in the same run.
 
     python -m benchmarks.rerun_overhead [--particles 100 1000] [--max-time-s 20] [--repeats 2]
 """
@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from fastslam import demo
+from fastslam.viz import RerunTarget
 
 SCENARIO = Path(__file__).parents[1] / "tests" / "data" / "example_webmap.json"
 
@@ -51,7 +52,7 @@ def main() -> None:
                         seed=1,
                         out=out,
                         max_time_s=args.max_time_s,
-                        rerun_dir=out / "rr" if with_rerun else None,
+                        rerun=RerunTarget("save", str(out / "rr")) if with_rerun else None,
                     )
                     got[with_rerun].append(obs_tracker_ms(out))
             base = [statistics.median(v) for v in zip(*got[False], strict=True)]

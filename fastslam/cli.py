@@ -113,7 +113,7 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             robot=args.robot,
             mapper_delay_s=args.mapper_delay_s,
             robot_args=link_argv(args) + policy_argv(args),
-            rerun_dir=args.rerun_dir,
+            rerun=rerun_target(args, parser),
         )
     except (RuntimeError, TimeoutError) as exc:
         print(f"demo failed: {exc}", file=sys.stderr)
@@ -130,6 +130,20 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         f"p95 {m['obs_latency_p95_ms']:.2f} ms; {m['wall_s']:.1f} s -> {args.out}"
     )
     return 0
+
+
+def rerun_target(args: argparse.Namespace, parser: argparse.ArgumentParser):
+    if args.rerun is None:
+        return None
+    from fastslam.viz import RerunTarget
+
+    try:
+        target = RerunTarget.parse(args.rerun)
+    except ValueError as exc:
+        parser.error(str(exc))
+    if target.mode == "serve":
+        parser.error("--rerun serve is for one process; use spawn, save:DIR or connect here")
+    return target
 
 
 def policy_argv(args: argparse.Namespace) -> list[str]:
@@ -252,10 +266,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="the robot's computer is F times slower than this one",
     )
     demo.add_argument(
-        "--rerun-dir",
-        type=Path,
+        "--rerun",
         default=None,
-        help="save one Rerun recording (robot.rrd, tracker.rrd, mapper.rrd: open them together)",
+        metavar="spawn|save:DIR|connect[:URL]",
+        help="one Rerun recording from robot, tracker and mapper (save: a .rrd file each in DIR)",
     )
     add_link_arguments(demo)
     demo.set_defaults(handler=cmd_demo)

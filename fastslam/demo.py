@@ -93,9 +93,10 @@ def run(
     robot: int | None = None,
     mapper_delay_s: float = 0.0,
     robot_args: list[str] | None = None,
-    rerun_dir: Path | None = None,
+    rerun=None,
 ) -> dict:
-    """Run the demo; returns the robot's metrics (also in `out/metrics.json`)."""
+    """Run the demo; returns the robot's metrics (also in `out/metrics.json`). `rerun`: a
+    fastslam.viz.RerunTarget (save: a directory), or None."""
     out = Path(out)
     log_dir = out / "logs"
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -103,13 +104,19 @@ def run(
     endpoint = f"tcp/127.0.0.1:{port}"
     conn = ["--connect", endpoint]
 
-    def rerun(name: str) -> list[str]:
-        """One recording (id of this demo) from three processes, a file each."""
-        if rerun_dir is None:
+    def rerun_args(name: str) -> list[str]:
+        """The tracker's, mapper's and robot's Rerun options: one recording (this demo's id).
+        save:DIR writes a file each; spawn starts a viewer from the tracker (the first of
+        them to start) that the others connect to; connect[:URL] sends all to a viewer."""
+        if rerun is None:
             return []
-        Path(rerun_dir).mkdir(parents=True, exist_ok=True)
-        path = Path(rerun_dir) / f"{name}.rrd"
-        return ["--rerun", f"save:{path}", "--recording-id", f"demo-{port}"]
+        ident = ["--recording-id", f"demo-{port}"]
+        if rerun.mode == "save":
+            Path(rerun.arg).mkdir(parents=True, exist_ok=True)
+            return ["--rerun", f"save:{Path(rerun.arg) / (name + '.rrd')}", *ident]
+        if rerun.mode == "spawn":
+            return ["--rerun", "spawn" if name == "tracker" else "connect", *ident]
+        return ["--rerun", "connect" + (f":{rerun.arg}" if rerun.arg else ""), *ident]
 
     cloud = Cloud([])
     try:
@@ -117,14 +124,14 @@ def run(
         wait_for_port(port, 15.0, router)
         cloud.start(
             "mapper",
-            ["cloud_mapper", *conn, "--apply-delay-s", str(mapper_delay_s), *rerun("mapper")],
+            ["cloud_mapper", *conn, "--apply-delay-s", str(mapper_delay_s), *rerun_args("mapper")],
             log_dir,
         )
         cloud.start(
             "tracker",
             [
                 "cloud_tracker",
-                *rerun("tracker"),
+                *rerun_args("tracker"),
                 *conn,
                 "--particles",
                 str(particles),
@@ -150,7 +157,7 @@ def run(
             "robot",
             [
                 "robot_agent",
-                *rerun("robot"),
+                *rerun_args("robot"),
                 *conn,
                 *source,
                 "--seed",

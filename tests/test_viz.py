@@ -77,7 +77,7 @@ def test_demo_records_robot_tracker_and_mapper(tmp_path):
 
     from tests.cloud_harness import run_demo
 
-    run_demo(tmp_path / "out", 6.0, 20, 1, "--workers", 2, "--rerun-dir", tmp_path / "rr")
+    run_demo(tmp_path / "out", 6.0, 20, 1, "--workers", 2, "--rerun", f"save:{tmp_path / 'rr'}")
     rows = {}
     for name in ("robot", "tracker", "mapper"):
         counts = Counter()
