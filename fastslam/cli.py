@@ -12,7 +12,7 @@ from pathlib import Path
 
 from fastslam.config import FilterConfig
 from fastslam.frames import Recording
-from fastslam.service_args import add_link_arguments, link_argv
+from fastslam.service_args import add_link_arguments, link_argv, rerun_target
 
 
 def add_source_arguments(parser: argparse.ArgumentParser) -> None:
@@ -73,13 +73,10 @@ def cmd_run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     recording = load_source(args, parser)
     cfg = filter_config(args, parser)
     viewer = None
-    if args.rerun is not None:
-        from fastslam.viz import RerunTarget, Viewer
+    target = rerun_target(args, parser)
+    if target is not None:
+        from fastslam.viz import Viewer
 
-        try:
-            target = RerunTarget.parse(args.rerun)
-        except ValueError as exc:
-            parser.error(str(exc))
         viewer = Viewer(target, recording_id=f"{recording.name}-seed{cfg.seed}")
     result = run_filter(recording, cfg, viewer=viewer)
     if viewer is not None:
@@ -113,7 +110,7 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             robot=args.robot,
             mapper_delay_s=args.mapper_delay_s,
             robot_args=link_argv(args) + policy_argv(args),
-            rerun=rerun_target(args, parser),
+            rerun=demo_rerun_target(args, parser),
         )
     except (RuntimeError, TimeoutError) as exc:
         print(f"demo failed: {exc}", file=sys.stderr)
@@ -132,16 +129,9 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     return 0
 
 
-def rerun_target(args: argparse.Namespace, parser: argparse.ArgumentParser):
-    if args.rerun is None:
-        return None
-    from fastslam.viz import RerunTarget
-
-    try:
-        target = RerunTarget.parse(args.rerun)
-    except ValueError as exc:
-        parser.error(str(exc))
-    if target.mode == "serve":
+def demo_rerun_target(args: argparse.Namespace, parser: argparse.ArgumentParser):
+    target = rerun_target(args, parser)
+    if target is not None and target.mode == "serve":
         parser.error("--rerun serve is for one process; use spawn, save:DIR or connect here")
     return target
 

@@ -142,14 +142,23 @@ def add_rerun_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def open_rerun(args: argparse.Namespace, parser: argparse.ArgumentParser):
-    """A fastslam.viz.BackgroundLog for --rerun, or None."""
+def rerun_target(args: argparse.Namespace, parser: argparse.ArgumentParser):
+    """The fastslam.viz.RerunTarget named by --rerun, or None (parser error if malformed)."""
     if args.rerun is None:
         return None
-    from fastslam.viz import BackgroundLog, RerunTarget
+    from fastslam.viz import RerunTarget
 
     try:
-        target = RerunTarget.parse(args.rerun)
+        return RerunTarget.parse(args.rerun)
     except ValueError as exc:
         parser.error(str(exc))
+
+
+def open_rerun(args: argparse.Namespace, parser: argparse.ArgumentParser):
+    """A fastslam.viz.BackgroundLog for --rerun, or None."""
+    target = rerun_target(args, parser)
+    if target is None:
+        return None
+    from fastslam.viz import BackgroundLog
+
     return BackgroundLog(target, args.recording_id)
