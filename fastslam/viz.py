@@ -215,6 +215,16 @@ def log_particles(log: BackgroundLog, robot, seq, t_s, poses, weights, mean, sha
         log.stream.log(f"robots/{robot}/timing/shard_{lo}_ms", rr.Scalars(1e3 * seconds))
 
 
+def log_robot_pose(log: BackgroundLog, robot, seq, t_s, mean, source: str) -> None:
+    """Robot, live: each pose as it is used or arrives (`cloud` red, `onboard` orange)."""
+    _at(log, seq, t_s)
+    colour = [230, 60, 60] if source == "cloud" else [250, 160, 30]
+    log.stream.log(
+        f"robots/{robot}/live/{source}_pose",
+        log.rr.Points2D(mean[None, :2], colors=colour, radii=0.5),
+    )
+
+
 def log_robot_run(log: BackgroundLog, robot, result, rows) -> None:
     """Robot, at the end of its run: true and used trajectories, and per frame the decision,
     the pose latency, deadline misses and the position error."""

@@ -96,6 +96,8 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.policy == "deadline" and not (args.deadline_ms or 0) > 0:
         parser.error("--policy deadline needs --deadline-ms D > 0")
     deadline_s = None if args.deadline_ms is None else args.deadline_ms / 1e3
+    # Cloud poses are logged live; the whole run (and an onboard run) when it ends.
+    viz = open_rerun(args, parser)
     with stop_on_signals(threading.Event()) as stop:
         if args.policy == "onboard":
             done = run_onboard(
@@ -121,14 +123,15 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 downlink=link,
                 link_seed=args.link_seed,
                 cpu_factor=args.robot_cpu_factor,
+                viz=viz,
                 deadline_s=deadline_s,
                 fallback_cfg=onboard_cfg if args.policy == "deadline" else None,
             )
-    if done is not None and args.rerun is not None:
+    if viz is not None:
         from fastslam.viz import log_robot_run
 
-        viz = open_rerun(args, parser)
-        viz.put(log_robot_run, args.robot_id, done.result, done.latency)
+        if done is not None:
+            viz.put(log_robot_run, args.robot_id, done.result, done.latency)
         viz.close()
     if done is None:
         print("robot stopped before the end of its run")

@@ -39,6 +39,7 @@ from fastslam.transport import (
     request,
     request_until,
 )
+from fastslam.viz import log_robot_pose
 from robot_agent.deadline import Fallback
 from robot_agent.onboard import OnboardFilter
 
@@ -118,8 +119,10 @@ class _Link:
         robot_id: str,
         counters: Counters,
         net: NetLink | None = None,
+        viz=None,
     ) -> None:
         self.robot_id = robot_id
+        self.viz = viz  # fastslam.viz.BackgroundLog: each cloud pose as it arrives
         self.counters = counters
         self.net = net
         self._up: list[tuple[float, int, bytes]] = []
@@ -209,6 +212,8 @@ class _Link:
         seq = msg["seq"]
         if seq in self.poses or seq not in self.sent:
             return
+        if self.viz is not None:
+            self.viz.put(log_robot_pose, self.robot_id, seq, msg["t_s"], msg["mean"], "cloud")
         self.outstanding.pop(seq, None)
         self.poses[seq] = PoseRecord(
             msg["mean"],
@@ -235,6 +240,7 @@ def run(
     downlink: LinkConfig | None = None,
     link_seed: int = 0,
     cpu_factor: float = 1.0,
+    viz=None,
     deadline_s: float | None = None,
     fallback_cfg: FilterConfig | None = None,
     map_refresh_s: float = 2.0,
@@ -256,7 +262,7 @@ def run(
     refresher = None
     try:
         net = NetLink.make(uplink or LinkConfig(), downlink or LinkConfig(), link_seed)
-        link = _Link(session, robot_id, counters, net)
+        link = _Link(session, robot_id, counters, net, viz)
         hello = wire.encode("hello", {"robot": robot_id, **wire.robot_fields(recording.robot)})
         welcome = request_until(
             session, keys.session(robot_id), hello, "welcome", stop, what="the tracker"
@@ -430,6 +436,8 @@ class Decider:
                 fb.seed(newest, link.poses[newest].mean, link.poses[newest].cov)
         est = fb.catch_up(frames[fb.at + 1 : i + 1])
         self.used[frame.seq] = (est.mean, est.cov, "onboard", link.now())
+        if link.viz is not None:
+            link.viz.put(log_robot_pose, link.robot_id, frame.seq, frame.t_s, est.mean, "onboard")
 
 
 def _stream(

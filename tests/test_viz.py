@@ -90,5 +90,11 @@ def test_demo_records_robot_tracker_and_mapper(tmp_path):
     assert rows["tracker"]["/robots/robot1/particles"] == frames
     shards = [k for k in rows["tracker"] if "/timing/shard_" in k]
     assert len(shards) == 2 and all(rows["tracker"][k] == observing for k in shards)
-    for entity in ("decision", "metrics/latency_ms", "metrics/deadline_miss", "pose"):
+    for entity in (
+        "decision",
+        "metrics/latency_ms",
+        "metrics/deadline_miss",
+        "pose",
+        "live/cloud_pose",
+    ):
         assert rows["robot"][f"/robots/robot1/{entity}"] == frames, entity
