@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import threading
 from pathlib import Path
 
 from fastslam.keys import DEFAULT_ENDPOINT
@@ -29,10 +28,6 @@ def setup_logging(verbose: bool) -> None:
         format="%(asctime)s %(processName)s %(name)s %(levelname)s %(message)s",
     )
     logging.getLogger("zenoh").setLevel(logging.WARNING)
-
-
-def new_stop() -> threading.Event:
-    return threading.Event()
 
 
 def add_link_arguments(parser: argparse.ArgumentParser) -> None:

@@ -25,6 +25,7 @@ import csv
 import itertools
 import logging
 import threading
+import uuid
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -115,9 +116,6 @@ class StudyCloud:
         self.cloud.stop()
 
 
-_robot_count = [0]  # robot ids must differ within one cloud; a counter per study process
-
-
 def drive(
     recording: Recording,
     policy: str,
@@ -137,11 +135,10 @@ def drive(
         onboard_cfg = FilterConfig(particles=particles, seed=cfg.seed)
         done = run_onboard(recording, onboard_cfg, realtime_factor, factor, None, stop)
     else:
-        _robot_count[0] += 1
         fallback = FilterConfig(particles=cfg.fallback_particles, seed=cfg.seed)
         done = run(
             recording,
-            f"study{_robot_count[0]}",
+            f"study{uuid.uuid4().hex[:10]}",  # robot ids must differ within one cloud
             endpoint,
             realtime_factor,
             None,

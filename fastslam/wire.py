@@ -237,7 +237,7 @@ SCHEMAS: dict[str, Schema] = {
 NESTED = {"track_job": ("slices", ("known_slices", "candidates"))}
 
 
-def _pack_array(name: str, spec: Arr, value: Any) -> dict:
+def _pack_array(spec: Arr, value: Any) -> dict:
     arr = np.ascontiguousarray(value, dtype=_DTYPES[spec.dtype])
     return {"dtype": spec.dtype, "shape": list(arr.shape), "data": arr.astype(spec.dtype).tobytes()}
 
@@ -328,7 +328,7 @@ def _encode_fields(kind: str, fields: Mapping[str, Any]) -> dict:
             raise WireError(f"{kind}.{name}: missing")
         value = fields[name]
         if isinstance(spec, Arr):
-            out[name] = _pack_array(name, spec, value)
+            out[name] = _pack_array(spec, value)
         elif isinstance(spec, Num):
             out[name] = spec.kind(value)
         else:

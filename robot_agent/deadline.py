@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import statistics
 import threading
+import time
 from collections import deque
 from dataclasses import replace
 
@@ -114,8 +115,6 @@ class Fallback:
 
     def catch_up(self, frames) -> PoseEstimate:
         """Take in `frames` (those after `self.at`, in order); the last one's estimate."""
-        import time
-
         est = None
         for frame in frames:
             wall0, cpu0 = time.perf_counter(), time.thread_time()

@@ -136,6 +136,7 @@ class _Link:
         )
         self.t0 = time.monotonic()
         self.poses: dict[int, PoseRecord] = {}
+        self.newest_pose = -1  # the highest frame whose cloud pose is back
         self.sent: dict[int, float] = {}
         self.resends: dict[int, int] = {}
         self.outstanding: dict[int, object] = {}  # frames sent whose pose is not back
@@ -215,6 +216,7 @@ class _Link:
         if self.viz is not None:
             self.viz.put(log_robot_pose, self.robot_id, seq, msg["t_s"], msg["mean"], "cloud")
         self.outstanding.pop(seq, None)
+        self.newest_pose = max(self.newest_pose, seq)
         self.poses[seq] = PoseRecord(
             msg["mean"],
             msg["cov"],
@@ -412,8 +414,9 @@ class Decider:
     def decide(self, link: _Link, frames, i: int, stop: threading.Event) -> None:
         frame = frames[i]
         fb = self.fallback
-        newest_cloud = max((s for s in link.poses if s < frame.seq), default=-1)
-        since = fb.at if fb.live else newest_cloud
+        # Frames after this one are not sent yet, so the newest cloud pose is an earlier one's
+        # (or this one's, which ends the wait at once).
+        since = fb.at if fb.live else link.newest_pose
         # Start the fallback early enough to be ready by the deadline (1 ms to spare).
         todo = frames[since + 1 : i + 1]
         until = link.sent[frame.seq] + self.deadline_s - fb.expected_s(todo) - 1e-3
@@ -427,8 +430,8 @@ class Decider:
             fb.sleep()
             return
         if not fb.live:
-            newest = max((s for s in link.poses if s < frame.seq), default=None)
-            if newest is None:
+            newest = link.newest_pose  # below frame.seq: its own pose is not back
+            if newest < 0:
                 init = np.asarray(fb.robot.initial_pose, dtype=float)
                 fb.seed(0, init, np.zeros((3, 3)))
                 fb.at = -1
