@@ -12,7 +12,7 @@ from pathlib import Path
 
 from fastslam.config import FilterConfig
 from fastslam.frames import Recording
-from fastslam.service_args import add_link_arguments, link_argv, rerun_target
+from fastslam.service_args import add_link_arguments, link_argv, open_rerun, rerun_target
 
 
 def add_source_arguments(parser: argparse.ArgumentParser) -> None:
@@ -157,11 +157,15 @@ def cmd_study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         cpu_factor=args.cpu_factor,
         deadline_ms=args.deadline_ms,
     )
+    viz = open_rerun(args, parser)
     try:
-        report = run(cfg, args.out)
+        report = run(cfg, args.out, viz)
     except KeyboardInterrupt:
         print("study interrupted; every process stopped", file=sys.stderr)
         return 130
+    finally:
+        if viz is not None:
+            viz.close()
     print(f"study written to {report}")
     return 0
 
@@ -277,7 +281,13 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument(
         "--deadline-ms", type=float, default=20.0, help="the deadline policy's per-step deadline"
     )
-    study.set_defaults(handler=cmd_study)
+    study.add_argument(
+        "--rerun",
+        default=None,
+        metavar="spawn|save:PATH|connect[:URL]|serve",
+        help="log every robot run of the study to one Rerun recording, each under its run name",
+    )
+    study.set_defaults(handler=cmd_study, recording_id="fastslam-study")
 
     router = sub.add_parser("router", help="a Zenoh router through the Python API")
     router.add_argument("--config", type=Path, default=None, help="router config (JSON5)")

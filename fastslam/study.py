@@ -24,8 +24,8 @@ from __future__ import annotations
 import csv
 import itertools
 import logging
+import re
 import threading
-import uuid
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -125,20 +125,26 @@ def drive(
     link: LinkConfig | None = None,
     realtime_factor: float = 1.0,
     cpu_factor: float | None = None,
+    name: str = "study",
+    viz=None,
 ) -> dict:
-    """One robot run; its metrics (with ATE) and latency summary."""
+    """One robot run; its metrics (with ATE) and latency summary. `name`: the run's robot id
+    (unique within a cloud: it names the robot's keys, and its entities in Rerun); `viz`: a
+    fastslam.viz.BackgroundLog the robot logs to, or None."""
     from robot_agent.service import run, run_onboard
 
     factor = cfg.cpu_factor if cpu_factor is None else cpu_factor
     stop = threading.Event()
     if policy == "onboard":
         onboard_cfg = FilterConfig(particles=particles, seed=cfg.seed)
-        done = run_onboard(recording, onboard_cfg, realtime_factor, factor, None, stop)
+        done = run_onboard(
+            recording, onboard_cfg, realtime_factor, factor, None, stop, robot_id(name), viz
+        )
     else:
         fallback = FilterConfig(particles=cfg.fallback_particles, seed=cfg.seed)
         done = run(
             recording,
-            f"study{uuid.uuid4().hex[:10]}",  # robot ids must differ within one cloud
+            robot_id(name),
             endpoint,
             realtime_factor,
             None,
@@ -150,7 +156,12 @@ def drive(
             cpu_factor=factor,
             deadline_s=cfg.deadline_ms / 1e3,
             fallback_cfg=fallback if policy == "deadline" else None,
+            viz=viz,
         )
+    if viz is not None:
+        from fastslam.viz import log_robot_run
+
+        viz.put(log_robot_run, robot_id(name), done.result)
     rows = done.latency
     used = np.array([r["used_latency_s"] for r in rows]) * 1e3
     obs = np.array([r["observations"] > 0 for r in rows])
@@ -165,6 +176,11 @@ def drive(
         "onboard_fraction": float(np.mean([r["decision"] == "onboard" for r in rows])),
         "robot_cpu_s": float(done.metrics.get("robot_cpu_s", 0.0)),
     }
+
+
+def robot_id(name: str) -> str:
+    """A run's name as a robot id: characters outside [A-Za-z0-9_-] become `_`."""
+    return re.sub(r"[^A-Za-z0-9_-]", "_", name)[:64]
 
 
 def webmap(cfg: StudyConfig, seconds: float, noise_scale: float = 1.0) -> Recording:
@@ -192,15 +208,34 @@ def write_csv(path: Path, rows: list[dict]) -> None:
             )
 
 
-def exp_workers(cfg: StudyConfig, out: Path) -> list[dict]:
+def exp_workers(cfg: StudyConfig, out: Path, viz=None) -> list[dict]:
     """a. step time against workers, onboard beside it (lock-step, no link model)."""
     rows = []
     rec = webmap(cfg, cfg.run_s)
     for p in cfg.particles:
-        onboard = drive(rec, "onboard", None, cfg, p, realtime_factor=0, cpu_factor=1.0)
+        onboard = drive(
+            rec,
+            "onboard",
+            None,
+            cfg,
+            p,
+            realtime_factor=0,
+            cpu_factor=1.0,
+            name=f"a_p{p}_onboard",
+            viz=viz,
+        )
         for w in (1, 2, 4):
             with StudyCloud(out / "logs" / f"a_p{p}_w{w}", p, w, cfg.seed) as cloud:
-                m = drive(rec, "cloud", cloud.endpoint, cfg, p, realtime_factor=0)
+                m = drive(
+                    rec,
+                    "cloud",
+                    cloud.endpoint,
+                    cfg,
+                    p,
+                    realtime_factor=0,
+                    name=f"a_p{p}_w{w}",
+                    viz=viz,
+                )
             rows.append(
                 {
                     "particles": p,
@@ -214,15 +249,20 @@ def exp_workers(cfg: StudyConfig, out: Path) -> list[dict]:
     return rows
 
 
-def exp_noise(cfg: StudyConfig, out: Path) -> list[dict]:
+def exp_noise(cfg: StudyConfig, out: Path, viz=None) -> list[dict]:
     """b. onboard (slow robot) against the cloud with 4 workers, by control-noise level."""
     rows = []
     for p in cfg.particles:
         with StudyCloud(out / "logs" / f"b_p{p}", p, 4, cfg.seed) as cloud:
             for scale in (0.5, 1.0, 2.0):
                 rec = webmap(cfg, cfg.run_s, scale)
-                on = drive(rec, "onboard", None, cfg, p, realtime_factor=0)
-                cl = drive(rec, "cloud", cloud.endpoint, cfg, p, realtime_factor=0)
+                tag = f"b_p{p}_noise{scale:g}"
+                on = drive(
+                    rec, "onboard", None, cfg, p, realtime_factor=0, name=f"{tag}_onboard", viz=viz
+                )
+                cl = drive(
+                    rec, "cloud", cloud.endpoint, cfg, p, realtime_factor=0, name=tag, viz=viz
+                )
                 rows.append(
                     {
                         "particles": p,
@@ -238,11 +278,13 @@ def exp_noise(cfg: StudyConfig, out: Path) -> list[dict]:
     return rows
 
 
-def exp_tradeoff(cfg: StudyConfig, out: Path, rec: Recording, tag: str, robot_particles=None):
+def exp_tradeoff(
+    cfg: StudyConfig, out: Path, rec: Recording, tag: str, robot_particles=None, viz=None
+):
     """c. / e. delay and loss against each policy (real time)."""
     rows = []
     for p in robot_particles or cfg.particles:
-        onboard = drive(rec, "onboard", None, cfg, p)
+        onboard = drive(rec, "onboard", None, cfg, p, name=f"{tag}_p{p}_onboard", viz=viz)
         with StudyCloud(out / "logs" / f"{tag}_p{p}", p, 2, cfg.seed) as cloud:
             for delay in cfg.delays_ms:
                 for loss in cfg.losses:
@@ -251,7 +293,16 @@ def exp_tradeoff(cfg: StudyConfig, out: Path, rec: Recording, tag: str, robot_pa
                         m = (
                             onboard
                             if policy == "onboard"
-                            else drive(rec, policy, cloud.endpoint, cfg, p, link)
+                            else drive(
+                                rec,
+                                policy,
+                                cloud.endpoint,
+                                cfg,
+                                p,
+                                link,
+                                name=f"{tag}_p{p}_d{delay:g}ms_loss{loss:g}_{policy}",
+                                viz=viz,
+                            )
                         )
                         rows.append(
                             {"particles": p, "delay_ms": delay, "loss": loss, "policy": policy, **m}
@@ -260,7 +311,7 @@ def exp_tradeoff(cfg: StudyConfig, out: Path, rec: Recording, tag: str, robot_pa
     return rows
 
 
-def exp_staleness(cfg: StudyConfig, out: Path) -> list[dict]:
+def exp_staleness(cfg: StudyConfig, out: Path, viz=None) -> list[dict]:
     """d. ATE and latency against K, with a mapper slower than the tracker."""
     rows = []
     rec = webmap(cfg, 3 * cfg.run_s)
@@ -268,7 +319,9 @@ def exp_staleness(cfg: StudyConfig, out: Path) -> list[dict]:
         with StudyCloud(
             out / "logs" / f"d_k{k}", 100, 2, cfg.seed, staleness=k, mapper_delay_s=0.02
         ) as cloud:
-            m = drive(rec, "cloud", cloud.endpoint, cfg, 100, realtime_factor=0)
+            m = drive(
+                rec, "cloud", cloud.endpoint, cfg, 100, realtime_factor=0, name=f"d_k{k}", viz=viz
+            )
         rows.append(
             {
                 "staleness": k,
@@ -314,8 +367,9 @@ def break_even(rows: list[dict], p: int, loss: float = 0.0) -> float | None:
     return None
 
 
-def run(cfg: StudyConfig, out: Path) -> Path:
-    """Run every experiment; returns the report's path."""
+def run(cfg: StudyConfig, out: Path, viz=None) -> Path:
+    """Run every experiment; returns the report's path. With `viz` (a
+    fastslam.viz.BackgroundLog) every robot run of the study is logged, under its run name."""
     from fastslam.study_report import write_report
 
     out.mkdir(parents=True, exist_ok=True)
@@ -326,13 +380,13 @@ def run(cfg: StudyConfig, out: Path) -> Path:
         ("d_staleness", exp_staleness),
     ):
         log.info("study: %s", name)
-        results[name] = fn(cfg, out)
+        results[name] = fn(cfg, out, viz)
         write_csv(out / f"{name}.csv", results[name])
     log.info("study: c_tradeoff")
-    results["c_tradeoff"] = exp_tradeoff(cfg, out, webmap(cfg, cfg.run_s), "c")
+    results["c_tradeoff"] = exp_tradeoff(cfg, out, webmap(cfg, cfg.run_s), "c", viz=viz)
     write_csv(out / "c_tradeoff.csv", results["c_tradeoff"])
     rec, what = mrclam_recording(cfg)
     log.info("study: e_mrclam (%s)", what)
-    results["e_mrclam"] = exp_tradeoff(cfg, out, rec, "e", robot_particles=(100,))
+    results["e_mrclam"] = exp_tradeoff(cfg, out, rec, "e", robot_particles=(100,), viz=viz)
     write_csv(out / "e_mrclam.csv", results["e_mrclam"])
     return write_report(cfg, out, results, what)

@@ -14,6 +14,7 @@ Timelines: `step` (frame sequence number) and `sim_time` (the frame's time).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +42,23 @@ class RerunTarget:
         if mode == "connect":
             return RerunTarget("connect", arg or None)
         raise ValueError(f"--rerun must be spawn, save:PATH, connect[:URL] or serve, got {spec!r}")
+
+
+def observation_rays(pose: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Segments `(Z, 2, 2)` from `pose (3,)` to where each range-bearing observation `z (Z, 2)`
+    puts its landmark."""
+    ends = pose[None, :2] + z[:, :1] * np.stack(
+        [np.cos(pose[2] + z[:, 1]), np.sin(pose[2] + z[:, 1])], axis=-1
+    )
+    return np.stack([np.repeat(pose[None, :2], len(z), axis=0), ends], axis=1)
+
+
+def _log_rays(rr, stream, entity: str, pose: np.ndarray, z: np.ndarray) -> None:
+    """The frame's observation rays, or a clear (no rays) on a frame without observations."""
+    if len(z):
+        stream.log(entity, rr.LineStrips2D(observation_rays(pose, z), colors=[250, 160, 30]))
+    else:
+        stream.log(entity, rr.Clear(recursive=False))
 
 
 def ellipse_strips(means: np.ndarray, covs: np.ndarray, sigma: float = 2.0) -> np.ndarray:
@@ -111,14 +129,7 @@ class Viewer:
                 rr.Points2D(truth_pose[None, :2], colors=[60, 200, 60], radii=0.5),
             )
             s.log("metrics/ate_m", rr.Scalars(float(np.hypot(*(mean[:2] - truth_pose[:2])))))
-        if len(z):
-            ends = mean[None, :2] + z[:, :1] * np.stack(
-                [np.cos(mean[2] + z[:, 1]), np.sin(mean[2] + z[:, 1])], axis=-1
-            )
-            rays = np.stack([np.repeat(mean[None, :2], len(z), axis=0), ends], axis=1)
-            s.log("world/observations", rr.LineStrips2D(rays, colors=[250, 160, 30]))
-        else:
-            s.log("world/observations", rr.Clear(recursive=False))
+        _log_rays(rr, s, "world/observations", mean, z)
         if landmarks is not None and len(landmarks.ids):
             s.log(
                 "world/map/landmarks",
@@ -191,6 +202,10 @@ class BackgroundLog:
         self._queue.put(None)
         self._thread.join(timeout=10.0)
         self.viewer.close()
+        if self.dropped:
+            logging.getLogger("fastslam.viz").warning(
+                "rerun: %d log items dropped (the logging thread fell behind)", self.dropped
+            )
 
 
 def _at(log: BackgroundLog, seq: int, t_s: float | None) -> None:
@@ -216,7 +231,7 @@ def log_particles(log: BackgroundLog, robot, seq, t_s, poses, weights, mean, sha
 
 
 def log_robot_pose(log: BackgroundLog, robot, seq, t_s, mean, source: str) -> None:
-    """Robot, live: each pose as it is used or arrives (`cloud` red, `onboard` orange)."""
+    """Robot, live: each pose as it is computed or arrives (`cloud` red, `onboard` orange)."""
     _at(log, seq, t_s)
     colour = [230, 60, 60] if source == "cloud" else [250, 160, 30]
     log.stream.log(
@@ -225,9 +240,34 @@ def log_robot_pose(log: BackgroundLog, robot, seq, t_s, mean, source: str) -> No
     )
 
 
-def log_robot_run(log: BackgroundLog, robot, result, rows) -> None:
-    """Robot, at the end of its run: true and used trajectories, and per frame the decision,
-    the pose latency, deadline misses and the position error."""
+def log_cloud_latency(log: BackgroundLog, robot, seq, t_s, latency_s, miss: bool) -> None:
+    """Robot, live: a cloud pose's latency (frame sent to pose back) and whether it missed the
+    deadline, when it arrives."""
+    _at(log, seq, t_s)
+    log.stream.log(f"robots/{robot}/metrics/cloud_latency_ms", log.rr.Scalars(1e3 * latency_s))
+    log.stream.log(f"robots/{robot}/metrics/deadline_miss", log.rr.Scalars(float(miss)))
+
+
+def log_robot_decision(
+    log: BackgroundLog, robot, seq, t_s, mean, z, decision: str, used_latency_s, error_m
+) -> None:
+    """Robot, live: the estimate it uses for a frame once it has decided, the frame's
+    observation rays `z (Z, 2)` from it, the decision (`cloud`, `onboard` or `late`), how long
+    after sending the frame that estimate was ready, and its position error where the truth
+    is known (error_m None otherwise)."""
+    rr, s = log.rr, log.stream
+    _at(log, seq, t_s)
+    s.log(f"robots/{robot}/pose", rr.Points2D(mean[None, :2], colors=[230, 60, 60], radii=0.5))
+    _log_rays(rr, s, f"robots/{robot}/observations", mean, z)
+    s.log(f"robots/{robot}/decision", rr.TextLog(decision))
+    s.log(f"robots/{robot}/metrics/latency_ms", rr.Scalars(1e3 * used_latency_s))
+    if error_m is not None:
+        s.log(f"robots/{robot}/metrics/position_error_m", rr.Scalars(float(error_m)))
+
+
+def log_robot_run(log: BackgroundLog, robot, result) -> None:
+    """Robot, at the end of its run: the true landmarks, and the true and used trajectories
+    (every TRAJECTORY_EVERY frames and the last, on the step timeline)."""
     rr, s = log.rr, log.stream
     truth = result.recording.truth_poses
     if len(truth):
@@ -236,29 +276,17 @@ def log_robot_run(log: BackgroundLog, robot, result, rows) -> None:
             rr.Points2D(result.recording.truth_landmarks, colors=[120, 120, 120], radii=0.4),
             static=True,
         )
-    for i, row in enumerate(rows):
-        _at(log, row["seq"], row["t_s"])
+    frames = result.recording.frames
+    for i, frame in enumerate(frames):
+        if i % TRAJECTORY_EVERY and i != len(frames) - 1:
+            continue
+        _at(log, frame.seq, frame.t_s)
+        known = truth[: i + 1, :2][np.isfinite(truth[: i + 1, 0])]
         s.log(
-            f"robots/{robot}/pose",
-            rr.Points2D(result.poses[i : i + 1, :2], colors=[230, 60, 60], radii=0.5),
+            f"robots/{robot}/trajectory",
+            rr.LineStrips2D([result.poses[: i + 1, :2]], colors=[230, 60, 60]),
         )
-        if i % TRAJECTORY_EVERY == 0 or i == len(rows) - 1:
-            known = truth[: i + 1, :2][np.isfinite(truth[: i + 1, 0])]
-            s.log(
-                f"robots/{robot}/trajectory",
-                rr.LineStrips2D([result.poses[: i + 1, :2]], colors=[230, 60, 60]),
-            )
-            s.log(
-                f"robots/{robot}/truth/trajectory", rr.LineStrips2D([known], colors=[60, 200, 60])
-            )
-        if np.all(np.isfinite(truth[i, :2])):
-            s.log(
-                f"robots/{robot}/metrics/position_error_m",
-                rr.Scalars(float(np.hypot(*(result.poses[i, :2] - truth[i, :2])))),
-            )
-        s.log(f"robots/{robot}/metrics/latency_ms", rr.Scalars(1e3 * row["used_latency_s"]))
-        s.log(f"robots/{robot}/metrics/deadline_miss", rr.Scalars(float(row["deadline_miss"])))
-        s.log(f"robots/{robot}/decision", rr.TextLog(row["decision"]))
+        s.log(f"robots/{robot}/truth/trajectory", rr.LineStrips2D([known], colors=[60, 200, 60]))
 
 
 def log_map(log: BackgroundLog, robot, seq, t_s, landmarks) -> None:

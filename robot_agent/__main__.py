@@ -96,7 +96,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.policy == "deadline" and not (args.deadline_ms or 0) > 0:
         parser.error("--policy deadline needs --deadline-ms D > 0")
     deadline_s = None if args.deadline_ms is None else args.deadline_ms / 1e3
-    # Cloud poses are logged live; the whole run (and an onboard run) when it ends.
+    # Poses, latencies and decisions are logged live; the trajectories when the run ends.
     viz = open_rerun(args, parser)
     with stop_on_signals(threading.Event()) as stop:
         if args.policy == "onboard":
@@ -108,6 +108,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 args.out,
                 stop,
                 args.robot_id,
+                viz,
             )
         else:
             done = run(
@@ -131,7 +132,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         from fastslam.viz import log_robot_run
 
         if done is not None:
-            viz.put(log_robot_run, args.robot_id, done.result, done.latency)
+            viz.put(log_robot_run, args.robot_id, done.result)
         viz.close()
     if done is None:
         print("robot stopped before the end of its run")

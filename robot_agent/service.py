@@ -39,7 +39,7 @@ from fastslam.transport import (
     request,
     request_until,
 )
-from fastslam.viz import log_robot_pose
+from fastslam.viz import log_cloud_latency, log_robot_decision, log_robot_pose
 from robot_agent.deadline import Fallback
 from robot_agent.onboard import OnboardFilter
 
@@ -102,6 +102,51 @@ class RobotRun:
     counters: dict[str, int]
 
 
+def decision_for(source: str, used_latency_s: float, deadline_s: float | None) -> str:
+    """`cloud` or `onboard` by where the estimate came from; `late` for a cloud pose used
+    after the deadline (the `cloud` policy waits for it however late)."""
+    if source == "cloud" and deadline_s is not None and used_latency_s > deadline_s:
+        return "late"
+    return source
+
+
+class LiveView:
+    """What the robot logs to Rerun as it happens (fastslam.viz): each cloud pose and its
+    latency when it arrives, and each frame's estimate and decision once the robot has decided.
+    `decides_on_arrival`: the `cloud` policy, which uses each cloud pose as it arrives."""
+
+    def __init__(self, viz, robot_id: str, recording: Recording, deadline_s, decides_on_arrival):
+        self.viz = viz
+        self.robot_id = robot_id
+        self.truth = recording.truth_poses
+        self.frames = recording.frames
+        self.deadline_s = deadline_s
+        self.decides_on_arrival = decides_on_arrival
+
+    def arrived(self, seq: int, t_s: float, mean: np.ndarray, latency_s: float) -> None:
+        self.viz.put(self._log_arrival, seq, t_s, mean, latency_s)
+
+    def used(self, seq: int, t_s: float, mean, source: str, used_latency_s: float) -> None:
+        self.viz.put(self._log_used, seq, t_s, mean, source, used_latency_s)
+
+    # On the logging thread (fastslam.viz.BackgroundLog): one queue item per event.
+    def _log_arrival(self, log, seq, t_s, mean, latency_s) -> None:
+        miss = self.deadline_s is not None and latency_s > self.deadline_s
+        log_robot_pose(log, self.robot_id, seq, t_s, mean, "cloud")
+        log_cloud_latency(log, self.robot_id, seq, t_s, latency_s, miss)
+        if self.decides_on_arrival:
+            self._log_used(log, seq, t_s, mean, "cloud", latency_s)
+
+    def _log_used(self, log, seq, t_s, mean, source, used_latency_s) -> None:
+        if source == "onboard":
+            log_robot_pose(log, self.robot_id, seq, t_s, mean, "onboard")
+        decision = decision_for(source, used_latency_s, self.deadline_s)
+        truth = self.truth[seq, :2] if seq < len(self.truth) else np.full(2, np.nan)
+        error = float(np.hypot(*(mean[:2] - truth))) if np.isfinite(truth).all() else None
+        z = self.frames[seq].z
+        log_robot_decision(log, self.robot_id, seq, t_s, mean, z, decision, used_latency_s, error)
+
+
 class _Link:
     """The robot's side of the conversation: send frames, collect poses, through the emulated
     network link when there is one.
@@ -119,10 +164,10 @@ class _Link:
         robot_id: str,
         counters: Counters,
         net: NetLink | None = None,
-        viz=None,
+        view: LiveView | None = None,
     ) -> None:
         self.robot_id = robot_id
-        self.viz = viz  # fastslam.viz.BackgroundLog: each cloud pose as it arrives
+        self.view = view
         self.counters = counters
         self.net = net
         self._up: list[tuple[float, int, bytes]] = []
@@ -213,8 +258,8 @@ class _Link:
         seq = msg["seq"]
         if seq in self.poses or seq not in self.sent:
             return
-        if self.viz is not None:
-            self.viz.put(log_robot_pose, self.robot_id, seq, msg["t_s"], msg["mean"], "cloud")
+        if self.view is not None:
+            self.view.arrived(seq, msg["t_s"], msg["mean"], self.now() - self.sent[seq])
         self.outstanding.pop(seq, None)
         self.newest_pose = max(self.newest_pose, seq)
         self.poses[seq] = PoseRecord(
@@ -264,7 +309,10 @@ def run(
     refresher = None
     try:
         net = NetLink.make(uplink or LinkConfig(), downlink or LinkConfig(), link_seed)
-        link = _Link(session, robot_id, counters, net, viz)
+        view = None
+        if viz is not None:
+            view = LiveView(viz, robot_id, recording, deadline_s, fallback_cfg is None)
+        link = _Link(session, robot_id, counters, net, view)
         hello = wire.encode("hello", {"robot": robot_id, **wire.robot_fields(recording.robot)})
         welcome = request_until(
             session, keys.session(robot_id), hello, "welcome", stop, what="the tracker"
@@ -329,10 +377,12 @@ def run_onboard(
     out_dir: Path | None = None,
     stop: threading.Event | None = None,
     robot_id: str = "robot1",
+    viz=None,
 ) -> RobotRun | None:
     """The `onboard` policy: the robot runs the filter itself and never touches the network.
     Frames are paced as for the cloud (0: each as soon as the previous pose is ready)."""
     stop = stop or threading.Event()
+    view = None if viz is None else LiveView(viz, robot_id, recording, None, False)
     counters = Counters()
     onboard = OnboardFilter(recording.robot, cfg, cpu_factor)
     frames = recording.frames
@@ -352,6 +402,8 @@ def run_onboard(
         poses[i], covs[i] = done.estimate.mean, done.estimate.cov
         resamples += done.resampled
         cpu_s += done.cpu_s
+        if view is not None:
+            view.used(frame.seq, frame.t_s, poses[i], "onboard", done.latency_s)
         rows.append(
             {
                 "seq": frame.seq,
@@ -414,12 +466,13 @@ class Decider:
     def decide(self, link: _Link, frames, i: int, stop: threading.Event) -> None:
         frame = frames[i]
         fb = self.fallback
+        sent = link.sent[frame.seq]
         # Frames after this one are not sent yet, so the newest cloud pose is an earlier one's
         # (or this one's, which ends the wait at once).
         since = fb.at if fb.live else link.newest_pose
         # Start the fallback early enough to be ready by the deadline (1 ms to spare).
         todo = frames[since + 1 : i + 1]
-        until = link.sent[frame.seq] + self.deadline_s - fb.expected_s(todo) - 1e-3
+        until = sent + self.deadline_s - fb.expected_s(todo) - 1e-3
         while frame.seq not in link.poses and (wait := until - link.now()) > 0:
             if stop.is_set():
                 return
@@ -427,6 +480,8 @@ class Decider:
         if frame.seq in link.poses:
             pr = link.poses[frame.seq]
             self.used[frame.seq] = (pr.mean, pr.cov, "cloud", pr.received_s)
+            if link.view is not None:
+                link.view.used(frame.seq, frame.t_s, pr.mean, "cloud", pr.received_s - sent)
             fb.sleep()
             return
         if not fb.live:
@@ -438,9 +493,10 @@ class Decider:
             else:
                 fb.seed(newest, link.poses[newest].mean, link.poses[newest].cov)
         est = fb.catch_up(frames[fb.at + 1 : i + 1])
-        self.used[frame.seq] = (est.mean, est.cov, "onboard", link.now())
-        if link.viz is not None:
-            link.viz.put(log_robot_pose, link.robot_id, frame.seq, frame.t_s, est.mean, "onboard")
+        now = link.now()
+        self.used[frame.seq] = (est.mean, est.cov, "onboard", now)
+        if link.view is not None:
+            link.view.used(frame.seq, frame.t_s, est.mean, "onboard", now - sent)
 
 
 def _stream(
@@ -583,7 +639,9 @@ def _finish(
                 "transport_s": max(latency - pr.tracker_s, 0.0),
                 "map_seq": pr.map_seq,
                 "map_lag": lag,
-                "decision": used[f.seq][2],
+                "decision": decision_for(
+                    used[f.seq][2], used[f.seq][3] - link.sent[f.seq], deadline_s
+                ),
                 "used_latency_s": used[f.seq][3] - link.sent[f.seq],
                 "deadline_miss": int(deadline_s is not None and latency > deadline_s),
                 "resends": link.resends.get(f.seq, 0),

@@ -75,5 +75,8 @@ def test_cloud_misses_every_deadline_while_cut_off(runs):
     after = sent >= RESUMED_S
     miss = np.array([int(r["deadline_miss"]) for r in rows])
     assert miss[during].all()
-    assert {r["decision"] for r in rows} == {"cloud"}
+    # The cloud policy uses every cloud pose, however late: `late` exactly where it missed.
+    decision = np.array([r["decision"] for r in rows])
+    np.testing.assert_array_equal(decision == "late", miss == 1)
+    assert set(decision) <= {"cloud", "late"}
     assert miss[after].mean() < 0.05

@@ -90,11 +90,17 @@ def test_demo_records_robot_tracker_and_mapper(tmp_path):
     assert rows["tracker"]["/robots/robot1/particles"] == frames
     shards = [k for k in rows["tracker"] if "/timing/shard_" in k]
     assert len(shards) == 2 and all(rows["tracker"][k] == observing for k in shards)
+    robot = rows["robot"]
     for entity in (
         "decision",
+        "observations",
         "metrics/latency_ms",
+        "metrics/cloud_latency_ms",
         "metrics/deadline_miss",
+        "metrics/position_error_m",
         "pose",
         "live/cloud_pose",
     ):
-        assert rows["robot"][f"/robots/robot1/{entity}"] == frames, entity
+        assert robot[f"/robots/robot1/{entity}"] == frames, entity
+    assert robot["/robots/robot1/truth/landmarks"] == 1  # static
+    assert robot["/robots/robot1/trajectory"] == 3  # frames 0, 200 and the last
