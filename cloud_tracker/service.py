@@ -42,7 +42,7 @@ from fastslam.transport import (
     reply,
     request_until,
 )
-from fastslam.viz import log_particles
+from fastslam.viz import Series, send_series
 
 log = logging.getLogger("cloud_tracker")
 
@@ -101,6 +101,7 @@ class Tracker:
     ) -> None:
         self.session = session
         self.viz = viz  # fastslam.viz.BackgroundLog, or None
+        self._series: dict[str, Series] = {}  # per robot, what is not yet sent to Rerun
         self.cfg = cfg
         self.staleness = staleness
         self.stop = stop
@@ -179,6 +180,27 @@ class Tracker:
             raise wire.WireError(f"frame {frame.seq} out of order (next is {tr.next_seq})")
         self._process(tr, frame)
 
+    VIEW_BATCH_FRAMES = 20
+
+    def _view(self, tr: Track, frame: Frame, poses, weights, mean, shard_s) -> None:
+        """Keep a frame's particles, mean pose and shard timings for Rerun; send them every
+        VIEW_BATCH_FRAMES frames as columns (fastslam.viz.Series), off this thread."""
+        series = self._series.setdefault(tr.robot, Series())
+        at, p = (frame.seq, frame.t_s), f"robots/{tr.robot}"
+        series.add(f"{p}/particles", "cloud", *at, (poses[:, :2].copy(), weights.copy()))
+        series.add(f"{p}/estimate/pose", "point", *at, mean[:2].copy(), [230, 60, 60])
+        for lo, seconds in shard_s:
+            series.add(f"{p}/timing/shard_{lo}_ms", "scalar", *at, 1e3 * seconds)
+        if frame.seq % self.VIEW_BATCH_FRAMES == self.VIEW_BATCH_FRAMES - 1:
+            self.flush_view()
+
+    def flush_view(self) -> None:
+        """Send what the Rerun view holds for every robot."""
+        for series in self._series.values():
+            rows = series.take()
+            if rows:
+                self.viz.put(send_series, rows)
+
     def _process(self, tr: Track, frame: Frame) -> None:
         start = time.perf_counter()
         poses, pose_cov = predict(tr.poses, tr.pose_cov, frame.control, frame.dt_s, tr.model.motion)
@@ -187,9 +209,7 @@ class Tracker:
             weights = weights_from_log(tr.log_w)
             est = pose_estimate(poses, pose_cov, weights)
             if self.viz is not None:
-                self.viz.put(
-                    log_particles, tr.robot, frame.seq, frame.t_s, poses, weights, est.mean, []
-                )
+                self._view(tr, frame, poses, weights, est.mean, [])
             self._publish(tr, frame, est.mean, est.cov, tr.last_record, False, start, 0.0, 0.0)
             tr.next_seq = frame.seq + 1
             return
@@ -207,17 +227,8 @@ class Tracker:
         prop, assoc, shard_s = results
         workers_s = max(t for _, t in shard_s)
         done = conclude(tr.log_w, prop, assoc, frame.seq, frame.z, frame.z_ids, tr.cfg)
-        if self.viz is not None:  # the proposals, coloured by their weights, off this thread
-            self.viz.put(
-                log_particles,
-                tr.robot,
-                frame.seq,
-                frame.t_s,
-                prop.mean,
-                done.weights,
-                done.estimate.mean,
-                shard_s,
-            )
+        if self.viz is not None:  # the proposals, coloured by their weights
+            self._view(tr, frame, prop.mean, done.weights, done.estimate.mean, shard_s)
         record = done.record
         prev = tr.last_record
         tr.poses, tr.pose_cov, tr.log_w = record.poses, np.zeros_like(pose_cov), record.log_w
@@ -428,6 +439,8 @@ def run(
     finally:
         for t in threads:
             t.join(timeout=2.0)
+        if viz is not None:
+            tracker.flush_view()
         held.clear()
         session.close()
     return TrackerStats(

@@ -214,55 +214,67 @@ def _at(log: BackgroundLog, seq: int, t_s: float | None) -> None:
         log.stream.set_time("sim_time", duration=float(t_s))
 
 
-def log_particles(log: BackgroundLog, robot, seq, t_s, poses, weights, mean, shard_s) -> None:
-    """Tracker: the particle cloud of a frame, the mean pose, each worker shard's time."""
+class Series:
+    """Per-frame values of a few entities, sent as columns (`rr.send_columns`) in batches: one
+    call per entity per batch rather than one per frame and entity, so a live view costs the
+    process that logs it little (docs/benchmarks.md). Kinds: `scalar` (a float), `text`,
+    `point` (an `(2,)` position, drawn in `colour`), `rays` (segments `(Z, 2, 2)`) and
+    `cloud` (particles: positions `(P, 2)` and weights `(P,)`, coloured by weight)."""
+
+    def __init__(self) -> None:
+        self._rows: dict[str, tuple[str, list | None, list, list, list]] = {}
+
+    def add(self, entity: str, kind: str, seq: int, t_s: float, value, colour=None) -> None:
+        if entity not in self._rows:
+            self._rows[entity] = (kind, colour, [], [], [])
+        _, _, seqs, times, values = self._rows[entity]
+        seqs.append(int(seq))
+        times.append(float(t_s))
+        values.append(value)
+
+    def take(self) -> dict:
+        """The rows added since the last take (for `send_series`), and forget them."""
+        rows, self._rows = self._rows, {}
+        return rows
+
+
+def send_series(log: BackgroundLog, rows: dict) -> None:
+    """Log a `Series.take()` batch, each entity as columns on the `step` and `sim_time`
+    timelines."""
     rr = log.rr
-    _at(log, seq, t_s)
-    log.stream.log(
-        f"robots/{robot}/estimate/pose",
-        rr.Points2D(mean[None, :2], colors=[230, 60, 60], radii=0.5),
-    )
-    log.stream.log(
-        f"robots/{robot}/particles",
-        rr.Points2D(poses[:, :2], colors=weight_colours(weights), radii=0.15),
-    )
-    for lo, seconds in shard_s:
-        log.stream.log(f"robots/{robot}/timing/shard_{lo}_ms", rr.Scalars(1e3 * seconds))
-
-
-def log_robot_pose(log: BackgroundLog, robot, seq, t_s, mean, source: str) -> None:
-    """Robot, live: each pose as it is computed or arrives (`cloud` red, `onboard` orange)."""
-    _at(log, seq, t_s)
-    colour = [230, 60, 60] if source == "cloud" else [250, 160, 30]
-    log.stream.log(
-        f"robots/{robot}/live/{source}_pose",
-        log.rr.Points2D(mean[None, :2], colors=colour, radii=0.5),
-    )
-
-
-def log_cloud_latency(log: BackgroundLog, robot, seq, t_s, latency_s, miss: bool) -> None:
-    """Robot, live: a cloud pose's latency (frame sent to pose back) and whether it missed the
-    deadline, when it arrives."""
-    _at(log, seq, t_s)
-    log.stream.log(f"robots/{robot}/metrics/cloud_latency_ms", log.rr.Scalars(1e3 * latency_s))
-    log.stream.log(f"robots/{robot}/metrics/deadline_miss", log.rr.Scalars(float(miss)))
-
-
-def log_robot_decision(
-    log: BackgroundLog, robot, seq, t_s, mean, z, decision: str, used_latency_s, error_m
-) -> None:
-    """Robot, live: the estimate it uses for a frame once it has decided, the frame's
-    observation rays `z (Z, 2)` from it, the decision (`cloud`, `onboard` or `late`), how long
-    after sending the frame that estimate was ready, and its position error where the truth
-    is known (error_m None otherwise)."""
-    rr, s = log.rr, log.stream
-    _at(log, seq, t_s)
-    s.log(f"robots/{robot}/pose", rr.Points2D(mean[None, :2], colors=[230, 60, 60], radii=0.5))
-    _log_rays(rr, s, f"robots/{robot}/observations", mean, z)
-    s.log(f"robots/{robot}/decision", rr.TextLog(decision))
-    s.log(f"robots/{robot}/metrics/latency_ms", rr.Scalars(1e3 * used_latency_s))
-    if error_m is not None:
-        s.log(f"robots/{robot}/metrics/position_error_m", rr.Scalars(float(error_m)))
+    for entity, (kind, colour, seqs, times, values) in rows.items():
+        n = len(seqs)
+        if kind == "scalar":
+            cols = rr.Scalars.columns(scalars=np.asarray(values, dtype=float))
+        elif kind == "text":
+            cols = rr.TextLog.columns(text=values)
+        elif kind == "point":
+            cols = rr.Points2D.columns(
+                positions=np.asarray(values, dtype=float).reshape(n, 2),
+                colors=np.tile(colour, (n, 1)),
+                radii=np.full(n, 0.5),
+            )
+        elif kind == "cloud":
+            cols = rr.Points2D.columns(
+                positions=np.concatenate([xy for xy, _ in values]),
+                colors=np.concatenate([weight_colours(w) for _, w in values]),
+                radii=np.full(sum(len(w) for _, w in values), 0.15),
+            ).partition([len(w) for _, w in values])
+        elif kind == "rays":
+            strips = [segment for frame in values for segment in frame]
+            cols = rr.LineStrips2D.columns(
+                strips=strips, colors=np.tile([250, 160, 30], (len(strips), 1))
+            ).partition([len(frame) for frame in values])
+        else:
+            raise ValueError(f"unknown series kind {kind!r}")
+        log.stream.send_columns(
+            entity,
+            indexes=[
+                rr.TimeColumn("step", sequence=seqs),
+                rr.TimeColumn("sim_time", duration=times),
+            ],
+            columns=cols,
+        )
 
 
 def log_robot_run(log: BackgroundLog, robot, result) -> None:

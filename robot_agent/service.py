@@ -39,7 +39,7 @@ from fastslam.transport import (
     request,
     request_until,
 )
-from fastslam.viz import log_cloud_latency, log_robot_decision, log_robot_pose
+from fastslam.viz import Series, observation_rays, send_series
 from robot_agent.deadline import Fallback
 from robot_agent.onboard import OnboardFilter
 
@@ -112,39 +112,63 @@ def decision_for(source: str, used_latency_s: float, deadline_s: float | None) -
 
 class LiveView:
     """What the robot logs to Rerun as it happens (fastslam.viz): each cloud pose and its
-    latency when it arrives, and each frame's estimate and decision once the robot has decided.
+    latency when it arrives, and each frame's estimate, observation rays, decision, latency
+    and position error once the robot has decided. Rows are sent in batches of
+    `batch_frames` decided frames (one Rerun call per entity per batch), and at `flush`.
     `decides_on_arrival`: the `cloud` policy, which uses each cloud pose as it arrives."""
 
-    def __init__(self, viz, robot_id: str, recording: Recording, deadline_s, decides_on_arrival):
+    CLOUD, ONBOARD = [230, 60, 60], [250, 160, 30]
+
+    def __init__(
+        self,
+        viz,
+        robot_id: str,
+        recording: Recording,
+        deadline_s,
+        decides_on_arrival: bool,
+        batch_frames: int = 20,
+    ):
         self.viz = viz
-        self.robot_id = robot_id
+        self.prefix = f"robots/{robot_id}"
         self.truth = recording.truth_poses
         self.frames = recording.frames
         self.deadline_s = deadline_s
         self.decides_on_arrival = decides_on_arrival
+        self.batch_frames = batch_frames
+        self.series = Series()
+        self._decided = 0
 
     def arrived(self, seq: int, t_s: float, mean: np.ndarray, latency_s: float) -> None:
-        self.viz.put(self._log_arrival, seq, t_s, mean, latency_s)
+        miss = self.deadline_s is not None and latency_s > self.deadline_s
+        add, p = self.series.add, self.prefix
+        add(f"{p}/live/cloud_pose", "point", seq, t_s, mean[:2], self.CLOUD)
+        add(f"{p}/metrics/cloud_latency_ms", "scalar", seq, t_s, 1e3 * latency_s)
+        add(f"{p}/metrics/deadline_miss", "scalar", seq, t_s, float(miss))
+        if self.decides_on_arrival:
+            self.used(seq, t_s, mean, "cloud", latency_s)
 
     def used(self, seq: int, t_s: float, mean, source: str, used_latency_s: float) -> None:
-        self.viz.put(self._log_used, seq, t_s, mean, source, used_latency_s)
-
-    # On the logging thread (fastslam.viz.BackgroundLog): one queue item per event.
-    def _log_arrival(self, log, seq, t_s, mean, latency_s) -> None:
-        miss = self.deadline_s is not None and latency_s > self.deadline_s
-        log_robot_pose(log, self.robot_id, seq, t_s, mean, "cloud")
-        log_cloud_latency(log, self.robot_id, seq, t_s, latency_s, miss)
-        if self.decides_on_arrival:
-            self._log_used(log, seq, t_s, mean, "cloud", latency_s)
-
-    def _log_used(self, log, seq, t_s, mean, source, used_latency_s) -> None:
+        add, p = self.series.add, self.prefix
         if source == "onboard":
-            log_robot_pose(log, self.robot_id, seq, t_s, mean, "onboard")
-        decision = decision_for(source, used_latency_s, self.deadline_s)
+            add(f"{p}/live/onboard_pose", "point", seq, t_s, mean[:2], self.ONBOARD)
+        add(f"{p}/pose", "point", seq, t_s, mean[:2], self.CLOUD)
+        add(f"{p}/observations", "rays", seq, t_s, observation_rays(mean, self.frames[seq].z))
+        add(
+            f"{p}/decision", "text", seq, t_s, decision_for(source, used_latency_s, self.deadline_s)
+        )
+        add(f"{p}/metrics/latency_ms", "scalar", seq, t_s, 1e3 * used_latency_s)
         truth = self.truth[seq, :2] if seq < len(self.truth) else np.full(2, np.nan)
-        error = float(np.hypot(*(mean[:2] - truth))) if np.isfinite(truth).all() else None
-        z = self.frames[seq].z
-        log_robot_decision(log, self.robot_id, seq, t_s, mean, z, decision, used_latency_s, error)
+        if np.isfinite(truth).all():
+            error = float(np.hypot(*(mean[:2] - truth)))
+            add(f"{p}/metrics/position_error_m", "scalar", seq, t_s, error)
+        self._decided += 1
+        if self._decided % self.batch_frames == 0:
+            self.flush()
+
+    def flush(self) -> None:
+        rows = self.series.take()
+        if rows:
+            self.viz.put(send_series, rows)
 
 
 class _Link:
@@ -340,7 +364,10 @@ def run(
             )
             refresher.start()
         start, cpu0 = time.perf_counter(), time.process_time()
-        if not _stream(link, recording, realtime_factor, resend_s, stop, decider):
+        streamed = _stream(link, recording, realtime_factor, resend_s, stop, decider)
+        if view is not None:
+            view.flush()
+        if not streamed:
             return None
         wall_s = time.perf_counter() - start
         counters.add("cpu_us", int(1e6 * cpu_factor * (time.process_time() - cpu0)))
@@ -425,6 +452,8 @@ def run_onboard(
             }
         )
     wall_s = time.perf_counter() - start
+    if view is not None:
+        view.flush()
     t_s = np.array([f.t_s for f in frames])
     landmarks = state_map(onboard.state, cfg.association)
     result = RunResult(recording, cfg, t_s, poses, covs, landmarks, resamples, wall_s)
