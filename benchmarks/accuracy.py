@@ -1,7 +1,7 @@
 """Accuracy over seeds on example_webmap and on MRCLAM Dataset 6 (docs/accuracy.md).
 
     python -m benchmarks.accuracy webmap --particles 100 --association known --seeds 10
-    python -m benchmarks.accuracy mrclam --particles 100 [--dataset DIR]
+    python -m benchmarks.accuracy mrclam --particles 100 --seeds 5 [--dataset DIR]
 
 Each webmap run simulates the world with seed s and filters it with seed s (two independent
 streams); one line per run, then the mean, median and standard deviation of the ATE.
@@ -51,12 +51,21 @@ def main() -> None:
             f"median {statistics.median(ates):.2f} m, sd {statistics.pstdev(ates):.2f} m"
         )
         return
+    # MRCLAM: one recording per robot, so the spread is the filter's: `--seeds N` filter seeds.
+    print("| robot | ATE unaligned m, per filter seed | mean | median | aligned mean | median |")
+    print("|---:|---|---:|---:|---:|---:|")
     for robot in range(1, 6):
-        cfg = FilterConfig(particles=args.particles, seed=0)
-        m = evaluate(run_filter(load_mrclam(args.dataset, robot), cfg, progress=False))
+        recording = load_mrclam(args.dataset, robot)
+        ate, aligned = [], []
+        for seed in range(args.seeds):
+            cfg = FilterConfig(particles=args.particles, seed=seed)
+            m = evaluate(run_filter(recording, cfg, progress=False))
+            ate.append(m["ate_rmse_m"])
+            aligned.append(m["ate_rmse_aligned_m"])
         print(
-            f"| {robot} | {m['ate_rmse_m']:.3f} | {m['ate_rmse_aligned_m']:.3f} | "
-            f"{m['landmark_rmse_m']:.3f} | {m['wall_s']:.1f} |",
+            f"| {robot} | {', '.join(f'{a:.2f}' for a in ate)} | {statistics.mean(ate):.2f} | "
+            f"{statistics.median(ate):.2f} | {statistics.mean(aligned):.2f} | "
+            f"{statistics.median(aligned):.2f} |",
             flush=True,
         )
 
