@@ -55,6 +55,16 @@ def test_rerun_is_not_imported_without_the_flag(tmp_path):
     assert out.stdout.strip().splitlines()[-1] == "False"
 
 
+def test_services_do_not_import_rerun_until_asked():
+    code = (
+        "import sys, robot_agent.__main__, cloud_tracker.__main__, cloud_mapper.__main__, "
+        "particle_workers.__main__, fastslam.study, fastslam.demo; print('rerun' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False"
+
+
 def test_ellipse_extents_and_orientation():
     c = np.array([[[4.0, 0.0], [0.0, 1.0]]])
     strip = ellipse_strips(np.array([[1.0, 2.0]]), c)[0]
