@@ -282,14 +282,15 @@ class _Link:
         seq = msg["seq"]
         if seq in self.poses or seq not in self.sent:
             return
-        if self.view is not None:
-            self.view.arrived(seq, msg["t_s"], msg["mean"], self.now() - self.sent[seq])
+        received = self.now()
+        if self.view is not None:  # the latency latency.csv gives this pose
+            self.view.arrived(seq, msg["t_s"], msg["mean"], received - self.sent[seq])
         self.outstanding.pop(seq, None)
         self.newest_pose = max(self.newest_pose, seq)
         self.poses[seq] = PoseRecord(
             msg["mean"],
             msg["cov"],
-            self.now(),
+            received,
             msg["tracker_s"],
             msg["workers_s"],
             msg["map_wait_s"],
