@@ -12,7 +12,13 @@ from pathlib import Path
 
 from fastslam.config import FilterConfig
 from fastslam.frames import Recording
-from fastslam.service_args import add_link_arguments, link_argv, open_rerun, rerun_target
+from fastslam.service_args import (
+    add_link_arguments,
+    add_rerun_arguments,
+    link_argv,
+    open_rerun,
+    rerun_target,
+)
 
 
 def add_source_arguments(parser: argparse.ArgumentParser) -> None:
@@ -281,13 +287,8 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument(
         "--deadline-ms", type=float, default=20.0, help="the deadline policy's per-step deadline"
     )
-    study.add_argument(
-        "--rerun",
-        default=None,
-        metavar="spawn|save:PATH|connect[:URL]|serve",
-        help="log every robot run of the study to one Rerun recording, each under its run name",
-    )
-    study.set_defaults(handler=cmd_study, recording_id="fastslam-study")
+    add_rerun_arguments(study)  # every robot run of the study, each under its run name
+    study.set_defaults(handler=cmd_study)
 
     router = sub.add_parser("router", help="a Zenoh router through the Python API")
     router.add_argument("--config", type=Path, default=None, help="router config (JSON5)")
