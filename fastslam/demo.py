@@ -65,6 +65,50 @@ class Cloud:
         self.procs.append((name, proc))
         return proc
 
+    def start_services(
+        self,
+        port: int,
+        log_dir: Path | None,
+        particles: int,
+        seed: int,
+        workers: int,
+        association: str = "known",
+        staleness: int = 0,
+        mapper_delay_s: float = 0.0,
+        rerun_args=lambda name: [],
+    ) -> None:
+        """A router on loopback `port`, then the mapper, the tracker and `workers` particle
+        workers connected to it. `rerun_args(name)`: extra options for the mapper and the
+        tracker (fastslam demo's Rerun recording)."""
+        endpoint = f"tcp/127.0.0.1:{port}"
+        conn = ["--connect", endpoint]
+        router = self.start("router", ["fastslam", "router", "--listen", endpoint], log_dir)
+        wait_for_port(port, 15.0, router)
+        self.start(
+            "mapper",
+            ["cloud_mapper", *conn, "--apply-delay-s", str(mapper_delay_s), *rerun_args("mapper")],
+            log_dir,
+        )
+        self.start(
+            "tracker",
+            [
+                "cloud_tracker",
+                *rerun_args("tracker"),
+                *conn,
+                "--particles",
+                str(particles),
+                "--seed",
+                str(seed),
+                "--association",
+                association,
+                "--staleness",
+                str(staleness),
+            ],
+            log_dir,
+        )
+        for i in range(workers):
+            self.start(f"worker{i}", ["particle_workers", *conn, "--id", f"w{i}"], log_dir)
+
     def stop(self) -> None:
         for _, proc in reversed(self.procs):
             if proc.poll() is None:
@@ -120,32 +164,17 @@ def run(
 
     cloud = Cloud([])
     try:
-        router = cloud.start("router", ["fastslam", "router", "--listen", endpoint], log_dir)
-        wait_for_port(port, 15.0, router)
-        cloud.start(
-            "mapper",
-            ["cloud_mapper", *conn, "--apply-delay-s", str(mapper_delay_s), *rerun_args("mapper")],
+        cloud.start_services(
+            port,
             log_dir,
+            particles,
+            seed,
+            workers,
+            association,
+            staleness,
+            mapper_delay_s,
+            rerun_args,
         )
-        cloud.start(
-            "tracker",
-            [
-                "cloud_tracker",
-                *rerun_args("tracker"),
-                *conn,
-                "--particles",
-                str(particles),
-                "--seed",
-                str(seed),
-                "--association",
-                association,
-                "--staleness",
-                str(staleness),
-            ],
-            log_dir,
-        )
-        for i in range(workers):
-            cloud.start(f"worker{i}", ["particle_workers", *conn, "--id", f"w{i}"], log_dir)
         source = (
             ["--mrclam", str(mrclam), "--robot", str(robot)]
             if mrclam is not None

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from fastslam.config import FilterConfig
-from fastslam.demo import Cloud, default_scenario, free_port, wait_for_port
+from fastslam.demo import Cloud, default_scenario, free_port
 from fastslam.frames import Recording
 from fastslam.link import LinkConfig
 from fastslam.runner import evaluate
@@ -86,30 +86,15 @@ class StudyCloud:
     def __enter__(self) -> StudyCloud:
         out, particles, workers, seed, tracker = self.args
         out.mkdir(parents=True, exist_ok=True)
-        conn = ["--connect", self.endpoint]
-        router = self.cloud.start("router", ["fastslam", "router", "--listen", self.endpoint], out)
-        wait_for_port(self.port, 15.0, router)
-        self.cloud.start(
-            "mapper",
-            ["cloud_mapper", *conn, "--apply-delay-s", str(tracker.get("mapper_delay_s", 0.0))],
+        self.cloud.start_services(
+            self.port,
             out,
+            particles,
+            seed,
+            workers,
+            staleness=tracker.get("staleness", 0),
+            mapper_delay_s=tracker.get("mapper_delay_s", 0.0),
         )
-        self.cloud.start(
-            "tracker",
-            [
-                "cloud_tracker",
-                *conn,
-                "--particles",
-                str(particles),
-                "--seed",
-                str(seed),
-                "--staleness",
-                str(tracker.get("staleness", 0)),
-            ],
-            out,
-        )
-        for i in range(workers):
-            self.cloud.start(f"worker{i}", ["particle_workers", *conn, "--id", f"w{i}"], out)
         return self
 
     def __exit__(self, *exc) -> None:
