@@ -1,42 +1,51 @@
-"""An EKF-SLAM baseline (known association) on the same simulated data as FastSLAM.
+"""An EKF-SLAM baseline (known association) on the same data as FastSLAM.
 
     python -m benchmarks.ekf_slam_baseline [SEED ...]
+    python -m benchmarks.ekf_slam_baseline --mrclam DIR [--robots 1 2 3 4 5]
 
-Not part of the product: it tells how much of the spread of FastSLAM's error over seeds lies
-in the data (a run whose noise makes the map hard is hard for EKF-SLAM too). Textbook EKF-SLAM
-(Bailey's ekfslam: predict, sequential updates in Joseph form, augmentation with the
-pose-landmark cross-covariance), reusing the core's motion and observation models.
+Not part of the product: it tells how much of FastSLAM's error lies in the data (a run whose
+noise makes the map hard is hard for EKF-SLAM too) and how much in the particle filter.
+Textbook EKF-SLAM (Bailey's ekfslam: predict, sequential updates in Joseph form,
+augmentation with the pose-landmark cross-covariance), reusing the core's motion and
+observation models and its noise model (per-step control variance from
+`MotionConfig.step_control_var`, so MRCLAM's irregular frames get the same drift as in the
+particle filter).
 """
 
 from __future__ import annotations
 
-import sys
+import argparse
 from pathlib import Path
 
 import numpy as np
 
 from fastslam.angles import wrap_angle
+from fastslam.frames import Recording
+from fastslam.metrics import ate_rmse_aligned_m, ate_rmse_m
 from fastslam.motion import motion_jacobians
+from fastslam.mrclam import load_mrclam
 from fastslam.observation import landmark_from_observation, observe
 from fastslam.scenario import load_scenario
 from fastslam.simulator import simulate
 
-SCENARIO = Path(__file__).parents[1] / "tests" / "data" / "example_webmap.json"
+ROOT = Path(__file__).parents[1]
+SCENARIO = ROOT / "tests" / "data" / "example_webmap.json"
 
 
-def ekf_slam_ate(seed: int) -> float:
-    recording = simulate(load_scenario(SCENARIO), seed)
+def ekf_slam_poses(recording: Recording) -> np.ndarray:
+    """EKF-SLAM's pose estimate `(T, 3)` after each frame of `recording`."""
     robot = recording.robot
-    r_cov, q_cov = robot.sensor.obs_cov, robot.motion.control_cov
-    x, cov, slot = np.zeros(3), np.zeros((3, 3)), {}
-    errors = []
+    r_cov = robot.sensor.obs_cov
+    x, cov, slot = np.array(robot.initial_pose, dtype=float), np.zeros((3, 3)), {}
+    poses = np.empty((len(recording.frames), 3))
     for i, frame in enumerate(recording.frames):
         moved, gv, gu = motion_jacobians(x[None, :3], frame.control, frame.dt_s, robot.motion)
-        f = np.eye(len(x))
-        f[:3, :3] = gv[0]
+        q_cov = np.diag(robot.motion.step_control_var(frame.dt_s))
         x = x.copy()
         x[:3] = moved[0]
-        cov = f @ cov @ f.T
+        # F cov F^T with F = blockdiag(Gv, I): only the pose rows and columns change.
+        cov[:3, :] = gv[0] @ cov[:3, :]
+        cov[:, :3] = cov[:, :3] @ gv[0].T
         cov[:3, :3] += gu[0] @ q_cov @ gu[0].T
         for z, ident in zip(frame.z, frame.z_ids, strict=True):
             if int(ident) in slot:
@@ -64,14 +73,34 @@ def ekf_slam_ate(seed: int) -> float:
                 grown[:n, n:] = grown[n:, :n].T
                 grown[n:, n:] = g_pose @ cov[:3, :3] @ g_pose.T + g_z @ r_cov @ g_z.T
                 x, cov, slot[int(ident)] = np.concatenate([x, mean]), grown, n
-        errors.append(np.hypot(*(x[:2] - recording.truth_poses[i, :2])))
-    return float(np.sqrt(np.mean(np.square(errors))))
+        poses[i] = x[:3]
+    return poses
+
+
+def ekf_slam_ate(seed: int) -> float:
+    """Unaligned ATE (m) of EKF-SLAM on the webmap world simulated with `seed`."""
+    recording = simulate(load_scenario(SCENARIO), seed)
+    return ate_rmse_m(ekf_slam_poses(recording), recording.truth_poses)
 
 
 def main() -> None:
-    seeds = [int(a) for a in sys.argv[1:]] or list(range(10))
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("seeds", nargs="*", type=int, help="webmap seeds (default 0-9)")
+    parser.add_argument("--mrclam", type=Path, help="MRCLAM dataset directory instead")
+    parser.add_argument("--robots", nargs="+", type=int, default=[1, 2, 3, 4, 5])
+    args = parser.parse_args()
+    if args.mrclam is not None:
+        for robot in args.robots:
+            recording = load_mrclam(args.mrclam, robot)
+            poses = ekf_slam_poses(recording)
+            print(
+                f"robot {robot}: EKF-SLAM ATE {ate_rmse_m(poses, recording.truth_poses):.3f} m,"
+                f" aligned {ate_rmse_aligned_m(poses, recording.truth_poses):.3f} m",
+                flush=True,
+            )
+        return
     ates = []
-    for seed in seeds:
+    for seed in args.seeds or range(10):
         ates.append(ekf_slam_ate(seed))
         print(f"seed {seed}: EKF-SLAM ATE {ates[-1]:.2f} m", flush=True)
     print(f"mean {np.mean(ates):.2f} m, median {np.median(ates):.2f} m")
