@@ -7,7 +7,11 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from fastslam.config import FilterConfig
@@ -19,6 +23,36 @@ from fastslam.service_args import (
     open_rerun,
     rerun_target,
 )
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread like Ctrl-C's KeyboardInterrupt."""
+
+
+def _raise_terminated(signum: int, frame) -> None:
+    raise Terminated
+
+
+@contextmanager
+def stop_on_sigterm() -> Iterator[None]:
+    """Within, SIGTERM stops a command the way Ctrl-C does: `fastslam demo` and `study` stop
+    the processes they started instead of dying and leaving them running (Python's default
+    for SIGTERM is to exit at once). Only the main thread can set handlers."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def interrupted(command: str, exc: KeyboardInterrupt) -> int:
+    """Report a stopped command; the exit status is 128 + the signal's number."""
+    how, signum = ("terminated", 15) if isinstance(exc, Terminated) else ("interrupted", 2)
+    print(f"{command} {how}; every process stopped", file=sys.stderr)
+    return 128 + signum
 
 
 def add_source_arguments(parser: argparse.ArgumentParser) -> None:
@@ -102,28 +136,28 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.workers < 1:
         parser.error("--workers must be >= 1")
     try:
-        m = demo.run(
-            scenario=args.scenario,
-            workers=args.workers,
-            particles=args.particles,
-            seed=args.seed,
-            association=args.association,
-            out=args.out,
-            staleness=args.staleness,
-            max_time_s=args.max_time_s,
-            realtime_factor=args.realtime_factor,
-            mrclam=args.mrclam,
-            robot=args.robot,
-            mapper_delay_s=args.mapper_delay_s,
-            robot_args=link_argv(args) + policy_argv(args),
-            rerun=demo_rerun_target(args, parser),
-        )
+        with stop_on_sigterm():
+            m = demo.run(
+                scenario=args.scenario,
+                workers=args.workers,
+                particles=args.particles,
+                seed=args.seed,
+                association=args.association,
+                out=args.out,
+                staleness=args.staleness,
+                max_time_s=args.max_time_s,
+                realtime_factor=args.realtime_factor,
+                mrclam=args.mrclam,
+                robot=args.robot,
+                mapper_delay_s=args.mapper_delay_s,
+                robot_args=link_argv(args) + policy_argv(args),
+                rerun=demo_rerun_target(args, parser),
+            )
     except (RuntimeError, TimeoutError) as exc:
         print(f"demo failed: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("demo interrupted; every process stopped", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        return interrupted("demo", exc)
     print(
         f"{m['source']}: {m['steps']} steps through the cloud ({args.workers} workers, "
         f"{m['particles']} particles), ATE {m['ate_rmse_m']:.3f} m, landmarks "
@@ -165,10 +199,10 @@ def cmd_study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     )
     viz = open_rerun(args, parser)
     try:
-        report = run(cfg, args.out, viz)
-    except KeyboardInterrupt:
-        print("study interrupted; every process stopped", file=sys.stderr)
-        return 130
+        with stop_on_sigterm():
+            report = run(cfg, args.out, viz)
+    except KeyboardInterrupt as exc:
+        return interrupted("study", exc)
     finally:
         if viz is not None:
             viz.close()

@@ -1,11 +1,13 @@
 """Services start in any order and wait for each other; `fastslam demo` stops every process
-it started when interrupted."""
+it started when interrupted (Ctrl-C) or terminated (SIGTERM)."""
 
 import os
 import re
 import signal
 import subprocess
 import sys
+
+import pytest
 
 from tests.cloud_harness import Cloud, assert_same_run, onboard, wait_until
 
@@ -44,13 +46,24 @@ def children_of(pid: int) -> list[int]:
     return [int(p) for p in out.stdout.split()]
 
 
-def test_demo_stops_every_process_on_interrupt(tmp_path):
+def _default_sigint() -> None:
+    # A shell without job control starts background jobs with SIGINT ignored, and the demo
+    # would inherit that (Python keeps an ignored SIGINT ignored): undo it in the child.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@pytest.mark.parametrize(
+    ("signum", "status", "message"),
+    [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")],
+)
+def test_demo_stops_every_process_on_interrupt(tmp_path, signum, status, message):
     out = tmp_path / "demo"
     demo = subprocess.Popen(
         [sys.executable, "-m", "fastslam", "demo", "--particles", "30", "--out", str(out)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=_default_sigint,
     )
     try:
         robot_log = out / "logs" / "robot.log"
@@ -61,10 +74,10 @@ def test_demo_stops_every_process_on_interrupt(tmp_path):
         )
         children = children_of(demo.pid)
         assert len(children) == 6, children  # router, mapper, tracker, 2 workers, robot
-        demo.send_signal(signal.SIGINT)
+        demo.send_signal(signum)
         _, err = demo.communicate(timeout=30)
-        assert demo.returncode == 130, err
-        assert re.search(r"interrupted", err)
+        assert demo.returncode == status, err
+        assert re.search(rf"demo {message}; every process stopped", err)
         wait_until(lambda: not any(alive(p) for p in children), 10.0, "every child to exit")
     finally:
         if demo.poll() is None:
