@@ -2,8 +2,8 @@
 
 It starts a router on a free loopback port, the mapper, the tracker, N workers and the robot
 (lock-step by default), waits for the robot to finish its run, stops every process (on Ctrl-C
-or SIGTERM too, see `fastslam.cli.stop_on_sigterm`), and prints a summary. The output directory holds the same files as `fastslam run` plus
-latency.csv.
+or SIGTERM too, see `fastslam.cli.stop_on_sigterm`), and prints a summary. The output
+directory holds the same files as `fastslam run` plus latency.csv.
 """
 
 from __future__ import annotations
