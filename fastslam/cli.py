@@ -50,7 +50,8 @@ def stop_on_sigterm() -> Iterator[None]:
 
 def interrupted(command: str, exc: KeyboardInterrupt) -> int:
     """Report a stopped command; the exit status is 128 + the signal's number."""
-    how, signum = ("terminated", 15) if isinstance(exc, Terminated) else ("interrupted", 2)
+    terminated = isinstance(exc, Terminated)
+    how, signum = ("terminated", signal.SIGTERM) if terminated else ("interrupted", signal.SIGINT)
     print(f"{command} {how}; every process stopped", file=sys.stderr)
     return 128 + signum
 
