@@ -13,11 +13,11 @@ import argparse
 import statistics
 from pathlib import Path
 
-from fastslam.config import FilterConfig
-from fastslam.mrclam import load_mrclam
-from fastslam.runner import evaluate, run_filter
-from fastslam.scenario import load_scenario
-from fastslam.simulator import simulate
+from fastslam.core.config import FilterConfig
+from fastslam.evaluation.runner import evaluate, run_filter
+from fastslam.sources.mrclam import load_mrclam
+from fastslam.sources.scenario import load_scenario
+from fastslam.sources.simulator import simulate
 
 ROOT = Path(__file__).parents[1]
 

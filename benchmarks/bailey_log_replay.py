@@ -27,11 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from fastslam.config import FilterConfig
-from fastslam.frames import Frame, Recording
-from fastslam.metrics import ate_rmse_m
-from fastslam.runner import run_filter
-from fastslam.scenario import load_scenario
+from fastslam.core.config import FilterConfig
+from fastslam.core.frames import Frame, Recording
+from fastslam.evaluation.metrics import ate_rmse_m
+from fastslam.evaluation.runner import run_filter
+from fastslam.sources.scenario import load_scenario
 
 SCENARIO = Path(__file__).parents[1] / "tests" / "data" / "example_webmap.json"
 

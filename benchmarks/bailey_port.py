@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fastslam.scenario import load_scenario
-from fastslam.simulator import simulate
+from fastslam.sources.scenario import load_scenario
+from fastslam.sources.simulator import simulate
 
 SCENARIO = Path(__file__).parents[1] / "tests" / "data" / "example_webmap.json"
 

@@ -3,7 +3,7 @@
     python -m benchmarks.cloud_latency [--particles 100 500 1000 10000] [--workers 1 2 4]
                                        [--max-time-s 20] [--staleness 0]
 
-For each particle count the onboard filter (`fastslam.filter.step`) is timed frame by frame
+For each particle count the onboard filter (`fastslam.core.filter.step`) is timed frame by frame
 over the first `--max-time-s` seconds of example_webmap; then for each worker count a whole
 cloud (`fastslam demo`: router, mapper, tracker, workers and a lock-step robot, each its own
 process on loopback) runs the same frames, and the robot's latency.csv gives, per frame, the
@@ -27,12 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
-from fastslam import demo
-from fastslam.config import FilterConfig
-from fastslam.filter import step
-from fastslam.scenario import load_scenario
-from fastslam.simulator import simulate
-from fastslam.state import initial_state
+from fastslam.apps import demo
+from fastslam.core.config import FilterConfig
+from fastslam.core.filter import step
+from fastslam.core.state import initial_state
+from fastslam.sources.scenario import load_scenario
+from fastslam.sources.simulator import simulate
 
 SCENARIO = Path(__file__).parents[1] / "tests" / "data" / "example_webmap.json"
 

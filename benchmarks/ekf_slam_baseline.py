@@ -19,14 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
-from fastslam.angles import wrap_angle
-from fastslam.frames import Recording
-from fastslam.metrics import ate_rmse_aligned_m, ate_rmse_m
-from fastslam.motion import motion_jacobians
-from fastslam.mrclam import load_mrclam
-from fastslam.observation import landmark_from_observation, observe
-from fastslam.scenario import load_scenario
-from fastslam.simulator import simulate
+from fastslam.core.angles import wrap_angle
+from fastslam.core.frames import Recording
+from fastslam.core.motion import motion_jacobians
+from fastslam.core.observation import landmark_from_observation, observe
+from fastslam.evaluation.metrics import ate_rmse_aligned_m, ate_rmse_m
+from fastslam.sources.mrclam import load_mrclam
+from fastslam.sources.scenario import load_scenario
+from fastslam.sources.simulator import simulate
 
 ROOT = Path(__file__).parents[1]
 SCENARIO = ROOT / "tests" / "data" / "example_webmap.json"

@@ -3,8 +3,8 @@ landmarks in every particle's map and the same two in view.
 
     python -m benchmarks.map_size [--particles 100 1000] [--landmarks 35 500 5000]
 
-The pieces are the ones the services run (fastslam.mapping, fastslam.tracking): the mapper's
-slices for the frame (known: by identity; unknown: the candidates in range), a worker's
+The pieces are the ones the services run (fastslam.core.mapping, fastslam.core.tracking): the
+mapper's slices for the frame (known: by identity; unknown: the candidates in range), a worker's
 association + proposal + weight, the tracker's weighing, resampling and draw, and, off the
 tracking path, the mapper's application of the step record (landmark updates, following the
 ancestry). The robot stands at the origin with 35 landmarks within 25 m; the other M - 35
@@ -19,12 +19,12 @@ import time
 
 import numpy as np
 
-from fastslam.config import FilterConfig, RobotModel
-from fastslam.frames import Frame
-from fastslam.mapping import apply_record, map_slices
-from fastslam.observation import observe
-from fastslam.state import ParticleState
-from fastslam.tracking import conclude, track_particles
+from fastslam.core.config import FilterConfig, RobotModel
+from fastslam.core.frames import Frame
+from fastslam.core.mapping import apply_record, map_slices
+from fastslam.core.observation import observe
+from fastslam.core.state import ParticleState
+from fastslam.core.tracking import conclude, track_particles
 
 NEAR = 35
 

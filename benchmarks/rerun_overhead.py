@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fastslam import demo
-from fastslam.viz import RerunTarget
+from fastslam.apps import demo
+from fastslam.apps.viz import RerunTarget
 
 SCENARIO = Path(__file__).parents[1] / "tests" / "data" / "example_webmap.json"
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fastslam import demo
+from fastslam.apps import demo
 
 SCENARIO = Path(__file__).parents[1] / "tests" / "data" / "example_webmap.json"
 

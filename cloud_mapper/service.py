@@ -19,14 +19,14 @@ from urllib.parse import parse_qs
 
 import numpy as np
 
-from fastslam import keys, wire
-from fastslam.config import FilterConfig, RobotModel
-from fastslam.estimate import state_map
-from fastslam.mapping import StepRecord, apply_record, candidates, known_slices
-from fastslam.messages import record_from, slices_fields
-from fastslam.state import ParticleState, initial_state
-from fastslam.transport import Counters, Inbox, answer_queries, open_client, payload_bytes
-from fastslam.viz import log_map
+from fastslam.apps.viz import log_map
+from fastslam.core.config import FilterConfig, RobotModel
+from fastslam.core.estimate import state_map
+from fastslam.core.mapping import StepRecord, apply_record, candidates, known_slices
+from fastslam.core.state import ParticleState, initial_state
+from fastslam.net import keys, wire
+from fastslam.net.messages import record_from, slices_fields
+from fastslam.net.transport import Counters, Inbox, answer_queries, open_client, payload_bytes
 
 log = logging.getLogger("cloud_mapper")
 
@@ -100,7 +100,7 @@ class Mapper:
         self, session, stop: threading.Event, apply_delay_s: float = 0.0, viz=None
     ) -> None:
         self.session = session
-        self.viz = viz  # fastslam.viz.BackgroundLog, or None
+        self.viz = viz  # fastslam.apps.viz.BackgroundLog, or None
         self.stop = stop
         self.apply_delay_s = apply_delay_s
         self.robots: dict[str, RobotMap] = {}

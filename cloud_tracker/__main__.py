@@ -6,13 +6,13 @@ from __future__ import annotations
 import argparse
 import threading
 
-from fastslam.service_args import (
+from fastslam.apps.service_args import (
     add_connection_arguments,
     add_rerun_arguments,
     open_rerun,
     setup_logging,
 )
-from fastslam.transport import stop_on_signals
+from fastslam.net.transport import stop_on_signals
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -38,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     viz = open_rerun(args, parser)
     from cloud_tracker.service import run
-    from fastslam.config import FilterConfig
+    from fastslam.core.config import FilterConfig
 
     setup_logging(args.verbose)
     if args.staleness < 0:

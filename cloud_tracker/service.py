@@ -22,17 +22,18 @@ import numpy as np
 import zenoh
 
 from cloud_tracker.workers import Shard, WorkerPool, run_shards, shard_bounds
-from fastslam import keys, wire
-from fastslam.association import Association
-from fastslam.config import FilterConfig, RobotModel
-from fastslam.estimate import pose_estimate
-from fastslam.frames import Frame
-from fastslam.messages import frame_from, record_fields, slices_fields, slices_from
-from fastslam.motion import predict
-from fastslam.proposal import Proposal
-from fastslam.state import weights_from_log
-from fastslam.tracking import conclude
-from fastslam.transport import (
+from fastslam.apps.viz import Series, send_series
+from fastslam.core.association import Association
+from fastslam.core.config import FilterConfig, RobotModel
+from fastslam.core.estimate import pose_estimate
+from fastslam.core.frames import Frame
+from fastslam.core.motion import predict
+from fastslam.core.proposal import Proposal
+from fastslam.core.state import weights_from_log
+from fastslam.core.tracking import conclude
+from fastslam.net import keys, wire
+from fastslam.net.messages import frame_from, record_fields, slices_fields, slices_from
+from fastslam.net.transport import (
     Counters,
     Inbox,
     Refused,
@@ -42,7 +43,6 @@ from fastslam.transport import (
     reply,
     request_until,
 )
-from fastslam.viz import Series, send_series
 
 log = logging.getLogger("cloud_tracker")
 
@@ -100,7 +100,7 @@ class Tracker:
         viz=None,
     ) -> None:
         self.session = session
-        self.viz = viz  # fastslam.viz.BackgroundLog, or None
+        self.viz = viz  # fastslam.apps.viz.BackgroundLog, or None
         self._series: dict[str, Series] = {}  # per robot, what is not yet sent to Rerun
         self.cfg = cfg
         self.staleness = staleness
@@ -184,7 +184,7 @@ class Tracker:
 
     def _view(self, tr: Track, frame: Frame, poses, weights, mean, shard_s) -> None:
         """Keep a frame's particles, mean pose and shard timings for Rerun; send them every
-        VIEW_BATCH_FRAMES frames as columns (fastslam.viz.Series), off this thread."""
+        VIEW_BATCH_FRAMES frames as columns (fastslam.apps.viz.Series), off this thread."""
         series = self._series.setdefault(tr.robot, Series())
         at, p = (frame.seq, frame.t_s), f"robots/{tr.robot}"
         series.add(f"{p}/particles", "cloud", *at, (poses[:, :2].copy(), weights.copy()))
@@ -404,7 +404,7 @@ def run(
     viz=None,
 ) -> TrackerStats:
     """Track every robot that says hello, until `stop` is set. `viz`: a
-    fastslam.viz.BackgroundLog to show the particles in Rerun."""
+    fastslam.apps.viz.BackgroundLog to show the particles in Rerun."""
     if staleness < 0:
         raise ValueError(f"staleness must be >= 0, got {staleness}")
     cfg = cfg or FilterConfig()

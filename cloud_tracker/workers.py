@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import zenoh
 
-from fastslam import keys, wire
-from fastslam.messages import check_rows
-from fastslam.transport import Counters, payload_bytes
+from fastslam.net import keys, wire
+from fastslam.net.messages import check_rows
+from fastslam.net.transport import Counters, payload_bytes
 
 log = logging.getLogger("cloud_tracker.workers")
 

@@ -2,6 +2,6 @@
 
 import sys
 
-from fastslam.cli import main
+from fastslam.apps.cli import main
 
 sys.exit(main())

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import threading
 
-from fastslam.service_args import add_connection_arguments, setup_logging
-from fastslam.transport import stop_on_signals
+from fastslam.apps.service_args import add_connection_arguments, setup_logging
+from fastslam.net.transport import stop_on_signals
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -14,11 +14,11 @@ import time
 import uuid
 from dataclasses import dataclass
 
-from fastslam import keys, wire
-from fastslam.config import FilterConfig
-from fastslam.messages import check_rows, result_fields, slices_from
-from fastslam.tracking import track_particles
-from fastslam.transport import Counters, Inbox, answer_queries, open_client, payload_bytes
+from fastslam.core.config import FilterConfig
+from fastslam.core.tracking import track_particles
+from fastslam.net import keys, wire
+from fastslam.net.messages import check_rows, result_fields, slices_from
+from fastslam.net.transport import Counters, Inbox, answer_queries, open_client, payload_bytes
 
 log = logging.getLogger("particle_workers")
 

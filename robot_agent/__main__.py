@@ -7,7 +7,7 @@ import argparse
 import threading
 from pathlib import Path
 
-from fastslam.service_args import (
+from fastslam.apps.service_args import (
     add_connection_arguments,
     add_link_arguments,
     add_rerun_arguments,
@@ -15,11 +15,11 @@ from fastslam.service_args import (
     open_rerun,
     setup_logging,
 )
-from fastslam.transport import stop_on_signals
+from fastslam.net.transport import stop_on_signals
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from fastslam.cli import add_source_arguments
+    from fastslam.apps.cli import add_source_arguments
 
     add_source_arguments(parser)
     add_connection_arguments(parser)
@@ -69,9 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from fastslam.cli import load_source
-    from fastslam.config import FilterConfig
-    from fastslam.keys import check_name
+    from fastslam.apps.cli import load_source
+    from fastslam.core.config import FilterConfig
+    from fastslam.net.keys import check_name
     from robot_agent.service import run, run_onboard
 
     setup_logging(args.verbose)
@@ -129,7 +129,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 fallback_cfg=onboard_cfg if args.policy == "deadline" else None,
             )
     if viz is not None:
-        from fastslam.viz import log_robot_run
+        from fastslam.apps.viz import log_robot_run
 
         if done is not None:
             viz.put(log_robot_run, args.robot_id, done.result)

@@ -27,11 +27,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from fastslam.config import FilterConfig, RobotModel
-from fastslam.estimate import MapEstimate, PoseEstimate
-from fastslam.filter import step
-from fastslam.rng import Stream, normals
-from fastslam.state import ParticleState, empty_boxes, initial_state
+from fastslam.core.config import FilterConfig, RobotModel
+from fastslam.core.estimate import MapEstimate, PoseEstimate
+from fastslam.core.filter import step
+from fastslam.core.rng import Stream, normals
+from fastslam.core.state import ParticleState, empty_boxes, initial_state
 
 log = logging.getLogger("robot_agent.deadline")
 

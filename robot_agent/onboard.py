@@ -13,11 +13,11 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-from fastslam.config import FilterConfig, RobotModel
-from fastslam.estimate import PoseEstimate
-from fastslam.filter import step
-from fastslam.frames import Frame
-from fastslam.state import ParticleState, initial_state
+from fastslam.core.config import FilterConfig, RobotModel
+from fastslam.core.estimate import PoseEstimate
+from fastslam.core.filter import step
+from fastslam.core.frames import Frame
+from fastslam.core.state import ParticleState, initial_state
 
 
 @dataclass(frozen=True)

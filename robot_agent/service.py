@@ -21,15 +21,16 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from fastslam import keys, wire
-from fastslam.config import FilterConfig
-from fastslam.estimate import MapEstimate, state_map
-from fastslam.frames import Recording
-from fastslam.link import Link, LinkConfig
-from fastslam.messages import frame_fields
-from fastslam.rng import Stream
-from fastslam.runner import RunResult, write_outputs
-from fastslam.transport import (
+from fastslam.apps.viz import Series, observation_rays, send_series
+from fastslam.core.config import FilterConfig
+from fastslam.core.estimate import MapEstimate, state_map
+from fastslam.core.frames import Recording
+from fastslam.core.rng import Stream
+from fastslam.evaluation.runner import RunResult, write_outputs
+from fastslam.net import keys, wire
+from fastslam.net.link import Link, LinkConfig
+from fastslam.net.messages import frame_fields
+from fastslam.net.transport import (
     Counters,
     Inbox,
     Refused,
@@ -39,7 +40,6 @@ from fastslam.transport import (
     request,
     request_until,
 )
-from fastslam.viz import Series, observation_rays, send_series
 from robot_agent.deadline import Fallback
 from robot_agent.onboard import OnboardFilter
 
@@ -67,7 +67,7 @@ LATENCY_COLUMNS = (
 
 @dataclass
 class NetLink:
-    """The emulated link's two directions (fastslam.link), each with its own random stream."""
+    """The emulated link's two directions (fastslam.net.link), each with its own random stream."""
 
     up: Link
     down: Link
@@ -111,7 +111,7 @@ def decision_for(source: str, used_latency_s: float, deadline_s: float | None) -
 
 
 class LiveView:
-    """What the robot logs to Rerun as it happens (fastslam.viz): each cloud pose and its
+    """What the robot logs to Rerun as it happens (fastslam.apps.viz): each cloud pose and its
     latency when it arrives, and each frame's estimate, observation rays, decision, latency
     and position error once the robot has decided. Rows are sent in batches of
     `batch_frames` decided frames (one Rerun call per entity per batch), and at `flush`.

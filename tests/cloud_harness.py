@@ -18,12 +18,12 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from fastslam.angles import wrap_angle
-from fastslam.config import FilterConfig
-from fastslam.outputs import read_map_json, read_tum
-from fastslam.runner import run_filter
-from fastslam.scenario import load_scenario
-from fastslam.simulator import simulate
+from fastslam.core.angles import wrap_angle
+from fastslam.core.config import FilterConfig
+from fastslam.evaluation.outputs import read_map_json, read_tum
+from fastslam.evaluation.runner import run_filter
+from fastslam.sources.scenario import load_scenario
+from fastslam.sources.simulator import simulate
 
 DATA = Path(__file__).parent / "data"
 SCENARIO = DATA / "example_webmap.json"

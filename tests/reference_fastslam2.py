@@ -5,8 +5,8 @@ against. It shares no code with the core: it is written from the equations of
 docs/ALGORITHM.md (after T. Bailey's fastslam2_sim.m), one particle and one observation at a
 time, with small numpy matrices and np.linalg.inv / det / cholesky. Speed does not matter.
 
-Only the random draws (`fastslam.rng`), the parameter dataclasses (`fastslam.config`) and the
-frame type (`fastslam.frames`) come from the project.
+Only the random draws (`fastslam.core.rng`), the parameter dataclasses (`fastslam.core.config`)
+and the frame type (`fastslam.core.frames`) come from the project.
 
 The order of one frame with observations (docs/ALGORITHM.md steps 1-7):
 predict -> associate -> proposal, recording the factors log N(v_j; 0, S_j) -> weight = sum of
@@ -55,9 +55,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fastslam.config import FilterConfig, RobotModel
-from fastslam.frames import Frame
-from fastslam.rng import Stream, normals, uniforms
+from fastslam.core.config import FilterConfig, RobotModel
+from fastslam.core.frames import Frame
+from fastslam.core.rng import Stream, normals, uniforms
 
 TWO_PI = 2.0 * math.pi
 

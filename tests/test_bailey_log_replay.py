@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from benchmarks.bailey_log_replay import LogError, read_log
-from fastslam.scenario import load_scenario
-from fastslam.simulator import simulate
+from fastslam.sources.scenario import load_scenario
+from fastslam.sources.simulator import simulate
 
 from .test_simulator import EXAMPLE as SCENARIO
 

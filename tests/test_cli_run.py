@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fastslam.outputs import read_map_json, read_tum
+from fastslam.evaluation.outputs import read_map_json, read_tum
 
 DATA = Path(__file__).parent / "data"
 SCENARIO = DATA / "example_webmap.json"

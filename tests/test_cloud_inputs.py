@@ -10,10 +10,10 @@ import msgpack
 import numpy as np
 import pytest
 
-from fastslam import wire
-from fastslam.frames import Frame
-from fastslam.messages import frame_fields
-from fastslam.outputs import read_map_json, read_tum
+from fastslam.core.frames import Frame
+from fastslam.evaluation.outputs import read_map_json, read_tum
+from fastslam.net import wire
+from fastslam.net.messages import frame_fields
 from tests.cloud_harness import Cloud, assert_same_run, onboard
 
 MAX_TIME_S = 40.0

@@ -56,6 +56,6 @@ def test_staleness_uses_older_maps_within_the_bound(tmp_path, reference, stalene
 
 
 def reference_ate(result):
-    from fastslam.runner import evaluate
+    from fastslam.evaluation.runner import evaluate
 
     return evaluate(result)["ate_rmse_m"]

@@ -10,11 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
-from fastslam.config import FilterConfig
-from fastslam.metrics import nees_bounds, pose_nees
-from fastslam.runner import run_filter
-from fastslam.scenario import load_scenario
-from fastslam.simulator import simulate
+from fastslam.core.config import FilterConfig
+from fastslam.evaluation.metrics import nees_bounds, pose_nees
+from fastslam.evaluation.runner import run_filter
+from fastslam.sources.scenario import load_scenario
+from fastslam.sources.simulator import simulate
 
 SCENARIO = Path(__file__).parent / "data" / "example_webmap.json"
 RUNS = 30

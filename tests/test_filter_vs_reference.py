@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fastslam.config import FilterConfig
-from fastslam.filter import step
-from fastslam.scenario import load_scenario
-from fastslam.simulator import simulate
-from fastslam.state import initial_state
+from fastslam.core.config import FilterConfig
+from fastslam.core.filter import step
+from fastslam.core.state import initial_state
+from fastslam.sources.scenario import load_scenario
+from fastslam.sources.simulator import simulate
 from tests.reference_fastslam2 import initial_particles, reference_step
 
 SCENARIO = Path(__file__).parent / "data" / "example_webmap.json"

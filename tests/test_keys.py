@@ -1,4 +1,4 @@
-"""Tests for fastslam.keys: the key expressions and the names that go into them."""
+"""Tests for fastslam.net.keys: the key expressions and the names that go into them."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fastslam import keys
+from fastslam.net import keys
 
 ROBOT_KEYS = {
     keys.session: ("fastslam/r1/session", keys.ALL_SESSIONS),

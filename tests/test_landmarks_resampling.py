@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter
 
-from fastslam.angles import wrap_angle
-from fastslam.config import FilterConfig
-from fastslam.landmarks import ekf_update
-from fastslam.observation import observe
-from fastslam.resampling import (
+from fastslam.core.angles import wrap_angle
+from fastslam.core.config import FilterConfig
+from fastslam.core.landmarks import ekf_update
+from fastslam.core.observation import observe
+from fastslam.core.resampling import (
     draw_ancestors,
     effective_sample_size,
     stratified_ancestors,

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from fastslam.link import GilbertElliott, Link, LinkConfig, load_trace, message_fates
-from fastslam.rng import Stream
+from fastslam.core.rng import Stream
+from fastslam.net.link import GilbertElliott, Link, LinkConfig, load_trace, message_fates
 
 N = 40_000
 

@@ -6,12 +6,12 @@ from dataclasses import replace
 import numpy as np
 
 from cloud_mapper.service import _rows_through
-from fastslam.config import FilterConfig
-from fastslam.filter import step
-from fastslam.mapping import candidates
-from fastslam.scenario import load_scenario
-from fastslam.simulator import simulate
-from fastslam.state import initial_state
+from fastslam.core.config import FilterConfig
+from fastslam.core.filter import step
+from fastslam.core.mapping import candidates
+from fastslam.core.state import initial_state
+from fastslam.sources.scenario import load_scenario
+from fastslam.sources.simulator import simulate
 from tests.cloud_harness import SCENARIO
 
 

@@ -1,4 +1,4 @@
-"""Tests for fastslam.metrics."""
+"""Tests for fastslam.evaluation.metrics."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from fastslam import metrics
+from fastslam.evaluation import metrics
 
 
 def _random_poses(rng: np.random.Generator, n: int) -> np.ndarray:

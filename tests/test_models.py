@@ -4,12 +4,12 @@ closed-form linear algebra against numpy."""
 import numpy as np
 import pytest
 
-from fastslam.angles import wrap_angle
-from fastslam.config import MotionConfig, SensorConfig
-from fastslam.linalg import inv2
-from fastslam.motion import motion_jacobians, predict
-from fastslam.observation import landmark_from_observation, observe, visible
-from fastslam.smallmat import chol3, join, split
+from fastslam.core.angles import wrap_angle
+from fastslam.core.config import MotionConfig, SensorConfig
+from fastslam.core.linalg import inv2
+from fastslam.core.motion import motion_jacobians, predict
+from fastslam.core.observation import landmark_from_observation, observe, visible
+from fastslam.core.smallmat import chol3, join, split
 
 RNG = np.random.default_rng(2024)
 

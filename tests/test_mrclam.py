@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fastslam.config import MotionConfig, RobotModel
-from fastslam.mrclam import (
+from fastslam.core.config import MotionConfig, RobotModel
+from fastslam.sources.mrclam import (
     MRCLAM_ROBOT_MODEL,
     estimate_control_noise,
     estimate_noise,
@@ -192,7 +192,7 @@ def test_sensor_model_covers_the_observations(excerpt):
 
 
 def test_dropped_robot_measurements_are_logged(caplog):
-    with caplog.at_level(logging.INFO, logger="fastslam.mrclam"):
+    with caplog.at_level(logging.INFO, logger="fastslam.sources.mrclam"):
         load_mrclam(EXCERPT, 1)
     # 17 measurements of barcode 14 and 14 of barcode 41 (robots 2 and 3) in the excerpt.
     assert "dropped 31 of other robots" in caplog.text

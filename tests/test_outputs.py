@@ -1,4 +1,4 @@
-"""Tests for fastslam.outputs."""
+"""Tests for fastslam.evaluation.outputs."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import os
 import numpy as np
 import pytest
 
-from fastslam import outputs
-from fastslam.angles import wrap_angle
+from fastslam.core.angles import wrap_angle
+from fastslam.evaluation import outputs
 
 
 def _headings_near_pi() -> np.ndarray:

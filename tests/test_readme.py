@@ -4,8 +4,8 @@ client written from the README alone decodes what the services send."""
 import re
 from pathlib import Path
 
-from fastslam import keys
-from fastslam.wire import NESTED, SCHEMAS
+from fastslam.net import keys
+from fastslam.net.wire import NESTED, SCHEMAS
 
 README = (Path(__file__).parents[1] / "README.md").read_text()
 

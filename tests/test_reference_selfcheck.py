@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 import tests.reference_fastslam2 as ref
-from fastslam.config import FilterConfig, MotionConfig, RobotModel, SensorConfig
-from fastslam.frames import Frame
-from fastslam.rng import Stream, normals, uniforms
+from fastslam.core.config import FilterConfig, MotionConfig, RobotModel, SensorConfig
+from fastslam.core.frames import Frame
+from fastslam.core.rng import Stream, normals, uniforms
 
 
 def _particle(pose, cov, landmarks=None, log_w=0.0):

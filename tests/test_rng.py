@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from fastslam.rng import Stream, normals, philox4x32, uniforms
+from fastslam.core.rng import Stream, normals, philox4x32, uniforms
 
 # Random123's kat_vectors for philox4x32 with 10 rounds: counter[4], key[2] -> output[4].
 KAT = [

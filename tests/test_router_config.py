@@ -20,8 +20,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from fastslam.demo import free_port
-from fastslam.transport import client_config, router_config
+from fastslam.apps.demo import free_port
+from fastslam.net.transport import client_config, router_config
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "router_config"

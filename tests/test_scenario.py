@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fastslam.config import MotionConfig, RobotModel, SensorConfig
-from fastslam.scenario import (
+from fastslam.core.config import MotionConfig, RobotModel, SensorConfig
+from fastslam.sources.scenario import (
     ControlNoise,
     Scenario,
     ScenarioError,

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fastslam import rng
-from fastslam.scenario import ScenarioError, load_scenario, parse_scenario
-from fastslam.simulator import simulate, true_path
+from fastslam.core import rng
+from fastslam.sources.scenario import ScenarioError, load_scenario, parse_scenario
+from fastslam.sources.simulator import simulate, true_path
 
 EXAMPLE = Path(__file__).parent / "data" / "example_webmap.json"
 SEEDS = (1, 2)
@@ -45,7 +45,7 @@ def _frame_bytes(frame):
 
 
 def _wrap(angle):
-    # Independent of fastslam.angles: the angle of the unit complex number.
+    # Independent of fastslam.core.angles: the angle of the unit complex number.
     return np.angle(np.exp(1j * np.asarray(angle)))
 
 

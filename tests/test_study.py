@@ -7,7 +7,7 @@ from collections import Counter
 
 import pytest
 
-from fastslam.study import StudyConfig, break_even, exp_tradeoff, webmap
+from fastslam.apps.study import StudyConfig, break_even, exp_tradeoff, webmap
 
 
 def test_same_seed_same_numbers(tmp_path):
@@ -28,7 +28,7 @@ def test_same_seed_same_numbers(tmp_path):
 def test_study_logs_every_robot_run_under_its_name(tmp_path):
     from rerun.chunk import RrdReader
 
-    from fastslam.viz import BackgroundLog, RerunTarget
+    from fastslam.apps.viz import BackgroundLog, RerunTarget
 
     cfg = StudyConfig.make(True, particles=(30,), run_s=2.0, delays_ms=(5.0,), losses=(0.0,))
     rec = webmap(cfg, cfg.run_s)

@@ -8,11 +8,11 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from fastslam.config import FilterConfig
-from fastslam.runner import run_filter
-from fastslam.scenario import load_scenario
-from fastslam.simulator import simulate
-from fastslam.viz import RerunTarget, Viewer, ellipse_strips
+from fastslam.apps.viz import RerunTarget, Viewer, ellipse_strips
+from fastslam.core.config import FilterConfig
+from fastslam.evaluation.runner import run_filter
+from fastslam.sources.scenario import load_scenario
+from fastslam.sources.simulator import simulate
 from tests.cloud_harness import SCENARIO
 
 PER_FRAME = (
@@ -46,7 +46,7 @@ def test_saved_recording_reads_back_with_every_entity(tmp_path):
 
 def test_rerun_is_not_imported_without_the_flag(tmp_path):
     code = (
-        "import sys; from fastslam.cli import main; "
+        "import sys; from fastslam.apps.cli import main; "
         f"main(['run', '--scenario', r'{SCENARIO}', '--max-time-s', '2', '--out', r'{tmp_path}']);"
         " print('rerun' in sys.modules)"
     )
@@ -58,7 +58,8 @@ def test_rerun_is_not_imported_without_the_flag(tmp_path):
 def test_services_do_not_import_rerun_until_asked():
     code = (
         "import sys, robot_agent.__main__, cloud_tracker.__main__, cloud_mapper.__main__, "
-        "particle_workers.__main__, fastslam.study, fastslam.demo; print('rerun' in sys.modules)"
+        "particle_workers.__main__, fastslam.apps.study, fastslam.apps.demo; "
+        "print('rerun' in sys.modules)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr

@@ -1,5 +1,5 @@
-"""Tests for the wire format (fastslam.wire) and the core <-> message conversions
-(fastslam.messages): round trips, every kind of bad input, and a property test that throws
+"""Tests for the wire format (fastslam.net.wire) and the core <-> message conversions
+(fastslam.net.messages): round trips, every kind of bad input, and a property test that throws
 more than 10,000 random messages at the decoder."""
 
 from __future__ import annotations
@@ -16,12 +16,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from fastslam import wire
-from fastslam.association import Association
-from fastslam.config import FilterConfig, MotionConfig, RobotModel, SensorConfig
-from fastslam.frames import Frame
-from fastslam.mapping import Candidates, KnownSlices, StepRecord
-from fastslam.messages import (
+from fastslam.core.association import Association
+from fastslam.core.config import FilterConfig, MotionConfig, RobotModel, SensorConfig
+from fastslam.core.frames import Frame
+from fastslam.core.mapping import Candidates, KnownSlices, StepRecord
+from fastslam.core.proposal import Proposal
+from fastslam.net import wire
+from fastslam.net.messages import (
     check_rows,
     frame_fields,
     frame_from,
@@ -31,8 +32,7 @@ from fastslam.messages import (
     slices_fields,
     slices_from,
 )
-from fastslam.proposal import Proposal
-from fastslam.wire import (
+from fastslam.net.wire import (
     MIB,
     NESTED,
     SCHEMAS,
@@ -1091,7 +1091,7 @@ def test_encode_refuses_invalid_fields():
         encode("track_job", {k: v for k, v in job.items() if k != "slices"})
 
 
-# --- cross-field checks (fastslam.messages) --------------------------------------------------
+# --- cross-field checks (fastslam.net.messages) --------------------------------------------------
 
 
 def _decoded(kind: str, **changes) -> Message:

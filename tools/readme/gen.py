@@ -6,9 +6,9 @@ import re
 import sys
 from pathlib import Path
 
-from fastslam import keys, wire
-from fastslam.cli import build_parser
-from fastslam.wire import MIB, NESTED, SCHEMAS, Arr, Num
+from fastslam.apps.cli import build_parser
+from fastslam.net import keys, wire
+from fastslam.net.wire import MIB, NESTED, SCHEMAS, Arr, Num
 
 HERE = Path(__file__).resolve().parent
 

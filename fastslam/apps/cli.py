@@ -1,0 +1,354 @@
+"""The umbrella command line: `fastslam run | demo | router | worker | tracker | mapper | robot`.
+
+`run` is the onboard filter over a recording; `demo` starts the whole cloud on this machine;
+the others start one service each (the same as `python -m <service package>`)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from fastslam.apps.service_args import (
+    add_link_arguments,
+    add_rerun_arguments,
+    link_argv,
+    open_rerun,
+    rerun_target,
+)
+from fastslam.core.config import FilterConfig
+from fastslam.core.frames import Recording
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread like Ctrl-C's KeyboardInterrupt."""
+
+
+def _raise_terminated(signum: int, frame) -> None:
+    raise Terminated
+
+
+@contextmanager
+def stop_on_sigterm() -> Iterator[None]:
+    """Within, SIGTERM stops a command the way Ctrl-C does: `fastslam demo` and `study` stop
+    the processes they started instead of dying and leaving them running (Python's default
+    for SIGTERM is to exit at once). Only the main thread can set handlers."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def interrupted(command: str, exc: KeyboardInterrupt) -> int:
+    """Report a stopped command; the exit status is 128 + the signal's number."""
+    terminated = isinstance(exc, Terminated)
+    how, signum = ("terminated", signal.SIGTERM) if terminated else ("interrupted", signal.SIGINT)
+    print(f"{command} {how}; every process stopped", file=sys.stderr)
+    return 128 + signum
+
+
+def add_source_arguments(parser: argparse.ArgumentParser) -> None:
+    """--scenario FILE | --mrclam DIR --robot N, shared by every command that drives a robot."""
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--scenario", type=Path, help="scenario JSON file (simulated robot)")
+    source.add_argument("--mrclam", type=Path, help="UTIAS MRCLAM dataset directory")
+    parser.add_argument("--robot", type=int, help="MRCLAM robot number 1-5 (with --mrclam)")
+    parser.add_argument(
+        "--max-time-s", type=float, default=None, help="use only the first seconds of the source"
+    )
+
+
+def add_filter_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--particles", type=int, default=100, help="number of particles")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (simulation and filter)")
+    parser.add_argument("--association", choices=("known", "unknown"), default="known")
+
+
+def load_source(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Recording:
+    """The recording named by --scenario or --mrclam/--robot; parser errors name the cause."""
+    if args.scenario is not None:
+        if args.robot is not None:
+            parser.error("--robot goes with --mrclam, not --scenario")
+        from fastslam.sources.scenario import ScenarioError, load_scenario
+        from fastslam.sources.simulator import simulate
+
+        try:
+            scenario = load_scenario(args.scenario)
+        except ScenarioError as exc:
+            parser.error(f"{args.scenario}: {exc}")
+        return simulate(scenario, args.seed, max_time_s=args.max_time_s)
+    if args.robot is None:
+        parser.error("--mrclam needs --robot N")
+    from fastslam.sources.mrclam import load_mrclam
+
+    try:
+        recording = load_mrclam(args.mrclam, args.robot)
+    except (OSError, ValueError) as exc:
+        parser.error(str(exc))
+    if args.max_time_s is not None:
+        from fastslam.core.frames import truncate
+
+        recording = truncate(recording, args.max_time_s)
+    return recording
+
+
+def filter_config(args: argparse.Namespace, parser: argparse.ArgumentParser) -> FilterConfig:
+    try:
+        return FilterConfig(particles=args.particles, seed=args.seed, association=args.association)
+    except ValueError as exc:
+        parser.error(str(exc))
+
+
+def cmd_run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from fastslam.evaluation.runner import run_filter, write_outputs
+
+    recording = load_source(args, parser)
+    cfg = filter_config(args, parser)
+    viewer = None
+    target = rerun_target(args, parser)
+    if target is not None:
+        from fastslam.apps.viz import Viewer
+
+        viewer = Viewer(target, recording_id=f"{recording.name}-seed{cfg.seed}")
+    result = run_filter(recording, cfg, viewer=viewer)
+    if viewer is not None:
+        viewer.close()
+    summary = write_outputs(args.out, result)
+    print(
+        f"{recording.name}: {summary['steps']} steps, {cfg.particles} particles, "
+        f"ATE {summary['ate_rmse_m']:.3f} m, landmarks {summary['landmarks_mapped']} "
+        f"(RMSE {summary['landmark_rmse_m']:.3f} m), {summary['wall_s']:.1f} s -> {args.out}"
+    )
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from fastslam.apps import demo
+
+    if args.workers < 1:
+        parser.error("--workers must be >= 1")
+    try:
+        with stop_on_sigterm():
+            m = demo.run(
+                scenario=args.scenario,
+                workers=args.workers,
+                particles=args.particles,
+                seed=args.seed,
+                association=args.association,
+                out=args.out,
+                staleness=args.staleness,
+                max_time_s=args.max_time_s,
+                realtime_factor=args.realtime_factor,
+                mrclam=args.mrclam,
+                robot=args.robot,
+                mapper_delay_s=args.mapper_delay_s,
+                robot_args=link_argv(args) + policy_argv(args),
+                rerun=demo_rerun_target(args, parser),
+            )
+    except (RuntimeError, TimeoutError) as exc:
+        print(f"demo failed: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt as exc:
+        return interrupted("demo", exc)
+    print(
+        f"{m['source']}: {m['steps']} steps through the cloud ({args.workers} workers, "
+        f"{m['particles']} particles), ATE {m['ate_rmse_m']:.3f} m, landmarks "
+        f"{m['landmarks_mapped']} (RMSE {m['landmark_rmse_m']:.3f} m)\n"
+        f"latency per step p50 {m['latency_p50_ms']:.2f} ms, p95 {m['latency_p95_ms']:.2f} ms; "
+        f"observation steps p50 {m['obs_latency_p50_ms']:.2f} ms, "
+        f"p95 {m['obs_latency_p95_ms']:.2f} ms; {m['wall_s']:.1f} s -> {args.out}"
+    )
+    return 0
+
+
+def demo_rerun_target(args: argparse.Namespace, parser: argparse.ArgumentParser):
+    target = rerun_target(args, parser)
+    if target is not None and target.mode == "serve":
+        parser.error("--rerun serve is for one process; use spawn, save:DIR or connect here")
+    return target
+
+
+def policy_argv(args: argparse.Namespace) -> list[str]:
+    """The demo's policy options, passed on to its robot."""
+    argv = ["--policy", args.policy, "--robot-cpu-factor", str(args.robot_cpu_factor)]
+    if args.deadline_ms is not None:
+        argv += ["--deadline-ms", str(args.deadline_ms)]
+    if args.onboard_particles is not None:
+        argv += ["--onboard-particles", str(args.onboard_particles)]
+    return argv
+
+
+def cmd_study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from fastslam.apps.study import StudyConfig, run
+
+    if not args.cpu_factor >= 1:
+        parser.error("--cpu-factor must be >= 1")
+    cfg = StudyConfig.make(
+        args.quick,
+        seed=args.seed,
+        cpu_factor=args.cpu_factor,
+        deadline_ms=args.deadline_ms,
+    )
+    viz = open_rerun(args, parser)
+    try:
+        with stop_on_sigterm():
+            report = run(cfg, args.out, viz)
+    except KeyboardInterrupt as exc:
+        return interrupted("study", exc)
+    finally:
+        if viz is not None:
+            viz.close()
+    print(f"study written to {report}")
+    return 0
+
+
+def cmd_router(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    import threading
+
+    from fastslam.net.transport import run_router, stop_on_signals
+
+    with stop_on_signals(threading.Event()) as stop:
+        run_router(args.listen, args.config, stop)
+    return 0
+
+
+def _service(module: str):
+    """A subcommand that hands its arguments to a service package's own CLI."""
+
+    def add(parser: argparse.ArgumentParser) -> None:
+        import importlib
+
+        cli = importlib.import_module(f"{module}.__main__")
+        cli.add_arguments(parser)
+
+        def handler(args, parser):
+            import inspect
+
+            params = inspect.signature(cli.handle).parameters
+            return cli.handle(args, parser) if len(params) == 2 else cli.handle(args)
+
+        parser.set_defaults(handler=handler)
+
+    return add
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="fastslam", description=__doc__)
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run FastSLAM 2.0 onboard (offline) over a source")
+    add_source_arguments(run)
+    add_filter_arguments(run)
+    run.add_argument("--out", type=Path, default=Path("out/run"), help="output directory")
+    run.add_argument(
+        "--rerun",
+        default=None,
+        metavar="spawn|save:PATH|connect[:URL]|serve",
+        help="show the run in Rerun (nothing is logged, nor rerun imported, without)",
+    )
+    run.set_defaults(handler=cmd_run)
+
+    demo = sub.add_parser("demo", help="router, mapper, tracker, workers and robot on this machine")
+    source = demo.add_mutually_exclusive_group()
+    source.add_argument("--scenario", type=Path, help="scenario JSON (default: example_webmap)")
+    source.add_argument("--mrclam", type=Path, help="UTIAS MRCLAM dataset directory")
+    demo.add_argument("--robot", type=int, help="MRCLAM robot number 1-5 (with --mrclam)")
+    demo.add_argument(
+        "--max-time-s", type=float, default=None, help="use only the first seconds of the source"
+    )
+    add_filter_arguments(demo)
+    demo.add_argument("--workers", type=int, default=2, help="particle workers (default 2)")
+    demo.add_argument("--staleness", type=int, default=0, help="tracker staleness K")
+    demo.add_argument(
+        "--realtime-factor",
+        type=float,
+        default=0.0,
+        help="robot pace: 0 lock-step (default), X > 0 X times real time",
+    )
+    demo.add_argument(
+        "--mapper-delay-s",
+        type=float,
+        default=0.0,
+        help="delay the mapper's record application (stands for a slower mapper)",
+    )
+    demo.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory")
+    demo.add_argument(
+        "--policy",
+        choices=("cloud", "deadline"),
+        default="cloud",
+        help="the robot's offloading policy",
+    )
+    demo.add_argument("--deadline-ms", type=float, default=None, help="per-step deadline")
+    demo.add_argument(
+        "--onboard-particles",
+        type=int,
+        default=None,
+        help="particles of the robot's fallback filter",
+    )
+    demo.add_argument(
+        "--robot-cpu-factor",
+        type=float,
+        default=1.0,
+        help="the robot's computer is F times slower than this one",
+    )
+    demo.add_argument(
+        "--rerun",
+        default=None,
+        metavar="spawn|save:DIR|connect[:URL]",
+        help="one Rerun recording from robot, tracker and mapper (save: a .rrd file each in DIR)",
+    )
+    add_link_arguments(demo)
+    demo.set_defaults(handler=cmd_demo)
+
+    study = sub.add_parser("study", help="the offloading study: CSV, plots and report.md")
+    study.add_argument("--quick", action="store_true", help="a small study, under 3 minutes")
+    study.add_argument("--out", type=Path, default=Path("out/study"), help="output directory")
+    study.add_argument("--seed", type=int, default=1, help="seed of simulation, filter and link")
+    study.add_argument(
+        "--cpu-factor",
+        type=float,
+        default=8.0,
+        help="the robot's computer is F times slower than this machine",
+    )
+    study.add_argument(
+        "--deadline-ms", type=float, default=20.0, help="the deadline policy's per-step deadline"
+    )
+    add_rerun_arguments(study)  # every robot run of the study, each under its run name
+    study.set_defaults(handler=cmd_study)
+
+    router = sub.add_parser("router", help="a Zenoh router through the Python API")
+    router.add_argument("--config", type=Path, default=None, help="router config (JSON5)")
+    router.add_argument("--listen", default=None, help="endpoint, e.g. tcp/127.0.0.1:7447")
+    router.set_defaults(handler=cmd_router)
+
+    for name, module, text in (
+        ("worker", "particle_workers", "a stateless particle worker"),
+        ("tracker", "cloud_tracker", "the tracking service"),
+        ("mapper", "cloud_mapper", "the mapping service"),
+        ("robot", "robot_agent", "a robot streaming a source to the cloud"),
+    ):
+        _service(module)(sub.add_parser(name, help=text))
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
+    return args.handler(args, parser)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,215 @@
+"""`fastslam demo`: the whole cloud on this machine, one process per service.
+
+It starts a router on a free loopback port, the mapper, the tracker, N workers and the robot
+(lock-step by default), waits for the robot to finish its run, stops every process (on Ctrl-C
+or SIGTERM too, see `fastslam.apps.cli.stop_on_sigterm`), and prints a summary. The output
+directory holds the same files as `fastslam run` plus latency.csv.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+log = logging.getLogger("fastslam.apps.demo")
+
+STOP_GRACE_S = 5.0
+
+
+def default_scenario() -> Path:
+    return Path(str(resources.files("fastslam") / "data" / "example_webmap.json"))
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for_port(port: int, timeout_s: float, proc: subprocess.Popen) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"router exited with {proc.returncode}")
+        with socket.socket() as s:
+            s.settimeout(0.2)
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.02)
+    raise TimeoutError(f"router not listening on port {port} after {timeout_s} s")
+
+
+@dataclass
+class Cloud:
+    """The processes of one demo, stopped in reverse order of start."""
+
+    procs: list[tuple[str, subprocess.Popen]]
+
+    def start(self, name: str, args: list[str], log_dir: Path | None) -> subprocess.Popen:
+        out = open(log_dir / f"{name}.log", "w") if log_dir else subprocess.DEVNULL  # noqa: SIM115
+        proc = subprocess.Popen(
+            [sys.executable, "-m", *args],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            env=os.environ | {"PYTHONUNBUFFERED": "1"},
+        )
+        self.procs.append((name, proc))
+        return proc
+
+    def start_services(
+        self,
+        port: int,
+        log_dir: Path | None,
+        particles: int,
+        seed: int,
+        workers: int,
+        association: str = "known",
+        staleness: int = 0,
+        mapper_delay_s: float = 0.0,
+        rerun_args=lambda name: [],
+    ) -> None:
+        """A router on loopback `port`, then the mapper, the tracker and `workers` particle
+        workers connected to it. `rerun_args(name)`: extra options for the mapper and the
+        tracker (fastslam demo's Rerun recording)."""
+        endpoint = f"tcp/127.0.0.1:{port}"
+        conn = ["--connect", endpoint]
+        router = self.start("router", ["fastslam", "router", "--listen", endpoint], log_dir)
+        wait_for_port(port, 15.0, router)
+        self.start(
+            "mapper",
+            ["cloud_mapper", *conn, "--apply-delay-s", str(mapper_delay_s), *rerun_args("mapper")],
+            log_dir,
+        )
+        self.start(
+            "tracker",
+            [
+                "cloud_tracker",
+                *rerun_args("tracker"),
+                *conn,
+                "--particles",
+                str(particles),
+                "--seed",
+                str(seed),
+                "--association",
+                association,
+                "--staleness",
+                str(staleness),
+            ],
+            log_dir,
+        )
+        for i in range(workers):
+            self.start(f"worker{i}", ["particle_workers", *conn, "--id", f"w{i}"], log_dir)
+
+    def stop(self) -> None:
+        for _, proc in reversed(self.procs):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + STOP_GRACE_S
+        for name, proc in reversed(self.procs):
+            try:
+                proc.wait(timeout=max(deadline - time.monotonic(), 0.1))
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop; killing it", name)
+                proc.kill()
+                proc.wait()
+
+
+def run(
+    scenario: Path | None = None,
+    workers: int = 2,
+    particles: int = 100,
+    seed: int = 0,
+    association: str = "known",
+    out: Path = Path("out/demo"),
+    staleness: int = 0,
+    max_time_s: float | None = None,
+    realtime_factor: float = 0.0,
+    mrclam: Path | None = None,
+    robot: int | None = None,
+    mapper_delay_s: float = 0.0,
+    robot_args: list[str] | None = None,
+    rerun=None,
+) -> dict:
+    """Run the demo; returns the robot's metrics (also in `out/metrics.json`). `rerun`: a
+    fastslam.apps.viz.RerunTarget (save: a directory), or None."""
+    out = Path(out)
+    log_dir = out / "logs"
+    log_dir.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    conn = ["--connect", endpoint]
+
+    def rerun_args(name: str) -> list[str]:
+        """The tracker's, mapper's and robot's Rerun options: one recording (this demo's id).
+        save:DIR writes a file each; spawn starts a viewer from the tracker (the first of
+        them to start) that the others connect to; connect[:URL] sends all to a viewer."""
+        if rerun is None:
+            return []
+        ident = ["--recording-id", f"demo-{port}"]
+        if rerun.mode == "save":
+            Path(rerun.arg).mkdir(parents=True, exist_ok=True)
+            return ["--rerun", f"save:{Path(rerun.arg) / (name + '.rrd')}", *ident]
+        if rerun.mode == "spawn":
+            return ["--rerun", "spawn" if name == "tracker" else "connect", *ident]
+        return ["--rerun", "connect" + (f":{rerun.arg}" if rerun.arg else ""), *ident]
+
+    cloud = Cloud([])
+    try:
+        cloud.start_services(
+            port,
+            log_dir,
+            particles,
+            seed,
+            workers,
+            association,
+            staleness,
+            mapper_delay_s,
+            rerun_args,
+        )
+        source = (
+            ["--mrclam", str(mrclam), "--robot", str(robot)]
+            if mrclam is not None
+            else ["--scenario", str(scenario or default_scenario())]
+        )
+        if max_time_s is not None:
+            source += ["--max-time-s", str(max_time_s)]
+        robot_proc = cloud.start(
+            "robot",
+            [
+                "robot_agent",
+                *rerun_args("robot"),
+                *conn,
+                *source,
+                "--seed",
+                str(seed),
+                "--out",
+                str(out),
+                "--realtime-factor",
+                str(realtime_factor),
+                *(robot_args or []),
+            ],
+            log_dir,
+        )
+        while robot_proc.poll() is None:
+            for name, proc in cloud.procs:
+                if proc is not robot_proc and proc.poll() is not None:
+                    raise RuntimeError(
+                        f"{name} exited with {proc.returncode}; see {log_dir / (name + '.log')}"
+                    )
+            time.sleep(0.1)
+        if robot_proc.returncode != 0:
+            raise RuntimeError(
+                f"robot exited with {robot_proc.returncode}; see {log_dir / 'robot.log'}"
+            )
+    finally:
+        cloud.stop()
+    return json.loads((out / "metrics.json").read_text())

@@ -1,0 +1,159 @@
+"""Command-line pieces shared by the services' own CLIs and `fastslam <service>`."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+from fastslam.net.keys import DEFAULT_ENDPOINT
+
+
+def add_connection_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--connect", default=DEFAULT_ENDPOINT, help=f"router endpoint (default {DEFAULT_ENDPOINT})"
+    )
+    parser.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="Zenoh session config file (JSON5); overrides --connect",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+
+
+def setup_logging(verbose: bool) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        format="%(asctime)s %(processName)s %(name)s %(levelname)s %(message)s",
+    )
+    logging.getLogger("zenoh").setLevel(logging.WARNING)
+
+
+def add_link_arguments(parser: argparse.ArgumentParser) -> None:
+    """The emulated robot link (fastslam.net.link), the same model each way, one-way figures."""
+    g = parser.add_argument_group("emulated network link (each direction, one way)")
+    g.add_argument("--delay-ms", type=float, default=0.0, help="constant delay")
+    g.add_argument("--jitter-ms", type=float, default=0.0, help="jitter standard deviation")
+    g.add_argument(
+        "--jitter",
+        choices=("normal", "pareto"),
+        default="normal",
+        help="jitter distribution (pareto: heavy-tailed, same mean and deviation)",
+    )
+    g.add_argument("--loss", type=float, default=0.0, help="independent loss probability")
+    g.add_argument(
+        "--burst",
+        type=float,
+        nargs=2,
+        metavar=("P_GOOD_BAD", "P_BAD_GOOD"),
+        default=None,
+        help="Gilbert-Elliott bursty loss (all lost in the bad state)",
+    )
+    g.add_argument("--bandwidth-kbps", type=float, default=0.0, help="0: unlimited")
+    g.add_argument(
+        "--trace",
+        type=Path,
+        default=None,
+        help="replay one-way delays from a file (ms, one per line)",
+    )
+    g.add_argument("--link-seed", type=int, default=0, help="seed of the link's randomness")
+    g.add_argument(
+        "--outage",
+        type=float,
+        nargs=2,
+        action="append",
+        default=None,
+        metavar=("START_S", "END_S"),
+        help="cut the link off from START_S to END_S on the robot's clock (repeatable)",
+    )
+    g.add_argument(
+        "--resend-s",
+        type=float,
+        default=0.5,
+        help="the robot sends a frame again when its pose is this late",
+    )
+
+
+def link_config(args: argparse.Namespace, parser: argparse.ArgumentParser):
+    """The LinkConfig named by the link arguments (parser errors for bad values)."""
+    from fastslam.net.link import GilbertElliott, LinkConfig, load_trace
+
+    try:
+        burst = GilbertElliott(*args.burst) if args.burst else None
+        trace = load_trace(args.trace) if args.trace else ()
+        return LinkConfig(
+            delay_ms=args.delay_ms,
+            jitter_ms=args.jitter_ms,
+            jitter=args.jitter,
+            loss=args.loss,
+            burst=burst,
+            bandwidth_kbps=args.bandwidth_kbps,
+            trace_ms=trace,
+            outages_s=tuple(tuple(w) for w in args.outage or ()),
+        )
+    except (OSError, ValueError) as exc:
+        parser.error(str(exc))
+
+
+def link_argv(args: argparse.Namespace) -> list[str]:
+    """The link arguments again, to pass on to a robot process."""
+    argv = [
+        "--delay-ms",
+        str(args.delay_ms),
+        "--jitter-ms",
+        str(args.jitter_ms),
+        "--jitter",
+        args.jitter,
+        "--loss",
+        str(args.loss),
+        "--bandwidth-kbps",
+        str(args.bandwidth_kbps),
+        "--link-seed",
+        str(args.link_seed),
+        "--resend-s",
+        str(args.resend_s),
+    ]
+    if args.burst:
+        argv += ["--burst", *map(str, args.burst)]
+    if args.trace:
+        argv += ["--trace", str(args.trace)]
+    for start, end in args.outage or ():
+        argv += ["--outage", str(start), str(end)]
+    return argv
+
+
+def add_rerun_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--rerun",
+        default=None,
+        metavar="spawn|save:PATH|connect[:URL]|serve",
+        help="log to Rerun (nothing is logged, nor rerun imported, without)",
+    )
+    parser.add_argument(
+        "--recording-id",
+        default="fastslam",
+        help="Rerun recording id: processes with the same id make one recording",
+    )
+
+
+def rerun_target(args: argparse.Namespace, parser: argparse.ArgumentParser):
+    """The fastslam.apps.viz.RerunTarget named by --rerun, or None (parser error if malformed)."""
+    if args.rerun is None:
+        return None
+    from fastslam.apps.viz import RerunTarget
+
+    try:
+        return RerunTarget.parse(args.rerun)
+    except ValueError as exc:
+        parser.error(str(exc))
+
+
+def open_rerun(args: argparse.Namespace, parser: argparse.ArgumentParser):
+    """A fastslam.apps.viz.BackgroundLog for --rerun, or None."""
+    target = rerun_target(args, parser)
+    if target is None:
+        return None
+    from fastslam.apps.viz import BackgroundLog
+
+    return BackgroundLog(target, args.recording_id)

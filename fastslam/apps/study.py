@@ -1,0 +1,377 @@
+"""`fastslam study`: when is it better to compute onboard than to wait for the cloud?
+
+Experiments (CSV, PNG and report.md in the output directory):
+  a. step time against the number of workers (1, 2, 4) for 100 and 500 particles, onboard
+     beside it (the paper's Fig. 4);
+  b. tracking latency onboard (on a robot `cpu_factor` times slower) against the cloud with 4
+     workers, for several control-noise levels (the paper's Fig. 6), and the reduction;
+  c. the trade-off: one-way delay and loss on the robot's link, for each policy (cloud,
+     deadline, onboard): deadline-miss rate, ATE, pose latency p50 / p95, robot CPU time;
+  d. accuracy and latency against the tracker's staleness bound K (with a mapper slower than
+     the tracker, else K changes nothing);
+  e. the trade-off again on real data (MRCLAM Dataset 6; the excerpt in tests/data when the
+     full dataset is not there).
+
+Every cloud is real processes on loopback (`fastslam.apps.demo.Cloud`); robots run in this process
+one after another, each with its own robot id. Numbers that depend on the wall clock (latency,
+CPU time, deadline misses and, through the deadline decisions, the deadline policy's ATE) vary
+between runs; the others (the cloud and onboard policies' ATE, the link's fates) are fixed by
+the seed.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import logging
+import re
+import threading
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from fastslam.apps.demo import Cloud, default_scenario, free_port
+from fastslam.core.config import FilterConfig
+from fastslam.core.frames import Recording
+from fastslam.evaluation.runner import evaluate
+from fastslam.net.link import LinkConfig
+from fastslam.sources.scenario import load_scenario
+from fastslam.sources.simulator import simulate
+
+log = logging.getLogger("fastslam.apps.study")
+
+MRCLAM_FULL = Path(__file__).parents[2] / ".." / "shared" / "datasets" / "mrclam"
+MRCLAM_EXCERPT = Path(__file__).parents[2] / "tests" / "data" / "mrclam6_excerpt"
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """What the study runs; `StudyConfig.make(quick)` gives the two standard sizes."""
+
+    quick: bool = False
+    seed: int = 1
+    cpu_factor: float = 8.0  # the robot's computer, times slower than this machine
+    deadline_ms: float = 20.0  # below the 25 ms between frames: the robot takes one at a time
+    fallback_particles: int = 30
+    particles: tuple[int, ...] = (100, 500)
+    run_s: float = 10.0
+    mrclam_s: float = 15.0
+    delays_ms: tuple[float, ...] = (0.0, 5.0, 20.0, 50.0, 100.0, 200.0)
+    losses: tuple[float, ...] = (0.0, 0.01, 0.05)
+
+    @staticmethod
+    def make(quick: bool, **changes) -> StudyConfig:
+        if quick:
+            changes = {
+                "particles": (100,),
+                "run_s": 4.0,
+                "mrclam_s": 4.0,
+                "delays_ms": (0.0, 20.0, 100.0),
+                "losses": (0.0, 0.05),
+                **changes,
+            }
+        return StudyConfig(quick=quick, **changes)
+
+
+class StudyCloud:
+    """Router, mapper, tracker and workers as processes, for as many robots as needed."""
+
+    def __init__(self, out: Path, particles: int, workers: int, seed: int, **tracker) -> None:
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.cloud = Cloud([])
+        self.args = (out, particles, workers, seed, tracker)
+
+    def __enter__(self) -> StudyCloud:
+        out, particles, workers, seed, tracker = self.args
+        out.mkdir(parents=True, exist_ok=True)
+        self.cloud.start_services(
+            self.port,
+            out,
+            particles,
+            seed,
+            workers,
+            staleness=tracker.get("staleness", 0),
+            mapper_delay_s=tracker.get("mapper_delay_s", 0.0),
+        )
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.cloud.stop()
+
+
+def drive(
+    recording: Recording,
+    policy: str,
+    endpoint: str | None,
+    cfg: StudyConfig,
+    particles: int,
+    link: LinkConfig | None = None,
+    realtime_factor: float = 1.0,
+    cpu_factor: float | None = None,
+    name: str = "study",
+    viz=None,
+) -> dict:
+    """One robot run; its metrics (with ATE) and latency summary. `name`: the run's robot id
+    (unique within a cloud: it names the robot's keys, and its entities in Rerun); `viz`: a
+    fastslam.apps.viz.BackgroundLog the robot logs to, or None."""
+    from robot_agent.service import run, run_onboard
+
+    factor = cfg.cpu_factor if cpu_factor is None else cpu_factor
+    stop = threading.Event()
+    if policy == "onboard":
+        onboard_cfg = FilterConfig(particles=particles, seed=cfg.seed)
+        done = run_onboard(
+            recording, onboard_cfg, realtime_factor, factor, None, stop, robot_id(name), viz
+        )
+    else:
+        fallback = FilterConfig(particles=cfg.fallback_particles, seed=cfg.seed)
+        done = run(
+            recording,
+            robot_id(name),
+            endpoint,
+            realtime_factor,
+            None,
+            stop,
+            resend_s=0.2,
+            uplink=link,
+            downlink=link,
+            link_seed=cfg.seed,
+            cpu_factor=factor,
+            deadline_s=cfg.deadline_ms / 1e3,
+            fallback_cfg=fallback if policy == "deadline" else None,
+            viz=viz,
+        )
+    if viz is not None:
+        from fastslam.apps.viz import log_robot_run
+
+        viz.put(log_robot_run, robot_id(name), done.result)
+    rows = done.latency
+    used = np.array([r["used_latency_s"] for r in rows]) * 1e3
+    obs = np.array([r["observations"] > 0 for r in rows])
+    misses = np.array([r["used_latency_s"] > cfg.deadline_ms / 1e3 for r in rows])
+    return {
+        "ate_rmse_m": evaluate(done.result)["ate_rmse_m"],
+        "latency_p50_ms": float(np.median(used)),
+        "latency_p95_ms": float(np.percentile(used, 95)),
+        "obs_latency_p50_ms": float(np.median(used[obs])),
+        "obs_latency_p95_ms": float(np.percentile(used[obs], 95)),
+        "deadline_miss_rate": float(misses.mean()),
+        "onboard_fraction": float(np.mean([r["decision"] == "onboard" for r in rows])),
+        "robot_cpu_s": float(done.metrics.get("robot_cpu_s", 0.0)),
+    }
+
+
+def robot_id(name: str) -> str:
+    """A run's name as a robot id: characters outside [A-Za-z0-9_-] become `_`."""
+    return re.sub(r"[^A-Za-z0-9_-]", "_", name)[:64]
+
+
+def webmap(cfg: StudyConfig, seconds: float, noise_scale: float = 1.0) -> Recording:
+    scenario = load_scenario(default_scenario())
+    if noise_scale != 1.0:
+        cn = scenario.control_noise
+        scenario = replace(
+            scenario,
+            control_noise=replace(
+                cn,
+                speed_std_mps=cn.speed_std_mps * noise_scale,
+                steer_std_rad=cn.steer_std_rad * noise_scale,
+            ),
+        )
+    return simulate(scenario, cfg.seed, max_time_s=seconds)
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        for row in rows:
+            writer.writerow(
+                {k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()}
+            )
+
+
+def exp_workers(cfg: StudyConfig, out: Path, viz=None) -> list[dict]:
+    """a. step time against workers, onboard beside it (lock-step, no link model)."""
+    rows = []
+    rec = webmap(cfg, cfg.run_s)
+    for p in cfg.particles:
+        onboard = drive(
+            rec,
+            "onboard",
+            None,
+            cfg,
+            p,
+            realtime_factor=0,
+            cpu_factor=1.0,
+            name=f"a_p{p}_onboard",
+            viz=viz,
+        )
+        for w in (1, 2, 4):
+            with StudyCloud(out / "logs" / f"a_p{p}_w{w}", p, w, cfg.seed) as cloud:
+                m = drive(
+                    rec,
+                    "cloud",
+                    cloud.endpoint,
+                    cfg,
+                    p,
+                    realtime_factor=0,
+                    name=f"a_p{p}_w{w}",
+                    viz=viz,
+                )
+            rows.append(
+                {
+                    "particles": p,
+                    "workers": w,
+                    "cloud_obs_p50_ms": m["obs_latency_p50_ms"],
+                    "cloud_obs_p95_ms": m["obs_latency_p95_ms"],
+                    "onboard_obs_p50_ms": onboard["obs_latency_p50_ms"],
+                    "onboard_obs_p95_ms": onboard["obs_latency_p95_ms"],
+                }
+            )
+    return rows
+
+
+def exp_noise(cfg: StudyConfig, out: Path, viz=None) -> list[dict]:
+    """b. onboard (slow robot) against the cloud with 4 workers, by control-noise level."""
+    rows = []
+    for p in cfg.particles:
+        with StudyCloud(out / "logs" / f"b_p{p}", p, 4, cfg.seed) as cloud:
+            for scale in (0.5, 1.0, 2.0):
+                rec = webmap(cfg, cfg.run_s, scale)
+                tag = f"b_p{p}_noise{scale:g}"
+                on = drive(
+                    rec, "onboard", None, cfg, p, realtime_factor=0, name=f"{tag}_onboard", viz=viz
+                )
+                cl = drive(
+                    rec, "cloud", cloud.endpoint, cfg, p, realtime_factor=0, name=tag, viz=viz
+                )
+                rows.append(
+                    {
+                        "particles": p,
+                        "control_noise_scale": scale,
+                        "onboard_obs_p50_ms": on["obs_latency_p50_ms"],
+                        "cloud_obs_p50_ms": cl["obs_latency_p50_ms"],
+                        "reduction_pct": 100.0
+                        * (1 - cl["obs_latency_p50_ms"] / on["obs_latency_p50_ms"]),
+                        "onboard_ate_m": on["ate_rmse_m"],
+                        "cloud_ate_m": cl["ate_rmse_m"],
+                    }
+                )
+    return rows
+
+
+def exp_tradeoff(
+    cfg: StudyConfig, out: Path, rec: Recording, tag: str, robot_particles=None, viz=None
+):
+    """c. / e. delay and loss against each policy (real time)."""
+    rows = []
+    for p in robot_particles or cfg.particles:
+        onboard = drive(rec, "onboard", None, cfg, p, name=f"{tag}_p{p}_onboard", viz=viz)
+        with StudyCloud(out / "logs" / f"{tag}_p{p}", p, 2, cfg.seed) as cloud:
+            for delay in cfg.delays_ms:
+                for loss in cfg.losses:
+                    link = LinkConfig(delay_ms=delay, jitter_ms=0.2 * delay, loss=loss)
+                    for policy in ("cloud", "deadline", "onboard"):
+                        m = (
+                            onboard
+                            if policy == "onboard"
+                            else drive(
+                                rec,
+                                policy,
+                                cloud.endpoint,
+                                cfg,
+                                p,
+                                link,
+                                name=f"{tag}_p{p}_d{delay:g}ms_loss{loss:g}_{policy}",
+                                viz=viz,
+                            )
+                        )
+                        rows.append(
+                            {"particles": p, "delay_ms": delay, "loss": loss, "policy": policy, **m}
+                        )
+                        log.info("%s P=%d delay %g loss %g %s: %s", tag, p, delay, loss, policy, m)
+    return rows
+
+
+def exp_staleness(cfg: StudyConfig, out: Path, viz=None) -> list[dict]:
+    """d. ATE and latency against K, with a mapper slower than the tracker."""
+    rows = []
+    rec = webmap(cfg, 3 * cfg.run_s)
+    for k in (0, 1, 2, 5):
+        with StudyCloud(
+            out / "logs" / f"d_k{k}", 100, 2, cfg.seed, staleness=k, mapper_delay_s=0.02
+        ) as cloud:
+            m = drive(
+                rec, "cloud", cloud.endpoint, cfg, 100, realtime_factor=0, name=f"d_k{k}", viz=viz
+            )
+        rows.append(
+            {
+                "staleness": k,
+                "ate_rmse_m": m["ate_rmse_m"],
+                "obs_latency_p50_ms": m["obs_latency_p50_ms"],
+                "obs_latency_p95_ms": m["obs_latency_p95_ms"],
+            }
+        )
+    return rows
+
+
+def mrclam_recording(cfg: StudyConfig) -> tuple[Recording, str]:
+    from fastslam.core.frames import truncate
+    from fastslam.sources.mrclam import load_mrclam
+
+    full = MRCLAM_FULL / "MRCLAM_Dataset6"
+    if full.exists() and not cfg.quick:
+        path, what = full, "MRCLAM Dataset 6"
+    else:
+        path, what = MRCLAM_EXCERPT, "MRCLAM Dataset 6 excerpt (tests/data)"
+    return truncate(
+        load_mrclam(path, 1), cfg.mrclam_s
+    ), f"{what}, robot 1, first {cfg.mrclam_s:g} s"
+
+
+def break_even(rows: list[dict], p: int, loss: float = 0.0) -> float | None:
+    """The one-way delay (ms) where the cloud's observation-step latency reaches onboard's."""
+    cloud = sorted(
+        (r["delay_ms"], r["obs_latency_p50_ms"])
+        for r in rows
+        if r["particles"] == p and r["loss"] == loss and r["policy"] == "cloud"
+    )
+    onboard = next(
+        r["obs_latency_p50_ms"]
+        for r in rows
+        if r["particles"] == p and r["loss"] == loss and r["policy"] == "onboard"
+    )
+    for (d0, l0), (d1, l1) in itertools.pairwise(cloud):
+        if l0 <= onboard <= l1 and l1 > l0:
+            return d0 + (onboard - l0) * (d1 - d0) / (l1 - l0)
+    if cloud and cloud[0][1] > onboard:
+        return 0.0
+    return None
+
+
+def run(cfg: StudyConfig, out: Path, viz=None) -> Path:
+    """Run every experiment; returns the report's path. With `viz` (a
+    fastslam.apps.viz.BackgroundLog) every robot run of the study is logged, under its run name."""
+    from fastslam.apps.study_report import write_report
+
+    out.mkdir(parents=True, exist_ok=True)
+    results = {}
+    for name, fn in (
+        ("a_workers", exp_workers),
+        ("b_noise", exp_noise),
+        ("d_staleness", exp_staleness),
+    ):
+        log.info("study: %s", name)
+        results[name] = fn(cfg, out, viz)
+        write_csv(out / f"{name}.csv", results[name])
+    log.info("study: c_tradeoff")
+    results["c_tradeoff"] = exp_tradeoff(cfg, out, webmap(cfg, cfg.run_s), "c", viz=viz)
+    write_csv(out / "c_tradeoff.csv", results["c_tradeoff"])
+    rec, what = mrclam_recording(cfg)
+    log.info("study: e_mrclam (%s)", what)
+    results["e_mrclam"] = exp_tradeoff(cfg, out, rec, "e", robot_particles=(100,), viz=viz)
+    write_csv(out / "e_mrclam.csv", results["e_mrclam"])
+    return write_report(cfg, out, results, what)

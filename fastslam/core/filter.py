@@ -1,0 +1,51 @@
+"""One FastSLAM 2.0 step over the whole particle set (ALGORITHM.md), vectorised.
+
+The step is the composition of the pieces the cloud services run apart: the mapper's map
+slices (`fastslam.core.mapping`), a worker's association, proposal and weight and the tracker's
+resampling and draw (`fastslam.core.tracking`), then the mapper's landmark updates. This function is
+the onboard reference that the distributed runs must reproduce.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from fastslam.core.association import Association
+from fastslam.core.config import FilterConfig, RobotModel
+from fastslam.core.estimate import PoseEstimate, pose_estimate
+from fastslam.core.frames import Frame
+from fastslam.core.mapping import apply_record, map_slices
+from fastslam.core.motion import predict
+from fastslam.core.state import ParticleState
+from fastslam.core.tracking import conclude, track_particles
+
+
+@dataclass(frozen=True, eq=False)
+class StepInfo:
+    """What one step did: the estimate and normalised weights `(P,)` before resampling, the
+    resampling ancestors `(P,)` (None if it did not resample), and the association."""
+
+    estimate: PoseEstimate
+    weights: np.ndarray
+    ancestors: np.ndarray | None
+    association: Association | None
+
+
+def step(
+    state: ParticleState, frame: Frame, robot: RobotModel, cfg: FilterConfig
+) -> tuple[ParticleState, StepInfo]:
+    """Advance the particle set by one frame; a pure function of its inputs and `cfg.seed`."""
+    poses, pose_cov = predict(state.poses, state.pose_cov, frame.control, frame.dt_s, robot.motion)
+    if frame.z.shape[0] == 0:
+        state = replace(state, poses=poses, pose_cov=pose_cov)
+        weights = state.weights()
+        return state, StepInfo(pose_estimate(poses, pose_cov, weights), weights, None, None)
+
+    sensor = robot.sensor
+    slices = map_slices(state, poses, frame.z_ids, sensor, cfg.association, cfg.candidate_margin_m)
+    prop, assoc = track_particles(poses, pose_cov, frame.z, slices, sensor, cfg)
+    done = conclude(state.log_w, prop, assoc, frame.seq, frame.z, frame.z_ids, cfg)
+    state = apply_record(state, done.record, sensor.obs_cov, cfg.association)
+    return state, StepInfo(done.estimate, done.weights, done.record.ancestors, assoc)

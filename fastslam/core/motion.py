@@ -1,0 +1,83 @@
+"""Motion models and the pose-prediction covariance (ALGORITHM.md, step 1)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fastslam.core.angles import wrap_angle
+from fastslam.core.config import MotionConfig
+
+
+def motion_jacobians(
+    poses: np.ndarray, control: np.ndarray, dt_s: float, motion: MotionConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Predicted poses `(P, 3)` and the Jacobians `Gv (P, 3, 3)`, `Gu (P, 3, 2)`.
+
+    bicycle (Bailey's `predict`): controls (V, G); unicycle: controls (v, w). Jacobians are
+    taken at the pose before the motion.
+    """
+    n = poses.shape[0]
+    speed, second = float(control[0]), float(control[1])
+    phi = poses[:, 2]
+    out = np.empty_like(poses)
+    gv = np.zeros((n, 3, 3))
+    gv[:, 0, 0] = gv[:, 1, 1] = gv[:, 2, 2] = 1.0
+    gu = np.zeros((n, 3, 2))
+    if motion.kind == "bicycle":
+        steer = second
+        c, s = np.cos(steer + phi), np.sin(steer + phi)
+        dist = speed * dt_s
+        out[:, 0] = poses[:, 0] + dist * c
+        out[:, 1] = poses[:, 1] + dist * s
+        out[:, 2] = wrap_angle(phi + dist * np.sin(steer) / motion.wheelbase_m)
+        gv[:, 0, 2] = -dist * s
+        gv[:, 1, 2] = dist * c
+        gu[:, 0, 0] = dt_s * c
+        gu[:, 0, 1] = -dist * s
+        gu[:, 1, 0] = dt_s * s
+        gu[:, 1, 1] = dist * c
+        gu[:, 2, 0] = dt_s * np.sin(steer) / motion.wheelbase_m
+        gu[:, 2, 1] = dist * np.cos(steer) / motion.wheelbase_m
+    else:
+        yaw_rate = second
+        c, s = np.cos(phi), np.sin(phi)
+        dist = speed * dt_s
+        out[:, 0] = poses[:, 0] + dist * c
+        out[:, 1] = poses[:, 1] + dist * s
+        out[:, 2] = wrap_angle(phi + yaw_rate * dt_s)
+        gv[:, 0, 2] = -dist * s
+        gv[:, 1, 2] = dist * c
+        gu[:, 0, 0] = dt_s * c
+        gu[:, 1, 0] = dt_s * s
+        gu[:, 2, 1] = dt_s
+    return out, gv, gu
+
+
+def predict(
+    poses: np.ndarray,
+    pose_cov: np.ndarray,
+    control: np.ndarray,
+    dt_s: float,
+    motion: MotionConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Move every particle by the (noisy) control; grow its prediction covariance.
+
+    poses `(P, 3)`, pose_cov `(P, 3, 3)`; returns new arrays of the same shapes with
+    `Pv = Gv Pv Gv^T + Gu Q Gu^T`, Q from `MotionConfig.step_control_var` (Bailey's fastslam2
+    `predict`: the pose is not sampled here; FastSLAM 2.0 samples it from the proposal once
+    observations arrive).
+    """
+    new_poses, gv, gu = motion_jacobians(poses, control, dt_s, motion)
+    # Gv = I + a e0 e2^T + b e1 e2^T, so Gv Pv Gv^T is two row and two column updates;
+    # stacked 3x3 matmuls cost several times more in numpy.
+    a, b = gv[:, 0, 2, None], gv[:, 1, 2, None]
+    rows = pose_cov.copy()
+    rows[:, 0] += a * pose_cov[:, 2]
+    rows[:, 1] += b * pose_cov[:, 2]
+    new_cov = rows.copy()
+    new_cov[:, :, 0] += a * rows[:, :, 2]
+    new_cov[:, :, 1] += b * rows[:, :, 2]
+    for k, var in enumerate(motion.step_control_var(dt_s)):
+        g = gu[:, :, k]
+        new_cov += var * (g[:, :, None] * g[:, None, :])
+    return new_poses, 0.5 * (new_cov + np.swapaxes(new_cov, 1, 2))

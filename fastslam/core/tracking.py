@@ -1,0 +1,109 @@
+"""The tracking half of a step (ALGORITHM.md, 2-6), split where the cloud splits it.
+
+`track_particles` is a particle worker's job: association, proposal and importance weight for
+any rows of the particle set, given their map slices. It is elementwise over rows, so shards
+computed apart and stacked equal the whole set computed at once. `conclude` is the tracker's
+part: normalise, estimate, resample and draw, over the whole set.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from fastslam.core.association import Association, associate_unknown
+from fastslam.core.config import FilterConfig, SensorConfig
+from fastslam.core.estimate import PoseEstimate, pose_estimate
+from fastslam.core.mapping import Candidates, KnownSlices, MapSlices, StepRecord
+from fastslam.core.proposal import Proposal, draw, proposal
+from fastslam.core.resampling import draw_ancestors
+from fastslam.core.rng import Stream, normals
+from fastslam.core.state import gather
+
+
+def log_new_landmark_density(sensor: SensorConfig, cfg: FilterConfig) -> float:
+    """log p0: the density of an observation on the new-landmark gate (unknown association)."""
+    _, logdet = np.linalg.slogdet(sensor.obs_cov)
+    return -0.5 * cfg.gate_new - np.log(2.0 * np.pi) - 0.5 * logdet
+
+
+def normalise_log_weights(log_w: np.ndarray) -> np.ndarray:
+    """log_w - logsumexp(log_w), `(P,)`."""
+    top = np.max(log_w)
+    return log_w - (top + np.log(np.sum(np.exp(log_w - top))))
+
+
+def track_particles(
+    poses: np.ndarray,
+    pose_cov: np.ndarray,
+    z: np.ndarray,
+    slices: MapSlices,
+    sensor: SensorConfig,
+    cfg: FilterConfig,
+) -> tuple[Proposal, Association]:
+    """Associate, refine and weigh predicted particles `poses (P, 3)`, `pose_cov (P, 3, 3)`
+    against the frame's observations `z (Z, 2)`. The proposal's `log_weight` is this frame's
+    log-likelihood factor (unknown association: with log p0 for each unmatched observation)."""
+    if isinstance(slices, KnownSlices):
+        assoc, sel_mean, sel_cov = slices.association, slices.mean, slices.cov
+    elif isinstance(slices, Candidates):
+        assoc, cols = associate_unknown(
+            poses, pose_cov, z, slices.mean, slices.cov, slices.slots, slices.count, sensor, cfg
+        )
+        sel_mean, sel_cov = gather(slices.mean, slices.cov, cols)
+    else:
+        raise TypeError(f"unknown map slices {type(slices).__name__}")
+    prop = proposal(poses, pose_cov, z, assoc.associated, sel_mean, sel_cov, sensor.obs_cov)
+    if cfg.association == "unknown":
+        unmatched = z.shape[0] - assoc.associated.sum(axis=1)
+        prop = replace(
+            prop, log_weight=prop.log_weight + unmatched * log_new_landmark_density(sensor, cfg)
+        )
+    return prop, assoc
+
+
+@dataclass(frozen=True, eq=False)
+class Concluded:
+    """The tracker's result for one frame: the estimate and normalised weights `(P,)` before
+    resampling, and the record for the mapper (sampled poses, ancestry, association)."""
+
+    estimate: PoseEstimate
+    weights: np.ndarray
+    record: StepRecord
+
+
+def conclude(
+    log_w: np.ndarray,
+    prop: Proposal,
+    assoc: Association,
+    seq: int,
+    z: np.ndarray,
+    z_ids: np.ndarray,
+    cfg: FilterConfig,
+) -> Concluded:
+    """Weigh, estimate, resample and draw, given every particle's proposal (ALGORITHM.md 4-6).
+
+    log_w `(P,)`: the log-weights before this frame.
+    """
+    p = log_w.shape[0]
+    log_w = normalise_log_weights(log_w + prop.log_weight)
+    weights = np.exp(log_w)
+    prop_cov = prop.chol @ np.swapaxes(prop.chol, 1, 2)
+    estimate = pose_estimate(prop.mean, prop_cov, weights)
+
+    # The weight does not depend on the draw, so resampling comes first and the copies of a
+    # particle then draw different poses (Bailey's fastslam2_sim: "resampling *before*
+    # computing proposal permits better particle diversity").
+    ancestors = draw_ancestors(weights, seq, cfg)
+    mean, chol = prop.mean, prop.chol
+    if ancestors is not None:
+        assoc = assoc.select(ancestors)
+        mean, chol = mean[ancestors], chol[ancestors]
+        log_w = np.full(p, -np.log(p))
+    draws = normals(cfg.seed, Stream.PROPOSAL, seq, np.arange(p), 3)
+    sampled = draw(mean, chol, draws)
+    record = StepRecord(
+        seq, z, z_ids, ancestors, sampled, log_w, assoc.slots, assoc.associated, assoc.new
+    )
+    return Concluded(estimate, weights, record)

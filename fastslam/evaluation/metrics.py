@@ -1,0 +1,218 @@
+"""Evaluation metrics for trajectories, maps and filter consistency.
+
+Poses are `(x_m, y_m, heading_rad)` rows. Ground truth may have NaN rows (times with no
+ground truth); the trajectory metrics skip those rows, so estimate and truth stay aligned by
+index with no resampling. A non-finite *estimate* on a row with finite truth is not skipped:
+it propagates into the result, because it means the filter diverged and hiding that would
+flatter the run.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.stats import chi2
+
+from fastslam.core.angles import wrap_angle
+
+
+def _check_poses(est: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    est = np.asarray(est, dtype=np.float64)
+    truth = np.asarray(truth, dtype=np.float64)
+    if est.ndim != 2 or est.shape[1] != 3 or est.shape != truth.shape:
+        raise ValueError(f"expected matching (T, 3) poses, got {est.shape} and {truth.shape}")
+    return est, truth
+
+
+def _finite_rows(truth: np.ndarray) -> np.ndarray:
+    """Mask `(T,)` of rows whose every component is finite; ValueError if there are none."""
+    mask = np.all(np.isfinite(truth), axis=1)
+    if not mask.any():
+        raise ValueError("ground truth has no finite rows")
+    return mask
+
+
+def _rms(values: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(values))))
+
+
+def ate_rmse_m(est_poses: np.ndarray, truth_poses: np.ndarray) -> float:
+    """Absolute trajectory error: RMSE of the position error, with no alignment.
+
+    `est_poses (T, 3)`, `truth_poses (T, 3)`; rows with any non-finite truth are skipped.
+    Raises ValueError if no row has finite truth.
+    """
+    est, truth = _check_poses(est_poses, truth_poses)
+    mask = _finite_rows(truth)
+    return _rms(np.linalg.norm(est[mask, :2] - truth[mask, :2], axis=1))
+
+
+def heading_rmse_rad(est_poses: np.ndarray, truth_poses: np.ndarray) -> float:
+    """RMSE of the heading error wrapped to [-pi, pi), over rows with finite truth.
+
+    `est_poses (T, 3)`, `truth_poses (T, 3)`. Raises ValueError if no row has finite truth.
+    """
+    est, truth = _check_poses(est_poses, truth_poses)
+    mask = _finite_rows(truth)
+    return _rms(wrap_angle(est[mask, 2] - truth[mask, 2]))
+
+
+def final_error_m(est_poses: np.ndarray, truth_poses: np.ndarray) -> float:
+    """Position error at the last row whose truth is finite.
+
+    `est_poses (T, 3)`, `truth_poses (T, 3)`. Raises ValueError if no row has finite truth.
+    """
+    est, truth = _check_poses(est_poses, truth_poses)
+    last = np.flatnonzero(_finite_rows(truth))[-1]
+    return float(np.linalg.norm(est[last, :2] - truth[last, :2]))
+
+
+def align_rigid_2d(est_xy: np.ndarray, truth_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares rigid transform (rotation and translation, no scale) from est to truth.
+
+    `est_xy (T, 2)`, `truth_xy (T, 2)`, all finite, T >= 1. Returns `R (2, 2)` with det +1 and
+    `t (2,)` minimising sum ||R est_i + t - truth_i||^2 (Umeyama 1991 / Kabsch). With fewer
+    than two distinct points the rotation is not determined and the result is some rotation
+    that attains the minimum.
+    """
+    est_xy = np.asarray(est_xy, dtype=np.float64)
+    truth_xy = np.asarray(truth_xy, dtype=np.float64)
+    if est_xy.ndim != 2 or est_xy.shape[1] != 2 or est_xy.shape != truth_xy.shape:
+        raise ValueError(f"expected matching (T, 2) points, got {est_xy.shape}, {truth_xy.shape}")
+    if len(est_xy) == 0:
+        raise ValueError("need at least one point to align")
+    if not (np.all(np.isfinite(est_xy)) and np.all(np.isfinite(truth_xy))):
+        raise ValueError("points to align must be finite")
+    mu_est = est_xy.mean(axis=0)
+    mu_truth = truth_xy.mean(axis=0)
+    # Cross-covariance H = sum (truth_i - mu_t)(est_i - mu_e)^T; the optimal R is U S V^T
+    # from its SVD H = U D V^T.
+    h = (truth_xy - mu_truth).T @ (est_xy - mu_est)
+    u, _, vt = np.linalg.svd(h)
+    # Reflection guard: if U V^T is a reflection, flip the axis of the smallest singular
+    # value, which costs the least (Umeyama's S matrix).
+    s = np.diag([1.0, 1.0 if np.linalg.det(u @ vt) >= 0.0 else -1.0])
+    rot = u @ s @ vt
+    return rot, mu_truth - rot @ mu_est
+
+
+def ate_rmse_aligned_m(est_poses: np.ndarray, truth_poses: np.ndarray) -> float:
+    """ATE after the best rigid alignment of the estimated positions onto the truth.
+
+    `est_poses (T, 3)`, `truth_poses (T, 3)`; the alignment is fitted and evaluated on the rows
+    with finite truth only. Raises ValueError if there are none, or if an estimate on such a
+    row is not finite (the alignment is undefined then).
+    """
+    est, truth = _check_poses(est_poses, truth_poses)
+    mask = _finite_rows(truth)
+    est_xy, truth_xy = est[mask, :2], truth[mask, :2]
+    rot, t = align_rigid_2d(est_xy, truth_xy)
+    return _rms(np.linalg.norm(est_xy @ rot.T + t - truth_xy, axis=1))
+
+
+def _check_points(xy: np.ndarray, name: str) -> np.ndarray:
+    xy = np.asarray(xy, dtype=np.float64)
+    if xy.ndim != 2 or xy.shape[1] != 2:
+        raise ValueError(f"{name} must have shape (N, 2), got {xy.shape}")
+    return xy
+
+
+def landmark_rmse_known_m(
+    est_ids: np.ndarray, est_xy: np.ndarray, truth_ids: np.ndarray, truth_xy: np.ndarray
+) -> float:
+    """RMSE of landmark position error, landmarks matched by identity.
+
+    `est_ids (M,)`, `est_xy (M, 2)`, `truth_ids (L,)` (unique), `truth_xy (L, 2)`. Estimated
+    landmarks whose id is not in the truth are ignored. Raises ValueError if none match.
+    """
+    est_ids = np.asarray(est_ids).reshape(-1)
+    truth_ids = np.asarray(truth_ids).reshape(-1)
+    est_xy = _check_points(est_xy, "est_xy")
+    truth_xy = _check_points(truth_xy, "truth_xy")
+    if len(est_ids) != len(est_xy) or len(truth_ids) != len(truth_xy):
+        raise ValueError("ids and positions must have the same length")
+    if len(np.unique(truth_ids)) != len(truth_ids):
+        raise ValueError("truth_ids must be unique")
+    if len(truth_ids) == 0:
+        raise ValueError("no estimated landmark id is in the truth")
+    order = np.argsort(truth_ids, kind="stable")
+    sorted_ids = truth_ids[order]
+    pos = np.minimum(np.searchsorted(sorted_ids, est_ids), len(sorted_ids) - 1)
+    matched = sorted_ids[pos] == est_ids
+    if not matched.any():
+        raise ValueError("no estimated landmark id is in the truth")
+    truth_rows = order[pos[matched]]
+    return _rms(np.linalg.norm(est_xy[matched] - truth_xy[truth_rows], axis=1))
+
+
+def landmark_rmse_assigned_m(
+    est_xy: np.ndarray, truth_xy: np.ndarray, max_distance_m: float | None = None
+) -> tuple[float, int]:
+    """RMSE of landmark position error under the optimal one-to-one assignment.
+
+    `est_xy (M, 2)`, `truth_xy (L, 2)`; M and L may differ, min(M, L) pairs are assigned so as
+    to minimise the total squared distance (Hungarian method). Pairs farther apart than
+    `max_distance_m`, if given, are then dropped (spurious or unmapped landmarks) without
+    re-solving. Returns `(rmse_m, pairs_used)`; `(nan, 0)` when no pair is used.
+    """
+    est_xy = _check_points(est_xy, "est_xy")
+    truth_xy = _check_points(truth_xy, "truth_xy")
+    if len(est_xy) == 0 or len(truth_xy) == 0:
+        return float("nan"), 0
+    diff = est_xy[:, None, :] - truth_xy[None, :, :]
+    cost = np.einsum("mlk,mlk->ml", diff, diff)
+    rows, cols = linear_sum_assignment(cost)
+    d2 = cost[rows, cols]
+    if max_distance_m is not None:
+        d2 = d2[d2 <= float(max_distance_m) ** 2]
+    if len(d2) == 0:
+        return float("nan"), 0
+    return float(np.sqrt(np.mean(d2))), len(d2)
+
+
+def pose_nees(est_poses: np.ndarray, cov: np.ndarray, truth_poses: np.ndarray) -> np.ndarray:
+    """Normalised estimation error squared e^T P^-1 e per row, heading error wrapped.
+
+    `est_poses (T, 3)`, `cov (T, 3, 3)`, `truth_poses (T, 3)` -> `(T,)`. The covariance is
+    symmetrised and inverted through its eigendecomposition, so round-off asymmetry does not
+    matter. The result is NaN on rows where the truth is not finite, and where the covariance
+    is not finite or not safely positive definite (smallest eigenvalue <= 1e-12 times the
+    largest, or the largest not positive): there the NEES is undefined, and a huge number from
+    a near-singular solve would swamp any average.
+    """
+    est, truth = _check_poses(est_poses, truth_poses)
+    cov = np.asarray(cov, dtype=np.float64)
+    if cov.shape != (len(est), 3, 3):
+        raise ValueError(f"cov must have shape ({len(est)}, 3, 3), got {cov.shape}")
+    err = truth - est
+    err[:, 2] = wrap_angle(err[:, 2])
+    ok = np.all(np.isfinite(truth), axis=1) & np.all(np.isfinite(cov), axis=(1, 2))
+    out = np.full(len(est), np.nan)
+    if not ok.any():
+        return out
+    p = 0.5 * (cov[ok] + np.swapaxes(cov[ok], 1, 2))
+    w, v = np.linalg.eigh(p)
+    pd = (w[:, -1] > 0.0) & (w[:, 0] > 1e-12 * w[:, -1])
+    # Coordinates of e in the eigenbasis; NEES = sum_k (v_k . e)^2 / w_k.
+    proj = np.einsum("tij,ti->tj", v, err[ok])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        nees = np.sum(proj * proj / w, axis=1)
+    out[np.flatnonzero(ok)[pd]] = nees[pd]
+    return out
+
+
+def nees_bounds(dof: int, runs: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Two-sided chi-square acceptance interval for the NEES averaged over `runs` runs.
+
+    For a consistent filter, runs * (average NEES) ~ chi2(dof * runs) (Bar-Shalom, Li and
+    Kirubarajan 2001, sec. 5.4.2), so the interval is the `(1 -+ confidence) / 2` quantiles of
+    that distribution divided by `runs`. Returns `(lo, hi)`.
+    """
+    if int(dof) < 1 or int(runs) < 1:
+        raise ValueError("dof and runs must be positive")
+    if not 0.0 < confidence < 1.0:
+        raise ValueError("confidence must be in (0, 1)")
+    k = int(dof) * int(runs)
+    lo = chi2.ppf((1.0 - confidence) / 2.0, k) / runs
+    hi = chi2.ppf((1.0 + confidence) / 2.0, k) / runs
+    return float(lo), float(hi)

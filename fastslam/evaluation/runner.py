@@ -1,0 +1,139 @@
+"""The offline run: a recording through the onboard filter, then metrics and output files.
+
+`fastslam run` and the distributed services write the same files, so runs can be compared
+line by line.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from fastslam.core.config import FilterConfig
+from fastslam.core.estimate import MapEstimate, state_map
+from fastslam.core.filter import step
+from fastslam.core.frames import Recording
+from fastslam.core.state import initial_state
+from fastslam.evaluation import metrics
+from fastslam.evaluation.outputs import write_json, write_map_json, write_tum
+
+ASSIGNMENT_GATE_M = 5.0
+
+
+@dataclass(frozen=True, eq=False)
+class RunResult:
+    """One run: per frame `t_s (T,)`, `poses (T, 3)` and `pose_covs (T, 3, 3)` (the mean
+    estimate), the final map, and the number of resampling events."""
+
+    recording: Recording
+    config: FilterConfig
+    t_s: np.ndarray
+    poses: np.ndarray
+    pose_covs: np.ndarray
+    landmarks: MapEstimate
+    resamples: int
+    wall_s: float
+
+
+def run_filter(
+    recording: Recording, cfg: FilterConfig, progress: bool | None = None, viewer=None
+) -> RunResult:
+    """Run FastSLAM 2.0 over every frame of `recording`; `viewer` (fastslam.apps.viz.Viewer), if
+    given, is shown every frame (its time is not counted in `wall_s`)."""
+    if progress is None:
+        progress = sys.stderr.isatty()
+    frames = recording.frames
+    n = len(frames)
+    poses = np.empty((n, 3))
+    covs = np.empty((n, 3, 3))
+    state = initial_state(recording.robot, cfg)
+    resamples = 0
+    viewing_s = 0.0
+    if viewer is not None:
+        viewer.static(recording.truth_landmarks)
+    start = time.perf_counter()
+    for i, frame in enumerate(
+        tqdm(frames, desc=recording.name, unit="frame", disable=not progress, mininterval=0.5)
+    ):
+        state, info = step(state, frame, recording.robot, cfg)
+        poses[i] = info.estimate.mean
+        covs[i] = info.estimate.cov
+        resamples += info.ancestors is not None
+        if viewer is not None:
+            shown = time.perf_counter()
+            landmarks = state_map(state, cfg.association) if frame.z.shape[0] else None
+            viewer.frame(
+                frame.seq,
+                frame.t_s,
+                state.poses,
+                info.weights,
+                info.estimate.mean,
+                recording.truth_poses[i],
+                frame.z,
+                landmarks,
+            )
+            viewing_s += time.perf_counter() - shown
+    wall_s = time.perf_counter() - start - viewing_s
+    landmarks = state_map(state, cfg.association)
+    t_s = np.array([f.t_s for f in frames])
+    return RunResult(recording, cfg, t_s, poses, covs, landmarks, resamples, wall_s)
+
+
+def evaluate(result: RunResult) -> dict:
+    """The metrics of a run (metrics.json), against the recording's ground truth."""
+    rec, cfg = result.recording, result.config
+    truth = rec.truth_poses
+    if cfg.association == "known":
+        lm_rmse = (
+            metrics.landmark_rmse_known_m(
+                result.landmarks.ids,
+                result.landmarks.means,
+                rec.truth_landmark_ids,
+                rec.truth_landmarks,
+            )
+            if len(result.landmarks.ids)
+            else float("nan")
+        )
+        matched = int(np.isin(result.landmarks.ids, rec.truth_landmark_ids).sum())
+    else:
+        # Pairs farther apart than this are a duplicate or a landmark never seen, not an
+        # estimate of it.
+        lm_rmse, matched = metrics.landmark_rmse_assigned_m(
+            result.landmarks.means, rec.truth_landmarks, max_distance_m=ASSIGNMENT_GATE_M
+        )
+    nees = metrics.pose_nees(result.poses, result.pose_covs, truth)
+    return {
+        "source": rec.name,
+        "ate_rmse_m": metrics.ate_rmse_m(result.poses, truth),
+        "ate_rmse_aligned_m": metrics.ate_rmse_aligned_m(result.poses, truth),
+        "heading_rmse_rad": metrics.heading_rmse_rad(result.poses, truth),
+        "final_error_m": metrics.final_error_m(result.poses, truth),
+        "landmark_rmse_m": lm_rmse,
+        "landmarks_mapped": len(result.landmarks.ids),
+        "landmarks_matched": matched,
+        "mean_pose_nees": float(np.nanmean(nees)) if np.isfinite(nees).any() else float("nan"),
+        "steps": len(rec.frames),
+        "observation_steps": sum(1 for f in rec.frames if len(f.z)),
+        "particles": cfg.particles,
+        "seed": cfg.seed,
+        "association": cfg.association,
+        "resamples": result.resamples,
+        "wall_s": result.wall_s,
+    }
+
+
+def write_outputs(out_dir: str | Path, result: RunResult, extra: dict | None = None) -> dict:
+    """estimate.tum, groundtruth.tum, map.json and metrics.json in `out_dir`; returns metrics."""
+    out = Path(out_dir)
+    write_tum(out / "estimate.tum", result.t_s, result.poses)
+    write_tum(out / "groundtruth.tum", result.t_s, result.recording.truth_poses)
+    lm = result.landmarks
+    write_map_json(out / "map.json", lm.ids, lm.means, lm.covs)
+    summary = evaluate(result) | (extra or {})
+    write_json(out / "metrics.json", summary)
+    return summary

@@ -1,0 +1,127 @@
+"""Conversions between the core's types and wire messages (fastslam.net.wire), with the checks
+that need more than one field (a shard's rows, a record's ancestry)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fastslam.core.association import Association
+from fastslam.core.frames import Frame
+from fastslam.core.mapping import Candidates, KnownSlices, MapSlices, StepRecord
+from fastslam.core.proposal import Proposal
+from fastslam.net.wire import Message, WireError
+
+
+def frame_fields(frame: Frame, sent_s: float) -> dict:
+    return {
+        "seq": frame.seq,
+        "t_s": frame.t_s,
+        "dt_s": frame.dt_s,
+        "control": frame.control,
+        "z": frame.z,
+        "z_ids": frame.z_ids,
+        "sent_s": sent_s,
+    }
+
+
+def frame_from(msg: Message) -> Frame:
+    if msg["z"].size and msg["z"][:, 0].min() < 0:
+        raise WireError("frame.z: negative range")
+    return Frame(msg["seq"], msg["t_s"], msg["dt_s"], msg["control"], msg["z"], msg["z_ids"])
+
+
+def slices_fields(slices: MapSlices, map_seq: int) -> tuple[str, dict]:
+    if isinstance(slices, KnownSlices):
+        a = slices.association
+        return "known_slices", {
+            "map_seq": map_seq,
+            "slots": a.slots[0] if a.slots.shape[0] else np.full(a.new_ids.shape, -1),
+            "associated": a.associated[0] if a.slots.shape[0] else np.zeros(a.new_ids.shape),
+            "new": a.new[0] if a.slots.shape[0] else np.zeros(a.new_ids.shape),
+            "new_ids": a.new_ids,
+            "mean": slices.mean,
+            "cov": slices.cov,
+        }
+    return "candidates", {
+        "map_seq": map_seq,
+        "slots": slices.slots,
+        "mean": slices.mean,
+        "cov": slices.cov,
+        "count": slices.count,
+    }
+
+
+def slices_from(msg: Message) -> MapSlices:
+    if msg.kind == "known_slices":
+        p = msg["mean"].shape[0]
+        tile = lambda a: np.tile(a, (p, 1))  # noqa: E731
+        if (msg["associated"] & msg["new"]).any():
+            raise WireError("known_slices: an observation both associated and new")
+        assoc = Association(
+            tile(msg["slots"]), tile(msg["associated"]), tile(msg["new"]), msg["new_ids"]
+        )
+        return KnownSlices(assoc, msg["mean"], msg["cov"])
+    slots = msg["slots"]
+    if slots.size and (slots >= msg["count"][:, None]).any():
+        raise WireError("candidates.slots: a slot beyond the particle's landmark count")
+    return Candidates(slots, msg["mean"], msg["cov"], msg["count"])
+
+
+def result_fields(robot: str, seq: int, lo: int, prop: Proposal, assoc: Association) -> dict:
+    return {
+        "robot": robot,
+        "seq": seq,
+        "lo": lo,
+        "hi": lo + prop.mean.shape[0],
+        "mean": prop.mean,
+        "chol": prop.chol,
+        "log_weight": prop.log_weight,
+        "slots": assoc.slots,
+        "associated": assoc.associated,
+        "new": assoc.new,
+    }
+
+
+def check_rows(msg: Message, rows: int) -> None:
+    """A shard's `lo`, `hi` must span exactly its `rows` particles."""
+    if msg["hi"] - msg["lo"] != rows:
+        raise WireError(f"{msg.kind}: lo..hi spans {msg['hi'] - msg['lo']} rows, carries {rows}")
+
+
+def record_fields(record: StepRecord, prev_seq: int) -> dict:
+    return {
+        "seq": record.seq,
+        "prev_seq": prev_seq,
+        "z": record.z,
+        "z_ids": record.z_ids,
+        "poses": record.poses,
+        "log_w": record.log_w,
+        "ancestors": np.zeros(0, dtype=np.int64) if record.ancestors is None else record.ancestors,
+        "slots": record.slots,
+        "associated": record.associated,
+        "new": record.new,
+    }
+
+
+def record_from(msg: Message) -> StepRecord:
+    p = msg["poses"].shape[0]
+    ancestors = msg["ancestors"]
+    if ancestors.shape[0] not in (0, p):
+        raise WireError(f"record.ancestors: {ancestors.shape[0]} entries for {p} particles")
+    if msg["prev_seq"] >= msg["seq"]:
+        raise WireError("record.prev_seq must be below seq")
+    if (msg["associated"] & msg["new"]).any():
+        raise WireError("record: an observation both associated and new")
+    if (msg["associated"] & (msg["slots"] < 0)).any():
+        raise WireError("record.slots: an associated observation without a slot")
+    return StepRecord(
+        msg["seq"],
+        msg["z"],
+        msg["z_ids"],
+        ancestors if ancestors.shape[0] else None,
+        msg["poses"],
+        msg["log_w"],
+        msg["slots"],
+        msg["associated"],
+        msg["new"],
+    )

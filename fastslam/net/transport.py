@@ -1,0 +1,233 @@
+"""Zenoh plumbing shared by the services: sessions, inboxes, queries with retries, stop signals.
+
+Zenoh facts this relies on (checked in ../shared/notes/zenoh-and-rerun.md): callbacks run on
+Zenoh's threads and must not block, so every callback here only puts the sample or query in a
+queue that the service's own thread drains; a query stays open until it is replied to and
+dropped, from any thread; `get()` ends with no reply when the queryable's process dies.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from fastslam.net import wire
+from fastslam.net.keys import DEFAULT_ENDPOINT
+
+log = logging.getLogger("fastslam.net.transport")
+
+# Scouting off: the services always name their router (fast open, no stray peers in tests).
+_NO_SCOUTING = {"delay": 0, "multicast": {"enabled": False}, "gossip": {"enabled": False}}
+
+
+def client_config(connect: str = DEFAULT_ENDPOINT, config_file: Path | None = None) -> zenoh.Config:
+    """A client session's configuration: from `config_file` (zenohd-style JSON5) if given,
+    else connecting to `connect`, waiting for the router however long it takes to appear."""
+    if config_file is not None:
+        return zenoh.Config.from_file(str(config_file))
+    cfg = {
+        "mode": "client",
+        "connect": {"endpoints": [connect], "timeout_ms": -1},
+        "scouting": _NO_SCOUTING,
+    }
+    return zenoh.Config.from_json5(json.dumps(cfg))
+
+
+def router_config(listen: str | None = None, config_file: Path | None = None) -> zenoh.Config:
+    """A router's configuration: `config_file` (its `mode` should say router), with `listen`
+    replacing its endpoints if given."""
+    if config_file is not None:
+        cfg = zenoh.Config.from_file(str(config_file))
+        if listen is not None:
+            cfg.insert_json5("listen/endpoints", json.dumps([listen]))
+        return cfg
+    cfg = {
+        "mode": "router",
+        "listen": {"endpoints": [listen or DEFAULT_ENDPOINT]},
+        "scouting": _NO_SCOUTING,
+    }
+    return zenoh.Config.from_json5(json.dumps(cfg))
+
+
+def open_client(connect: str = DEFAULT_ENDPOINT, config_file: Path | None = None) -> zenoh.Session:
+    log.info("connecting to %s", config_file or connect)
+    return zenoh.open(client_config(connect, config_file))
+
+
+@dataclass
+class Counters:
+    """Per-kind counts of rejected messages (and anything else worth counting), thread-safe."""
+
+    counts: dict[str, int] = field(default_factory=dict)
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def add(self, kind: str, n: int = 1) -> None:
+        with self._lock:
+            self.counts[kind] = self.counts.get(kind, 0) + n
+
+    def snapshot(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self.counts)
+
+
+def reject(logger: logging.Logger, counters: Counters, key: str, reason: str) -> None:
+    """Count and log a rejected message; the caller changes no state."""
+    counters.add("rejected")
+    counters.add(f"rejected:{key.split('/')[-1]}")
+    logger.warning("rejected message on %s: %s", key, reason)
+
+
+class Inbox:
+    """One queue fed by any number of Zenoh callbacks, drained by the service's own thread.
+    Items are `(tag, sample_or_query)`."""
+
+    def __init__(self) -> None:
+        self._queue: queue.Queue[tuple[str, Any]] = queue.Queue()
+
+    def callback(self, tag: str) -> Callable[[Any], None]:
+        put = self._queue.put
+        return lambda item: put((tag, item))
+
+    def get(self, timeout_s: float) -> tuple[str, Any] | None:
+        try:
+            return self._queue.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+
+
+def answer_queries(
+    inbox: Inbox,
+    stop: threading.Event,
+    handlers: dict[str, Callable[[Any, str], bytes]],
+    logger: logging.Logger,
+    counters: Counters,
+) -> None:
+    """Answer the queries in `inbox` until `stop`: `handlers[tag](query, key)` returns the
+    reply; a WireError or ValueError is counted, logged and answered with a refusal."""
+    while not stop.is_set():
+        item = inbox.get(0.2)
+        if item is None:
+            continue
+        tag, query = item
+        key = str(query.key_expr)
+        try:
+            answer = handlers[tag](query, key)
+        except (wire.WireError, ValueError) as exc:
+            reject(logger, counters, key, str(exc))
+            answer = wire.ack(False, str(exc))
+        reply(query, answer)
+
+
+def payload_bytes(obj: Any) -> bytes:
+    """The payload of a sample or query as bytes (empty if none)."""
+    payload = getattr(obj, "payload", None)
+    return b"" if payload is None else payload.to_bytes()
+
+
+def reply(query: zenoh.Query, data: bytes) -> None:
+    """Reply once and finish the query."""
+    try:
+        query.reply(query.key_expr, data)
+    finally:
+        query.drop()
+
+
+def request(
+    session: zenoh.Session,
+    key: str,
+    data: bytes,
+    expected: str | tuple[str, ...],
+    timeout_s: float,
+    parameters: str = "",
+) -> wire.Message | None:
+    """One query to a single queryable; its decoded reply, or None (no reply, a timeout, an
+    error reply or an invalid reply, each logged). A refusal (`ack` with ok false) raises."""
+    kinds = (expected,) if isinstance(expected, str) else tuple(expected)
+    selector = f"{key}?{parameters}" if parameters else key
+    for answer in session.get(selector, payload=data, timeout=timeout_s):
+        if answer.ok is None:
+            log.debug("error reply on %s: %s", key, payload_bytes(answer.err)[:200])
+            continue
+        try:
+            msg = wire.decode(answer.ok.payload.to_bytes(), (*kinds, "ack"))
+        except wire.WireError as exc:
+            log.warning("invalid reply on %s: %s", key, exc)
+            continue
+        if msg.kind == "ack" and "ack" not in kinds:
+            raise Refused(f"{key}: {msg['detail']}")
+        return msg
+    return None
+
+
+class Refused(RuntimeError):
+    """The other side decoded the request and refused it."""
+
+
+def request_until(
+    session: zenoh.Session,
+    key: str,
+    data: bytes,
+    expected: str | tuple[str, ...],
+    stop: threading.Event,
+    timeout_s: float = 5.0,
+    what: str = "",
+    parameters: str = "",
+    log_every_s: float = 5.0,
+) -> wire.Message | None:
+    """`request` again and again until it is answered (None only if `stop` is set), saying
+    every few seconds what it waits for."""
+    first = time.monotonic()
+    said = first
+    while not stop.is_set():
+        msg = request(session, key, data, expected, timeout_s, parameters)
+        if msg is not None:
+            if time.monotonic() - first > log_every_s:
+                log.info("%s answered after %.1f s", what or key, time.monotonic() - first)
+            return msg
+        now = time.monotonic()
+        if now - said >= log_every_s:
+            log.info("waiting for %s (%.0f s)", what or key, now - first)
+            said = now
+        stop.wait(0.05)
+    return None
+
+
+@contextmanager
+def stop_on_signals(stop: threading.Event) -> Iterator[threading.Event]:
+    """Set `stop` on SIGINT or SIGTERM while inside (main thread only)."""
+    handler = lambda signum, frame: stop.set()  # noqa: E731
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def run_router(
+    listen: str | None = None,
+    config_file: Path | None = None,
+    stop: threading.Event | None = None,
+    ready: Callable[[], None] | None = None,
+) -> None:
+    """A Zenoh router through the Python API (no zenohd binary needed), until `stop`."""
+    stop = stop or threading.Event()
+    session = zenoh.open(router_config(listen, config_file))
+    log.info("router %s listening on %s", session.info.zid(), listen or config_file)
+    if ready is not None:
+        ready()
+    try:
+        stop.wait()
+    finally:
+        session.close()

@@ -1,0 +1,484 @@
+"""The one wire format: versioned msgpack messages, validated field by field on decode.
+
+A message is a msgpack map `{"v": WIRE_VERSION, "type": <name>, <field>: <value>, ...}`.
+Arrays travel as `{"dtype": "<f8" | "<i8" | "|b1", "shape": [...], "data": <raw bytes,
+little-endian, C order>}`. Each message type has a schema (`SCHEMAS`, documented in the
+README): field kinds, exact dtypes, shapes with named dimensions that must agree across the
+fields of one message, value bounds, finiteness, and a size limit. `decode` returns the fields
+only if every check passes, else raises `WireError` saying which field is wrong, so a receiver
+can count and log the rejection and change no state.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from fastslam.core.config import FilterConfig, MotionConfig, RobotModel, SensorConfig
+from fastslam.net.keys import check_name
+
+WIRE_VERSION = 1
+MIB = 1 << 20
+
+
+class WireError(ValueError):
+    """A message that does not decode or does not match its schema."""
+
+
+@dataclass(frozen=True)
+class Arr:
+    """An array field: exact dtype, shape of ints and dimension names, optional value range
+    `[lo, hi)` for integers (hi may be a dimension name, e.g. ancestors below "P")."""
+
+    dtype: str
+    shape: tuple[int | str, ...]
+    lo: int | None = None
+    hi: int | str | None = None
+
+
+@dataclass(frozen=True)
+class Num:
+    """A scalar: int, float or bool; floats must be finite; optional bounds (inclusive)."""
+
+    kind: type
+    lo: float | None = None
+    hi: float | None = None
+
+
+@dataclass(frozen=True)
+class Str:
+    """A string: from `choices`, or a key-safe name (`name=True`), or any up to `max_len`."""
+
+    choices: tuple[str, ...] | None = None
+    name: bool = False
+    max_len: int = 256
+
+
+@dataclass(frozen=True)
+class Schema:
+    fields: Mapping[str, Arr | Num | Str]
+    optional: frozenset[str] = field(default_factory=frozenset)
+    max_bytes: int = 256 * MIB
+
+
+F8, I8, B1 = "<f8", "<i8", "|b1"
+_DTYPES = {F8: np.float64, I8: np.int64, B1: np.bool_}
+_MAX_DIM = 1 << 24
+
+_ROBOT_FIELDS = {
+    "motion_kind": Str(choices=("bicycle", "unicycle")),
+    "wheelbase_m": Num(float, lo=0.0),
+    "control_std": Arr(F8, (2,)),
+    "noise_window_s": Num(float, lo=0.0),  # 0: per-step noise (MotionConfig None)
+    "range_std_m": Num(float, lo=0.0),
+    "bearing_std_rad": Num(float, lo=0.0),
+    "max_range_m": Num(float, lo=0.0),
+    "fov_rad": Num(float, lo=0.0),
+    "initial_pose": Arr(F8, (3,)),
+}
+_FILTER_FIELDS = {
+    "particles": Num(int, lo=1, hi=1 << 22),
+    "seed": Num(int, lo=0, hi=2**63 - 1),
+    "association": Str(choices=("known", "unknown")),
+    "resample_threshold": Num(float, lo=0.0, hi=1.0),
+    "resampler": Str(choices=("systematic", "stratified")),
+    "gate_accept": Num(float, lo=0.0),
+    "gate_new": Num(float, lo=0.0),
+    "candidate_margin_m": Num(float, lo=0.0),
+}
+_SENSOR_FIELDS = {k: _ROBOT_FIELDS[k] for k in ("range_std_m", "bearing_std_rad")} | {
+    k: _ROBOT_FIELDS[k] for k in ("max_range_m", "fov_rad")
+}
+_TRACK_RESULT = {
+    "mean": Arr(F8, ("P", 3)),
+    "chol": Arr(F8, ("P", 3, 3)),
+    "log_weight": Arr(F8, ("P",)),
+    "slots": Arr(I8, ("P", "Z"), lo=-1),
+    "associated": Arr(B1, ("P", "Z")),
+    "new": Arr(B1, ("P", "Z")),
+}
+
+SCHEMAS: dict[str, Schema] = {
+    # robot -> tracker (fastslam/<robot>/session): who the robot is.
+    "hello": Schema({"robot": Str(name=True), **_ROBOT_FIELDS}, max_bytes=64 * 1024),
+    # tracker -> robot: the reply to hello.
+    "welcome": Schema({"robot": Str(name=True), **_FILTER_FIELDS}, max_bytes=64 * 1024),
+    # robot -> tracker (fastslam/<robot>/frame).
+    "frame": Schema(
+        {
+            "seq": Num(int, lo=0, hi=2**62),
+            "t_s": Num(float),
+            "dt_s": Num(float, lo=0.0, hi=3600.0),
+            "control": Arr(F8, (2,)),
+            "z": Arr(F8, ("Z", 2)),
+            "z_ids": Arr(I8, ("Z",)),
+            "sent_s": Num(float),
+        },
+        max_bytes=1 * MIB,
+    ),
+    # tracker -> anyone (fastslam/<robot>/pose): the estimate after frame `seq`.
+    "pose": Schema(
+        {
+            "robot": Str(name=True),
+            "seq": Num(int, lo=0),
+            "t_s": Num(float),
+            "mean": Arr(F8, (3,)),
+            "cov": Arr(F8, (3, 3)),
+            "particles": Num(int, lo=1),
+            "map_seq": Num(int, lo=-1),
+            "resampled": Num(bool),
+            "tracker_s": Num(float, lo=0.0),
+            "workers_s": Num(float, lo=0.0),
+            "map_wait_s": Num(float, lo=0.0),
+        },
+        max_bytes=64 * 1024,
+    ),
+    # tracker -> mapper (fastslam/<robot>/mapper/start).
+    "start": Schema({"robot": Str(name=True), **_ROBOT_FIELDS, **_FILTER_FIELDS}),
+    # tracker -> mapper (fastslam/<robot>/mapper/slices): the slices for frame `seq`, of the
+    # map after record `min_seq` or later, for the predicted poses (unknown association's
+    # range test).
+    "slice_request": Schema(
+        {
+            "seq": Num(int, lo=0),
+            "min_seq": Num(int, lo=-1),
+            "poses": Arr(F8, ("P", 3)),
+            "z_ids": Arr(I8, ("Z",)),
+        }
+    ),
+    # mapper -> tracker: known association (the same for every particle) and its slices.
+    "known_slices": Schema(
+        {
+            "map_seq": Num(int, lo=-1),
+            "slots": Arr(I8, ("Z",), lo=-1),
+            "associated": Arr(B1, ("Z",)),
+            "new": Arr(B1, ("Z",)),
+            "new_ids": Arr(I8, ("Z",), lo=-1),
+            "mean": Arr(F8, ("P", "Z", 2)),
+            "cov": Arr(F8, ("P", "Z", 2, 2)),
+        }
+    ),
+    # mapper -> tracker: unknown association's candidates, columns in slot order.
+    "candidates": Schema(
+        {
+            "map_seq": Num(int, lo=-1),
+            "slots": Arr(I8, ("P", "C"), lo=-1),
+            "mean": Arr(F8, ("P", "C", 2)),
+            "cov": Arr(F8, ("P", "C", 2, 2)),
+            "count": Arr(I8, ("P",), lo=0),
+        }
+    ),
+    # tracker -> worker (fastslam/workers/<id>/job): rows lo..hi of robot's frame `seq`.
+    # The slices ride along as a nested known_slices or candidates message.
+    "track_job": Schema(
+        {
+            "robot": Str(name=True),
+            "seq": Num(int, lo=0),
+            "lo": Num(int, lo=0),
+            "hi": Num(int, lo=1),
+            **_SENSOR_FIELDS,
+            **{
+                k: _FILTER_FIELDS[k]
+                for k in ("association", "gate_accept", "gate_new", "candidate_margin_m")
+            },
+            "poses": Arr(F8, ("P", 3)),
+            "pose_cov": Arr(F8, ("P", 3, 3)),
+            "z": Arr(F8, ("Z", 2)),
+        }
+    ),
+    # worker -> tracker: the shard's proposals, weights and association.
+    "track_result": Schema(
+        {
+            "robot": Str(name=True),
+            "seq": Num(int, lo=0),
+            "lo": Num(int, lo=0),
+            "hi": Num(int, lo=1),
+            "compute_s": Num(float, lo=0.0),
+            **_TRACK_RESULT,
+        }
+    ),
+    # tracker -> mapper (fastslam/<robot>/mapper/record): one step record; `prev_seq` is the
+    # record before it (-1: the first), so the mapper applies records strictly in order.
+    "record": Schema(
+        {
+            "seq": Num(int, lo=0),
+            "prev_seq": Num(int, lo=-1),
+            "z": Arr(F8, ("Z", 2)),
+            "z_ids": Arr(I8, ("Z",)),
+            "poses": Arr(F8, ("P", 3)),
+            "log_w": Arr(F8, ("P",)),
+            "ancestors": Arr(I8, ("A",), lo=0, hi="P"),  # A = 0 (no resampling) or P
+            "slots": Arr(I8, ("P", "Z"), lo=-1),
+            "associated": Arr(B1, ("P", "Z")),
+            "new": Arr(B1, ("P", "Z")),
+        }
+    ),
+    # mapper -> anyone (fastslam/<robot>/map): landmarks start .. start + M of `total`.
+    "map": Schema(
+        {
+            "robot": Str(name=True),
+            "map_seq": Num(int, lo=-1),
+            "association": Str(choices=("known", "unknown")),
+            "total": Num(int, lo=0),
+            "start": Num(int, lo=0),
+            "ids": Arr(I8, ("M",)),
+            "mean": Arr(F8, ("M", 2)),
+            "cov": Arr(F8, ("M", 2, 2)),
+        }
+    ),
+    # any reply: acknowledged (`ok`) or refused with a reason.
+    "ack": Schema({"ok": Num(bool), "detail": Str(max_len=4096)}, max_bytes=64 * 1024),
+}
+NESTED = {"track_job": ("slices", ("known_slices", "candidates"))}
+
+
+def _pack_array(spec: Arr, value: Any) -> dict:
+    arr = np.ascontiguousarray(value, dtype=_DTYPES[spec.dtype])
+    return {"dtype": spec.dtype, "shape": list(arr.shape), "data": arr.astype(spec.dtype).tobytes()}
+
+
+def _bind(name: str, dim: int | str, size: int, dims: dict[str, int]) -> None:
+    if isinstance(dim, int):
+        if size != dim:
+            raise WireError(f"{name}: dimension is {size}, expected {dim}")
+    elif dims.setdefault(dim, size) != size:
+        raise WireError(f"{name}: dimension {dim} is {size}, but {dims[dim]} elsewhere")
+
+
+def _decode_array(name: str, spec: Arr, raw: Any, dims: dict[str, int]) -> np.ndarray:
+    if not isinstance(raw, dict) or set(raw) != {"dtype", "shape", "data"}:
+        raise WireError(f"{name}: expected an array {{dtype, shape, data}}")
+    if raw["dtype"] != spec.dtype:
+        raise WireError(f"{name}: dtype {raw['dtype']!r}, expected {spec.dtype!r}")
+    shape = raw["shape"]
+    if (
+        not isinstance(shape, list)
+        or len(shape) != len(spec.shape)
+        or not all(type(s) is int and 0 <= s <= _MAX_DIM for s in shape)
+    ):
+        raise WireError(f"{name}: shape {shape!r}, expected {len(spec.shape)} dimensions")
+    data = raw["data"]
+    if not isinstance(data, bytes):
+        raise WireError(f"{name}: data must be bytes")
+    itemsize = np.dtype(spec.dtype).itemsize
+    if len(data) != math.prod(shape) * itemsize:
+        raise WireError(f"{name}: {len(data)} bytes do not fill shape {shape}")
+    for dim, size in zip(spec.shape, shape, strict=True):
+        _bind(name, dim, size, dims)
+    if spec.dtype == B1:
+        as_bytes = np.frombuffer(data, dtype=np.uint8)
+        if as_bytes.size and as_bytes.max() > 1:
+            raise WireError(f"{name}: booleans must be 0 or 1")
+    arr = np.frombuffer(data, dtype=spec.dtype).reshape(shape).astype(_DTYPES[spec.dtype])
+    if spec.dtype == F8 and not np.isfinite(arr).all():
+        raise WireError(f"{name}: NaN or infinite values")
+    if spec.lo is not None and arr.size and arr.min() < spec.lo:
+        raise WireError(f"{name}: values below {spec.lo}")
+    if spec.hi is not None and arr.size:
+        hi = spec.hi if isinstance(spec.hi, int) else dims.get(spec.hi)
+        if hi is not None and arr.max() >= hi:
+            raise WireError(f"{name}: values must be below {hi}")
+    return arr
+
+
+def _check_scalar(name: str, spec: Num | Str, value: Any) -> Any:
+    if isinstance(spec, Str):
+        if not isinstance(value, str) or len(value) > spec.max_len:
+            raise WireError(f"{name}: expected a string of at most {spec.max_len} characters")
+        if spec.choices is not None and value not in spec.choices:
+            raise WireError(f"{name}: {value!r} is not one of {', '.join(spec.choices)}")
+        if spec.name:
+            try:
+                check_name(value)
+            except ValueError as exc:
+                raise WireError(f"{name}: {exc}") from None
+        return value
+    if spec.kind is bool:
+        if type(value) is not bool:
+            raise WireError(f"{name}: expected a boolean")
+        return value
+    if spec.kind is int:
+        if type(value) is not int:
+            raise WireError(f"{name}: expected an integer, got {type(value).__name__}")
+    else:
+        if type(value) not in (int, float):
+            raise WireError(f"{name}: expected a number, got {type(value).__name__}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise WireError(f"{name}: must be finite")
+    if spec.lo is not None and value < spec.lo:
+        raise WireError(f"{name}: {value} is below {spec.lo}")
+    if spec.hi is not None and value > spec.hi:
+        raise WireError(f"{name}: {value} is above {spec.hi}")
+    return value
+
+
+def _encode_fields(kind: str, fields: Mapping[str, Any]) -> dict:
+    schema = SCHEMAS[kind]
+    out: dict[str, Any] = {"v": WIRE_VERSION, "type": kind}
+    for name, spec in schema.fields.items():
+        if name not in fields:
+            if name in schema.optional:
+                continue
+            raise WireError(f"{kind}.{name}: missing")
+        value = fields[name]
+        if isinstance(spec, Arr):
+            out[name] = _pack_array(spec, value)
+        elif isinstance(spec, Num):
+            out[name] = spec.kind(value)
+        else:
+            out[name] = str(value)
+    nested = NESTED.get(kind)
+    if nested is not None:
+        if nested[0] not in fields:
+            raise WireError(f"{kind}.{nested[0]}: missing")
+        sub_kind, sub = fields[nested[0]]
+        if sub_kind not in nested[1]:
+            raise WireError(f"{kind}.{nested[0]}: cannot nest {sub_kind!r}")
+        out[nested[0]] = _encode_fields(sub_kind, sub)
+    return out
+
+
+def encode(kind: str, fields: Mapping[str, Any]) -> bytes:
+    """The wire bytes of message `kind`; checks them with `decode` so nothing invalid leaves."""
+    if kind not in SCHEMAS:
+        raise WireError(f"unknown message type {kind!r}")
+    data = msgpack.packb(_encode_fields(kind, fields), use_bin_type=True)
+    decode(data, kind)
+    return data
+
+
+def _decode_fields(raw: Any, expected: tuple[str, ...], dims: dict[str, int]) -> Message:
+    if not isinstance(raw, dict):
+        raise WireError("message is not a map")
+    version = raw.get("v")
+    if type(version) is not int or version != WIRE_VERSION:  # not True or 1.0
+        raise WireError(f"wire version {version!r}, this build speaks {WIRE_VERSION}")
+    kind = raw.get("type")
+    if kind not in expected:
+        raise WireError(f"message type {kind!r}, expected {' or '.join(expected)}")
+    schema = SCHEMAS[kind]
+    nested = NESTED.get(kind)
+    allowed = {"v", "type", *schema.fields, *([nested[0]] if nested else [])}
+    unknown = set(raw) - allowed
+    if unknown:
+        raise WireError(f"{kind}: unknown fields {sorted(map(str, unknown))}")
+    out: dict[str, Any] = {}
+    for name, spec in schema.fields.items():
+        if name not in raw:
+            if name in schema.optional:
+                continue
+            raise WireError(f"{kind}.{name}: missing")
+        label = f"{kind}.{name}"
+        if isinstance(spec, Arr):
+            out[name] = _decode_array(label, spec, raw[name], dims)
+        else:
+            out[name] = _check_scalar(label, spec, raw[name])
+    if nested is not None:
+        if nested[0] not in raw:
+            raise WireError(f"{kind}.{nested[0]}: missing")
+        try:
+            out[nested[0]] = _decode_fields(raw[nested[0]], nested[1], dims)
+        except WireError as exc:
+            raise WireError(f"{kind}.{nested[0]}: {exc}") from None
+    return Message(kind, out)
+
+
+@dataclass(frozen=True, eq=False)
+class Message:
+    """A decoded, validated message: its type and fields (arrays as numpy arrays)."""
+
+    kind: str
+    fields: dict[str, Any]
+
+    def __getitem__(self, name: str) -> Any:
+        return self.fields[name]
+
+
+def decode(data: bytes, expected: str | tuple[str, ...]) -> Message:
+    """Decode and validate wire bytes as one of the `expected` message types."""
+    expected = (expected,) if isinstance(expected, str) else tuple(expected)
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise WireError("payload is not bytes")
+    limit = max(SCHEMAS[k].max_bytes for k in expected)
+    size = memoryview(data).nbytes  # len() of a memoryview counts items, not bytes
+    if size > limit:
+        raise WireError(f"payload of {size} bytes exceeds the limit of {limit}")
+    try:
+        raw = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types on garbage
+        raise WireError(f"not msgpack: {type(exc).__name__}: {exc}") from None
+    msg = _decode_fields(raw, expected, {})
+    if size > SCHEMAS[msg.kind].max_bytes:
+        raise WireError(f"{msg.kind} of {size} bytes exceeds its limit")
+    return msg
+
+
+# Conversions between configuration dataclasses and message fields.
+
+
+def robot_fields(robot: RobotModel) -> dict[str, Any]:
+    m, s = robot.motion, robot.sensor
+    return {
+        "motion_kind": m.kind,
+        "wheelbase_m": m.wheelbase_m,
+        "control_std": np.asarray(m.control_std, dtype=float),
+        "noise_window_s": 0.0 if m.noise_window_s is None else m.noise_window_s,
+        **sensor_fields(s),
+        "initial_pose": np.asarray(robot.initial_pose, dtype=float),
+    }
+
+
+def sensor_fields(s: SensorConfig) -> dict[str, Any]:
+    return {
+        "range_std_m": s.range_std_m,
+        "bearing_std_rad": s.bearing_std_rad,
+        "max_range_m": s.max_range_m,
+        "fov_rad": s.fov_rad,
+    }
+
+
+def sensor_from(msg: Message) -> SensorConfig:
+    try:
+        return SensorConfig(
+            msg["range_std_m"], msg["bearing_std_rad"], msg["max_range_m"], msg["fov_rad"]
+        )
+    except ValueError as exc:
+        raise WireError(f"{msg.kind}: {exc}") from None
+
+
+def robot_from(msg: Message) -> RobotModel:
+    """The RobotModel in a hello or start message (its own checks apply)."""
+    window = msg["noise_window_s"]
+    try:
+        motion = MotionConfig(
+            msg["motion_kind"],
+            msg["wheelbase_m"],
+            tuple(float(v) for v in msg["control_std"]),
+            None if window == 0 else window,
+        )
+    except ValueError as exc:
+        raise WireError(f"{msg.kind}: {exc}") from None
+    pose = tuple(float(v) for v in msg["initial_pose"])
+    return RobotModel(motion, sensor_from(msg), pose)
+
+
+def filter_fields(cfg: FilterConfig) -> dict[str, Any]:
+    return {name: getattr(cfg, name) for name in _FILTER_FIELDS}
+
+
+def filter_from(msg: Message) -> FilterConfig:
+    """The FilterConfig in a welcome or start message (its own checks apply)."""
+    try:
+        return FilterConfig(**{name: msg[name] for name in _FILTER_FIELDS})
+    except ValueError as exc:
+        raise WireError(f"{msg.kind}: {exc}") from None
+
+
+def ack(ok: bool = True, detail: str = "") -> bytes:
+    return encode("ack", {"ok": ok, "detail": detail[:4096]})
