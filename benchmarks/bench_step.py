@@ -31,10 +31,8 @@ def to_reference(state) -> list[RefParticle]:
     """The core's particle set as reference particles (known association)."""
     out = []
     for p in range(state.particles):
-        lms = {
-            int(state.lm_ids[s]): (state.lm_mean[p, s].copy(), state.lm_cov[p, s].copy())
-            for s in range(int(state.lm_count[p]))
-        }
+        slots, mean, cov = state.landmarks.particle(p)
+        lms = {int(s): (mean[k], cov[k]) for k, s in enumerate(slots)}
         out.append(
             RefParticle(state.poses[p].copy(), state.pose_cov[p].copy(), float(state.log_w[p]), lms)
         )

@@ -24,29 +24,36 @@ from fastslam.core.frames import Frame
 from fastslam.core.mapping import apply_record, map_slices
 from fastslam.core.observation import observe
 from fastslam.core.state import ParticleState
+from fastslam.core.store import Landmarks
 from fastslam.core.tracking import conclude, track_particles
 
 NEAR = 35
 
 
 def synthetic_state(p: int, m: int, rng: np.random.Generator) -> ParticleState:
+    """M landmarks shared by every particle (a prior map), the NEAR ones in reach changed in
+    each particle (its own estimates of what it has seen)."""
     near = rng.uniform(-25, 25, (NEAR, 2))
     side = int(np.ceil(np.sqrt(max(m - NEAR, 1))))
     grid = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2) * 5.0
     far = 1000.0 + grid[: m - NEAR]
     truth = np.concatenate([near, far])[:m]
-    lm_mean = truth[None] + rng.normal(0, 0.1, (p, m, 2))
-    lm_cov = np.tile(np.eye(2) * 0.01, (p, m, 1, 1))
+    cov = np.tile(np.eye(2) * 0.01, (m, 1, 1))
+    shared = Landmarks.shared(p, truth, cov)
+    k = min(NEAR, m)
+    own = truth[None, :k] + rng.normal(0, 0.1, (p, k, 2))
+    landmarks = shared.write(
+        np.repeat(np.arange(p), k),
+        np.tile(np.arange(k), p),
+        own.reshape(-1, 2),
+        np.tile(cov[:k], (p, 1, 1)),
+    )
     poses = rng.normal(0, 0.05, (p, 3))
     return ParticleState(
         poses=poses,
         pose_cov=np.tile(np.diag([0.01, 0.01, 0.001]), (p, 1, 1)),
         log_w=np.full(p, -np.log(p)),
-        lm_mean=lm_mean,
-        lm_cov=lm_cov,
-        lm_count=np.full(p, m, dtype=np.int64),
-        lm_ids=np.arange(m, dtype=np.int64),
-        lm_box=np.stack([lm_mean.min(axis=0), lm_mean.max(axis=0)], axis=1),
+        landmarks=landmarks,
     ), truth
 
 

@@ -343,12 +343,7 @@ class Tracker:
         parts = [done[lo] for lo in sorted(done)]
         cat = lambda name: np.concatenate([m[name] for m in parts])  # noqa: E731
         prop = Proposal(cat("mean"), cat("chol"), cat("log_weight"))
-        new_ids = (
-            slices.association.new_ids
-            if tr.cfg.association == "known"
-            else np.full(frame.z.shape[0], -1, dtype=np.int64)
-        )
-        assoc = Association(cat("slots"), cat("associated"), cat("new"), new_ids)
+        assoc = Association(cat("slots"), cat("associated"), cat("new"))
         return prop, assoc, [(m["lo"], m["compute_s"]) for m in parts]
 
     def _publish(self, tr, frame, mean, cov, map_seq, resampled, start, workers_s, map_wait_s):

@@ -31,7 +31,7 @@ from fastslam.core.config import FilterConfig, RobotModel
 from fastslam.core.estimate import MapEstimate, PoseEstimate
 from fastslam.core.filter import step
 from fastslam.core.rng import Stream, normals
-from fastslam.core.state import ParticleState, empty_boxes, initial_state
+from fastslam.core.state import ParticleState, PriorMap, initial_state
 
 log = logging.getLogger("robot_agent.deadline")
 
@@ -45,30 +45,15 @@ def seeded_state(
     seq: int,
 ) -> ParticleState:
     """Q particles drawn from N(mean, cov), each holding the map `landmarks` (MapEstimate or
-    None); draws from Philox keyed by (seed, FALLBACK stream, frame seq, particle)."""
-    state = initial_state(robot, cfg)
-    p = cfg.particles
+    None, stored once and shared); draws from Philox keyed by (seed, FALLBACK stream, frame
+    seq, particle)."""
+    prior = None if landmarks is None else PriorMap(landmarks.ids, landmarks.means, landmarks.covs)
+    state = initial_state(robot, cfg, prior)
     chol = np.linalg.cholesky(0.5 * (cov + cov.T) + 1e-12 * np.eye(3))
-    n = normals(cfg.seed, Stream.FALLBACK, seq, np.arange(p), 3)
+    n = normals(cfg.seed, Stream.FALLBACK, seq, np.arange(cfg.particles), 3)
     poses = mean[None, :] + n @ chol.T
     poses[:, 2] = np.arctan2(np.sin(poses[:, 2]), np.cos(poses[:, 2]))
-    state = replace(state, poses=poses)
-    if landmarks is None or len(landmarks.ids) == 0:
-        return state
-    m = len(landmarks.ids)
-    lm_mean = np.tile(landmarks.means[None], (p, 1, 1))
-    box = empty_boxes(m)
-    box[:, 0] = box[:, 1] = landmarks.means
-    return replace(
-        state,
-        lm_mean=lm_mean,
-        lm_cov=np.tile(landmarks.covs[None], (p, 1, 1, 1)),
-        lm_count=np.full(p, m, dtype=np.int64),
-        lm_ids=(
-            landmarks.ids.copy() if cfg.association == "known" else np.full(m, -1, dtype=np.int64)
-        ),
-        lm_box=box,
-    )
+    return replace(state, poses=poses)
 
 
 class Fallback:

@@ -43,7 +43,7 @@ def bad_frames() -> dict[str, bytes]:
     return {
         "garbage": b"\x00\xffnot a message",
         "empty": b"",
-        "wrong version": mutate(good, v=2),
+        "wrong version": mutate(good, v=1),
         "wrong type": mutate(good, type="pose"),
         "missing field": mutate(good, control=None),
         "wrong dtype": mutate(good, control=array("<f4", [2], [3.0, 0.0])),
@@ -140,7 +140,7 @@ def test_bad_input_is_rejected_and_changes_nothing(attacked_run):
     reasons = "\n".join(frame_rejections)
     for expected in (
         "not msgpack",
-        "wire version 2",
+        "wire version 1",
         "message type 'pose'",
         "frame.control",
         "'<f4'",
@@ -174,7 +174,7 @@ def test_plain_client_gets_pose_and_map(attacked_run):
     _, out, _, plain = attacked_run
     (pose_bytes,) = plain["pose"]
     pose = msgpack.unpackb(pose_bytes)
-    assert pose["v"] == 1 and pose["type"] == "pose" and pose["robot"] == ROBOT
+    assert pose["v"] == 2 and pose["type"] == "pose" and pose["robot"] == ROBOT
     t_s, poses = read_tum(out / "estimate.tum")
     assert pose["seq"] == len(t_s) - 1 and pose["t_s"] == t_s[-1]
     np.testing.assert_allclose(decode_array(pose["mean"])[:2], poses[-1, :2], atol=1e-12)

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from fastslam.core.config import FilterConfig
+from fastslam.core.estimate import state_map
 from fastslam.core.filter import step
 from fastslam.core.state import initial_state
 from fastslam.sources.scenario import load_scenario
@@ -21,16 +22,26 @@ SCENARIO = Path(__file__).parent / "data" / "example_webmap.json"
 TOL = 1e-9
 
 
-def assert_same(state, particles, association):
+def assert_same(state, particles):
     for p, ref in enumerate(particles):
         np.testing.assert_allclose(state.poses[p], ref.pose, rtol=0, atol=TOL)
         np.testing.assert_allclose(state.pose_cov[p], ref.pose_cov, rtol=0, atol=TOL)
         assert state.log_w[p] == pytest.approx(ref.log_w, abs=1e-8)
-        assert state.lm_count[p] == len(ref.landmarks)
-        for key, (mean, cov) in ref.landmarks.items():
-            slot = int(np.nonzero(state.lm_ids == key)[0][0]) if association == "known" else key
-            np.testing.assert_allclose(state.lm_mean[p, slot], mean, rtol=0, atol=TOL)
-            np.testing.assert_allclose(state.lm_cov[p, slot], cov, rtol=0, atol=TOL)
+        # The reference's key: the identity (known) or the creation order (unknown, the slot).
+        slots, mean, cov = state.landmarks.particle(p)
+        keys = slots if state.ids is None else state.ids.ids_of_slots()[slots]
+        assert sorted(keys.tolist()) == sorted(ref.landmarks)
+        for k, key in enumerate(keys):
+            np.testing.assert_allclose(mean[k], ref.landmarks[key][0], rtol=0, atol=TOL)
+            np.testing.assert_allclose(cov[k], ref.landmarks[key][1], rtol=0, atol=TOL)
+
+
+def assert_same_map(state, ref_map, association):
+    est = state_map(state, association)
+    assert est.ids.tolist() == sorted(ref_map)
+    for k, key in enumerate(est.ids):
+        np.testing.assert_allclose(est.means[k], ref_map[key][0], rtol=0, atol=TOL)
+        np.testing.assert_allclose(est.covs[k], ref_map[key][1], rtol=0, atol=TOL)
 
 
 @pytest.mark.parametrize(
@@ -61,7 +72,8 @@ def test_vectorised_step_equals_reference(association, particles, threshold):
             resampled += 1
         if info.association is not None:
             new_landmarks += int(info.association.new.sum())
-        assert_same(state, refs, association)
+        assert_same(state, refs)
+        assert_same_map(state, ref.map_estimate, association)
     # The comparison covered what it is meant to cover.
     assert resampled >= 3
     assert new_landmarks >= particles

@@ -29,9 +29,9 @@ def test_two_loops_stay_finite(association):
     for arr in (state.poses, state.pose_cov, state.log_w):
         assert np.all(np.isfinite(arr))
     for p in range(state.particles):
-        m = int(state.lm_count[p])
-        assert np.all(np.isfinite(state.lm_mean[p, :m]))
-        assert np.all(np.linalg.eigvalsh(state.lm_cov[p, :m]) > 0)
+        slots, mean, cov = state.landmarks.particle(p)
+        assert np.all(np.isfinite(mean))
+        assert np.all(np.linalg.eigvalsh(cov) > 0)
+        if association == "known":
+            assert len(slots) == len(recording.truth_landmarks) - 5  # 30 of 35 are seen
     assert np.all(np.linalg.eigvalsh(state.pose_cov) >= -1e-12)
-    if association == "known":
-        assert state.lm_count[0] == len(recording.truth_landmarks) - 5  # 30 of 35 are seen

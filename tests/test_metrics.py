@@ -190,6 +190,54 @@ def test_assignment_max_distance_excludes_far_pairs():
     assert metrics.landmark_rmse_assigned_m(np.zeros((0, 2)), truth)[1] == 0
 
 
+def _brute_force_gated(est, truth, gate):
+    """The most pairs within the gate, and of those the least squared distance: every partial
+    matching enumerated."""
+    best = (0, 0.0)
+    n = len(truth)
+
+    def extend(i, used, count, total):
+        nonlocal best
+        if i == len(est):
+            if count > best[0] or (count == best[0] and total < best[1]):
+                best = (count, total)
+            return
+        extend(i + 1, used, count, total)
+        for j in range(n):
+            d2 = float(np.sum((est[i] - truth[j]) ** 2))
+            if j not in used and d2 <= gate * gate:
+                extend(i + 1, used | {j}, count + 1, total + d2)
+
+    extend(0, frozenset(), 0, 0.0)
+    return best
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_gated_assignment_is_the_largest_cheapest_matching(seed):
+    rng = np.random.default_rng(seed)
+    # Clusters, so that the gate makes groups with real choices, and stragglers.
+    truth = np.concatenate([rng.normal(c, 0.8, (3, 2)) for c in ((0, 0), (20, 0))])
+    truth = np.concatenate([truth, rng.uniform(40, 60, (2, 2))])
+    est = np.concatenate([truth[:6] + rng.normal(0, 0.7, (6, 2)), rng.uniform(-5, 65, (2, 2))])
+    rng.shuffle(est)
+    count, total = _brute_force_gated(est, truth, 1.5)
+    rmse, pairs = metrics.landmark_rmse_assigned_m(est, truth, max_distance_m=1.5)
+    assert pairs == count
+    if count:
+        assert rmse == pytest.approx(np.sqrt(total / count), rel=1e-12)
+
+
+def test_gated_assignment_scales_to_large_maps():
+    rng = np.random.default_rng(9)
+    truth = rng.uniform(0, 3000, (100_000, 2))
+    est = truth + rng.normal(0, 0.05, truth.shape)  # far below the spacing: no swaps pay
+    rmse, pairs = metrics.landmark_rmse_assigned_m(est, truth, max_distance_m=1.0)
+    assert pairs == len(truth)
+    # Optimal: no worse than the identity pairing, and only a few close pairs swap.
+    identity = np.sqrt(np.mean(np.sum((est - truth) ** 2, axis=1)))
+    assert 0.999 * identity <= rmse <= identity
+
+
 def _random_spd3(rng: np.random.Generator) -> np.ndarray:
     a = np.array([[0.5], [0.3], [0.05]]) * rng.normal(size=(3, 3))  # heading std << pi
     return a @ a.T + np.diag([1e-3, 1e-3, 1e-5])

@@ -82,10 +82,9 @@ FILTER = FilterConfig(
 def _known_slices(rng: np.random.Generator) -> dict:
     return {
         "map_seq": 3,
-        "slots": np.array([0, -1, 2]),
-        "associated": np.array([True, False, False]),
-        "new": np.array([False, False, True]),
-        "new_ids": np.array([-1, -1, 9]),
+        "slots": np.tile([0, -1, 9], (P, 1)),
+        "associated": np.tile([True, False, False], (P, 1)),
+        "new": np.tile([False, False, True], (P, 1)),
         "mean": rng.normal(0.0, 10.0, (P, Z, 2)),
         "cov": _spd(rng, (P, Z), 2),
     }
@@ -364,7 +363,7 @@ def test_wire_layout(kind, nested):
     """The documented layout: v, type, and arrays as {dtype, shape, data} little-endian C order."""
     fields = valid_fields(kind, nested)
     raw = unpacked(kind, nested)
-    assert raw["v"] == WIRE_VERSION == 1
+    assert raw["v"] == WIRE_VERSION == 2
     assert raw["type"] == kind
     for name, spec in SCHEMAS[kind].fields.items():
         if isinstance(spec, Arr):
@@ -375,7 +374,7 @@ def test_wire_layout(kind, nested):
                 "data": arr.astype(spec.dtype).tobytes(order="C"),
             }
     if kind in NESTED:
-        assert raw["slices"]["type"] == nested and raw["slices"]["v"] == 1
+        assert raw["slices"]["type"] == nested and raw["slices"]["v"] == 2
 
 
 def test_encode_normalises_layout_and_byte_order():
@@ -452,8 +451,7 @@ def test_record_conversion_round_trip(resampled):
 
 def _known(p: int) -> KnownSlices:
     f = _known_slices(np.random.default_rng(2))
-    tile = lambda a: np.tile(a, (p, 1))  # noqa: E731
-    assoc = Association(tile(f["slots"]), tile(f["associated"]), tile(f["new"]), f["new_ids"])
+    assoc = Association(f["slots"][:p], f["associated"][:p], f["new"][:p])
     return KnownSlices(assoc, f["mean"][:p], f["cov"][:p])
 
 
@@ -470,7 +468,6 @@ def test_known_slices_conversion_round_trip(p):
         got, want = getattr(back.association, name), getattr(slices.association, name)
         assert got.dtype == want.dtype and got.shape == want.shape == (p, Z), name
         np.testing.assert_array_equal(got, want)
-    np.testing.assert_array_equal(back.association.new_ids, slices.association.new_ids)
     np.testing.assert_array_equal(back.mean, slices.mean)
     np.testing.assert_array_equal(back.cov, slices.cov)
 
@@ -503,7 +500,7 @@ def test_track_job_with_sliced_rows_round_trip():
 def test_result_conversion_round_trip():
     f = valid_fields("track_result")
     prop = Proposal(f["mean"], f["chol"], f["log_weight"])
-    assoc = Association(f["slots"], f["associated"], f["new"], np.full(Z, -1))
+    assoc = Association(f["slots"], f["associated"], f["new"])
     fields = result_fields("robot_1", 12, 5, prop, assoc)
     assert fields["hi"] == 5 + P
     fields["compute_s"] = 0.01
@@ -577,11 +574,11 @@ def test_not_a_map(raw):
     rejects(raw, ALL_KINDS, "not a map")
 
 
-@pytest.mark.parametrize("version", [0, 2, -1, 2**64 - 1, True, 1.0, "1", None, b"\x01", [1]])
+@pytest.mark.parametrize("version", [0, 1, 3, -1, 2**64 - 1, True, 2.0, "2", None, b"\x02", [2]])
 def test_wrong_version(version):
     raw = unpacked("frame")
     raw["v"] = version
-    rejects(raw, "frame", r"wire version .*speaks 1")
+    rejects(raw, "frame", r"wire version .*speaks 2")
 
 
 def test_missing_version():
@@ -592,8 +589,8 @@ def test_missing_version():
 
 def test_nested_version_checked():
     raw = unpacked("track_job")
-    raw["slices"]["v"] = 2
-    rejects(raw, "track_job", r"track_job\.slices: wire version 2")
+    raw["slices"]["v"] = 1
+    rejects(raw, "track_job", r"track_job\.slices: wire version 1")
 
 
 @pytest.mark.parametrize("kind", ["nope", "", None, 3, "Frame", ["frame"]])
@@ -772,8 +769,8 @@ def test_inconsistent_dimensions_across_nesting():
         }
         rejects(raw, "track_job", rf"track_job\.slices: {nested}\.{field}: dimension P is 4")
     raw = unpacked("track_job")  # Z of the nested known_slices and of the job's z
-    raw["slices"]["new_ids"] = {"dtype": "<i8", "shape": [Z + 1], "data": bytes(8 * (Z + 1))}
-    rejects(raw, "track_job", r"known_slices\.new_ids: dimension Z is 4, but 3 elsewhere")
+    raw["slices"]["slots"] = {"dtype": "<i8", "shape": [P, Z + 1], "data": bytes(8 * P * (Z + 1))}
+    rejects(raw, "track_job", r"known_slices\.slots: dimension Z is 4, but 3 elsewhere")
 
 
 @pytest.mark.parametrize("delta", [-1, 1, -8, 8, -48])
@@ -994,7 +991,6 @@ def _set_ints(raw: dict, field: str, index: int, value: int) -> None:
         ("record", "slots", -(2**63), "values below -1"),
         ("track_result", "slots", -2, "values below -1"),
         ("known_slices", "slots", -3, "values below -1"),
-        ("known_slices", "new_ids", -2, "values below -1"),
         ("candidates", "slots", -2, "values below -1"),
         ("candidates", "count", -1, "values below 0"),
     ],
@@ -1320,7 +1316,7 @@ SPECIAL = [
 ]
 _special = st.sampled_from(SPECIAL)
 _bad_versions = st.sampled_from(
-    [v for v in [*SPECIAL, "1", 1.0, True] if not (type(v) is int and v == 1)]
+    [v for v in [*SPECIAL, "2", 2.0, True, 1] if not (type(v) is int and v == 2)]
 )
 _ARRAY_OPS = ["dtype", "shape", "data_random", "data_special", "data_length", "array_extra"]
 _OPS = ["delete", "add_unknown", "replace", "special", "version", "type", *_ARRAY_OPS * 2]

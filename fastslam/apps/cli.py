@@ -108,18 +108,31 @@ def filter_config(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         parser.error(str(exc))
 
 
+def load_prior(args: argparse.Namespace, parser: argparse.ArgumentParser):
+    """The map named by --prior-map (None without); parser errors name the bad field."""
+    if args.prior_map is None:
+        return None
+    from fastslam.sources.prior import PriorMapError, load_prior_map
+
+    try:
+        return load_prior_map(args.prior_map)
+    except PriorMapError as exc:
+        parser.error(str(exc))
+
+
 def cmd_run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from fastslam.evaluation.runner import run_filter, write_outputs
 
     recording = load_source(args, parser)
     cfg = filter_config(args, parser)
+    prior = load_prior(args, parser)
     viewer = None
     target = rerun_target(args, parser)
     if target is not None:
         from fastslam.apps.viz import Viewer
 
         viewer = Viewer(target, recording_id=f"{recording.name}-seed{cfg.seed}")
-    result = run_filter(recording, cfg, viewer=viewer)
+    result = run_filter(recording, cfg, viewer=viewer, prior=prior)
     if viewer is not None:
         viewer.close()
     summary = write_outputs(args.out, result)
@@ -128,6 +141,33 @@ def cmd_run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         f"ATE {summary['ate_rmse_m']:.3f} m, landmarks {summary['landmarks_mapped']} "
         f"(RMSE {summary['landmark_rmse_m']:.3f} m), {summary['wall_s']:.1f} s -> {args.out}"
     )
+    return 0
+
+
+def cmd_scenario(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from fastslam.evaluation.outputs import write_json, write_map_json
+    from fastslam.sources.scenario import scenario_document
+    from fastslam.sources.worldgen import WorldSpec, make_world, true_map
+
+    try:
+        spec = WorldSpec(
+            area_km2=args.area_km2,
+            landmarks=args.landmarks,
+            seed=args.seed,
+            waypoints=args.waypoints,
+            loops=args.loops,
+        )
+        scenario = make_world(spec, name=args.out.stem)
+        prior = true_map(scenario, args.prior_std_m, args.seed)
+    except ValueError as exc:
+        parser.error(str(exc))
+    write_json(args.out, scenario_document(scenario))
+    print(
+        f"{args.out}: {args.landmarks} landmarks on {args.area_km2} km², {args.waypoints} waypoints"
+    )
+    if args.prior_map is not None:
+        write_map_json(args.prior_map, prior.ids, prior.means, prior.covs)
+        print(f"{args.prior_map}: its true map, std {args.prior_std_m} m")
     return 0
 
 
@@ -250,6 +290,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_filter_arguments(run)
     run.add_argument("--out", type=Path, default=Path("out/run"), help="output directory")
     run.add_argument(
+        "--prior-map", type=Path, default=None, help="start from this map (a run's map.json)"
+    )
+    run.add_argument(
         "--rerun",
         default=None,
         metavar="spawn|save:PATH|connect[:URL]|serve",
@@ -308,6 +351,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_link_arguments(demo)
     demo.set_defaults(handler=cmd_demo)
+
+    scenario = sub.add_parser("scenario", help="write a large simulated world and its true map")
+    scenario.add_argument("--area-km2", type=float, default=5.6, help="area of the square world")
+    scenario.add_argument("--landmarks", type=int, default=100_000, help="landmarks in it")
+    scenario.add_argument("--seed", type=int, default=0, help="seed of the world")
+    scenario.add_argument("--waypoints", type=int, default=24, help="waypoints of the route")
+    scenario.add_argument("--loops", type=int, default=1, help="times round the route")
+    scenario.add_argument("--out", type=Path, required=True, help="scenario file to write")
+    scenario.add_argument(
+        "--prior-map", type=Path, default=None, help="also write the true map here (map.json)"
+    )
+    scenario.add_argument(
+        "--prior-std-m", type=float, default=0.1, help="position error of that map's landmarks"
+    )
+    scenario.set_defaults(handler=cmd_scenario)
 
     study = sub.add_parser("study", help="the offloading study: CSV, plots and report.md")
     study.add_argument("--quick", action="store_true", help="a small study, under 3 minutes")

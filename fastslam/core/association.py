@@ -17,13 +17,11 @@ class Association:
 
     slots: the landmark slot the observation updates (associated) or creates (new), else -1.
     associated / new: the two masks; neither set means ignored.
-    new_ids `(Z,)`: known association only, the identity to store in each new slot (-1 else).
     """
 
     slots: np.ndarray
     associated: np.ndarray
     new: np.ndarray
-    new_ids: np.ndarray
 
     @property
     def any_new(self) -> bool:
@@ -31,44 +29,31 @@ class Association:
 
     def select(self, ancestors: np.ndarray) -> Association:
         """The rows of `ancestors (P,)`: a resampled particle keeps its ancestor's association."""
-        return Association(
-            self.slots[ancestors], self.associated[ancestors], self.new[ancestors], self.new_ids
-        )
+        return Association(self.slots[ancestors], self.associated[ancestors], self.new[ancestors])
+
+    def rows(self, lo: int, hi: int) -> Association:
+        return Association(self.slots[lo:hi], self.associated[lo:hi], self.new[lo:hi])
 
 
-def associate_known(
-    z_ids: np.ndarray, lm_ids: np.ndarray, lm_used: int, particles: int
-) -> Association:
-    """Known association: identities name the landmarks; the slot layout is shared.
+def first_uses(z_ids: np.ndarray) -> np.ndarray:
+    """`(Z,)`: observations whose identity is >= 0 and not used earlier in the frame (ALGORITHM.md
+    2: an identity seen twice in one frame, or below 0, is ignored after its first use)."""
+    first = np.zeros(z_ids.shape[0], dtype=bool)
+    _, index = np.unique(z_ids, return_index=True)
+    first[index] = True
+    return first & (z_ids >= 0)
 
-    z_ids `(Z,)`, lm_ids `(M,)` identity per slot; lm_used: slots in use (same for every
-    particle). An identity seen twice in one frame, or below 0, is ignored after its first use.
-    """
-    used = lm_ids[:lm_used]
-    # One vectorised lookup per observation: no Python loop over the map, whose size the
-    # tracker's latency must not depend on.
-    match = used[None, :] == z_ids[:, None]
-    slot_of = {
-        int(i): int(np.argmax(row)) for i, row in zip(z_ids, match, strict=True) if row.any()
-    }
-    z = z_ids.shape[0]
-    slots = np.full(z, -1, dtype=np.int64)
-    associated = np.zeros(z, dtype=bool)
-    new = np.zeros(z, dtype=bool)
-    new_ids = np.full(z, -1, dtype=np.int64)
-    seen: set[int] = set()
-    next_slot = lm_used
-    for j, ident in enumerate(int(i) for i in z_ids):
-        if ident < 0 or ident in seen:
-            continue
-        seen.add(ident)
-        if ident in slot_of:
-            slots[j], associated[j] = slot_of[ident], True
-        else:
-            slots[j], new[j], new_ids[j] = next_slot, True, ident
-            next_slot += 1
-    tile = lambda a: np.tile(a, (particles, 1))  # noqa: E731
-    return Association(tile(slots), tile(associated), tile(new), new_ids)
+
+def associate_known(slots: np.ndarray, has: np.ndarray) -> Association:
+    """Known association: the identity names the landmark.
+
+    slots `(Z,)`: the slot of each observation's identity in the shared layout (-1: ignored,
+    see `first_uses`); has `(P, Z)`: whether each particle holds that landmark. An observation
+    is associated where the particle has the landmark, new where it has not."""
+    take = (slots >= 0)[None, :]
+    associated = take & has
+    new = take & ~has
+    return Association(np.where(associated | new, slots[None, :], -1), associated, new)
 
 
 def associate_unknown(
@@ -136,4 +121,4 @@ def associate_unknown(
         slots[create, j] = lm_count[create] + n_new[create]
         new[create, j] = True
         n_new += create
-    return Association(slots, associated, new, np.full(nz, -1, dtype=np.int64)), cols
+    return Association(slots, associated, new), cols

@@ -7,6 +7,9 @@ from typing import Literal
 
 import numpy as np
 
+# Landmark identities are slots of the landmark store with known association: below 2**40.
+ID_LIMIT = 1 << 40
+
 MotionKind = Literal["bicycle", "unicycle"]
 AssociationMode = Literal["known", "unknown"]
 ResamplerKind = Literal["systematic", "stratified"]

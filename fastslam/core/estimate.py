@@ -38,32 +38,14 @@ def pose_estimate(poses: np.ndarray, pose_cov: np.ndarray, weights: np.ndarray) 
     return PoseEstimate(mean, 0.5 * (cov + cov.T), int(np.argmax(weights)))
 
 
-def map_estimate(
-    lm_mean: np.ndarray,
-    lm_cov: np.ndarray,
-    lm_count: np.ndarray,
-    lm_ids: np.ndarray,
-    weights: np.ndarray,
-    association: AssociationMode,
-) -> MapEstimate:
-    """The map: known association, the weighted mixture of every landmark over the particles
-    (they share the slot layout); unknown, the best particle's map, ids = its slot numbers."""
-    if association == "known":
-        m = int(lm_count[0]) if lm_count.size else 0
-        mu = lm_mean[:, :m]
-        mean = np.einsum("p,pmi->mi", weights, mu)
-        d = mu - mean[None]
-        cov = np.einsum("p,pmij->mij", weights, lm_cov[:, :m])
-        cov += np.einsum("p,pmi,pmj->mij", weights, d, d)
-        return MapEstimate(lm_ids[:m].copy(), mean, 0.5 * (cov + np.swapaxes(cov, 1, 2)))
-    best = int(np.argmax(weights))
-    m = int(lm_count[best])
-    ids = np.arange(m, dtype=np.int64)
-    return MapEstimate(ids, lm_mean[best, :m].copy(), lm_cov[best, :m].copy())
-
-
 def state_map(state, association: AssociationMode) -> MapEstimate:
-    """The map of a particle set (`fastslam.core.state.ParticleState`) with its own weights."""
-    return map_estimate(
-        state.lm_mean, state.lm_cov, state.lm_count, state.lm_ids, state.weights(), association
-    )
+    """The map of a particle set (`fastslam.core.state.ParticleState`) with its own weights:
+    known association, per identity (in order) the weighted mixture over the particles that
+    hold it; unknown, the best particle's map (ids are its slots)."""
+    landmarks, weights = state.landmarks, state.weights()
+    if association == "known":
+        slots, mean, cov = landmarks.mixture(weights)
+        ids = state.ids.ids_of_slots()[slots]
+        order = np.argsort(ids, kind="stable")
+        return MapEstimate(ids[order], mean[order], cov[order])
+    return MapEstimate(*landmarks.particle(int(np.argmax(weights))))

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fastslam.core.config import RobotModel
+from fastslam.core.config import ID_LIMIT, RobotModel
 
 
 @dataclass(frozen=True, eq=False)
@@ -16,7 +16,7 @@ class Frame:
     The filter predicts over `dt_s` with `control (2,)` (the command held since the previous
     frame), then folds in the observations taken at `t_s`: `z (Z, 2)` as (range_m,
     bearing_rad) and `z_ids (Z,)` the landmark identities (used by known association only;
-    -1 where unknown).
+    -1 where unknown; below `ID_LIMIT`).
     """
 
     seq: int
@@ -36,6 +36,8 @@ class Frame:
         )
         if len(ids) != len(z_arr):
             raise ValueError("z_ids must have one entry per observation")
+        if ids.size and ids.max() >= ID_LIMIT:
+            raise ValueError(f"landmark identities must be below {ID_LIMIT}")
         control_arr = np.asarray(control, dtype=np.float64)
         return Frame(int(seq), float(t_s), float(dt_s), control_arr, z_arr, ids)
 

@@ -9,15 +9,17 @@ so a distributed run reproduces the onboard one exactly.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
-from fastslam.core.association import Association, associate_known
+from fastslam.core.association import Association, associate_known, first_uses
 from fastslam.core.config import AssociationMode, SensorConfig
+from fastslam.core.identities import IdTable
 from fastslam.core.landmarks import ekf_update
 from fastslam.core.observation import landmark_from_observation
-from fastslam.core.state import ParticleState, gather, widen_boxes, with_capacity
+from fastslam.core.state import ParticleState
+from fastslam.core.store import Landmarks
 
 # The mapper's range filter is looser than the association's exact candidate test, so that
 # round-off in either never drops a landmark the association would consider.
@@ -35,16 +37,14 @@ class KnownSlices:
     cov: np.ndarray
 
     def rows(self, lo: int, hi: int) -> KnownSlices:
-        a = self.association
-        shard = Association(a.slots[lo:hi], a.associated[lo:hi], a.new[lo:hi], a.new_ids)
-        return KnownSlices(shard, self.mean[lo:hi], self.cov[lo:hi])
+        return KnownSlices(self.association.rows(lo, hi), self.mean[lo:hi], self.cov[lo:hi])
 
 
 @dataclass(frozen=True, eq=False)
 class Candidates:
     """Unknown association: each particle's landmarks that may be in view, as columns in slot
     order. slots `(P, C)` (-1: empty column), mean `(P, C, 2)`, cov `(P, C, 2, 2)`, and
-    count `(P,)`, the landmarks each particle has (the slot its next new landmark takes)."""
+    count `(P,)`, the slots each particle has used (the slot its next new landmark takes)."""
 
     slots: np.ndarray
     mean: np.ndarray
@@ -58,10 +58,32 @@ class Candidates:
 MapSlices = KnownSlices | Candidates
 
 
+def known_slots(ids: IdTable, z_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The slot of each observation's identity `z_ids (Z,)`: `(Z,)`, -1 for an observation
+    that is ignored (`first_uses`); an identity the table lacks gets the next free slot, in
+    frame order (the slot `IdTable.extend` gives it). Also `(K,)` those new identities."""
+    take = first_uses(z_ids)
+    slots = np.where(take, ids.lookup(z_ids), -1)
+    absent = take & (slots < 0)
+    slots[absent] = ids.size + np.arange(int(absent.sum()))
+    return slots, z_ids[absent]
+
+
+def _has(landmarks: Landmarks, slots: np.ndarray):
+    """Each particle's landmark in `slots (Z,)`: mean `(P, Z, 2)`, cov `(P, Z, 2, 2)`, has
+    `(P, Z)` (O(P Z log_F M) lookups, however large the map)."""
+    p, z = landmarks.particles, slots.shape[0]
+    mean, cov, has = landmarks.get(np.repeat(np.arange(p), z), np.tile(slots, p))
+    return mean.reshape(p, z, 2), cov.reshape(p, z, 2, 2), has.reshape(p, z)
+
+
 def known_slices(state: ParticleState, z_ids: np.ndarray) -> KnownSlices:
     """The known association of `z_ids (Z,)` on the map, and its landmarks' slices."""
-    assoc = associate_known(z_ids, state.lm_ids, int(state.lm_count[0]), state.particles)
-    mean, cov = gather(state.lm_mean, state.lm_cov, np.where(assoc.associated, assoc.slots, -1))
+    slots, _ = known_slots(state.ids, z_ids)
+    mean, cov, has = _has(state.landmarks, slots)
+    assoc = associate_known(slots, has)
+    mean = np.where(assoc.associated[..., None], mean, 0.0)
+    cov = np.where(assoc.associated[..., None, None], cov, 0.0)
     return KnownSlices(assoc, mean, cov)
 
 
@@ -69,32 +91,21 @@ def candidates(
     state: ParticleState, poses: np.ndarray, sensor: SensorConfig, margin_m: float
 ) -> Candidates:
     """Each particle's landmarks within `max_range_m + margin_m` (plus a slack) of its
-    predicted position `poses (P, 3)`."""
-    p, m = state.particles, state.capacity
+    predicted position `poses (P, 3)`: a range search in the store, whose work grows with the
+    landmarks in range, not with the map."""
+    p = state.particles
     reach = sensor.max_range_m + margin_m + CANDIDATE_SLACK_M
-    if state.lm_box is None:
-        pool = np.arange(m)
-    else:
-        # Slots whose box meets the particles' positions grown by the reach: O(M), not O(P M).
-        lo = poses[:, :2].min(axis=0) - reach
-        hi = poses[:, :2].max(axis=0) + reach
-        box = state.lm_box
-        pool = np.nonzero(np.all((box[:, 0] <= hi) & (box[:, 1] >= lo), axis=1))[0]
-    exists = pool[None, :] < state.lm_count[:, None]
-    d = state.lm_mean[:, pool] - poses[:, None, :2]
-    near = exists & (np.einsum("pmi,pmi->pm", d, d) <= reach * reach)
-    width = int(near.sum(axis=1).max()) if pool.size else 0
-    slots = np.full((p, width), -1, dtype=np.int64)
+    p_idx, slots = state.landmarks.near(poses[:, :2], reach)  # by particle, then slot
+    per = np.bincount(p_idx, minlength=p)
+    width = int(per.max()) if p_idx.size else 0
+    out_slots = np.full((p, width), -1, dtype=np.int64)
     mean = np.zeros((p, width, 2))
     cov = np.zeros((p, width, 2, 2))
     if width:
-        p_idx, k_idx = np.nonzero(near)  # row-major: slot order within each particle
-        col = (np.cumsum(near, axis=1) - 1)[p_idx, k_idx]
-        s_idx = pool[k_idx]
-        slots[p_idx, col] = s_idx
-        mean[p_idx, col] = state.lm_mean[p_idx, s_idx]
-        cov[p_idx, col] = state.lm_cov[p_idx, s_idx]
-    return Candidates(slots, mean, cov, state.lm_count.copy())
+        col = np.arange(p_idx.shape[0]) - np.repeat(np.cumsum(per) - per, per)
+        out_slots[p_idx, col] = slots
+        mean[p_idx, col], cov[p_idx, col], _ = state.landmarks.get(p_idx, slots)
+    return Candidates(out_slots, mean, cov, state.lm_count.copy())
 
 
 def map_slices(
@@ -133,25 +144,27 @@ class StepRecord:
 
 def _record_association(
     state: ParticleState, record: StepRecord, association: AssociationMode
-) -> Association:
-    """The association to apply on the mapper's map (after resampling).
+) -> tuple[Association, IdTable | None]:
+    """The association to apply on the mapper's map (after resampling), and the identity
+    table after it (known association).
 
     Known association is decided again by identity, on this map: with staleness 0 it is the
     tracker's; on a staler map the tracker may have seen as new a landmark created since.
-    Unknown association keeps the tracker's associated slots (slots are append-only, so a
+    Unknown association keeps the tracker's associated slots (slots are never reused, so a
     stale map's slots hold in the current one) and numbers new landmarks after this map's own.
     """
-    if association == "known":
-        return associate_known(record.z_ids, state.lm_ids, int(state.lm_count[0]), state.particles)
-    if record.slots.shape != record.associated.shape or record.poses.shape[0] != state.particles:
+    if record.poses.shape[0] != state.particles:
         raise ValueError("record does not match the map's particles")
-    beyond = record.associated & (record.slots >= state.lm_count[:, None])
-    if beyond.any():
-        raise ValueError("record associates an observation with a landmark the map lacks")
+    if association == "known":
+        slots, new_ids = known_slots(state.ids, record.z_ids)
+        assoc = associate_known(slots, _has(state.landmarks, slots)[2])
+        return assoc, state.ids.extend(new_ids)
+    if record.slots.shape != record.associated.shape:
+        raise ValueError("record does not match the map's particles")
     new = record.new
     new_slots = state.lm_count[:, None] + np.cumsum(new, axis=1) - 1
     slots = np.where(record.associated, record.slots, np.where(new, new_slots, -1))
-    return Association(slots, record.associated, new, np.full(new.shape[1], -1, dtype=np.int64))
+    return Association(slots, record.associated, new), None
 
 
 def apply_record(
@@ -163,58 +176,32 @@ def apply_record(
     """Follow the ancestry, then update and add landmarks given the sampled poses."""
     if record.ancestors is not None:
         state = state.select(record.ancestors)
-    assoc = _record_association(state, record, association)
-    sel_mean, sel_cov = gather(
-        state.lm_mean, state.lm_cov, np.where(assoc.associated, assoc.slots, -1)
-    )
-    state = update_map(state, record.poses, record.z, assoc, sel_mean, sel_cov, obs_cov)
-    return replace(
-        state,
-        poses=record.poses,
-        pose_cov=np.zeros_like(state.pose_cov),
-        log_w=record.log_w,
-    )
+    assoc, ids = _record_association(state, record, association)
+    landmarks = update_map(state.landmarks, record.poses, record.z, assoc, obs_cov)
+    return ParticleState(record.poses, np.zeros_like(state.pose_cov), record.log_w, landmarks, ids)
 
 
 def update_map(
-    state: ParticleState,
+    landmarks: Landmarks,
     sampled: np.ndarray,
     z: np.ndarray,
     assoc: Association,
-    sel_mean: np.ndarray,
-    sel_cov: np.ndarray,
     obs_cov: np.ndarray,
-) -> ParticleState:
-    """Step 7: EKF updates and new landmarks given the sampled poses `(P, 3)`; sel_mean
-    `(P, Z, 2)`, sel_cov `(P, Z, 2, 2)` are the associated landmarks' slices."""
-    n_new = assoc.new.sum(axis=1)
-    state = with_capacity(state, int((state.lm_count + n_new).max()))
-    lm_mean, lm_cov = state.lm_mean.copy(), state.lm_cov.copy()
-    lm_box = None if state.lm_box is None else state.lm_box.copy()
-    if assoc.associated.any():
-        p_idx, j_idx = np.nonzero(assoc.associated)
-        mean, cov = ekf_update(
-            sampled[p_idx], z[j_idx], sel_mean[p_idx, j_idx], sel_cov[p_idx, j_idx], obs_cov
-        )
-        lm_mean[p_idx, assoc.slots[p_idx, j_idx]] = mean
-        lm_cov[p_idx, assoc.slots[p_idx, j_idx]] = cov
-        widen_boxes(lm_box, assoc.slots[p_idx, j_idx], mean)
-    lm_ids = state.lm_ids
-    if assoc.any_new:
-        p_idx, j_idx = np.nonzero(assoc.new)
-        mean, cov = landmark_from_observation(sampled[p_idx], z[j_idx], obs_cov)
-        lm_mean[p_idx, assoc.slots[p_idx, j_idx]] = mean
-        lm_cov[p_idx, assoc.slots[p_idx, j_idx]] = cov
-        widen_boxes(lm_box, assoc.slots[p_idx, j_idx], mean)
-        new_cols = np.nonzero(assoc.new_ids >= 0)[0]
-        if new_cols.size:
-            lm_ids = lm_ids.copy()
-            lm_ids[assoc.slots[0, new_cols]] = assoc.new_ids[new_cols]
-    return replace(
-        state,
-        lm_mean=lm_mean,
-        lm_cov=lm_cov,
-        lm_count=state.lm_count + n_new,
-        lm_ids=lm_ids,
-        lm_box=lm_box,
+) -> Landmarks:
+    """Step 7: EKF updates of the associated landmarks and the new landmarks, given the sampled
+    poses `(P, 3)` and the frame's observations `z (Z, 2)`, written to the store in one call.
+    Raises ValueError (and changes nothing) if an associated landmark is not in the map."""
+    p_up, j_up = np.nonzero(assoc.associated)
+    s_up = assoc.slots[p_up, j_up]
+    prior_mean, prior_cov, have = landmarks.get(p_up, s_up)
+    if not have.all():
+        raise ValueError("record associates an observation with a landmark the map lacks")
+    up_mean, up_cov = ekf_update(sampled[p_up], z[j_up], prior_mean, prior_cov, obs_cov)
+    p_new, j_new = np.nonzero(assoc.new)
+    new_mean, new_cov = landmark_from_observation(sampled[p_new], z[j_new], obs_cov)
+    return landmarks.write(
+        np.concatenate([p_up, p_new]),
+        np.concatenate([s_up, assoc.slots[p_new, j_new]]),
+        np.concatenate([up_mean, new_mean]),
+        np.concatenate([up_cov, new_cov]),
     )

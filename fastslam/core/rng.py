@@ -35,6 +35,7 @@ class Stream(IntEnum):
     LINK_UP = 5
     LINK_DOWN = 6
     FALLBACK = 7
+    WORLD = 8
 
 
 def philox4x32(counter: np.ndarray, key: np.ndarray, rounds: int = 10) -> np.ndarray:

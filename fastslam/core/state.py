@@ -1,49 +1,51 @@
-"""The particle set: poses, log-weights and per-particle landmark maps as dense arrays.
+"""The particle set: poses, log-weights and the particles' landmark maps.
 
-Maps are stored slot-wise, `lm_mean (P, M, 2)` and `lm_cov (P, M, 2, 2)`; slots below
-`lm_count[p]` hold particle p's landmarks. With known association every particle shares the
-slot layout and `lm_ids (M,)` names each slot's landmark; with unknown association `lm_ids`
-is -1 and slot s is the s-th landmark that particle created. Capacity grows by doubling.
+The maps live in a copy-on-write store (`fastslam.core.store.Landmarks`): particles share every
+landmark they have not changed, so resampling copies P root ids and a step copies only the
+blocks it writes. Slots are given in creation order, a prior map's landmarks first in a
+spatial order: with unknown association slot s is the s-th landmark the particle created;
+with known association every particle shares one layout, the `IdTable` of identity -> slot.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from fastslam.core.config import FilterConfig, RobotModel
+from fastslam.core.identities import IdTable
+from fastslam.core.store import Landmarks, StoreLayout
 
-_MIN_CAPACITY = 8
+
+@dataclass(frozen=True, eq=False)
+class PriorMap:
+    """A map to start from: ids `(M,)`, means `(M, 2)`, covs `(M, 2, 2)`."""
+
+    ids: np.ndarray
+    means: np.ndarray
+    covs: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
 class ParticleState:
-    """poses `(P, 3)`, pose_cov `(P, 3, 3)`, log_w `(P,)` (normalised), lm_mean `(P, M, 2)`,
-    lm_cov `(P, M, 2, 2)`, lm_count `(P,)`, lm_ids `(M,)`.
-
-    lm_box `(M, 2, 2)`, optional: per slot a box `[lo, hi]` holding that slot's mean in every
-    particle (empty, lo > hi, for an unused slot). It is kept conservative, never tight: updates
-    widen it and resampling leaves it, so a range search can skip every slot whose box is out
-    of reach without looking at the particles (the mapper's candidate search, flat in M).
-    """
+    """poses `(P, 3)`, pose_cov `(P, 3, 3)`, log_w `(P,)` (normalised), the maps, and with
+    known association the slot of each identity (`ids`; None with unknown association)."""
 
     poses: np.ndarray
     pose_cov: np.ndarray
     log_w: np.ndarray
-    lm_mean: np.ndarray
-    lm_cov: np.ndarray
-    lm_count: np.ndarray
-    lm_ids: np.ndarray
-    lm_box: np.ndarray | None = None
+    landmarks: Landmarks
+    ids: IdTable | None = None
 
     @property
     def particles(self) -> int:
         return self.poses.shape[0]
 
     @property
-    def capacity(self) -> int:
-        return self.lm_mean.shape[1]
+    def lm_count(self) -> np.ndarray:
+        """`(P,)`: slots each particle has used (its next new landmark's slot, unknown)."""
+        return self.landmarks.count
 
     def weights(self) -> np.ndarray:
         """Normalised weights `(P,)`."""
@@ -52,14 +54,12 @@ class ParticleState:
     def select(self, ancestors: np.ndarray) -> ParticleState:
         """The particle set made of copies of `ancestors (P,)`, with uniform weights."""
         p = ancestors.shape[0]
-        return replace(
-            self,
-            poses=self.poses[ancestors],
-            pose_cov=self.pose_cov[ancestors],
-            log_w=np.full(p, -np.log(p)),
-            lm_mean=self.lm_mean[ancestors],
-            lm_cov=self.lm_cov[ancestors],
-            lm_count=self.lm_count[ancestors],
+        return ParticleState(
+            self.poses[ancestors],
+            self.pose_cov[ancestors],
+            np.full(p, -np.log(p)),
+            self.landmarks.select(ancestors),
+            self.ids,
         )
 
 
@@ -69,64 +69,47 @@ def weights_from_log(log_w: np.ndarray) -> np.ndarray:
     return w / w.sum()
 
 
-def initial_state(robot: RobotModel, cfg: FilterConfig) -> ParticleState:
-    """Every particle at the known initial pose, zero covariance, equal weight, no map."""
+def spatial_order(means: np.ndarray) -> np.ndarray:
+    """An ordering of points `(M, 2)` along a Z-order (Morton) curve of their grid cells, so
+    that landmarks stored in that order share blocks with their neighbours (tight block boxes
+    for the range search)."""
+    if means.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    lo = means.min(axis=0)
+    span = max(float((means.max(axis=0) - lo).max()), 1e-9)
+    cells = np.minimum(((means - lo) / span * 65535.0).astype(np.uint64), 65535)
+    code = np.zeros(means.shape[0], dtype=np.uint64)
+    for bit in range(16):
+        for axis in (0, 1):
+            code |= ((cells[:, axis] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(2 * bit + axis)
+    return np.argsort(code, kind="stable")
+
+
+def prior_maps(
+    prior: PriorMap | None, cfg: FilterConfig, layout: StoreLayout | None = None
+) -> tuple[Landmarks, IdTable | None]:
+    """Every particle's map at the start, empty or the prior map stored once and shared, in
+    spatial order (`spatial_order`); with known association also the identities' slots."""
+    known = cfg.association == "known"
+    if prior is None or prior.ids.shape[0] == 0:
+        empty = IdTable.of(np.zeros(0, dtype=np.int64)) if known else None
+        return Landmarks.empty(cfg.particles, layout), empty
+    order = spatial_order(prior.means)
+    landmarks = Landmarks.shared(cfg.particles, prior.means[order], prior.covs[order], None, layout)
+    return landmarks, IdTable.of(prior.ids[order]) if known else None
+
+
+def initial_state(
+    robot: RobotModel, cfg: FilterConfig, prior: PriorMap | None = None
+) -> ParticleState:
+    """Every particle at the known initial pose, zero covariance, equal weight, and the same
+    map: none, or `prior`."""
     p = cfg.particles
+    landmarks, ids = prior_maps(prior, cfg)
     return ParticleState(
         poses=np.tile(np.asarray(robot.initial_pose, dtype=np.float64), (p, 1)),
         pose_cov=np.zeros((p, 3, 3)),
         log_w=np.full(p, -np.log(p)),
-        lm_mean=np.zeros((p, _MIN_CAPACITY, 2)),
-        lm_cov=np.zeros((p, _MIN_CAPACITY, 2, 2)),
-        lm_count=np.zeros(p, dtype=np.int64),
-        lm_ids=np.full(_MIN_CAPACITY, -1, dtype=np.int64),
-        lm_box=empty_boxes(_MIN_CAPACITY),
+        landmarks=landmarks,
+        ids=ids,
     )
-
-
-def empty_boxes(m: int) -> np.ndarray:
-    """`(m, 2, 2)` empty boxes: lo = +inf, hi = -inf."""
-    box = np.empty((m, 2, 2))
-    box[:, 0], box[:, 1] = np.inf, -np.inf
-    return box
-
-
-def widen_boxes(box: np.ndarray | None, slots: np.ndarray, means: np.ndarray) -> None:
-    """Grow `box (M, 2, 2)` in place to hold `means (N, 2)` at `slots (N,)`."""
-    if box is None or slots.size == 0:
-        return
-    np.minimum.at(box[:, 0], slots, means)
-    np.maximum.at(box[:, 1], slots, means)
-
-
-def with_capacity(state: ParticleState, needed: int) -> ParticleState:
-    """The same state with room for at least `needed` landmark slots."""
-    m = state.capacity
-    if needed <= m:
-        return state
-    new_m = max(needed, 2 * m)
-    p = state.particles
-    lm_mean = np.zeros((p, new_m, 2))
-    lm_cov = np.zeros((p, new_m, 2, 2))
-    lm_ids = np.full(new_m, -1, dtype=np.int64)
-    lm_mean[:, :m] = state.lm_mean
-    lm_cov[:, :m] = state.lm_cov
-    lm_ids[:m] = state.lm_ids
-    lm_box = None
-    if state.lm_box is not None:
-        lm_box = empty_boxes(new_m)
-        lm_box[:m] = state.lm_box
-    return replace(state, lm_mean=lm_mean, lm_cov=lm_cov, lm_ids=lm_ids, lm_box=lm_box)
-
-
-def gather(
-    lm_mean: np.ndarray, lm_cov: np.ndarray, slots: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Map slices `(P, Z, 2)`, `(P, Z, 2, 2)` of the landmarks in `slots (P, Z)` (-1: zeros)."""
-    if lm_mean.shape[1] == 0:
-        return np.zeros((*slots.shape, 2)), np.zeros((*slots.shape, 2, 2))
-    idx = np.clip(slots, 0, None)
-    rows = np.arange(lm_mean.shape[0])[:, None]
-    mean = np.where((slots >= 0)[..., None], lm_mean[rows, idx], 0.0)
-    cov = np.where((slots >= 0)[..., None, None], lm_cov[rows, idx], 0.0)
-    return mean, cov

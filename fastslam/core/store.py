@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 _MAX_KEY = 1 << 62  # (particle, slot) keys are int64
+_FIELDS = 7  # per landmark: mean (2), cov (4), used (1)
 _INITIAL_ROWS = 64
 
 
@@ -72,10 +73,9 @@ class _Pool:
         self.layout = layout
         self.lock = threading.Lock()
         self.versions: weakref.WeakSet[Landmarks] = weakref.WeakSet()
-        b = layout.leaf
-        self.mean = np.zeros((_INITIAL_ROWS, b, 2))
-        self.cov = np.zeros((_INITIAL_ROWS, b, 2, 2))
-        self.used = np.zeros((_INITIAL_ROWS, b), dtype=bool)
+        # Leaf entries as one record each, copied and gathered in one go:
+        # (mean x, mean y, cov xx, cov xy, cov yx, cov yy, used 1.0 / 0.0).
+        self.leaf = np.zeros((_INITIAL_ROWS, layout.leaf, _FIELDS))
         self.box: list[np.ndarray] = [_empty_boxes(_INITIAL_ROWS)]  # per level
         self.nodes: list[np.ndarray | None] = [None]  # per level >= 1: (N, F) child ids
         self.free: list[np.ndarray] = [np.arange(_INITIAL_ROWS - 1, 0, -1, dtype=np.int32)]
@@ -99,8 +99,9 @@ class _Pool:
             self._sweep()
             for lvl, n in enumerate(needs):
                 rows, free = self.rows(lvl), len(self.free[lvl])
-                if free < n or free < rows // 2:  # more than half live: double
-                    self._grow(lvl, max(2 * rows, rows + 2 * n))
+                live = rows - free
+                if 3 * (live + n) > rows:  # keep two thirds free: sweeps stay rare
+                    self._grow(lvl, max(2 * rows, 3 * (live + n)))
         out = []
         for lvl, n in enumerate(needs):
             free = self.free[lvl]
@@ -118,7 +119,7 @@ class _Pool:
 
         # Readers may hold the old arrays: they keep every entry they can reach.
         if level == 0:
-            self.mean, self.cov, self.used = bigger(self.mean), bigger(self.cov), bigger(self.used)
+            self.leaf = bigger(self.leaf)
         else:
             self.nodes[level] = bigger(self.nodes[level])
         box = _empty_boxes(rows)
@@ -211,30 +212,34 @@ class Landmarks:
 
     def _descend(self, p_idx: np.ndarray, q: np.ndarray) -> list[np.ndarray]:
         """Node ids on the path to leaf position `q (N,)` of particles `p_idx (N,)`: element l is
-        the id at level l (0: the leaf)."""
+        the id at level l (0: the leaf), int64."""
         f = self.layout.fanout
         path: list[np.ndarray] = [np.empty(0)] * (self.depth + 1)
-        node = self.root[p_idx]
+        node = self.root[p_idx].astype(np.int64)
         path[self.depth] = node
         for lvl in range(self.depth, 0, -1):
-            node = self._pool.nodes[lvl][node, (q // f ** (lvl - 1)) % f]
+            flat = self._pool.nodes[lvl].reshape(-1)  # one flat take per level: fastest
+            node = flat[node * f + (q // f ** (lvl - 1)) % f].astype(np.int64)
             path[lvl - 1] = node
         return path
 
-    def get(
-        self, p_idx: np.ndarray, slots: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Landmarks at `slots (N,)` of particles `p_idx (N,)`: mean `(N, 2)`, cov `(N, 2, 2)`,
-        used `(N,)` (False, with zeros, where the particle has no landmark in that slot)."""
+    def _records(self, p_idx: np.ndarray, slots: np.ndarray) -> np.ndarray:
+        """`(N, 7)` leaf records of `slots (N,)` of `p_idx (N,)` (zeros outside the tree)."""
         p_idx = np.asarray(p_idx, dtype=np.int64)
         slots = np.asarray(slots, dtype=np.int64)
         b = self.layout.leaf
         inside = (slots >= 0) & (slots < self.capacity)
         s = np.where(inside, slots, 0)
         leaf = np.where(inside, self._descend(p_idx, s // b)[0], 0)
-        pool = self._pool
-        entry = s % b
-        return pool.mean[leaf, entry], pool.cov[leaf, entry], pool.used[leaf, entry]
+        return self._pool.leaf.reshape(-1, _FIELDS)[leaf * b + s % b]
+
+    def get(
+        self, p_idx: np.ndarray, slots: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Landmarks at `slots (N,)` of particles `p_idx (N,)`: mean `(N, 2)`, cov `(N, 2, 2)`,
+        used `(N,)` (False, with zeros, where the particle has no landmark in that slot)."""
+        rec = self._records(p_idx, slots)
+        return rec[:, :2], rec[:, 2:6].reshape(-1, 2, 2), rec[:, 6] > 0.0
 
     def dense(self, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every slot below `count.max()` of particles `rows (R,)` (default all): mean
@@ -336,19 +341,20 @@ class Landmarks:
             parent_of.append(of)
         with pool.lock:
             new = pool.allocate([len(r) for r in reps])
-            # Leaves: copy, write the entries, recompute the exact box of the used means.
+            # Leaves: copy, write the entries, widen the box by the new means. A leaf's box holds
+            # its means and perhaps where they were before: conservative, never tight-checked.
             leaf_new, leaf_old = new[0], path[0]
-            pool.mean[leaf_new] = pool.mean[leaf_old]
-            pool.cov[leaf_new] = pool.cov[leaf_old]
-            pool.used[leaf_new] = pool.used[leaf_old]
-            at, e = leaf_new[leaf_of], slots % b
-            pool.mean[at, e] = np.where(used[:, None], mean, 0.0)
-            pool.cov[at, e] = np.where(used[:, None, None], cov, 0.0)
-            pool.used[at, e] = used
-            live = pool.used[leaf_new][..., None]
-            block = pool.mean[leaf_new]
-            pool.box[0][leaf_new, 0] = np.where(live, block, np.inf).min(axis=1)
-            pool.box[0][leaf_new, 1] = np.where(live, block, -np.inf).max(axis=1)
+            pool.leaf[leaf_new] = pool.leaf[leaf_old]
+            rec = np.empty((p_idx.shape[0], _FIELDS))
+            rec[:, :2] = np.where(used[:, None], mean, 0.0)
+            rec[:, 2:6] = np.where(used[:, None], cov.reshape(-1, 4), 0.0)
+            rec[:, 6] = used
+            pool.leaf.reshape(-1, _FIELDS)[leaf_new[leaf_of] * b + slots % b] = rec
+            leaf_box = pool.box[0]
+            lo = np.minimum.reduceat(np.where(used[:, None], mean, np.inf), leaf_first, axis=0)
+            hi = np.maximum.reduceat(np.where(used[:, None], mean, -np.inf), leaf_first, axis=0)
+            leaf_box[leaf_new, 0] = np.minimum(leaf_box[leaf_old, 0], lo)
+            leaf_box[leaf_new, 1] = np.maximum(leaf_box[leaf_old, 1], hi)
             # Nodes, bottom up: copy, point at the new children, widen the box by theirs.
             for lvl in range(1, depth + 1):
                 node_new, child_new = new[lvl], new[lvl - 1]
@@ -417,8 +423,9 @@ class Landmarks:
         box = pool.box[0][node]
         keep = np.all(box[:, 0] <= c + reach_m, axis=-1) & np.all(box[:, 1] >= c - reach_m, axis=-1)
         p, node, base, c = p[keep], node[keep], base[keep], c[keep]
-        d = pool.mean[node] - c[:, None]
-        close = pool.used[node] & (np.einsum("kbi,kbi->kb", d, d) <= reach_m * reach_m)
+        rec = pool.leaf[node]
+        d = rec[..., :2] - c[:, None]
+        close = (rec[..., 6] > 0.0) & (np.einsum("kbi,kbi->kb", d, d) <= reach_m * reach_m)
         row, entry = np.nonzero(close)
         p_out, slots = p[row], base[row] * b + entry
         order = np.lexsort((slots, p_out))
@@ -462,10 +469,11 @@ class Landmarks:
         order = np.lexsort((first, base))
         ids, base, total = ids[order], base[order], total[order]
         slots = (base[:, None] * b + np.arange(b)).ravel()
-        wm = (total[:, None] * pool.used[ids]).ravel()
+        rec = pool.leaf[ids].reshape(-1, _FIELDS)
+        wm = np.repeat(total, b) * rec[:, 6]
         size = int(slots.max()) + 1 if slots.size else 0
-        mu = pool.mean[ids].reshape(-1, 2)
-        sig = pool.cov[ids].reshape(-1, 2, 2)
+        mu = rec[:, :2]
+        sig = rec[:, 2:6].reshape(-1, 2, 2)
         wsum = np.bincount(slots, weights=wm, minlength=size)
         have = wsum > 0
         safe = np.where(have, wsum, 1.0)

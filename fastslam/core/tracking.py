@@ -19,7 +19,6 @@ from fastslam.core.mapping import Candidates, KnownSlices, MapSlices, StepRecord
 from fastslam.core.proposal import Proposal, draw, proposal
 from fastslam.core.resampling import draw_ancestors
 from fastslam.core.rng import Stream, normals
-from fastslam.core.state import gather
 
 
 def log_new_landmark_density(sensor: SensorConfig, cfg: FilterConfig) -> float:
@@ -32,6 +31,18 @@ def normalise_log_weights(log_w: np.ndarray) -> np.ndarray:
     """log_w - logsumexp(log_w), `(P,)`."""
     top = np.max(log_w)
     return log_w - (top + np.log(np.sum(np.exp(log_w - top))))
+
+
+def _columns(mean: np.ndarray, cov: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`(P, Z, 2)`, `(P, Z, 2, 2)`: column `cols[p, j]` of each particle's candidates `mean
+    (P, C, 2)`, `cov (P, C, 2, 2)` (zeros where cols is -1)."""
+    if mean.shape[1] == 0:
+        return np.zeros((*cols.shape, 2)), np.zeros((*cols.shape, 2, 2))
+    idx = np.clip(cols, 0, None)
+    rows = np.arange(mean.shape[0])[:, None]
+    picked_mean = np.where((cols >= 0)[..., None], mean[rows, idx], 0.0)
+    picked_cov = np.where((cols >= 0)[..., None, None], cov[rows, idx], 0.0)
+    return picked_mean, picked_cov
 
 
 def track_particles(
@@ -51,7 +62,7 @@ def track_particles(
         assoc, cols = associate_unknown(
             poses, pose_cov, z, slices.mean, slices.cov, slices.slots, slices.count, sensor, cfg
         )
-        sel_mean, sel_cov = gather(slices.mean, slices.cov, cols)
+        sel_mean, sel_cov = _columns(slices.mean, slices.cov, cols)
     else:
         raise TypeError(f"unknown map slices {type(slices).__name__}")
     prop = proposal(poses, pose_cov, z, assoc.associated, sel_mean, sel_cov, sensor.obs_cov)

@@ -11,9 +11,12 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.stats import chi2
 
 from fastslam.core.angles import wrap_angle
+from fastslam.core.grid import PointGrid
 
 
 def _check_poses(est: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -148,26 +151,68 @@ def landmark_rmse_known_m(
 def landmark_rmse_assigned_m(
     est_xy: np.ndarray, truth_xy: np.ndarray, max_distance_m: float | None = None
 ) -> tuple[float, int]:
-    """RMSE of landmark position error under the optimal one-to-one assignment.
+    """RMSE of landmark position error under an optimal one-to-one assignment.
 
-    `est_xy (M, 2)`, `truth_xy (L, 2)`; M and L may differ, min(M, L) pairs are assigned so as
-    to minimise the total squared distance (Hungarian method). Pairs farther apart than
-    `max_distance_m`, if given, are then dropped (spurious or unmapped landmarks) without
-    re-solving. Returns `(rmse_m, pairs_used)`; `(nan, 0)` when no pair is used.
+    `est_xy (M, 2)`, `truth_xy (L, 2)`. Without a gate, min(M, L) pairs are assigned so as to
+    minimise the total squared distance (Hungarian method). With `max_distance_m`, only pairs
+    at most that far apart can be assigned (others are a spurious or an unmapped landmark):
+    as many pairs as possible, and of those the least total squared distance; solved per
+    connected group of landmarks within the gate of each other, so a map of 10^5 landmarks
+    costs what its local ambiguities cost. Returns `(rmse_m, pairs_used)`; `(nan, 0)` when no
+    pair is used.
     """
     est_xy = _check_points(est_xy, "est_xy")
     truth_xy = _check_points(truth_xy, "truth_xy")
     if len(est_xy) == 0 or len(truth_xy) == 0:
         return float("nan"), 0
-    diff = est_xy[:, None, :] - truth_xy[None, :, :]
-    cost = np.einsum("mlk,mlk->ml", diff, diff)
-    rows, cols = linear_sum_assignment(cost)
-    d2 = cost[rows, cols]
-    if max_distance_m is not None:
-        d2 = d2[d2 <= float(max_distance_m) ** 2]
+    if max_distance_m is None:
+        diff = est_xy[:, None, :] - truth_xy[None, :, :]
+        cost = np.einsum("mlk,mlk->ml", diff, diff)
+        rows, cols = linear_sum_assignment(cost)
+        return float(np.sqrt(np.mean(cost[rows, cols]))), len(rows)
+    d2 = _gated_assignment(est_xy, truth_xy, float(max_distance_m))
     if len(d2) == 0:
         return float("nan"), 0
     return float(np.sqrt(np.mean(d2))), len(d2)
+
+
+def _gated_assignment(est: np.ndarray, truth: np.ndarray, gate_m: float) -> np.ndarray:
+    """Squared distances of the assigned pairs (see landmark_rmse_assigned_m)."""
+    if not gate_m > 0:
+        return np.zeros(0)
+    e_idx, t_idx = PointGrid(est, cell_m=gate_m).within(truth, gate_m)[::-1]
+    if e_idx.size == 0:
+        return np.zeros(0)
+    d = est[e_idx] - truth[t_idx]
+    d2 = np.einsum("ki,ki->k", d, d)
+    m = len(est)
+    graph = coo_matrix((np.ones(e_idx.size), (e_idx, m + t_idx)), shape=(m + len(truth),) * 2)
+    _, label = connected_components(graph, directed=False)
+    group = label[e_idx]
+    sizes = np.bincount(group)
+    # A pair that is its own group (one landmark each side) is assigned as it is.
+    single = sizes[group] == 1
+    out = [d2[single]]
+    order = np.argsort(group[~single], kind="stable")
+    g, e, t, c = (
+        group[~single][order],
+        e_idx[~single][order],
+        t_idx[~single][order],
+        d2[~single][order],
+    )
+    starts = np.flatnonzero(np.r_[True, g[1:] != g[:-1]])
+    big = 1.0 + c.max(initial=0.0) * 1e3  # a pair used is worth more than any distance
+    for lo, hi in zip(starts, [*starts[1:], len(g)], strict=True):
+        rows, r_inv = np.unique(e[lo:hi], return_inverse=True)
+        cols, c_inv = np.unique(t[lo:hi], return_inverse=True)
+        cost = np.zeros((len(rows), len(cols)))
+        cost[r_inv, c_inv] = c[lo:hi] - big
+        dist = np.zeros_like(cost)
+        dist[r_inv, c_inv] = c[lo:hi]
+        r, k = linear_sum_assignment(cost)
+        used = cost[r, k] < 0
+        out.append(dist[r, k][used])
+    return np.concatenate(out)
 
 
 def pose_nees(est_poses: np.ndarray, cov: np.ndarray, truth_poses: np.ndarray) -> np.ndarray:

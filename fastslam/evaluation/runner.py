@@ -18,7 +18,7 @@ from fastslam.core.config import FilterConfig
 from fastslam.core.estimate import MapEstimate, state_map
 from fastslam.core.filter import step
 from fastslam.core.frames import Recording
-from fastslam.core.state import initial_state
+from fastslam.core.state import PriorMap, initial_state
 from fastslam.evaluation import metrics
 from fastslam.evaluation.outputs import write_json, write_map_json, write_tum
 
@@ -41,17 +41,22 @@ class RunResult:
 
 
 def run_filter(
-    recording: Recording, cfg: FilterConfig, progress: bool | None = None, viewer=None
+    recording: Recording,
+    cfg: FilterConfig,
+    progress: bool | None = None,
+    viewer=None,
+    prior: PriorMap | None = None,
 ) -> RunResult:
-    """Run FastSLAM 2.0 over every frame of `recording`; `viewer` (fastslam.apps.viz.Viewer), if
-    given, is shown every frame (its time is not counted in `wall_s`)."""
+    """Run FastSLAM 2.0 over every frame of `recording`, from the map `prior` (or none);
+    `viewer` (fastslam.apps.viz.Viewer), if given, is shown every frame (its time is not
+    counted in `wall_s`)."""
     if progress is None:
         progress = sys.stderr.isatty()
     frames = recording.frames
     n = len(frames)
     poses = np.empty((n, 3))
     covs = np.empty((n, 3, 3))
-    state = initial_state(recording.robot, cfg)
+    state = initial_state(recording.robot, cfg, prior)
     resamples = 0
     viewing_s = 0.0
     if viewer is not None:

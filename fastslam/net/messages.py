@@ -35,10 +35,9 @@ def slices_fields(slices: MapSlices, map_seq: int) -> tuple[str, dict]:
         a = slices.association
         return "known_slices", {
             "map_seq": map_seq,
-            "slots": a.slots[0] if a.slots.shape[0] else np.full(a.new_ids.shape, -1),
-            "associated": a.associated[0] if a.slots.shape[0] else np.zeros(a.new_ids.shape),
-            "new": a.new[0] if a.slots.shape[0] else np.zeros(a.new_ids.shape),
-            "new_ids": a.new_ids,
+            "slots": a.slots,
+            "associated": a.associated,
+            "new": a.new,
             "mean": slices.mean,
             "cov": slices.cov,
         }
@@ -53,13 +52,12 @@ def slices_fields(slices: MapSlices, map_seq: int) -> tuple[str, dict]:
 
 def slices_from(msg: Message) -> MapSlices:
     if msg.kind == "known_slices":
-        p = msg["mean"].shape[0]
-        tile = lambda a: np.tile(a, (p, 1))  # noqa: E731
         if (msg["associated"] & msg["new"]).any():
             raise WireError("known_slices: an observation both associated and new")
-        assoc = Association(
-            tile(msg["slots"]), tile(msg["associated"]), tile(msg["new"]), msg["new_ids"]
-        )
+        taken = msg["associated"] | msg["new"]
+        if (taken & (msg["slots"] < 0)).any():
+            raise WireError("known_slices.slots: an associated or new observation without a slot")
+        assoc = Association(msg["slots"], msg["associated"], msg["new"])
         return KnownSlices(assoc, msg["mean"], msg["cov"])
     slots = msg["slots"]
     if slots.size and (slots >= msg["count"][:, None]).any():

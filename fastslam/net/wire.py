@@ -19,10 +19,10 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from fastslam.core.config import FilterConfig, MotionConfig, RobotModel, SensorConfig
+from fastslam.core.config import ID_LIMIT, FilterConfig, MotionConfig, RobotModel, SensorConfig
 from fastslam.net.keys import check_name
 
-WIRE_VERSION = 1
+WIRE_VERSION = 2  # 2: known association per particle, no new_ids
 MIB = 1 << 20
 
 
@@ -116,7 +116,7 @@ SCHEMAS: dict[str, Schema] = {
             "dt_s": Num(float, lo=0.0, hi=3600.0),
             "control": Arr(F8, (2,)),
             "z": Arr(F8, ("Z", 2)),
-            "z_ids": Arr(I8, ("Z",)),
+            "z_ids": Arr(I8, ("Z",), hi=ID_LIMIT),
             "sent_s": Num(float),
         },
         max_bytes=1 * MIB,
@@ -148,17 +148,17 @@ SCHEMAS: dict[str, Schema] = {
             "seq": Num(int, lo=0),
             "min_seq": Num(int, lo=-1),
             "poses": Arr(F8, ("P", 3)),
-            "z_ids": Arr(I8, ("Z",)),
+            "z_ids": Arr(I8, ("Z",), hi=ID_LIMIT),
         }
     ),
-    # mapper -> tracker: known association (the same for every particle) and its slices.
+    # mapper -> tracker: known association per particle (the slot is the identity) and the
+    # slices of the associated landmarks.
     "known_slices": Schema(
         {
             "map_seq": Num(int, lo=-1),
-            "slots": Arr(I8, ("Z",), lo=-1),
-            "associated": Arr(B1, ("Z",)),
-            "new": Arr(B1, ("Z",)),
-            "new_ids": Arr(I8, ("Z",), lo=-1),
+            "slots": Arr(I8, ("P", "Z"), lo=-1),
+            "associated": Arr(B1, ("P", "Z")),
+            "new": Arr(B1, ("P", "Z")),
             "mean": Arr(F8, ("P", "Z", 2)),
             "cov": Arr(F8, ("P", "Z", 2, 2)),
         }
@@ -209,7 +209,7 @@ SCHEMAS: dict[str, Schema] = {
             "seq": Num(int, lo=0),
             "prev_seq": Num(int, lo=-1),
             "z": Arr(F8, ("Z", 2)),
-            "z_ids": Arr(I8, ("Z",)),
+            "z_ids": Arr(I8, ("Z",), hi=ID_LIMIT),
             "poses": Arr(F8, ("P", 3)),
             "log_w": Arr(F8, ("P",)),
             "ancestors": Arr(I8, ("A",), lo=0, hi="P"),  # A = 0 (no resampling) or P

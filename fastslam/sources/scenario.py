@@ -52,8 +52,11 @@ def _fail(path: str, what: str) -> ScenarioError:
 
 
 def _is_number(value: Any) -> bool:
-    # JSON true/false arrive as bool, which is an int in Python: not a number here.
-    return isinstance(value, numbers.Real) and not isinstance(value, bool | np.bool_)
+    # JSON true/false arrive as bool, which is an int in Python: not a number here. An integer
+    # beyond the range of a double is not one either (math.isfinite would overflow on it).
+    if not isinstance(value, numbers.Real) or isinstance(value, bool | np.bool_):
+        return False
+    return not isinstance(value, int) or abs(value) < 2**1023
 
 
 def _number(value: Any, path: str, rule: _Rule = _ANY) -> float:
@@ -278,6 +281,18 @@ def _points(value: Any, path: str) -> np.ndarray:
     """A non-empty JSON list of [x, y] as a `(N, 2)` array."""
     if not isinstance(value, list | tuple | np.ndarray) or len(value) == 0:
         raise _fail(path, f"must be a non-empty list of [x, y], got {_show(value)}")
+    # Fast path for a well-formed list (a world of 10^5 landmarks): one pass of type checks,
+    # one conversion; anything else is checked item by item to name the offending one.
+    if all(
+        type(item) is list and len(item) == 2 and all(type(c) in (int, float) for c in item)
+        for item in value
+    ):
+        try:
+            points = np.array(value, dtype=np.float64)
+        except OverflowError:  # an integer beyond a double: named below
+            points = np.full((1, 2), np.nan)
+        if np.all(np.isfinite(points)):
+            return points
     rows = []
     for i, item in enumerate(value):
         item_path = f"{path}[{i}]"
@@ -340,6 +355,25 @@ def parse_scenario(data: Mapping[str, Any], name: str) -> Scenario:
         sensor=_section(ScenarioSensor, data.get("sensor", _OMITTED)),
         source=data.get("source", ""),
     )
+
+
+def scenario_document(scenario: Scenario) -> dict[str, Any]:
+    """The JSON document of a scenario, every field written (`parse_scenario` reads it back)."""
+
+    def section(obj: Any) -> dict[str, float]:
+        return {f.name: getattr(obj, f.name) for f in fields(obj)}
+
+    return {
+        "name": scenario.name,
+        "source": scenario.source,
+        "landmarks": scenario.landmarks.tolist(),
+        "waypoints": scenario.waypoints.tolist(),
+        "start_pose": scenario.start_pose.tolist(),
+        "loops": scenario.loops,
+        "vehicle": section(scenario.vehicle),
+        "control_noise": section(scenario.control_noise),
+        "sensor": section(scenario.sensor),
+    }
 
 
 def _no_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:

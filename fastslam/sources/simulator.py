@@ -22,6 +22,7 @@ import numpy as np
 
 from fastslam.core.angles import wrap_angle
 from fastslam.core.frames import Frame, Recording
+from fastslam.core.grid import PointGrid
 from fastslam.core.rng import Stream, normals
 from fastslam.sources.scenario import Scenario, ScenarioError, ScenarioSensor
 
@@ -138,24 +139,32 @@ def true_path(scenario: Scenario, max_steps: int | None = None) -> TruePath:
     return TruePath(pose_arr, steer_arr, speed, complete=done)
 
 
-def true_observations(
+def visible_landmarks(
     poses: np.ndarray, landmarks: np.ndarray, sensor: ScenarioSensor
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Noise-free range and bearing of every landmark from every pose, and visibility.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The landmarks in view from each pose, with their noise-free range and bearing.
 
-    poses `(S, 3)`, landmarks `(L, 2)`. Returns range_m `(S, L)`, bearing_rad `(S, L)` wrapped
-    to [-pi, pi), and visible `(S, L)`: range <= max_range_m and |bearing| <= fov_rad / 2.
-    Bailey's `get_visible_landmarks` tests a semicircle (dx cos(phi) + dy sin(phi) > 0 and
-    d < rmax); this is the same for fov = pi up to ties on the boundary. Bailey's
-    `compute_range_bearing` leaves the bearing unwrapped (it can be off by 2*pi); we wrap it,
-    which every filter's wrapped innovation treats identically.
+    poses `(S, 3)`, landmarks `(L, 2)`. Returns pose rows `(K,)` and landmark indices `(K,)`
+    of every visible pair (by pose, then landmark index), and their range_m `(K,)` and
+    bearing_rad `(K,)` (wrapped to [-pi, pi)). Visible: range <= max_range_m and |bearing| <=
+    fov_rad / 2. Bailey's `get_visible_landmarks` tests a semicircle (dx cos(phi) + dy
+    sin(phi) > 0 and d < rmax); this is the same for fov = pi up to ties on the boundary.
+    Bailey's `compute_range_bearing` leaves the bearing unwrapped (it can be off by 2*pi); we
+    wrap it, which every filter's wrapped innovation treats identically. Candidates come from a
+    grid of cells of the sensor's reach (`PointGrid`), so a frame looks at the landmarks round
+    it, not at all L.
     """
-    dx = landmarks[None, :, 0] - poses[:, None, 0]
-    dy = landmarks[None, :, 1] - poses[:, None, 1]
+    reach = sensor.max_range_m
+    # The grid's own distance test is looser than the sensor's, so that the exact test below
+    # (hypot, as before the grid) alone decides the boundary.
+    grid = PointGrid(landmarks, cell_m=1.01 * reach)
+    rows, ids = grid.within(poses[:, :2], 1.001 * reach)
+    dx = landmarks[ids, 0] - poses[rows, 0]
+    dy = landmarks[ids, 1] - poses[rows, 1]
     range_m = np.hypot(dx, dy)
-    bearing_rad = wrap_angle(np.arctan2(dy, dx) - poses[:, None, 2])
-    visible = (range_m <= sensor.max_range_m) & (np.abs(bearing_rad) <= sensor.fov_rad / 2)
-    return range_m, bearing_rad, visible
+    bearing_rad = wrap_angle(np.arctan2(dy, dx) - poses[rows, 2])
+    keep = (range_m <= sensor.max_range_m) & (np.abs(bearing_rad) <= sensor.fov_rad / 2)
+    return rows[keep], ids[keep], range_m[keep], bearing_rad[keep]
 
 
 def _steps_for(scenario: Scenario, max_steps: int | None, max_time_s: float | None) -> int | None:
@@ -205,18 +214,17 @@ def simulate(
     # step, 0.2 s, where Bailey's float `dtsum` accumulation gives every 9th; see
     # Scenario.observe_every).
     obs_seqs = seqs[(seqs + 1) % scenario.observe_every == 0]
-    range_m, bearing_rad, visible = true_observations(
+    rows, lm_ids, range_m, bearing_rad = visible_landmarks(
         path.poses[obs_seqs], scenario.landmarks, scenario.sensor
-    )
-    rows, lm_ids = np.nonzero(visible)  # row-major: each frame's landmarks in index order
+    )  # by frame, each frame's landmarks in index order
     obs_noise = normals(seed, Stream.SIM_OBSERVATION, obs_seqs[rows], lm_ids, 2)
     z_all = np.empty((len(rows), 2))
-    z_all[:, 0] = range_m[rows, lm_ids] + scenario.sensor.range_std_m * obs_noise[:, 0]
-    z_all[:, 1] = bearing_rad[rows, lm_ids] + scenario.sensor.bearing_std_rad * obs_noise[:, 1]
+    z_all[:, 0] = range_m + scenario.sensor.range_std_m * obs_noise[:, 0]
+    z_all[:, 1] = bearing_rad + scenario.sensor.bearing_std_rad * obs_noise[:, 1]
     z_all.setflags(write=False)
     ids_all = lm_ids.astype(np.int64)
     ids_all.setflags(write=False)
-    bounds = np.concatenate([[0], np.cumsum(visible.sum(axis=1))])
+    bounds = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=len(obs_seqs)))])
 
     frames = []
     obs_row = dict(zip(obs_seqs.tolist(), range(len(obs_seqs)), strict=True))
