@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import threading
+from pathlib import Path
 
 from fastslam.apps.service_args import (
     add_connection_arguments,
@@ -23,15 +24,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=0.0,
         help="delay each record's application, standing for a slower mapper (studies, tests)",
     )
+    parser.add_argument(
+        "--maps-dir",
+        type=Path,
+        default=None,
+        help="directory of the prior maps robots may name in their hello (map.json files)",
+    )
 
 
 def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from cloud_mapper.service import run
 
     setup_logging(args.verbose)
+    if args.maps_dir is not None and not args.maps_dir.is_dir():
+        parser.error(f"--maps-dir {args.maps_dir}: not a directory")
     viz = open_rerun(args, parser)
     with stop_on_signals(threading.Event()) as stop:
-        stats = run(args.connect, stop, args.config, apply_delay_s=args.apply_delay_s, viz=viz)
+        stats = run(
+            args.connect,
+            stop,
+            args.config,
+            apply_delay_s=args.apply_delay_s,
+            viz=viz,
+            maps_dir=args.maps_dir,
+        )
     if viz is not None:
         viz.close()
     print(f"mapper stopped: {stats.robots} {stats.counters}")

@@ -15,15 +15,18 @@ import logging
 import threading
 from collections import deque
 from dataclasses import dataclass, field
+from pathlib import Path
 from urllib.parse import parse_qs
 
 import numpy as np
 
+from cloud_mapper.priors import PriorMapRefused, PriorMaps
 from fastslam.apps.viz import log_map
 from fastslam.core.config import FilterConfig, RobotModel
-from fastslam.core.estimate import state_map
+from fastslam.core.estimate import MapEstimate, state_map
 from fastslam.core.mapping import StepRecord, apply_record, candidates, known_slices
 from fastslam.core.state import ParticleState, initial_state
+from fastslam.core.warmup import warm_up
 from fastslam.net import keys, wire
 from fastslam.net.messages import record_from, slices_fields
 from fastslam.net.transport import Counters, Inbox, answer_queries, open_client, payload_bytes
@@ -48,6 +51,9 @@ class RobotMap:
     received: deque[StepRecord] = field(default_factory=deque)
     future: dict[int, StepRecord] = field(default_factory=dict)
     applying: StepRecord | None = None
+    # The assembled map of `state` (seq, MapEstimate): one computation per map, however many
+    # pages are asked for.
+    assembled: tuple[int, MapEstimate] | None = None
 
     @property
     def last_seq(self) -> int:
@@ -97,9 +103,15 @@ def slices_reply(
 
 class Mapper:
     def __init__(
-        self, session, stop: threading.Event, apply_delay_s: float = 0.0, viz=None
+        self,
+        session,
+        stop: threading.Event,
+        apply_delay_s: float = 0.0,
+        viz=None,
+        maps_dir: Path | None = None,
     ) -> None:
         self.session = session
+        self.priors = PriorMaps(maps_dir)
         self.viz = viz  # fastslam.apps.viz.BackgroundLog, or None
         self.stop = stop
         self.apply_delay_s = apply_delay_s
@@ -121,10 +133,26 @@ class Mapper:
         if msg["robot"] != robot:
             raise wire.WireError(f"start.robot {msg['robot']!r} on the key of {robot!r}")
         model, cfg = wire.robot_from(msg), wire.filter_from(msg)
+        prior = None
+        if msg["prior_map"]:
+            try:
+                prior = self.priors.get(msg["prior_map"], msg["prior_map_sha256"])
+            except PriorMapRefused as exc:
+                log.warning("robot %s: %s", robot, exc)
+                return wire.ack(False, str(exc))
+        state = initial_state(model, cfg, prior)
         with self.cond:
-            self.robots[robot] = RobotMap(robot, model, cfg, initial_state(model, cfg))
+            self.robots[robot] = RobotMap(robot, model, cfg, state)
             self.cond.notify_all()
-        log.info("robot %s: %d particles, %s association", robot, cfg.particles, cfg.association)
+        log.info(
+            "robot %s: %d particles, %s association, %s",
+            robot,
+            cfg.particles,
+            cfg.association,
+            f"prior map {msg['prior_map']} ({len(prior.ids)} landmarks)"
+            if prior
+            else "no prior map",
+        )
         return wire.ack(True, "started")
 
     def _record(self, query, key: str) -> bytes:
@@ -227,8 +255,13 @@ class Mapper:
             raise wire.WireError(f"map page start={start} count={count} out of range")
         rm = self._ready(robot, min_seq)
         with self.cond:
-            state, seq, cfg = rm.state, rm.seq, rm.cfg
-        est = state_map(state, cfg.association)
+            state, seq, cfg, assembled = rm.state, rm.seq, rm.cfg, rm.assembled
+        if assembled is not None and assembled[0] == seq:
+            est = assembled[1]
+        else:
+            est = state_map(state, cfg.association)
+            with self.cond:
+                rm.assembled = (seq, est)
         page = slice(start, start + count)
         return wire.encode(
             "map",
@@ -252,12 +285,15 @@ def run(
     service_id: str = "mapper",
     apply_delay_s: float = 0.0,
     viz=None,
+    maps_dir: Path | None = None,
 ) -> MapperStats:
     """Serve every robot's maps until `stop` is set. `apply_delay_s` delays each record's
-    application, standing for a slower mapper (the staleness study)."""
+    application, standing for a slower mapper (the staleness study); `maps_dir` holds the
+    prior maps that robots may name."""
     stop = stop or threading.Event()
+    warm_up()  # compiled kernels ready before this service says it is
     session = open_client(connect, config_file)
-    mapper = Mapper(session, stop, apply_delay_s, viz)
+    mapper = Mapper(session, stop, apply_delay_s, viz, maps_dir)
     threads = [
         threading.Thread(target=fn, name=f"mapper-{fn.__name__}", daemon=True)
         for fn in (mapper.receive, mapper.apply, mapper.serve)

@@ -31,6 +31,7 @@ from fastslam.core.motion import predict
 from fastslam.core.proposal import Proposal
 from fastslam.core.state import weights_from_log
 from fastslam.core.tracking import conclude
+from fastslam.core.warmup import warm_up
 from fastslam.net import keys, wire
 from fastslam.net.messages import frame_from, record_fields, slices_fields, slices_from
 from fastslam.net.transport import (
@@ -141,8 +142,10 @@ class Tracker:
         if msg["robot"] != robot:
             raise wire.WireError(f"hello.robot {msg['robot']!r} on the key of {robot!r}")
         model = wire.robot_from(msg)
-        if not self._start_mapper(robot, model):
-            return wire.ack(False, "tracker stopping")
+        refused = self._start_mapper(robot, model, msg["prior_map"], msg["prior_map_sha256"])
+        if refused is not None:
+            log.warning("robot %s: session refused: %s", robot, refused)
+            return wire.ack(False, refused)
         self.tracks[robot] = Track.start(robot, model, self.cfg)
         # Block rather than drop under congestion: a dropped pose costs the robot a resend.
         self._publishers[robot] = self.session.declare_publisher(
@@ -151,14 +154,24 @@ class Tracker:
         log.info("robot %s: session started (%s motion)", robot, model.motion.kind)
         return wire.encode("welcome", {"robot": robot, **wire.filter_fields(self.cfg)})
 
-    def _start_mapper(self, robot: str, model: RobotModel) -> bool:
+    def _start_mapper(self, robot: str, model: RobotModel, prior: str, sha256: str) -> str | None:
+        """Open the robot's maps on the mapper (from its prior map, if it names one); None, or
+        why not."""
         start = wire.encode(
-            "start", {"robot": robot, **wire.robot_fields(model), **wire.filter_fields(self.cfg)}
+            "start",
+            {
+                "robot": robot,
+                **wire.robot_fields(model),
+                **wire.filter_fields(self.cfg),
+                **wire.prior_fields(prior, sha256),
+            },
         )
         msg = request_until(
             self.session, keys.mapper_start(robot), start, "ack", self.stop, what="the mapper"
         )
-        return msg is not None and msg["ok"]
+        if msg is None:
+            return "tracker stopping"
+        return None if msg["ok"] else f"the mapper refused the session: {msg['detail']}"
 
     def _frame(self, sample, key: str) -> None:
         robot = keys.robot_of(key)
@@ -404,6 +417,7 @@ def run(
         raise ValueError(f"staleness must be >= 0, got {staleness}")
     cfg = cfg or FilterConfig()
     stop = stop or threading.Event()
+    warm_up()  # compiled kernels ready before this service says it is
     session = open_client(connect, config_file)
     tracker = Tracker(session, cfg, staleness, stop, job_timeout_s, viz)
     threads = [

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 from fastslam.core.config import FilterConfig
 from fastslam.core.tracking import track_particles
+from fastslam.core.warmup import warm_up
 from fastslam.net import keys, wire
 from fastslam.net.messages import check_rows, result_fields, slices_from
 from fastslam.net.transport import Counters, Inbox, answer_queries, open_client, payload_bytes
@@ -63,6 +64,7 @@ def run(
     worker_id = keys.check_name(worker_id or f"w{uuid.uuid4().hex[:8]}", "worker id")
     counters = Counters()
     inbox = Inbox()
+    warm_up()  # compiled kernels ready before this service says it is
     session = open_client(connect, config_file)
     jobs = [0]
 

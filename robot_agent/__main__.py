@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 import threading
 from pathlib import Path
 
@@ -32,6 +33,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="X > 0: X times real time; 0: lock-step, as fast as the cloud answers",
     )
     parser.add_argument("--out", type=Path, default=None, help="write the run's files here")
+    parser.add_argument(
+        "--prior-map",
+        type=Path,
+        default=None,
+        help="start from this map (map.json); in the cloud, the mapper's --maps-dir holds a "
+        "file of the same name and content",
+    )
     policy = parser.add_argument_group("offloading")
     policy.add_argument(
         "--policy",
@@ -69,10 +77,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from fastslam.apps.cli import load_source
+    from fastslam.apps.cli import load_prior, load_source
     from fastslam.core.config import FilterConfig
-    from fastslam.net.keys import check_name
-    from robot_agent.service import run, run_onboard
+    from fastslam.net.keys import check_map_name, check_name
+    from robot_agent.service import SessionRefused, run, run_onboard
 
     setup_logging(args.verbose)
     if args.realtime_factor < 0:
@@ -84,6 +92,12 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     except ValueError as exc:
         parser.error(str(exc))
     recording = load_source(args, parser)
+    prior = load_prior(args, parser)  # checked here, whichever computer runs the filter
+    if prior is not None:
+        try:
+            check_map_name(args.prior_map.name)
+        except ValueError as exc:
+            parser.error(str(exc))
     link = link_config(args, parser)
     try:
         onboard_cfg = FilterConfig(
@@ -109,25 +123,33 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 stop,
                 args.robot_id,
                 viz,
+                prior,
             )
         else:
-            done = run(
-                recording,
-                args.robot_id,
-                args.connect,
-                args.realtime_factor,
-                args.out,
-                stop,
-                args.config,
-                args.resend_s,
-                uplink=link,
-                downlink=link,
-                link_seed=args.link_seed,
-                cpu_factor=args.robot_cpu_factor,
-                viz=viz,
-                deadline_s=deadline_s,
-                fallback_cfg=onboard_cfg if args.policy == "deadline" else None,
-            )
+            try:
+                done = run(
+                    recording,
+                    args.robot_id,
+                    args.connect,
+                    args.realtime_factor,
+                    args.out,
+                    stop,
+                    args.config,
+                    args.resend_s,
+                    uplink=link,
+                    downlink=link,
+                    link_seed=args.link_seed,
+                    cpu_factor=args.robot_cpu_factor,
+                    viz=viz,
+                    deadline_s=deadline_s,
+                    fallback_cfg=onboard_cfg if args.policy == "deadline" else None,
+                    prior_map=args.prior_map,
+                )
+            except SessionRefused as exc:
+                if viz is not None:
+                    viz.close()
+                print(f"{args.robot_id}: the cloud refused the session: {exc}", file=sys.stderr)
+                return 1
     if viz is not None:
         from fastslam.apps.viz import log_robot_run
 

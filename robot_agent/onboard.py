@@ -17,7 +17,7 @@ from fastslam.core.config import FilterConfig, RobotModel
 from fastslam.core.estimate import PoseEstimate
 from fastslam.core.filter import step
 from fastslam.core.frames import Frame
-from fastslam.core.state import ParticleState, initial_state
+from fastslam.core.state import ParticleState, PriorMap, initial_state
 
 
 @dataclass(frozen=True)
@@ -31,13 +31,19 @@ class OnboardStep:
 
 
 class OnboardFilter:
-    def __init__(self, robot: RobotModel, cfg: FilterConfig, cpu_factor: float = 1.0) -> None:
+    def __init__(
+        self,
+        robot: RobotModel,
+        cfg: FilterConfig,
+        cpu_factor: float = 1.0,
+        prior: PriorMap | None = None,
+    ) -> None:
         if not cpu_factor >= 1.0:
             raise ValueError(f"cpu factor must be >= 1, got {cpu_factor}")
         self.robot = robot
         self.cfg = cfg
         self.cpu_factor = cpu_factor
-        self.state: ParticleState = initial_state(robot, cfg)
+        self.state: ParticleState = initial_state(robot, cfg, prior)
 
     def step(self, frame: Frame, wait: bool = True) -> OnboardStep:
         wall0, cpu0 = time.perf_counter(), time.thread_time()

@@ -26,6 +26,8 @@ from fastslam.core.config import FilterConfig
 from fastslam.core.estimate import MapEstimate, state_map
 from fastslam.core.frames import Recording
 from fastslam.core.rng import Stream
+from fastslam.core.state import PriorMap
+from fastslam.core.warmup import warm_up
 from fastslam.evaluation.runner import RunResult, write_outputs
 from fastslam.net import keys, wire
 from fastslam.net.link import Link, LinkConfig
@@ -40,6 +42,7 @@ from fastslam.net.transport import (
     request,
     request_until,
 )
+from fastslam.sources.prior import read_prior_map
 from robot_agent.deadline import Fallback
 from robot_agent.onboard import OnboardFilter
 
@@ -316,6 +319,7 @@ def run(
     deadline_s: float | None = None,
     fallback_cfg: FilterConfig | None = None,
     map_refresh_s: float = 2.0,
+    prior_map: Path | None = None,
 ) -> RobotRun | None:
     """Drive one run through the cloud (the `cloud` policy); None if stopped before it ended.
     `uplink` and `downlink` model the robot's network link (default: ideal). The robot's CPU
@@ -323,12 +327,18 @@ def run(
 
     With `fallback_cfg` (the `deadline` policy) a frame whose pose is not back within
     `deadline_s` is answered by the onboard fallback (robot_agent.deadline); without it, a
-    `deadline_s` only counts the misses."""
+    `deadline_s` only counts the misses.
+
+    `prior_map`: the session starts from this map file; the hello names it by its file name
+    and SHA-256, which the mapper finds in its maps directory. Raises SessionRefused if the
+    cloud refuses the session (the reason in the message)."""
     if realtime_factor < 0:
         raise ValueError(f"realtime factor must be >= 0, got {realtime_factor}")
     keys.check_name(robot_id)
     stop = stop or threading.Event()
     counters = Counters()
+    if fallback_cfg is not None:
+        warm_up()  # the fallback's kernels ready before the first frame goes out
     session = open_client(connect, config_file)
     refresh_stop = threading.Event()
     refresher = None
@@ -338,10 +348,18 @@ def run(
         if viz is not None:
             view = LiveView(viz, robot_id, recording, deadline_s, fallback_cfg is None)
         link = _Link(session, robot_id, counters, net, view)
-        hello = wire.encode("hello", {"robot": robot_id, **wire.robot_fields(recording.robot)})
-        welcome = request_until(
-            session, keys.session(robot_id), hello, "welcome", stop, what="the tracker"
+        prior = wire.prior_fields()
+        if prior_map is not None:
+            prior = wire.prior_fields(prior_map.name, read_prior_map(prior_map)[1])
+        hello = wire.encode(
+            "hello", {"robot": robot_id, **wire.robot_fields(recording.robot), **prior}
         )
+        try:
+            welcome = request_until(
+                session, keys.session(robot_id), hello, "welcome", stop, what="the tracker"
+            )
+        except Refused as exc:
+            raise SessionRefused(str(exc)) from None
         if welcome is None:
             return None
         cfg = wire.filter_from(welcome)
@@ -397,6 +415,10 @@ def _refresh_map(session, robot_id, fallback: Fallback, link: _Link, every_s, st
             fallback.set_map(MapEstimate(page["ids"], page["mean"], page["cov"]))
 
 
+class SessionRefused(RuntimeError):
+    """The cloud refused the robot's session (its hello), with the reason."""
+
+
 def run_onboard(
     recording: Recording,
     cfg: FilterConfig,
@@ -406,13 +428,16 @@ def run_onboard(
     stop: threading.Event | None = None,
     robot_id: str = "robot1",
     viz=None,
+    prior: PriorMap | None = None,
 ) -> RobotRun | None:
-    """The `onboard` policy: the robot runs the filter itself and never touches the network.
-    Frames are paced as for the cloud (0: each as soon as the previous pose is ready)."""
+    """The `onboard` policy: the robot runs the filter itself (from the map `prior`, if given)
+    and never touches the network. Frames are paced as for the cloud (0: each as soon as the
+    previous pose is ready)."""
     stop = stop or threading.Event()
+    warm_up()
     view = None if viz is None else LiveView(viz, robot_id, recording, None, False)
     counters = Counters()
-    onboard = OnboardFilter(recording.robot, cfg, cpu_factor)
+    onboard = OnboardFilter(recording.robot, cfg, cpu_factor, prior)
     frames = recording.frames
     t_first = frames[0].t_s if frames else 0.0
     origin = time.monotonic()

@@ -36,7 +36,15 @@ def assert_same(state, particles):
             np.testing.assert_allclose(cov[k], ref.landmarks[key][1], rtol=0, atol=TOL)
 
 
-def assert_same_map(state, ref_map, association):
+def assert_same_map(state, ref, association):
+    """The map estimate: known, the mixture per identity; unknown, the heaviest particle's map
+    (where the final weights tie to round-off, the reference's map of the particle we chose)."""
+    ref_map = ref.map_estimate
+    if association == "unknown":
+        best = int(np.argmax(state.weights()))
+        ref_w = np.exp([r.log_w for r in ref.particles])
+        assert ref_w[best] >= ref_w.max() * (1 - 1e-9)
+        ref_map = ref.particles[best].landmarks
     est = state_map(state, association)
     assert est.ids.tolist() == sorted(ref_map)
     for k, key in enumerate(est.ids):
@@ -65,7 +73,9 @@ def test_vectorised_step_equals_reference(association, particles, threshold):
         np.testing.assert_allclose(info.estimate.cov, ref.mean_cov, rtol=0, atol=TOL)
         if ref.weights is not None:
             np.testing.assert_allclose(info.weights, ref.weights, rtol=1e-8, atol=1e-12)
-            assert info.estimate.best == ref.best
+            # The heaviest particle; where weights tie to round-off, any of the tied ones.
+            best = info.estimate.best
+            assert best == ref.best or ref.weights[best] >= ref.weights.max() - 1e-12
         assert (info.ancestors is None) == (ref.ancestors is None), frame.seq
         if ref.ancestors is not None:
             np.testing.assert_array_equal(info.ancestors, ref.ancestors)
@@ -73,7 +83,7 @@ def test_vectorised_step_equals_reference(association, particles, threshold):
         if info.association is not None:
             new_landmarks += int(info.association.new.sum())
         assert_same(state, refs)
-        assert_same_map(state, ref.map_estimate, association)
+        assert_same_map(state, ref, association)
     # The comparison covered what it is meant to cover.
     assert resampled >= 3
     assert new_landmarks >= particles

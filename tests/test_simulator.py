@@ -10,8 +10,13 @@ import numpy as np
 import pytest
 
 from fastslam.core import rng
-from fastslam.sources.scenario import ScenarioError, load_scenario, parse_scenario
-from fastslam.sources.simulator import simulate, true_path
+from fastslam.sources.scenario import (
+    ScenarioError,
+    ScenarioSensor,
+    load_scenario,
+    parse_scenario,
+)
+from fastslam.sources.simulator import simulate, true_path, visible_landmarks
 
 EXAMPLE = Path(__file__).parent / "data" / "example_webmap.json"
 SEEDS = (1, 2)
@@ -303,3 +308,28 @@ def test_example_run_size(scenario, runs):
     assert len(scheduled) == len(rec.frames) // scenario.observe_every
     # 2 loops of ~635 m plus the 43 m approach, at 0.075 m a step, plus the turns.
     assert 17_000 < len(rec.frames) < 18_000
+
+
+@pytest.mark.parametrize("fov", [math.pi, 2 * math.pi, 1.0])
+def test_visibility_through_the_grid_equals_testing_every_landmark(fov):
+    """The grid only chooses which landmarks to test: the visible set is the brute-force one,
+    landmarks on the range boundary included."""
+    gen = np.random.default_rng(3)
+    landmarks = gen.uniform(-200, 200, (4000, 2))
+    poses = np.column_stack([gen.uniform(-220, 220, (300, 2)), gen.uniform(-4, 4, 300)])
+    sensor = ScenarioSensor(max_range_m=30.0, fov_rad=fov)
+    # Some landmarks exactly 30 m ahead of a pose.
+    ahead = poses[:20, :2] + 30.0 * np.column_stack([np.cos(poses[:20, 2]), np.sin(poses[:20, 2])])
+    landmarks = np.concatenate([landmarks, ahead])
+    rows, ids, range_m, bearing = visible_landmarks(poses, landmarks, sensor)
+    dx = landmarks[None, :, 0] - poses[:, None, 0]
+    dy = landmarks[None, :, 1] - poses[:, None, 1]
+    full_range = np.hypot(dx, dy)
+    full_bearing = (np.arctan2(dy, dx) - poses[:, None, 2] + np.pi) % (2 * np.pi) - np.pi
+    visible = (full_range <= 30.0) & (np.abs(full_bearing) <= fov / 2)
+    want_rows, want_ids = np.nonzero(visible)
+    assert want_rows.size > 500
+    np.testing.assert_array_equal(rows, want_rows)
+    np.testing.assert_array_equal(ids, want_ids)
+    np.testing.assert_array_equal(range_m, full_range[want_rows, want_ids])
+    np.testing.assert_array_equal(bearing, full_bearing[want_rows, want_ids])

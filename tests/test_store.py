@@ -2,7 +2,7 @@
 landmarks per particle, copied whole on every change.
 
 Random sequences of writes, removals and resamplings run on tiny trees (2 landmarks a leaf, 2
-or 3 children a node), so paths are deep, the tree grows new root levels, and the pool is
+or 4 children a node), so paths are deep, the tree grows new root levels, and the pool is
 swept and grown many times; every version kept alive must still read exactly as the model
 says, whatever happened to the others (the store is persistent)."""
 
@@ -54,7 +54,7 @@ def random_landmarks(rng: np.random.Generator, n: int):
 @given(
     seed=st.integers(0, 2**32 - 1),
     particles=st.integers(1, 6),
-    fanout=st.sampled_from([2, 3]),
+    fanout=st.sampled_from([2, 4]),
     steps=st.integers(1, 25),
 )
 def test_every_live_version_reads_as_the_model(seed, particles, fanout, steps):
@@ -149,7 +149,7 @@ def test_resampling_shares_everything_and_a_write_copies_one_path():
 
 def test_near_equals_a_brute_force_range_search():
     rng = np.random.default_rng(3)
-    layout = StoreLayout(leaf=4, fanout=3)
+    layout = StoreLayout(leaf=4, fanout=4)
     v = Landmarks.empty(7, layout)
     for _ in range(6):
         n = 40

@@ -124,8 +124,9 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
     rng = np.random.default_rng(seed)
     robot = wire.robot_fields(ROBOT)
     filt = wire.filter_fields(FILTER)
+    prior = wire.prior_fields("world_map.json", "ab" * 32)
     if kind == "hello":
-        return {"robot": "robot_1", **robot}
+        return {"robot": "robot_1", **robot, **prior}
     if kind == "welcome":
         return {"robot": "robot_1", **filt}
     if kind == "frame":
@@ -153,7 +154,7 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "map_wait_s": 0.001,
         }
     if kind == "start":
-        return {"robot": "robot_1", **robot, **filt}
+        return {"robot": "robot_1", **robot, **filt, **prior}
     if kind == "slice_request":
         return {"seq": 12, "min_seq": -1, "poses": rng.normal(size=(P, 3)), "z_ids": [4, -1, 9]}
     if kind == "known_slices":
@@ -515,7 +516,12 @@ def test_robot_and_filter_conversion_round_trip(window):
         MotionConfig("bicycle", 2.5, (0.3, 0.05), window), SensorConfig(), (1.0, 2.0, 3.0)
     )
     cfg = FilterConfig(particles=64, seed=2**63 - 1, association="unknown")
-    fields = {"robot": "r", **wire.robot_fields(robot), **wire.filter_fields(cfg)}
+    fields = {
+        "robot": "r",
+        **wire.robot_fields(robot),
+        **wire.filter_fields(cfg),
+        **wire.prior_fields(),
+    }
     msg = decode(encode("start", fields), "start")
     assert wire.robot_from(msg) == robot
     assert wire.filter_from(msg) == cfg

@@ -176,6 +176,7 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
     if args.workers < 1:
         parser.error("--workers must be >= 1")
+    load_prior(args, parser)  # a bad map is an error here, not in the demo's robot
     try:
         with stop_on_sigterm():
             m = demo.run(
@@ -193,6 +194,7 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 mapper_delay_s=args.mapper_delay_s,
                 robot_args=link_argv(args) + policy_argv(args),
                 rerun=demo_rerun_target(args, parser),
+                prior_map=args.prior_map,
             )
     except (RuntimeError, TimeoutError) as exc:
         print(f"demo failed: {exc}", file=sys.stderr)
@@ -324,6 +326,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="delay the mapper's record application (stands for a slower mapper)",
     )
     demo.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory")
+    demo.add_argument(
+        "--prior-map", type=Path, default=None, help="start from this map (a run's map.json)"
+    )
     demo.add_argument(
         "--policy",
         choices=("cloud", "deadline"),

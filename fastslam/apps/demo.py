@@ -20,6 +20,8 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from fastslam.core.warmup import warm_up
+
 log = logging.getLogger("fastslam.apps.demo")
 
 STOP_GRACE_S = 5.0
@@ -76,17 +78,25 @@ class Cloud:
         staleness: int = 0,
         mapper_delay_s: float = 0.0,
         rerun_args=lambda name: [],
+        maps_dir: Path | None = None,
     ) -> None:
-        """A router on loopback `port`, then the mapper, the tracker and `workers` particle
-        workers connected to it. `rerun_args(name)`: extra options for the mapper and the
-        tracker (fastslam demo's Rerun recording)."""
+        """A router on loopback `port`, then the mapper (with the prior maps in `maps_dir`),
+        the tracker and `workers` particle workers connected to it. `rerun_args(name)`: extra
+        options for the mapper and the tracker (fastslam demo's Rerun recording)."""
         endpoint = f"tcp/127.0.0.1:{port}"
         conn = ["--connect", endpoint]
         router = self.start("router", ["fastslam", "router", "--listen", endpoint], log_dir)
         wait_for_port(port, 15.0, router)
         self.start(
             "mapper",
-            ["cloud_mapper", *conn, "--apply-delay-s", str(mapper_delay_s), *rerun_args("mapper")],
+            [
+                "cloud_mapper",
+                *conn,
+                "--apply-delay-s",
+                str(mapper_delay_s),
+                *(["--maps-dir", str(maps_dir)] if maps_dir is not None else []),
+                *rerun_args("mapper"),
+            ],
             log_dir,
         )
         self.start(
@@ -138,12 +148,15 @@ def run(
     mapper_delay_s: float = 0.0,
     robot_args: list[str] | None = None,
     rerun=None,
+    prior_map: Path | None = None,
 ) -> dict:
     """Run the demo; returns the robot's metrics (also in `out/metrics.json`). `rerun`: a
-    fastslam.apps.viz.RerunTarget (save: a directory), or None."""
+    fastslam.apps.viz.RerunTarget (save: a directory), or None. `prior_map`: the robot's
+    session starts from this map (the mapper gets its directory as its maps directory)."""
     out = Path(out)
     log_dir = out / "logs"
     log_dir.mkdir(parents=True, exist_ok=True)
+    warm_up()  # compiled once here; the processes below load the kernels from the cache
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     conn = ["--connect", endpoint]
@@ -174,6 +187,7 @@ def run(
             staleness,
             mapper_delay_s,
             rerun_args,
+            None if prior_map is None else Path(prior_map).resolve().parent,
         )
         source = (
             ["--mrclam", str(mrclam), "--robot", str(robot)]
@@ -195,6 +209,7 @@ def run(
                 str(out),
                 "--realtime-factor",
                 str(realtime_factor),
+                *(["--prior-map", str(prior_map)] if prior_map is not None else []),
                 *(robot_args or []),
             ],
             log_dir,

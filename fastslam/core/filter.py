@@ -2,8 +2,9 @@
 
 The step is the composition of the pieces the cloud services run apart: the mapper's map
 slices (`fastslam.core.mapping`), a worker's association, proposal and weight and the tracker's
-resampling and draw (`fastslam.core.tracking`), then the mapper's landmark updates. This function is
-the onboard reference that the distributed runs must reproduce.
+resampling and draw (`fastslam.core.tracking`), then the mapper's landmark updates. This
+function is the onboard reference that the distributed runs must reproduce (onboard, the
+landmarks that tracking read are handed to the map update instead of read again).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from fastslam.core.frames import Frame
 from fastslam.core.mapping import apply_record, map_slices
 from fastslam.core.motion import predict
 from fastslam.core.state import ParticleState
-from fastslam.core.tracking import conclude, track_particles
+from fastslam.core.tracking import associate, conclude, weigh
 
 
 @dataclass(frozen=True, eq=False)
@@ -45,7 +46,11 @@ def step(
 
     sensor = robot.sensor
     slices = map_slices(state, poses, frame.z_ids, sensor, cfg.association, cfg.candidate_margin_m)
-    prop, assoc = track_particles(poses, pose_cov, frame.z, slices, sensor, cfg)
+    assoc, seen_mean, seen_cov = associate(poses, pose_cov, frame.z, slices, sensor, cfg)
+    prop = weigh(poses, pose_cov, frame.z, assoc, seen_mean, seen_cov, sensor, cfg)
     done = conclude(state.log_w, prop, assoc, frame.seq, frame.z, frame.z_ids, cfg)
-    state = apply_record(state, done.record, sensor.obs_cov, cfg.association)
+    # The map is the one tracking read: the landmarks seen need not be read again.
+    rows = done.record.ancestors
+    seen = (seen_mean, seen_cov) if rows is None else (seen_mean[rows], seen_cov[rows])
+    state = apply_record(state, done.record, sensor.obs_cov, cfg.association, seen)
     return state, StepInfo(done.estimate, done.weights, done.record.ancestors, assoc)

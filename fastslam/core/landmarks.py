@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fastslam.core import smallmat as sm
-from fastslam.core.observation import observe_components
+from fastslam.core.kernels import ekf_update_kernel
 
 
 def ekf_update(
@@ -20,22 +19,17 @@ def ekf_update(
     poses `(N, 3)`, observations `z (N, 2)`, landmark means `(N, 2)` and covariances
     `(N, 2, 2)`. The Joseph form `Sigma' = (I - K Hf) Sigma (I - K Hf)^T + K R K^T` equals the
     textbook `Sigma - K S K^T` in exact arithmetic but stays symmetric positive semi-definite
-    under round-off.
+    under round-off. Compiled: `fastslam.core.kernels.ekf_update_kernel`.
     """
-    r = [[float(obs_cov[0, 0]), float(obs_cov[0, 1])], [float(obs_cov[1, 0]), float(obs_cov[1, 1])]]
-    x = [poses[:, 0], poses[:, 1], poses[:, 2]]
-    mean = [lm_mean[:, 0], lm_mean[:, 1]]
-    sigma = sm.split(lm_cov)
-    z_hat, _, hf = observe_components(x, mean)
-    v = [z[:, 0] - z_hat[0], (z[:, 1] - z_hat[1] + np.pi) % (2.0 * np.pi) - np.pi]
-    pht = sm.mm_t(sigma, hf)
-    s = sm.add(sm.mm(hf, pht), r)
-    s = [[s[0][0], 0.5 * (s[0][1] + s[1][0])], [0.5 * (s[0][1] + s[1][0]), s[1][1]]]
-    s_inv, _ = sm.inv_sym2(s)
-    gain = sm.mm(pht, s_inv)
-    dm = sm.mv(gain, v)
-    kh = sm.mm(gain, hf)
-    a = [[1.0 - kh[0][0], -kh[0][1]], [-kh[1][0], 1.0 - kh[1][1]]]
-    new_cov = sm.add(sm.sym_sandwich(a, sigma), sm.sym_sandwich(gain, r))
-    new_mean = np.stack([mean[0] + dm[0], mean[1] + dm[1]], axis=-1)
-    return new_mean, sm.join(new_cov, (poses.shape[0],))
+    n = poses.shape[0]
+    mean, cov = np.empty((n, 2)), np.empty((n, 2, 2))
+    ekf_update_kernel(
+        np.ascontiguousarray(poses, dtype=np.float64),
+        np.ascontiguousarray(z, dtype=np.float64),
+        np.ascontiguousarray(lm_mean, dtype=np.float64),
+        np.ascontiguousarray(lm_cov, dtype=np.float64),
+        np.ascontiguousarray(obs_cov, dtype=np.float64),
+        mean,
+        cov,
+    )
+    return mean, cov

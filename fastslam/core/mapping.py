@@ -16,8 +16,7 @@ import numpy as np
 from fastslam.core.association import Association, associate_known, first_uses
 from fastslam.core.config import AssociationMode, SensorConfig
 from fastslam.core.identities import IdTable
-from fastslam.core.landmarks import ekf_update
-from fastslam.core.observation import landmark_from_observation
+from fastslam.core.kernels import map_update_kernel
 from fastslam.core.state import ParticleState
 from fastslam.core.store import Landmarks
 
@@ -142,43 +141,60 @@ class StepRecord:
     new: np.ndarray
 
 
-def _record_association(
-    state: ParticleState, record: StepRecord, association: AssociationMode
-) -> tuple[Association, IdTable | None]:
-    """The association to apply on the mapper's map (after resampling), and the identity
-    table after it (known association).
-
-    Known association is decided again by identity, on this map: with staleness 0 it is the
-    tracker's; on a staler map the tracker may have seen as new a landmark created since.
-    Unknown association keeps the tracker's associated slots (slots are never reused, so a
-    stale map's slots hold in the current one) and numbers new landmarks after this map's own.
-    """
-    if record.poses.shape[0] != state.particles:
-        raise ValueError("record does not match the map's particles")
-    if association == "known":
-        slots, new_ids = known_slots(state.ids, record.z_ids)
-        assoc = associate_known(slots, _has(state.landmarks, slots)[2])
-        return assoc, state.ids.extend(new_ids)
-    if record.slots.shape != record.associated.shape:
-        raise ValueError("record does not match the map's particles")
-    new = record.new
-    new_slots = state.lm_count[:, None] + np.cumsum(new, axis=1) - 1
-    slots = np.where(record.associated, record.slots, np.where(new, new_slots, -1))
-    return Association(slots, record.associated, new), None
-
-
 def apply_record(
     state: ParticleState,
     record: StepRecord,
     obs_cov: np.ndarray,
     association: AssociationMode,
+    seen: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> ParticleState:
-    """Follow the ancestry, then update and add landmarks given the sampled poses."""
+    """Follow the ancestry, then update and add landmarks given the sampled poses.
+
+    The association applied: known association is decided again by identity, on this map
+    (with staleness 0 it is the tracker's; on a staler map the tracker may have seen as new a
+    landmark created since); unknown association keeps the tracker's associated slots (slots
+    are never reused, so a stale map's slots hold in the current one) and numbers new
+    landmarks after this map's own.
+
+    `seen`: mean `(P, Z, 2)` and cov `(P, Z, 2, 2)` of the record's associated landmarks,
+    after resampling, read from this same map (the onboard step has them from tracking): the
+    record's association is then applied as it is, and the map is not read again.
+    Raises ValueError (and changes nothing) if the record does not fit the map.
+    """
     if record.ancestors is not None:
         state = state.select(record.ancestors)
-    assoc, ids = _record_association(state, record, association)
-    landmarks = update_map(state.landmarks, record.poses, record.z, assoc, obs_cov)
+    if record.poses.shape[0] != state.particles or record.slots.shape != record.associated.shape:
+        raise ValueError("record does not match the map's particles")
+    ids = None
+    if association == "known":
+        slots, new_ids = known_slots(state.ids, record.z_ids)
+        ids = state.ids.extend(new_ids)
+        if seen is None:
+            mean, cov, has = _has(state.landmarks, slots)
+            assoc = associate_known(slots, has)
+        else:
+            assoc = Association(record.slots, record.associated, record.new)
+    else:
+        new = record.new
+        new_slots = state.lm_count[:, None] + np.cumsum(new, axis=1) - 1
+        slots = np.where(record.associated, record.slots, np.where(new, new_slots, -1))
+        assoc = Association(slots, record.associated, new)
+        if seen is None:
+            mean, cov, has = _has_each(state.landmarks, np.where(assoc.associated, slots, -1))
+            if (assoc.associated & ~has).any():
+                raise ValueError("record associates an observation with a landmark the map lacks")
+    if seen is not None:
+        mean, cov = seen
+    landmarks = update_map(state.landmarks, record.poses, record.z, assoc, mean, cov, obs_cov)
     return ParticleState(record.poses, np.zeros_like(state.pose_cov), record.log_w, landmarks, ids)
+
+
+def _has_each(landmarks: Landmarks, slots: np.ndarray):
+    """Particle p's landmark in `slots[p, j]` (`(P, Z)`, -1: none): mean `(P, Z, 2)`, cov
+    `(P, Z, 2, 2)`, has `(P, Z)`."""
+    p, z = slots.shape
+    mean, cov, has = landmarks.get(np.repeat(np.arange(p), z), slots.reshape(-1))
+    return mean.reshape(p, z, 2), cov.reshape(p, z, 2, 2), has.reshape(p, z)
 
 
 def update_map(
@@ -186,22 +202,31 @@ def update_map(
     sampled: np.ndarray,
     z: np.ndarray,
     assoc: Association,
+    prior_mean: np.ndarray,
+    prior_cov: np.ndarray,
     obs_cov: np.ndarray,
 ) -> Landmarks:
-    """Step 7: EKF updates of the associated landmarks and the new landmarks, given the sampled
-    poses `(P, 3)` and the frame's observations `z (Z, 2)`, written to the store in one call.
-    Raises ValueError (and changes nothing) if an associated landmark is not in the map."""
-    p_up, j_up = np.nonzero(assoc.associated)
-    s_up = assoc.slots[p_up, j_up]
-    prior_mean, prior_cov, have = landmarks.get(p_up, s_up)
-    if not have.all():
-        raise ValueError("record associates an observation with a landmark the map lacks")
-    up_mean, up_cov = ekf_update(sampled[p_up], z[j_up], prior_mean, prior_cov, obs_cov)
-    p_new, j_new = np.nonzero(assoc.new)
-    new_mean, new_cov = landmark_from_observation(sampled[p_new], z[j_new], obs_cov)
-    return landmarks.write(
-        np.concatenate([p_up, p_new]),
-        np.concatenate([s_up, assoc.slots[p_new, j_new]]),
-        np.concatenate([up_mean, new_mean]),
-        np.concatenate([up_cov, new_cov]),
+    """Step 7: EKF updates of the associated landmarks (their values before the frame,
+    `prior_mean (P, Z, 2)`, `prior_cov (P, Z, 2, 2)`, where associated) and the new
+    landmarks, given the sampled poses `(P, 3)` and the frame's observations `z (Z, 2)`,
+    written to the store in one call (compiled: `fastslam.core.kernels.map_update_kernel`)."""
+    n = int(assoc.associated.sum() + assoc.new.sum())
+    out_p = np.empty(n, dtype=np.int64)
+    out_slot = np.empty(n, dtype=np.int64)
+    out_mean = np.empty((n, 2))
+    out_cov = np.empty((n, 2, 2))
+    map_update_kernel(
+        np.ascontiguousarray(sampled, dtype=np.float64),
+        np.ascontiguousarray(z, dtype=np.float64),
+        np.ascontiguousarray(assoc.associated),
+        np.ascontiguousarray(assoc.new),
+        np.ascontiguousarray(assoc.slots, dtype=np.int64),
+        np.ascontiguousarray(prior_mean, dtype=np.float64),
+        np.ascontiguousarray(prior_cov, dtype=np.float64),
+        np.ascontiguousarray(obs_cov, dtype=np.float64),
+        out_p,
+        out_slot,
+        out_mean,
+        out_cov,
     )
+    return landmarks.write(out_p, out_slot, out_mean, out_cov)

@@ -6,6 +6,7 @@ import numpy as np
 
 from fastslam.core.angles import wrap_angle
 from fastslam.core.config import MotionConfig
+from fastslam.core.kernels import predict_kernel
 
 
 def motion_jacobians(
@@ -65,19 +66,23 @@ def predict(
     poses `(P, 3)`, pose_cov `(P, 3, 3)`; returns new arrays of the same shapes with
     `Pv = Gv Pv Gv^T + Gu Q Gu^T`, Q from `MotionConfig.step_control_var` (Bailey's fastslam2
     `predict`: the pose is not sampled here; FastSLAM 2.0 samples it from the proposal once
-    observations arrive).
+    observations arrive). The Jacobians are `motion_jacobians`'; the loop over particles is
+    compiled (`fastslam.core.kernels.predict_kernel`).
     """
-    new_poses, gv, gu = motion_jacobians(poses, control, dt_s, motion)
-    # Gv = I + a e0 e2^T + b e1 e2^T, so Gv Pv Gv^T is two row and two column updates;
-    # stacked 3x3 matmuls cost several times more in numpy.
-    a, b = gv[:, 0, 2, None], gv[:, 1, 2, None]
-    rows = pose_cov.copy()
-    rows[:, 0] += a * pose_cov[:, 2]
-    rows[:, 1] += b * pose_cov[:, 2]
-    new_cov = rows.copy()
-    new_cov[:, :, 0] += a * rows[:, :, 2]
-    new_cov[:, :, 1] += b * rows[:, :, 2]
-    for k, var in enumerate(motion.step_control_var(dt_s)):
-        g = gu[:, :, k]
-        new_cov += var * (g[:, :, None] * g[:, None, :])
-    return new_poses, 0.5 * (new_cov + np.swapaxes(new_cov, 1, 2))
+    p = poses.shape[0]
+    out, out_cov = np.empty((p, 3)), np.empty((p, 3, 3))
+    var = motion.step_control_var(dt_s)
+    predict_kernel(
+        np.ascontiguousarray(poses, dtype=np.float64),
+        np.ascontiguousarray(pose_cov, dtype=np.float64),
+        float(control[0]),
+        float(control[1]),
+        float(dt_s),
+        motion.kind == "bicycle",
+        float(motion.wheelbase_m),
+        float(var[0]),
+        float(var[1]),
+        out,
+        out_cov,
+    )
+    return out, out_cov

@@ -31,6 +31,7 @@ import weakref
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 _MAX_KEY = 1 << 62  # (particle, slot) keys are int64
 _FIELDS = 7  # per landmark: mean (2), cov (4), used (1)
@@ -39,16 +40,25 @@ _INITIAL_ROWS = 64
 
 @dataclass(frozen=True)
 class StoreLayout:
-    """`leaf`: landmarks per leaf block (B); `fanout`: children per node (F)."""
+    """`leaf`: landmarks per leaf block (B); `fanout`: children per node (F). Powers of two,
+    so that a slot's path is bit fields of it."""
 
     leaf: int = 16
     fanout: int = 64
 
     def __post_init__(self) -> None:
-        if not 1 <= self.leaf <= 4096:
-            raise ValueError(f"leaf must be in [1, 4096], got {self.leaf}")
-        if not 2 <= self.fanout <= 4096:
-            raise ValueError(f"fanout must be in [2, 4096], got {self.fanout}")
+        for name, lo in (("leaf", 1), ("fanout", 2)):
+            value = getattr(self, name)
+            if not (lo <= value <= 4096 and value & (value - 1) == 0):
+                raise ValueError(f"{name} must be a power of two in [{lo}, 4096], got {value}")
+
+    @property
+    def leaf_bits(self) -> int:
+        return self.leaf.bit_length() - 1
+
+    @property
+    def fanout_bits(self) -> int:
+        return self.fanout.bit_length() - 1
 
 
 def _empty_boxes(n: int) -> np.ndarray:
@@ -66,8 +76,168 @@ def _segments(sorted_keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.flatnonzero(change), np.cumsum(change) - 1
 
 
+@njit(cache=True)
+def _gather_kernel(root, depth, nodes, leaf, p_idx, slots, leaf_bits, fanout_bits, out):
+    """out[i] = the leaf record of slot `slots[i]` of particle `p_idx[i]` (zeros outside the
+    tree). The child at level l is bits [leaf_bits + (l-1) fanout_bits, + fanout_bits) of the
+    slot."""
+    capacity = 1 << (leaf_bits + depth * fanout_bits)
+    child_mask = (1 << fanout_bits) - 1
+    entry_mask = (1 << leaf_bits) - 1
+    top_shift = leaf_bits + (depth - 1) * fanout_bits
+    for i in range(p_idx.shape[0]):
+        s = slots[i]
+        if s < 0 or s >= capacity:
+            for k in range(_FIELDS):
+                out[i, k] = 0.0
+            continue
+        node = root[p_idx[i]]
+        shift = top_shift
+        for _ in range(depth):
+            node = nodes[node, (s >> shift) & child_mask]
+            shift -= fanout_bits
+        e = s & entry_mask
+        for k in range(_FIELDS):
+            out[i, k] = leaf[node, e, k]
+
+
+@njit(cache=True)
+def _count_copies(p_idx, slots, leaf_bits, fanout_bits, depth):
+    """Nodes and leaves that a write of entries sorted by (particle, slot) copies: per particle
+    its root, and each node or leaf position that its entries reach, once."""
+    nodes = 0
+    leaves = 0
+    last = np.full(depth, -1, dtype=np.int64)  # per level below the root: last key copied
+    prev = -1
+    for i in range(p_idx.shape[0]):
+        if p_idx[i] != prev:
+            prev = p_idx[i]
+            nodes += 1
+            last[:] = -1
+        s = slots[i]
+        for lvl in range(depth - 1, -1, -1):  # level of the child: depth - 1 .. 0 (leaf)
+            key = s >> (leaf_bits + lvl * fanout_bits)
+            if key != last[lvl]:
+                last[lvl] = key
+                if lvl > 0:
+                    nodes += 1
+                else:
+                    leaves += 1
+    return nodes, leaves
+
+
+@njit(cache=True)
+def _write_kernel(
+    root,
+    count,
+    depth,
+    nodes,
+    node_box,
+    leaf,
+    leaf_box,
+    p_idx,
+    slots,
+    order,
+    mean,
+    cov,
+    used,
+    leaf_bits,
+    fanout_bits,
+    node_ids,
+    leaf_ids,
+):
+    """Path copying: for entries sorted by (particle, slot) (entry i is input `order[i]` of
+    `mean`, `cov`, `used`), copy each particle's root and the nodes and leaves on the paths to
+    its entries (once each, taking fresh ids in order), write the records, widen the boxes on
+    the path by each used mean, raise the counts. `root` and `count` are the new version's
+    own arrays."""
+    child_mask = (1 << fanout_bits) - 1
+    entry_mask = (1 << leaf_bits) - 1
+    ni = 0
+    li = 0
+    last = np.full(depth, -1, dtype=np.int64)
+    path = np.zeros(depth + 1, dtype=np.int64)  # path[depth]: root copy ... path[0]: leaf
+    prev = -1
+    for i in range(p_idx.shape[0]):
+        p = p_idx[i]
+        s = slots[i]
+        if p != prev:
+            prev = p
+            new = node_ids[ni]
+            ni += 1
+            nodes[new, :] = nodes[root[p], :]
+            node_box[new] = node_box[root[p]]
+            root[p] = new
+            path[depth] = new
+            last[:] = -1
+        for lvl in range(depth - 1, -1, -1):
+            shift = leaf_bits + lvl * fanout_bits
+            key = s >> shift
+            if key != last[lvl]:
+                last[lvl] = key
+                child = key & child_mask
+                parent = path[lvl + 1]
+                old = nodes[parent, child]
+                if lvl > 0:
+                    new = node_ids[ni]
+                    ni += 1
+                    nodes[new, :] = nodes[old, :]
+                    node_box[new] = node_box[old]
+                else:
+                    new = leaf_ids[li]
+                    li += 1
+                    leaf[new] = leaf[old]
+                    leaf_box[new] = leaf_box[old]
+                nodes[parent, child] = new
+                path[lvl] = new
+        j = order[i]
+        record = leaf[path[0], s & entry_mask]
+        if used[j]:
+            x, y = mean[j, 0], mean[j, 1]
+            record[0], record[1] = x, y
+            record[2], record[3] = cov[j, 0, 0], cov[j, 0, 1]
+            record[4], record[5] = cov[j, 1, 0], cov[j, 1, 1]
+            record[6] = 1.0
+            for lvl in range(depth + 1):
+                box = leaf_box[path[0]] if lvl == 0 else node_box[path[lvl]]
+                box[0, 0] = min(box[0, 0], x)
+                box[0, 1] = min(box[0, 1], y)
+                box[1, 0] = max(box[1, 0], x)
+                box[1, 1] = max(box[1, 1], y)
+            if s + 1 > count[p]:
+                count[p] = s + 1
+        else:
+            record[:] = 0.0
+
+
+@njit(cache=True)
+def _mark_kernel(roots, depth, nodes, node_mark, leaf_mark):
+    """Mark every node and leaf under `roots` (node ids at level `depth`), depth first; a
+    subtree already marked is not entered again, so the work is the distinct live nodes."""
+    fanout = nodes.shape[1]
+    stack = np.empty((depth * fanout + 1, 2), dtype=np.int64)  # (node id, its level)
+    for r in range(roots.shape[0]):
+        if node_mark[roots[r]]:
+            continue
+        node_mark[roots[r]] = True
+        top = 0
+        stack[0, 0], stack[0, 1] = roots[r], depth
+        while top >= 0:
+            node, lvl = stack[top, 0], stack[top, 1]
+            top -= 1
+            for c in range(fanout):
+                child = nodes[node, c]
+                if lvl == 1:
+                    leaf_mark[child] = True
+                elif not node_mark[child]:
+                    node_mark[child] = True
+                    top += 1
+                    stack[top, 0], stack[top, 1] = child, lvl - 1
+
+
 class _Pool:
-    """The arrays behind every version of one lineage of maps; level 0 are the leaves."""
+    """The arrays behind every version of one lineage of maps: leaves (records and boxes) and
+    nodes of every level (child ids and boxes); id 0 of each is the empty subtree."""
 
     def __init__(self, layout: StoreLayout) -> None:
         self.layout = layout
@@ -76,70 +246,65 @@ class _Pool:
         # Leaf entries as one record each, copied and gathered in one go:
         # (mean x, mean y, cov xx, cov xy, cov yx, cov yy, used 1.0 / 0.0).
         self.leaf = np.zeros((_INITIAL_ROWS, layout.leaf, _FIELDS))
-        self.box: list[np.ndarray] = [_empty_boxes(_INITIAL_ROWS)]  # per level
-        self.nodes: list[np.ndarray | None] = [None]  # per level >= 1: (N, F) child ids
-        self.free: list[np.ndarray] = [np.arange(_INITIAL_ROWS - 1, 0, -1, dtype=np.int32)]
+        self.leaf_box = _empty_boxes(_INITIAL_ROWS)
+        self.nodes = np.zeros((_INITIAL_ROWS, layout.fanout), dtype=np.int32)
+        self.node_box = _empty_boxes(_INITIAL_ROWS)
+        self.free_leaves = np.arange(_INITIAL_ROWS - 1, 0, -1, dtype=np.int32)
+        self.free_nodes = np.arange(_INITIAL_ROWS - 1, 0, -1, dtype=np.int32)
         self.sweeps = 0
-
-    def rows(self, level: int) -> int:
-        return self.box[level].shape[0]
-
-    def ensure_level(self, level: int) -> None:
-        while len(self.nodes) <= level:
-            f = self.layout.fanout
-            self.nodes.append(np.zeros((_INITIAL_ROWS, f), dtype=np.int32))
-            self.box.append(_empty_boxes(_INITIAL_ROWS))
-            self.free.append(np.arange(_INITIAL_ROWS - 1, 0, -1, dtype=np.int32))
 
     # allocation (callers hold the lock)
 
-    def allocate(self, needs: list[int]) -> list[np.ndarray]:
-        """Fresh ids, `needs[l]` of level l, never reachable from a live version."""
-        if any(len(self.free[lvl]) < n for lvl, n in enumerate(needs)):
+    def allocate(self, nodes: int, leaves: int) -> tuple[np.ndarray, np.ndarray]:
+        """Fresh node and leaf ids, never reachable from a live version."""
+        if len(self.free_nodes) < nodes or len(self.free_leaves) < leaves:
             self._sweep()
-            for lvl, n in enumerate(needs):
-                rows, free = self.rows(lvl), len(self.free[lvl])
-                live = rows - free
-                if 3 * (live + n) > rows:  # keep two thirds free: sweeps stay rare
-                    self._grow(lvl, max(2 * rows, 3 * (live + n)))
-        out = []
-        for lvl, n in enumerate(needs):
-            free = self.free[lvl]
-            out.append(free[len(free) - n :][::-1].copy())
-            self.free[lvl] = free[: len(free) - n]
+            # Keep half free, so that sweeps stay rare (O(1) per allocation, amortised).
+            rows, live = self.nodes.shape[0], self.nodes.shape[0] - len(self.free_nodes)
+            if 2 * (live + nodes) > rows:
+                self._grow_nodes(2 * (live + nodes))
+            rows, live = self.leaf.shape[0], self.leaf.shape[0] - len(self.free_leaves)
+            if 2 * (live + leaves) > rows:
+                self._grow_leaves(2 * (live + leaves))
+        node_ids = self.free_nodes[len(self.free_nodes) - nodes :][::-1].copy()
+        self.free_nodes = self.free_nodes[: len(self.free_nodes) - nodes]
+        leaf_ids = self.free_leaves[len(self.free_leaves) - leaves :][::-1].copy()
+        self.free_leaves = self.free_leaves[: len(self.free_leaves) - leaves]
+        return node_ids, leaf_ids
+
+    @staticmethod
+    def _bigger(a: np.ndarray, rows: int) -> np.ndarray:
+        # The new rows are free: every id is written whole before it is reachable, so they are
+        # left unset (and the operating system maps their pages only when they are used).
+        out = np.empty((rows, *a.shape[1:]), dtype=a.dtype)
+        out[: a.shape[0]] = a
         return out
 
-    def _grow(self, level: int, rows: int) -> None:
-        old = self.rows(level)
-
-        def bigger(a: np.ndarray) -> np.ndarray:
-            out = np.zeros((rows, *a.shape[1:]), dtype=a.dtype)
-            out[:old] = a
-            return out
-
+    def _grow_nodes(self, rows: int) -> None:
         # Readers may hold the old arrays: they keep every entry they can reach.
-        if level == 0:
-            self.leaf = bigger(self.leaf)
-        else:
-            self.nodes[level] = bigger(self.nodes[level])
-        box = _empty_boxes(rows)
-        box[:old] = self.box[level]
-        self.box[level] = box
+        old = self.nodes.shape[0]
+        self.nodes = self._bigger(self.nodes, rows)
+        self.node_box = self._bigger(self.node_box, rows)
         added = np.arange(rows - 1, old - 1, -1, dtype=np.int32)
-        self.free[level] = np.concatenate([added, self.free[level]])
+        self.free_nodes = np.concatenate([added, self.free_nodes])
+
+    def _grow_leaves(self, rows: int) -> None:
+        old = self.leaf.shape[0]
+        self.leaf = self._bigger(self.leaf, rows)
+        self.leaf_box = self._bigger(self.leaf_box, rows)
+        added = np.arange(rows - 1, old - 1, -1, dtype=np.int32)
+        self.free_leaves = np.concatenate([added, self.free_leaves])
 
     def _sweep(self) -> None:
         """Free every id that no live version reaches (mark from the roots down)."""
         self.sweeps += 1
-        marks = [np.zeros(self.rows(lvl), dtype=bool) for lvl in range(len(self.box))]
+        node_mark = np.zeros(self.nodes.shape[0], dtype=bool)
+        leaf_mark = np.zeros(self.leaf.shape[0], dtype=bool)
+        node_mark[0] = leaf_mark[0] = True  # the empty subtree is never freed nor entered
         for version in list(self.versions):
-            marks[version.depth][version.root] = True
-        for lvl in range(len(self.nodes) - 1, 0, -1):
-            live = np.flatnonzero(marks[lvl])
-            marks[lvl - 1][self.nodes[lvl][live].ravel()] = True
-        for lvl, mark in enumerate(marks):
-            mark[0] = True
-            self.free[lvl] = np.flatnonzero(~mark)[::-1].astype(np.int32)
+            _mark_kernel(version.root, version.depth, self.nodes, node_mark, leaf_mark)
+        self.free_nodes = np.flatnonzero(~node_mark)[::-1].astype(np.int32)
+        self.free_leaves = np.flatnonzero(~leaf_mark)[::-1].astype(np.int32)
 
     def register(self, version: Landmarks) -> None:
         with self.lock:
@@ -171,10 +336,11 @@ class Landmarks:
         """P particles with no landmarks."""
         if particles < 1:
             raise ValueError(f"particles must be >= 1, got {particles}")
-        pool = _Pool(layout or StoreLayout())
-        pool.ensure_level(1)
         return Landmarks(
-            pool, 1, np.zeros(particles, dtype=np.int32), np.zeros(particles, dtype=np.int64)
+            _Pool(layout or StoreLayout()),
+            1,
+            np.zeros(particles, dtype=np.int32),
+            np.zeros(particles, dtype=np.int64),
         )
 
     @staticmethod
@@ -188,9 +354,8 @@ class Landmarks:
         """P particles that all hold the same landmarks, stored once: `mean (M, 2)`,
         `cov (M, 2, 2)` in `slots (M,)` (default 0 .. M-1)."""
         slots = np.arange(len(mean)) if slots is None else np.asarray(slots, dtype=np.int64)
-        one = Landmarks.empty(1, layout).write(
-            np.zeros(len(slots), dtype=np.int64), slots, mean, cov
-        )
+        one = Landmarks.empty(1, layout)
+        one = one.write(np.zeros(len(slots), dtype=np.int64), slots, mean, cov)
         return one.select(np.zeros(particles, dtype=np.int64))
 
     # shape
@@ -210,28 +375,17 @@ class Landmarks:
 
     # reading
 
-    def _descend(self, p_idx: np.ndarray, q: np.ndarray) -> list[np.ndarray]:
-        """Node ids on the path to leaf position `q (N,)` of particles `p_idx (N,)`: element l is
-        the id at level l (0: the leaf), int64."""
-        f = self.layout.fanout
-        path: list[np.ndarray] = [np.empty(0)] * (self.depth + 1)
-        node = self.root[p_idx].astype(np.int64)
-        path[self.depth] = node
-        for lvl in range(self.depth, 0, -1):
-            flat = self._pool.nodes[lvl].reshape(-1)  # one flat take per level: fastest
-            node = flat[node * f + (q // f ** (lvl - 1)) % f].astype(np.int64)
-            path[lvl - 1] = node
-        return path
-
     def _records(self, p_idx: np.ndarray, slots: np.ndarray) -> np.ndarray:
         """`(N, 7)` leaf records of `slots (N,)` of `p_idx (N,)` (zeros outside the tree)."""
-        p_idx = np.asarray(p_idx, dtype=np.int64)
-        slots = np.asarray(slots, dtype=np.int64)
-        b = self.layout.leaf
-        inside = (slots >= 0) & (slots < self.capacity)
-        s = np.where(inside, slots, 0)
-        leaf = np.where(inside, self._descend(p_idx, s // b)[0], 0)
-        return self._pool.leaf.reshape(-1, _FIELDS)[leaf * b + s % b]
+        p_idx = np.ascontiguousarray(p_idx, dtype=np.int64).reshape(-1)
+        slots = np.ascontiguousarray(slots, dtype=np.int64).reshape(-1)
+        out = np.empty((p_idx.shape[0], _FIELDS))
+        pool, layout = self._pool, self.layout
+        _gather_kernel(
+            self.root, self.depth, pool.nodes, pool.leaf, p_idx, slots,
+            layout.leaf_bits, layout.fanout_bits, out,
+        )  # fmt: skip
+        return out
 
     def get(
         self, p_idx: np.ndarray, slots: np.ndarray
@@ -246,9 +400,7 @@ class Landmarks:
         `(R, S, 2)`, cov `(R, S, 2, 2)`, used `(R, S)`. O(R S): for tests and small maps."""
         rows = np.arange(self.particles) if rows is None else np.asarray(rows, dtype=np.int64)
         s = int(self.count[rows].max()) if rows.size else 0
-        p_idx = np.repeat(rows, s)
-        slots = np.tile(np.arange(s), rows.size)
-        mean, cov, used = self.get(p_idx, slots)
+        mean, cov, used = self.get(np.repeat(rows, s), np.tile(np.arange(s), rows.size))
         r = rows.size
         return mean.reshape(r, s, 2), cov.reshape(r, s, 2, 2), used.reshape(r, s)
 
@@ -276,15 +428,15 @@ class Landmarks:
         if self.layout.leaf * self.layout.fanout**depth * self.particles >= _MAX_KEY:
             raise ValueError(f"slots beyond {self.capacity} do not fit this store's keys")
         tops, inverse = np.unique(self.root, return_inverse=True)
+        occupied = tops != 0  # the empty subtree stays the empty node
+        new = np.zeros(tops.shape[0], dtype=np.int32)
         with pool.lock:
-            pool.ensure_level(depth)
-            occupied = tops != 0  # the empty subtree stays the empty node of the new level
-            new = np.zeros(tops.shape[0], dtype=np.int32)
-            new[occupied] = pool.allocate([0] * depth + [int(occupied.sum())])[depth]
-            pool.nodes[depth][new[occupied]] = 0
-            pool.nodes[depth][new[occupied], 0] = tops[occupied]
-            pool.box[depth][new[occupied]] = pool.box[depth - 1][tops[occupied]]
-        return Landmarks(pool, depth, new[inverse], self.count.copy())
+            ids, _ = pool.allocate(int(occupied.sum()), 0)
+            new[occupied] = ids
+            pool.nodes[ids] = 0
+            pool.nodes[ids, 0] = tops[occupied]
+            pool.node_box[ids] = pool.node_box[tops[occupied]]
+        return Landmarks(pool, depth, new[inverse.reshape(-1)], self.count.copy())
 
     def write(
         self,
@@ -300,8 +452,8 @@ class Landmarks:
         p_idx = np.asarray(p_idx, dtype=np.int64).reshape(-1)
         slots = np.asarray(slots, dtype=np.int64).reshape(-1)
         n = p_idx.shape[0]
-        mean = np.asarray(mean, dtype=np.float64).reshape(n, 2)
-        cov = np.asarray(cov, dtype=np.float64).reshape(n, 2, 2)
+        mean = np.ascontiguousarray(mean, dtype=np.float64).reshape(n, 2)
+        cov = np.ascontiguousarray(cov, dtype=np.float64).reshape(n, 2, 2)
         used = np.ones(n, dtype=bool) if used is None else np.asarray(used, dtype=bool).reshape(n)
         if slots.shape[0] != n:
             raise ValueError("p_idx and slots must have the same length")
@@ -314,69 +466,25 @@ class Landmarks:
         version = self
         while int(slots.max()) >= version.capacity:
             version = version._deepen()
-        return version._write(p_idx, slots, mean, cov, used)
-
-    def _write(self, p_idx, slots, mean, cov, used) -> Landmarks:
-        b, f = self.layout.leaf, self.layout.fanout
-        depth, pool = self.depth, self._pool
-        positions = f**depth  # leaf positions per particle
-        order = np.lexsort((slots, p_idx))
-        p_idx, slots, used = p_idx[order], slots[order], used[order]
-        mean, cov = mean[order], cov[order]
-        entry_key = p_idx * (positions * b) + slots
-        if np.any(entry_key[1:] == entry_key[:-1]):
+        # One sort on the (particle, slot) key; the entries of a step come nearly in order.
+        order = np.argsort(p_idx * version.capacity + slots, kind="stable")
+        p_idx, slots = p_idx[order], slots[order]
+        if np.any((p_idx[1:] == p_idx[:-1]) & (slots[1:] == slots[:-1])):
             raise ValueError("a (particle, slot) pair is written twice in one call")
-        q = slots // b
-        # The leaves to copy, then the nodes of each level above them: the keys ascend, so each
-        # unique leaf or node is a run. reps[l]: the first unique leaf under each node of level
-        # l (level 0: every unique leaf); parent_of[l - 1]: unique leaf -> node of level l.
-        leaf_first, leaf_of = _segments(p_idx * positions + q)
-        up, uq = p_idx[leaf_first], q[leaf_first]
-        path = self._descend(up, uq)
-        reps = [np.arange(leaf_first.shape[0])]
-        parent_of = []
-        for lvl in range(1, depth + 1):
-            first, of = _segments(up * f ** (depth - lvl) + uq // f**lvl)
-            reps.append(first)
-            parent_of.append(of)
-        with pool.lock:
-            new = pool.allocate([len(r) for r in reps])
-            # Leaves: copy, write the entries, widen the box by the new means. A leaf's box holds
-            # its means and perhaps where they were before: conservative, never tight-checked.
-            leaf_new, leaf_old = new[0], path[0]
-            pool.leaf[leaf_new] = pool.leaf[leaf_old]
-            rec = np.empty((p_idx.shape[0], _FIELDS))
-            rec[:, :2] = np.where(used[:, None], mean, 0.0)
-            rec[:, 2:6] = np.where(used[:, None], cov.reshape(-1, 4), 0.0)
-            rec[:, 6] = used
-            pool.leaf.reshape(-1, _FIELDS)[leaf_new[leaf_of] * b + slots % b] = rec
-            leaf_box = pool.box[0]
-            lo = np.minimum.reduceat(np.where(used[:, None], mean, np.inf), leaf_first, axis=0)
-            hi = np.maximum.reduceat(np.where(used[:, None], mean, -np.inf), leaf_first, axis=0)
-            leaf_box[leaf_new, 0] = np.minimum(leaf_box[leaf_old, 0], lo)
-            leaf_box[leaf_new, 1] = np.maximum(leaf_box[leaf_old, 1], hi)
-            # Nodes, bottom up: copy, point at the new children, widen the box by theirs.
-            for lvl in range(1, depth + 1):
-                node_new, child_new = new[lvl], new[lvl - 1]
-                old = path[lvl][reps[lvl]]
-                nodes = pool.nodes[lvl]
-                nodes[node_new] = nodes[old]
-                child_rep = reps[lvl - 1]
-                parent = node_new[parent_of[lvl - 1][child_rep]]
-                nodes[parent, (uq[child_rep] // f ** (lvl - 1)) % f] = child_new
-                box = pool.box[lvl]
-                child_box = pool.box[lvl - 1][child_new]
-                starts, _ = _segments(parent)  # children come grouped by parent
-                box[node_new, 0] = np.minimum(
-                    box[old, 0], np.minimum.reduceat(child_box[:, 0], starts, axis=0)
-                )
-                box[node_new, 1] = np.maximum(
-                    box[old, 1], np.maximum.reduceat(child_box[:, 1], starts, axis=0)
-                )
-            root = self.root.copy()
-            root[up[reps[depth]]] = new[depth]
+        return version._write(p_idx, slots, order, mean, cov, used)
+
+    def _write(self, p_idx, slots, order, mean, cov, used) -> Landmarks:
+        layout, depth, pool = self.layout, self.depth, self._pool
+        lb, fb = layout.leaf_bits, layout.fanout_bits
+        n_nodes, n_leaves = _count_copies(p_idx, slots, lb, fb, depth)
+        root = self.root.copy()
         count = self.count.copy()
-        np.maximum.at(count, p_idx[used], slots[used] + 1)
+        with pool.lock:
+            node_ids, leaf_ids = pool.allocate(n_nodes, n_leaves)
+            _write_kernel(
+                root, count, depth, pool.nodes, pool.node_box, pool.leaf, pool.leaf_box,
+                p_idx, slots, order, mean, cov, used, lb, fb, node_ids, leaf_ids,
+            )  # fmt: skip
         return Landmarks(pool, depth, root, count)
 
     # queries over the whole set
@@ -401,8 +509,8 @@ class Landmarks:
             c = centres[p]
             lo = np.minimum.reduceat(c, starts, axis=0) - reach_m
             hi = np.maximum.reduceat(c, starts, axis=0) + reach_m
-            children = pool.nodes[lvl][node[starts]]  # (U, F)
-            box = pool.box[lvl - 1][children]  # (U, F, 2, 2)
+            children = pool.nodes[node[starts]]  # (U, F)
+            box = (pool.node_box if lvl > 1 else pool.leaf_box)[children]  # (U, F, 2, 2)
             hit = (
                 (children != 0)
                 & np.all(box[:, :, 0] <= hi[:, None], axis=-1)
@@ -420,7 +528,7 @@ class Landmarks:
             base = base[pair] * f + hit_col[k]
         # Leaves: each pair's own box first, then each landmark exactly.
         c = centres[p]
-        box = pool.box[0][node]
+        box = pool.leaf_box[node]
         keep = np.all(box[:, 0] <= c + reach_m, axis=-1) & np.all(box[:, 1] >= c - reach_m, axis=-1)
         p, node, base, c = p[keep], node[keep], base[keep], c[keep]
         rec = pool.leaf[node]
@@ -440,10 +548,10 @@ class Landmarks:
         total = np.bincount(inverse.reshape(-1), weights=w, minlength=ids.shape[0])
         base = np.zeros(ids.shape[0], dtype=np.int64)
         nodes_seen = [ids.shape[0]]
-        for lvl in range(self.depth, 0, -1):
+        for _ in range(self.depth):
             keep = ids != 0
             ids, first, total, base = ids[keep], first[keep], total[keep], base[keep]
-            children = self._pool.nodes[lvl][ids].ravel()
+            children = self._pool.nodes[ids].ravel()
             first = np.repeat(first, f)
             total = np.repeat(total, f)
             base = (base[:, None] * f + np.arange(f)).ravel()
@@ -491,13 +599,11 @@ class Landmarks:
         """What this version reaches, and what its pool holds."""
         b, f = self.layout.leaf, self.layout.fanout
         ids, _, _, _, per_level = self._reachable()
-        leaf_bytes = b * (2 + 4) * 8 + b + 32  # mean, cov, used, box
+        leaf_bytes = b * _FIELDS * 8 + 32  # records, box
         node_bytes = f * 4 + 32
         nodes = sum(per_level[:-1])
         pool = self._pool
-        pool_bytes = pool.rows(0) * leaf_bytes + sum(
-            pool.rows(lvl) * node_bytes for lvl in range(1, len(pool.nodes))
-        )
+        pool_bytes = pool.leaf.shape[0] * leaf_bytes + pool.nodes.shape[0] * node_bytes
         return StoreStats(
             particles=self.particles,
             depth=self.depth,

@@ -45,6 +45,49 @@ def _columns(mean: np.ndarray, cov: np.ndarray, cols: np.ndarray) -> tuple[np.nd
     return picked_mean, picked_cov
 
 
+def associate(
+    poses: np.ndarray,
+    pose_cov: np.ndarray,
+    z: np.ndarray,
+    slices: MapSlices,
+    sensor: SensorConfig,
+    cfg: FilterConfig,
+) -> tuple[Association, np.ndarray, np.ndarray]:
+    """The association of the frame's observations `z (Z, 2)` for predicted particles `poses
+    (P, 3)`, `pose_cov (P, 3, 3)`, and the associated landmarks, mean `(P, Z, 2)` and cov
+    `(P, Z, 2, 2)` (zeros elsewhere)."""
+    if isinstance(slices, KnownSlices):
+        return slices.association, slices.mean, slices.cov
+    if isinstance(slices, Candidates):
+        assoc, cols = associate_unknown(
+            poses, pose_cov, z, slices.mean, slices.cov, slices.slots, slices.count, sensor, cfg
+        )
+        return (assoc, *_columns(slices.mean, slices.cov, cols))
+    raise TypeError(f"unknown map slices {type(slices).__name__}")
+
+
+def weigh(
+    poses: np.ndarray,
+    pose_cov: np.ndarray,
+    z: np.ndarray,
+    assoc: Association,
+    seen_mean: np.ndarray,
+    seen_cov: np.ndarray,
+    sensor: SensorConfig,
+    cfg: FilterConfig,
+) -> Proposal:
+    """Refine and weigh the particles through their associated landmarks. The proposal's
+    `log_weight` is this frame's log-likelihood factor (unknown association: with log p0 for
+    each unmatched observation)."""
+    prop = proposal(poses, pose_cov, z, assoc.associated, seen_mean, seen_cov, sensor.obs_cov)
+    if cfg.association == "unknown":
+        unmatched = z.shape[0] - assoc.associated.sum(axis=1)
+        prop = replace(
+            prop, log_weight=prop.log_weight + unmatched * log_new_landmark_density(sensor, cfg)
+        )
+    return prop
+
+
 def track_particles(
     poses: np.ndarray,
     pose_cov: np.ndarray,
@@ -53,25 +96,9 @@ def track_particles(
     sensor: SensorConfig,
     cfg: FilterConfig,
 ) -> tuple[Proposal, Association]:
-    """Associate, refine and weigh predicted particles `poses (P, 3)`, `pose_cov (P, 3, 3)`
-    against the frame's observations `z (Z, 2)`. The proposal's `log_weight` is this frame's
-    log-likelihood factor (unknown association: with log p0 for each unmatched observation)."""
-    if isinstance(slices, KnownSlices):
-        assoc, sel_mean, sel_cov = slices.association, slices.mean, slices.cov
-    elif isinstance(slices, Candidates):
-        assoc, cols = associate_unknown(
-            poses, pose_cov, z, slices.mean, slices.cov, slices.slots, slices.count, sensor, cfg
-        )
-        sel_mean, sel_cov = _columns(slices.mean, slices.cov, cols)
-    else:
-        raise TypeError(f"unknown map slices {type(slices).__name__}")
-    prop = proposal(poses, pose_cov, z, assoc.associated, sel_mean, sel_cov, sensor.obs_cov)
-    if cfg.association == "unknown":
-        unmatched = z.shape[0] - assoc.associated.sum(axis=1)
-        prop = replace(
-            prop, log_weight=prop.log_weight + unmatched * log_new_landmark_density(sensor, cfg)
-        )
-    return prop, assoc
+    """A worker's job: associate, refine and weigh predicted particles (any rows of the set)."""
+    assoc, seen_mean, seen_cov = associate(poses, pose_cov, z, slices, sensor, cfg)
+    return weigh(poses, pose_cov, z, assoc, seen_mean, seen_cov, sensor, cfg), assoc
 
 
 @dataclass(frozen=True, eq=False)

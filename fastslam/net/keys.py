@@ -12,6 +12,7 @@ ROOT = "fastslam"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # where services look for the router by default
 RESERVED_NAMES = frozenset({"workers", "services"})
 _NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+_MAP_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
 
 
 def check_name(name: str, what: str = "robot id") -> str:
@@ -20,6 +21,17 @@ def check_name(name: str, what: str = "robot id") -> str:
         raise ValueError(f"{what} must be 1-64 characters of [A-Za-z0-9_-], got {name!r}")
     if what == "robot id" and name in RESERVED_NAMES:
         raise ValueError(f"robot id {name!r} is reserved")
+    return name
+
+
+def check_map_name(name: str) -> str:
+    """A prior map's name in the mapper's maps directory: a plain file name (1-128 of
+    [A-Za-z0-9._-], not starting with a dot), so that it can name no other path."""
+    if not isinstance(name, str) or not _MAP_NAME.fullmatch(name):
+        raise ValueError(
+            f"a prior map name must be a file name of 1-128 characters of [A-Za-z0-9._-], not "
+            f"starting with '.', got {name!r}"
+        )
     return name
 
 

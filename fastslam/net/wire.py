@@ -91,6 +91,9 @@ _FILTER_FIELDS = {
     "gate_new": Num(float, lo=0.0),
     "candidate_margin_m": Num(float, lo=0.0),
 }
+# A session's prior map, by name in the mapper's maps directory and the SHA-256 of the file the
+# robot means ("" and "": none).
+_PRIOR_FIELDS = {"prior_map": Str(max_len=128), "prior_map_sha256": Str(max_len=64)}
 _SENSOR_FIELDS = {k: _ROBOT_FIELDS[k] for k in ("range_std_m", "bearing_std_rad")} | {
     k: _ROBOT_FIELDS[k] for k in ("max_range_m", "fov_rad")
 }
@@ -105,7 +108,9 @@ _TRACK_RESULT = {
 
 SCHEMAS: dict[str, Schema] = {
     # robot -> tracker (fastslam/<robot>/session): who the robot is.
-    "hello": Schema({"robot": Str(name=True), **_ROBOT_FIELDS}, max_bytes=64 * 1024),
+    "hello": Schema(
+        {"robot": Str(name=True), **_ROBOT_FIELDS, **_PRIOR_FIELDS}, max_bytes=64 * 1024
+    ),
     # tracker -> robot: the reply to hello.
     "welcome": Schema({"robot": Str(name=True), **_FILTER_FIELDS}, max_bytes=64 * 1024),
     # robot -> tracker (fastslam/<robot>/frame).
@@ -139,7 +144,7 @@ SCHEMAS: dict[str, Schema] = {
         max_bytes=64 * 1024,
     ),
     # tracker -> mapper (fastslam/<robot>/mapper/start).
-    "start": Schema({"robot": Str(name=True), **_ROBOT_FIELDS, **_FILTER_FIELDS}),
+    "start": Schema({"robot": Str(name=True), **_ROBOT_FIELDS, **_FILTER_FIELDS, **_PRIOR_FIELDS}),
     # tracker -> mapper (fastslam/<robot>/mapper/slices): the slices for frame `seq`, of the
     # map after record `min_seq` or later, for the predicted poses (unknown association's
     # range test).
@@ -478,6 +483,10 @@ def filter_from(msg: Message) -> FilterConfig:
         return FilterConfig(**{name: msg[name] for name in _FILTER_FIELDS})
     except ValueError as exc:
         raise WireError(f"{msg.kind}: {exc}") from None
+
+
+def prior_fields(name: str = "", sha256: str = "") -> dict[str, Any]:
+    return {"prior_map": name, "prior_map_sha256": sha256}
 
 
 def ack(ok: bool = True, detail: str = "") -> bytes:

@@ -9,6 +9,7 @@ positive definite, got [[1, 0], [0, -1]]``.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from pathlib import Path
@@ -113,15 +114,24 @@ def parse_prior_map(data: Any) -> PriorMap:
 def load_prior_map(path: str | Path) -> PriorMap:
     """Read and check a prior map file. Raises PriorMapError, prefixed with the file name,
     for a missing or unreadable file, bad JSON, and any invalid field."""
+    return read_prior_map(path)[0]
+
+
+def read_prior_map(path: str | Path) -> tuple[PriorMap, str]:
+    """`load_prior_map`, and the SHA-256 of the file's bytes (hex): what a robot's hello names
+    its map by, so that the cloud starts from exactly the file the robot means."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        data = path.read_bytes()
     except FileNotFoundError:
         raise PriorMapError(f"{path}: no such prior map file") from None
-    except (OSError, UnicodeDecodeError) as err:
+    except OSError as err:
         raise PriorMapError(f"{path}: cannot read prior map file: {err}") from None
+    digest = hashlib.sha256(data).hexdigest()
     try:
-        return parse_prior_map(json.loads(text))
+        return parse_prior_map(json.loads(data.decode("utf-8"))), digest
+    except UnicodeDecodeError as err:
+        raise PriorMapError(f"{path}: cannot read prior map file: {err}") from None
     except json.JSONDecodeError as err:
         raise PriorMapError(
             f"{path}: invalid JSON at line {err.lineno} column {err.colno}: {err.msg}"

@@ -51,6 +51,8 @@ METAVARS = {
     "onboard_particles": "Q",
     "robot_cpu_factor": "F",
     "filter_seed": "S",
+    "prior_map": "FILE",
+    "maps_dir": "DIR",
 }
 FALLBACK_HELP = {
     "association": "`known`: landmark identities from the data; "
@@ -224,7 +226,7 @@ def keys_check():
         if callable(v)
         and not n.startswith("_")
         and v.__module__ == keys.__name__
-        and n not in ("check_name", "robot_of", "worker_of")
+        and n not in ("check_name", "check_map_name", "robot_of", "worker_of")
     ]
     assert sorted(public) == sorted(got), (public, got)
     return {

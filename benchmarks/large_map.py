@@ -1,0 +1,213 @@
+"""Maps that scale (issue 11): the observation step, the mapper's record application, the
+candidate search and the store's memory against the number of landmarks M and particles P.
+
+    python -m benchmarks.large_map [--quick]
+
+Worlds are made by `fastslam scenario`'s generator (fastslam.sources.worldgen): the paper's
+5.6 km² with 100,000 landmarks, Bailey's vehicle and 30 m half-disc sensor (about 25
+landmarks in view). To compare map sizes on the same work, the route's first `--seconds`
+are driven through the same landmarks ("local": every landmark within 100 m of that stretch)
+and the prior map is padded to M with landmarks placed 10 km away, never in view: every run
+sees the same observations; only the map's size differs.
+
+Steps run through `fastslam.core.filter.step` (onboard, as `fastslam run`); the mapper's
+record application through `fastslam.core.mapping.apply_record` as the mapper calls it
+(reading the map again, no `seen`). Each table reports medians over the observation frames
+after the first second. Peak memory: `fastslam run` as a child process, its peak resident
+set size (getrusage).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from fastslam.core.config import FilterConfig
+from fastslam.core.filter import step
+from fastslam.core.mapping import apply_record, candidates, known_slices
+from fastslam.core.motion import predict
+from fastslam.core.state import PriorMap, initial_state
+from fastslam.core.tracking import conclude, track_particles
+from fastslam.core.warmup import warm_up
+from fastslam.evaluation.outputs import write_json, write_map_json
+from fastslam.sources.scenario import scenario_document
+from fastslam.sources.simulator import simulate, true_path
+from fastslam.sources.worldgen import WorldSpec, make_world, true_map
+
+LOCAL_M = 100.0
+FAR_M = 10_000.0
+
+
+def local_world(spec: WorldSpec, seconds: float):
+    """The world's scenario keeping only the landmarks within LOCAL_M of the route's first
+    `seconds`, and its true map."""
+    world = make_world(spec)
+    path = true_path(world, max_steps=int(seconds / world.vehicle.dt_controls_s) + 1)
+    keep = np.zeros(len(world.landmarks), dtype=bool)
+    for pose in path.poses[::40]:  # every metre
+        keep |= np.hypot(*(world.landmarks - pose[:2]).T) <= LOCAL_M
+    local = replace(world, landmarks=world.landmarks[keep])
+    return local, true_map(local, std_m=0.1, seed=spec.seed)
+
+
+def padded(prior: PriorMap, m: int) -> PriorMap:
+    """`prior` with landmarks added up to `m`, on a 5 m grid FAR_M away (never in view)."""
+    extra = m - len(prior.ids)
+    if extra <= 0:
+        return prior
+    side = int(np.ceil(np.sqrt(extra)))
+    grid = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:extra]
+    means = np.concatenate([prior.means, FAR_M + 5.0 * grid])
+    covs = np.concatenate([prior.covs, np.broadcast_to(0.01 * np.eye(2), (extra, 2, 2))])
+    ids = np.concatenate([prior.ids, prior.ids.max() + 1 + np.arange(extra)])
+    return PriorMap(ids, means, covs)
+
+
+def run_steps(recording, cfg: FilterConfig, prior: PriorMap, skip_s: float = 1.0):
+    """Median ms of the observation steps and of the mapper's record application, and the
+    state at the end."""
+    robot = recording.robot
+    state = initial_state(robot, cfg, prior)
+    steps, applies = [], []
+    for frame in recording.frames:
+        if frame.z.shape[0] and frame.t_s > skip_s:
+            # The mapper's part alone: the record applied to the map as the mapper holds it.
+            poses, pose_cov = predict(
+                state.poses, state.pose_cov, frame.control, frame.dt_s, robot.motion
+            )
+            sensor = robot.sensor
+            slices = (
+                known_slices(state, frame.z_ids)
+                if cfg.association == "known"
+                else candidates(state, poses, sensor, cfg.candidate_margin_m)
+            )
+            prop, assoc = track_particles(poses, pose_cov, frame.z, slices, sensor, cfg)
+            done = conclude(state.log_w, prop, assoc, frame.seq, frame.z, frame.z_ids, cfg)
+            start = time.perf_counter()
+            apply_record(state, done.record, sensor.obs_cov, cfg.association)
+            applies.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            state, _ = step(state, frame, robot, cfg)
+            steps.append(time.perf_counter() - start)
+        else:
+            state, _ = step(state, frame, robot, cfg)
+    return 1e3 * statistics.median(steps), 1e3 * statistics.median(applies), state
+
+
+def time_candidates(recording, cfg: FilterConfig, prior: PriorMap, skip_s: float = 1.0):
+    """Median ms of unknown association's candidate search alone, and of the whole step."""
+    robot = recording.robot
+    state = initial_state(robot, cfg, prior)
+    search, steps = [], []
+    for frame in recording.frames:
+        if frame.z.shape[0] and frame.t_s > skip_s:
+            start = time.perf_counter()
+            candidates(state, state.poses, robot.sensor, cfg.candidate_margin_m)
+            search.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            state, _ = step(state, frame, robot, cfg)
+            steps.append(time.perf_counter() - start)
+        else:
+            state, _ = step(state, frame, robot, cfg)
+    return 1e3 * statistics.median(search), 1e3 * statistics.median(steps)
+
+
+def peak_rss_gb(args: list[str]) -> tuple[float, float]:
+    """`fastslam run ARGS` as a child: (its wall time in s, its peak resident set in GB)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "fastslam", "run", *args], check=True, capture_output=True)
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    if after <= before:
+        print("# note: peak RSS of this child not above an earlier child's; reading is a bound")
+    return wall, after / 1e6  # ru_maxrss is in KiB on Linux
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="smaller P, fewer seconds")
+    parser.add_argument("--seconds", type=float, default=None, help="seconds of the route")
+    args = parser.parse_args()
+    seconds = args.seconds or (6.0 if args.quick else 20.0)
+    big_p = 1000 if args.quick else 10_000
+    warm_up()
+    spec = WorldSpec(area_km2=5.6, landmarks=100_000, seed=0)
+    local, local_prior = local_world(spec, seconds)
+    recording = simulate(local, seed=0, max_time_s=seconds)
+    seen = [len(f.z) for f in recording.frames if len(f.z)]
+    print(
+        f"# route's first {seconds:.0f} s: {len(local.landmarks)} landmarks within "
+        f"{LOCAL_M:.0f} m, {np.mean(seen):.1f} in view per observation frame "
+        f"(min {min(seen)}, max {max(seen)})"
+    )
+
+    print("\n## Known association: observation step and record application against M\n")
+    print("| P | M | step ms (median) | mapper apply ms (median) | store bytes / particle |")
+    print("|---:|---:|---:|---:|---:|")
+    sizes = (1_000, 100_000, 1_000_000)
+    for p in (1000, big_p) if big_p != 1000 else (1000,):
+        for m in sizes:
+            prior = padded(local_prior, m)
+            cfg = FilterConfig(particles=p, seed=0)
+            step_ms, apply_ms, state = run_steps(recording, cfg, prior)
+            per = state.landmarks.stats().bytes_per_particle
+            print(f"| {p:,} | {m:,} | {step_ms:.1f} | {apply_ms:.1f} | {per:,.0f} |", flush=True)
+
+    print("\n## Unknown association: candidate search and step against M (P = 1,000)\n")
+    print("| M | candidate search ms | step ms |")
+    print("|---:|---:|---:|")
+    for m in (1_000, 100_000):
+        cfg = FilterConfig(particles=1000, seed=0, association="unknown")
+        search_ms, step_ms = time_candidates(recording, cfg, padded(local_prior, m))
+        print(f"| {m:,} | {search_ms:.2f} | {step_ms:.1f} |", flush=True)
+
+    print("\n## Store memory against M and P (after the stretch, known association)\n")
+    print("| P | M | store bytes / particle | dense bytes / particle (48 M) | pool MB |")
+    print("|---:|---:|---:|---:|---:|")
+    for p in (100, 1000):
+        for m in (1_000, 100_000):
+            cfg = FilterConfig(particles=p, seed=0)
+            _, _, state = run_steps(recording, cfg, padded(local_prior, m))
+            stats = state.landmarks.stats()
+            print(
+                f"| {p:,} | {m:,} | {stats.bytes_per_particle:,.0f} | {48 * m:,} | "
+                f"{stats.pool_bytes / 1e6:.0f} |",
+                flush=True,
+            )
+
+    print(f"\n## fastslam run, P = {big_p:,}, the whole 100,000-landmark world as prior\n")
+    with tempfile.TemporaryDirectory() as tmp:
+        world = make_world(spec, name="world100k")
+        scenario_file, map_file = Path(tmp) / "world.json", Path(tmp) / "map.json"
+        write_json(scenario_file, scenario_document(world))
+        full = true_map(world, std_m=0.1, seed=0)
+        write_map_json(map_file, full.ids, full.means, full.covs)
+        out = Path(tmp) / "out"
+        wall, rss = peak_rss_gb(
+            [
+                "--scenario", str(scenario_file), "--prior-map", str(map_file),
+                "--particles", str(big_p), "--max-time-s", str(seconds), "--out", str(out),
+            ]
+        )  # fmt: skip
+        metrics = json.loads((out / "metrics.json").read_text())
+    print("| P | M | seconds of data | wall s (whole run, with loading) | filter s | peak RSS GB |")
+    print("|---:|---:|---:|---:|---:|---:|")
+    print(
+        f"| {big_p:,} | 100,000 | {seconds:.0f} | {wall:.1f} | {metrics['wall_s']:.1f} | "
+        f"{rss:.2f} |"
+    )
+
+
+if __name__ == "__main__":
+    main()

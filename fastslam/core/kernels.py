@@ -1,0 +1,304 @@
+"""Compiled per-particle kernels (numba) for the two hottest loops of a step: the FastSLAM 2.0
+proposal (a sequential refinement through a particle's observations) and the landmark EKF
+updates. Both are written as plain loops over particles, the 2x2 and 3x3 algebra spelled out,
+in the same order of operations as the formulas in docs/ALGORITHM.md.
+
+numpy evaluates these as a few hundred whole-array operations with a temporary each; at
+P Z = 10^5 landmark-particle pairs that is memory traffic, not arithmetic. A loop compiled by
+numba (`cache=True`: compiled once, then loaded from `__pycache__`) keeps each particle's
+numbers in registers. Each particle's result depends only on its own inputs, so shards of
+particles computed apart equal the whole set computed at once.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_TWO_PI = 2.0 * math.pi
+_LOG_TWO_PI = math.log(2.0 * math.pi)
+_TINY = 1e-300
+
+
+@njit(cache=True, inline="always")
+def _wrap(a: float) -> float:
+    """a wrapped to [-pi, pi) (a floor, not the slower floating modulo)."""
+    return a - _TWO_PI * math.floor((a + math.pi) / _TWO_PI)
+
+
+@njit(cache=True, inline="always")
+def _recip(x: float) -> float:
+    return 1.0 / x if x > _TINY else 0.0
+
+
+@njit(cache=True)
+def _chol3(a: np.ndarray, out: np.ndarray) -> None:
+    """Lower Cholesky factor of a symmetric PSD 3x3 `a` into `out`; pivots that round-off
+    drives to zero or below are clamped to zero with their column (smallmat.chol3)."""
+    l00 = math.sqrt(max(a[0, 0], 0.0))
+    r00 = _recip(l00)
+    l10 = a[1, 0] * r00
+    l20 = a[2, 0] * r00
+    l11 = math.sqrt(max(a[1, 1] - l10 * l10, 0.0))
+    l21 = (a[2, 1] - l20 * l10) * _recip(l11)
+    l22 = math.sqrt(max(a[2, 2] - l20 * l20 - l21 * l21, 0.0))
+    out[0, 0], out[0, 1], out[0, 2] = l00, 0.0, 0.0
+    out[1, 0], out[1, 1], out[1, 2] = l10, l11, 0.0
+    out[2, 0], out[2, 1], out[2, 2] = l20, l21, l22
+
+
+@njit(cache=True)
+def proposal_kernel(poses, pose_cov, z, associated, lm_mean, lm_cov, r, mean, chol, log_weight):
+    """The proposal of every particle (fastslam.core.proposal.proposal), into `mean (P, 3)`,
+    `chol (P, 3, 3)`, `log_weight (P,)`; in the whitened coordinates u of the prediction."""
+    n_obs = z.shape[0]
+    l0 = np.empty((3, 3))
+    su = np.empty((3, 3))
+    ht = np.empty((2, 3))
+    t = np.empty((2, 3))
+    gain = np.empty((3, 2))
+    dsu = np.empty((3, 3))
+    su_chol = np.empty((3, 3))
+    for p in range(poses.shape[0]):
+        _chol3(pose_cov[p], l0)
+        x0, x1, x2 = poses[p, 0], poses[p, 1], poses[p, 2]
+        u0 = u1 = u2 = 0.0
+        for i in range(3):
+            for k in range(3):
+                su[i, k] = 1.0 if i == k else 0.0
+        lw = 0.0
+        for j in range(n_obs):
+            if not associated[p, j]:
+                continue
+            # x_m = x0 + L0 u (L0 lower triangular)
+            xm0 = x0 + l0[0, 0] * u0
+            xm1 = x1 + (l0[1, 0] * u0 + l0[1, 1] * u1)
+            xm2 = x2 + (l0[2, 0] * u0 + l0[2, 1] * u1 + l0[2, 2] * u2)
+            dx = lm_mean[p, j, 0] - xm0
+            dy = lm_mean[p, j, 1] - xm1
+            d2 = dx * dx + dy * dy
+            d = math.sqrt(d2)
+            a, b = dx / d, dy / d
+            c, e = -dy / d2, dx / d2
+            v0 = z[j, 0] - d
+            v1 = _wrap(z[j, 1] - _wrap(math.atan2(dy, dx) - xm2))
+            # Sf = Hf Sigma Hf^T + R, Hf = [[a, b], [c, e]]
+            s00, s01, s11 = lm_cov[p, j, 0, 0], lm_cov[p, j, 0, 1], lm_cov[p, j, 1, 1]
+            s10 = lm_cov[p, j, 1, 0]
+            h00, h01 = a * s00 + b * s10, a * s01 + b * s11
+            h10, h11 = c * s00 + e * s10, c * s01 + e * s11
+            sf00 = h00 * a + h01 * b + r[0, 0]
+            sf01 = h00 * c + h01 * e + r[0, 1]
+            sf11 = h10 * c + h11 * e + r[1, 1]
+            # Ht = Hv L0, Hv = [[-a, -b, 0], [-c, -e, -1]]
+            for k in range(3):
+                ht[0, k] = -a * l0[0, k] + -b * l0[1, k]
+                ht[1, k] = -c * l0[0, k] + -e * l0[1, k] + -l0[2, k]
+            # T = Ht Su; S = T Ht^T + Sf
+            for i in range(2):
+                for k in range(3):
+                    t[i, k] = ht[i, 0] * su[0, k] + ht[i, 1] * su[1, k] + ht[i, 2] * su[2, k]
+            q00 = t[0, 0] * ht[0, 0] + t[0, 1] * ht[0, 1] + t[0, 2] * ht[0, 2] + sf00
+            q01 = t[0, 0] * ht[1, 0] + t[0, 1] * ht[1, 1] + t[0, 2] * ht[1, 2] + sf01
+            q11 = t[1, 0] * ht[1, 0] + t[1, 1] * ht[1, 1] + t[1, 2] * ht[1, 2] + sf11
+            det = q00 * q11 - q01 * q01
+            rd = 1.0 / det
+            i00, i01, i11 = q11 * rd, -q01 * rd, q00 * rd
+            # gain = Su Ht^T S^-1 = T^T S^-1 (3x2)
+            for k in range(3):
+                gain[k, 0] = t[0, k] * i00 + t[1, k] * i01
+                gain[k, 1] = t[0, k] * i01 + t[1, k] * i11
+            u0 += gain[0, 0] * v0 + gain[0, 1] * v1
+            u1 += gain[1, 0] * v0 + gain[1, 1] * v1
+            u2 += gain[2, 0] * v0 + gain[2, 1] * v1
+            for i in range(3):
+                for k in range(3):
+                    dsu[i, k] = gain[i, 0] * t[0, k] + gain[i, 1] * t[1, k]
+            for i in range(3):
+                for k in range(3):
+                    su[i, k] = su[i, k] - 0.5 * (dsu[i, k] + dsu[k, i])
+            quad = v0 * v0 * i00 + 2.0 * v0 * v1 * i01 + v1 * v1 * i11
+            lw += -0.5 * quad - _LOG_TWO_PI - 0.5 * math.log(det)
+        mean[p, 0] = x0 + l0[0, 0] * u0
+        mean[p, 1] = x1 + (l0[1, 0] * u0 + l0[1, 1] * u1)
+        mean[p, 2] = x2 + (l0[2, 0] * u0 + l0[2, 1] * u1 + l0[2, 2] * u2)
+        # chol(Pm) = L0 chol(Su)
+        _chol3(su, su_chol)
+        for i in range(3):
+            for k in range(3):
+                acc = 0.0
+                for m in range(k, i + 1):
+                    acc += l0[i, m] * su_chol[m, k]
+                chol[p, i, k] = acc
+        log_weight[p] = lw
+
+
+@njit(cache=True, inline="always")
+def _ekf_one(x, y, phi, z0, z1, m0, m1, s00, s01, s10, s11, r, out_mean, out_cov, i):
+    """EKF update of one landmark (mean (m0, m1), cov [[s00, s01], [s10, s11]]) seen as
+    (z0, z1) from (x, y, phi), Joseph form, into row i of `out_mean`, `out_cov`."""
+    dx = m0 - x
+    dy = m1 - y
+    d2 = dx * dx + dy * dy
+    d = math.sqrt(d2)
+    a, b = dx / d, dy / d
+    c, e = -dy / d2, dx / d2
+    v0 = z0 - d
+    v1 = _wrap(z1 - _wrap(math.atan2(dy, dx) - phi))
+    # PHt = Sigma Hf^T, Hf = [[a, b], [c, e]]
+    p00, p01 = s00 * a + s01 * b, s00 * c + s01 * e
+    p10, p11 = s10 * a + s11 * b, s10 * c + s11 * e
+    # S = Hf PHt + R, symmetrised
+    q00 = a * p00 + b * p10 + r[0, 0]
+    q01 = a * p01 + b * p11 + r[0, 1]
+    q10 = c * p00 + e * p10 + r[1, 0]
+    q11 = c * p01 + e * p11 + r[1, 1]
+    q01 = 0.5 * (q01 + q10)
+    det = q00 * q11 - q01 * q01
+    rd = 1.0 / det
+    i00, i01, i11 = q11 * rd, -q01 * rd, q00 * rd
+    k00, k01 = p00 * i00 + p01 * i01, p00 * i01 + p01 * i11
+    k10, k11 = p10 * i00 + p11 * i01, p10 * i01 + p11 * i11
+    out_mean[i, 0] = m0 + (k00 * v0 + k01 * v1)
+    out_mean[i, 1] = m1 + (k10 * v0 + k11 * v1)
+    # A = I - K Hf
+    a00 = 1.0 - (k00 * a + k01 * c)
+    a01 = -(k00 * b + k01 * e)
+    a10 = -(k10 * a + k11 * c)
+    a11 = 1.0 - (k10 * b + k11 * e)
+    # A Sigma A^T + K R K^T, upper triangle once
+    t00, t01 = a00 * s00 + a01 * s10, a00 * s01 + a01 * s11
+    t10, t11 = a10 * s00 + a11 * s10, a10 * s01 + a11 * s11
+    g00, g01 = k00 * r[0, 0] + k01 * r[1, 0], k00 * r[0, 1] + k01 * r[1, 1]
+    g10, g11 = k10 * r[0, 0] + k11 * r[1, 0], k10 * r[0, 1] + k11 * r[1, 1]
+    c00 = (t00 * a00 + t01 * a01) + (g00 * k00 + g01 * k01)
+    c01 = (t00 * a10 + t01 * a11) + (g00 * k10 + g01 * k11)
+    c11 = (t10 * a10 + t11 * a11) + (g10 * k10 + g11 * k11)
+    out_cov[i, 0, 0], out_cov[i, 0, 1] = c00, c01
+    out_cov[i, 1, 0], out_cov[i, 1, 1] = c01, c11
+
+
+@njit(cache=True, inline="always")
+def _new_one(x, y, phi, z0, z1, r, out_mean, out_cov, i):
+    """A new landmark from observation (z0, z1) at pose (x, y, phi) (Bailey's add_feature):
+    mean the inverse observation, cov Gz R Gz^T, into row i."""
+    angle = phi + z1
+    c, s = math.cos(angle), math.sin(angle)
+    out_mean[i, 0] = x + z0 * c
+    out_mean[i, 1] = y + z0 * s
+    g00, g01, g10, g11 = c, -z0 * s, s, z0 * c
+    t00, t01 = g00 * r[0, 0] + g01 * r[1, 0], g00 * r[0, 1] + g01 * r[1, 1]
+    t10, t11 = g10 * r[0, 0] + g11 * r[1, 0], g10 * r[0, 1] + g11 * r[1, 1]
+    c00 = t00 * g00 + t01 * g01
+    c01 = t00 * g10 + t01 * g11
+    c10 = t10 * g00 + t11 * g01
+    c11 = t10 * g10 + t11 * g11
+    off = 0.5 * (c01 + c10)
+    out_cov[i, 0, 0], out_cov[i, 0, 1] = c00, off
+    out_cov[i, 1, 0], out_cov[i, 1, 1] = off, c11
+
+
+@njit(cache=True)
+def ekf_update_kernel(poses, z, lm_mean, lm_cov, r, out_mean, out_cov):
+    """EKF update of landmark i seen as `z[i]` from `poses[i]`, Joseph form
+    `(I - K Hf) Sigma (I - K Hf)^T + K R K^T` (fastslam.core.landmarks.ekf_update)."""
+    for i in range(poses.shape[0]):
+        _ekf_one(
+            poses[i, 0], poses[i, 1], poses[i, 2], z[i, 0], z[i, 1],
+            lm_mean[i, 0], lm_mean[i, 1],
+            lm_cov[i, 0, 0], lm_cov[i, 0, 1], lm_cov[i, 1, 0], lm_cov[i, 1, 1],
+            r, out_mean, out_cov, i,
+        )  # fmt: skip
+
+
+@njit(cache=True)
+def map_update_kernel(
+    sampled,
+    z,
+    associated,
+    new,
+    slots,
+    prior_mean,
+    prior_cov,
+    r,
+    out_p,
+    out_slot,
+    out_mean,
+    out_cov,
+):
+    """Step 7 for every particle p and observation j: the EKF update of the associated
+    landmark (its values before the frame: `prior_mean[p, j]`, `prior_cov[p, j]`) or a new
+    landmark, given the sampled pose; the results in (particle, slot) rows, updates and new
+    landmarks interleaved in (p, j) order. Returns the number of rows."""
+    k = 0
+    for p in range(sampled.shape[0]):
+        x, y, phi = sampled[p, 0], sampled[p, 1], sampled[p, 2]
+        for j in range(z.shape[0]):
+            if associated[p, j]:
+                _ekf_one(
+                    x, y, phi, z[j, 0], z[j, 1], prior_mean[p, j, 0], prior_mean[p, j, 1],
+                    prior_cov[p, j, 0, 0], prior_cov[p, j, 0, 1],
+                    prior_cov[p, j, 1, 0], prior_cov[p, j, 1, 1],
+                    r, out_mean, out_cov, k,
+                )  # fmt: skip
+            elif new[p, j]:
+                _new_one(x, y, phi, z[j, 0], z[j, 1], r, out_mean, out_cov, k)
+            else:
+                continue
+            out_p[k] = p
+            out_slot[k] = slots[p, j]
+            k += 1
+    return k
+
+
+@njit(cache=True)
+def predict_kernel(
+    poses, pose_cov, speed, second, dt, bicycle, wheelbase, var0, var1, out, out_cov
+):
+    """Every particle moved by the control (speed, steer or yaw rate) over dt, and its
+    prediction covariance Gv Pv Gv^T + Gu diag(var0, var1) Gu^T, symmetrised
+    (fastslam.core.motion.predict; Jacobians at the pose before the motion)."""
+    dist = speed * dt
+    g = np.empty((3, 2))
+    for p in range(poses.shape[0]):
+        phi = poses[p, 2]
+        if bicycle:
+            c, s = math.cos(second + phi), math.sin(second + phi)
+            out[p, 2] = _wrap(phi + dist * math.sin(second) / wheelbase)
+            g[0, 0], g[0, 1] = dt * c, -dist * s
+            g[1, 0], g[1, 1] = dt * s, dist * c
+            g[2, 0], g[2, 1] = (
+                dt * math.sin(second) / wheelbase,
+                dist * math.cos(second) / wheelbase,
+            )
+        else:
+            c, s = math.cos(phi), math.sin(phi)
+            out[p, 2] = _wrap(phi + second * dt)
+            g[0, 0], g[0, 1] = dt * c, 0.0
+            g[1, 0], g[1, 1] = dt * s, 0.0
+            g[2, 0], g[2, 1] = 0.0, dt
+        out[p, 0] = poses[p, 0] + dist * c
+        out[p, 1] = poses[p, 1] + dist * s
+        # Gv = I + a e0 e2^T + b e1 e2^T: two row updates, then two column updates.
+        a, b = -dist * s, dist * c
+        m = out_cov[p]
+        for k in range(3):
+            m[0, k] = pose_cov[p, 0, k] + a * pose_cov[p, 2, k]
+            m[1, k] = pose_cov[p, 1, k] + b * pose_cov[p, 2, k]
+            m[2, k] = pose_cov[p, 2, k]
+        for i in range(3):
+            m[i, 0] = m[i, 0] + a * m[i, 2]
+            m[i, 1] = m[i, 1] + b * m[i, 2]
+        for i in range(3):
+            for k in range(3):
+                m[i, k] = m[i, k] + var0 * (g[i, 0] * g[k, 0])
+        for i in range(3):
+            for k in range(3):
+                m[i, k] = m[i, k] + var1 * (g[i, 1] * g[k, 1])
+        for i in range(3):
+            for k in range(i + 1, 3):
+                sym = 0.5 * (m[i, k] + m[k, i])
+                m[i, k] = sym
+                m[k, i] = sym

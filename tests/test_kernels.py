@@ -1,0 +1,46 @@
+"""The fused map update kernel (step 7) gives, row for row, the landmark EKF update
+(fastslam.core.landmarks.ekf_update, checked against filterpy elsewhere) and the new landmark
+of Bailey's add_feature (fastslam.core.observation.landmark_from_observation)."""
+
+import numpy as np
+
+from fastslam.core.kernels import map_update_kernel
+from fastslam.core.landmarks import ekf_update
+from fastslam.core.observation import landmark_from_observation
+
+
+def test_map_update_rows_are_the_update_or_the_new_landmark():
+    rng = np.random.default_rng(0)
+    p, z = 40, 6
+    sampled = np.column_stack([rng.normal(0, 5, (p, 2)), rng.uniform(-3, 3, p)])
+    obs = np.column_stack([rng.uniform(2, 30, z), rng.uniform(-1.5, 1.5, z)])
+    associated = rng.random((p, z)) < 0.5
+    new = ~associated & (rng.random((p, z)) < 0.5)
+    slots = rng.integers(0, 1000, (p, z))
+    prior_mean = sampled[:, None, :2] + rng.normal(0, 10, (p, z, 2))
+    a = rng.normal(size=(p, z, 2, 2))
+    prior_cov = a @ np.swapaxes(a, -1, -2) + 0.1 * np.eye(2)
+    r = np.diag([0.01, 0.0003])
+    n = int(associated.sum() + new.sum())
+    out = (
+        np.empty(n, dtype=np.int64),
+        np.empty(n, dtype=np.int64),
+        np.empty((n, 2)),
+        np.empty((n, 2, 2)),
+    )
+    assert (
+        map_update_kernel(sampled, obs, associated, new, slots, prior_mean, prior_cov, r, *out) == n
+    )
+    out_p, out_slot, out_mean, out_cov = out
+    rows_p, rows_j = np.nonzero(associated | new)  # (p, j) order
+    np.testing.assert_array_equal(out_p, rows_p)
+    np.testing.assert_array_equal(out_slot, slots[rows_p, rows_j])
+    up = associated[rows_p, rows_j]
+    pu, ju = rows_p[up], rows_j[up]
+    want_mean, want_cov = ekf_update(sampled[pu], obs[ju], prior_mean[pu, ju], prior_cov[pu, ju], r)
+    np.testing.assert_array_equal(out_mean[up], want_mean)
+    np.testing.assert_array_equal(out_cov[up], want_cov)
+    pn, jn = rows_p[~up], rows_j[~up]
+    want_mean, want_cov = landmark_from_observation(sampled[pn], obs[jn], r)
+    np.testing.assert_allclose(out_mean[~up], want_mean, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out_cov[~up], want_cov, rtol=1e-12, atol=1e-15)
