@@ -126,7 +126,8 @@ def peak_rss_gb(args: list[str]) -> tuple[float, float]:
     """`fastslam run ARGS` as a child: (its wall time in s, its peak resident set in GB)."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "fastslam", "run", *args], check=True, capture_output=True)
+    command = [sys.executable, "-m", "fastslam", "run", *args]
+    subprocess.run(command, check=True, capture_output=True)
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     if after <= before:
