@@ -6,10 +6,9 @@ import pytest
 
 from fastslam.core.angles import wrap_angle
 from fastslam.core.config import MotionConfig, SensorConfig
-from fastslam.core.linalg import inv2
+from fastslam.core.kernels import _chol3
 from fastslam.core.motion import motion_jacobians, predict
 from fastslam.core.observation import landmark_from_observation, observe, visible
-from fastslam.core.smallmat import chol3, join, split
 
 RNG = np.random.default_rng(2024)
 
@@ -90,7 +89,11 @@ def test_visibility_respects_range_and_field_of_view():
 
 
 def chol3_psd(a):
-    return join(chol3(split(a)), a.shape[:-2])
+    """The compiled kernels' clamped Cholesky factor, one matrix at a time."""
+    out = np.empty_like(a)
+    for i in range(a.shape[0]):
+        _chol3(np.ascontiguousarray(a[i]), out[i])
+    return out
 
 
 def test_chol3_equals_numpy_for_positive_definite_and_handles_rank_deficiency():
@@ -103,14 +106,6 @@ def test_chol3_equals_numpy_for_positive_definite_and_handles_rank_deficiency():
     assert np.all(np.isfinite(low))
     np.testing.assert_allclose(low @ low.transpose(0, 2, 1), rank2, atol=1e-9)
     np.testing.assert_array_equal(chol3_psd(np.zeros((2, 3, 3))), np.zeros((2, 3, 3)))
-
-
-def test_inv2_against_numpy():
-    a = RNG.normal(size=(30, 2, 2))
-    spd = a @ a.transpose(0, 2, 1) + 0.1 * np.eye(2)
-    inv, det = inv2(spd)
-    np.testing.assert_allclose(inv, np.linalg.inv(spd), rtol=1e-10)
-    np.testing.assert_allclose(det, np.linalg.det(spd), rtol=1e-10)
 
 
 def test_wrap_angle_range():

@@ -7,8 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fastslam.core.config import FilterConfig, SensorConfig
-from fastslam.core.linalg import inv2, quad2, sym
-from fastslam.core.observation import innovation, observe
+from fastslam.core.kernels import associate_unknown_kernel
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,48 +76,29 @@ def associate_unknown(
     `S = Hv Pv Hv^T + Hf Sigma Hf^T + R` (Montemerlo's FastSLAM 2.0 association).
 
     Returns the association and `cols (P, Z)`: the candidate column of each associated
-    observation (-1 elsewhere), to gather its landmark's slices.
+    observation (-1 elsewhere), to gather its landmark's slices. Compiled:
+    `fastslam.core.kernels.associate_unknown_kernel`.
     """
-    p, c = cand_slots.shape
-    nz = z.shape[0]
+    p, nz = cand_slots.shape[0], z.shape[0]
     cols = np.full((p, nz), -1, dtype=np.int64)
     slots = np.full((p, nz), -1, dtype=np.int64)
     associated = np.zeros((p, nz), dtype=bool)
     new = np.zeros((p, nz), dtype=bool)
-    exists = cand_slots >= 0
-    if c and exists.any():
-        # Empty columns get a dummy landmark 1 m away so the masked arithmetic stays finite.
-        safe_mean = np.where(exists[..., None], cand_mean, poses[:, None, :2] + 1.0)
-        z_hat, hv, hf = observe(poses[:, None, :], safe_mean)
-        s = hv @ pose_cov[:, None] @ np.swapaxes(hv, -1, -2)
-        s = sym(s + hf @ cand_cov @ np.swapaxes(hf, -1, -2) + sensor.obs_cov)
-        s = np.where(exists[..., None, None], s, np.eye(2))
-        s_inv, s_det = inv2(s)
-        log_det = np.log(s_det)
-        candidate = exists & (z_hat[..., 0] <= sensor.max_range_m + cfg.candidate_margin_m)
-    else:
-        candidate = np.zeros((p, c), dtype=bool)
-    taken = np.zeros((p, c), dtype=bool)
-    n_new = np.zeros(p, dtype=np.int64)
-    rows = np.arange(p)
-    for j in range(nz):
-        if candidate.any():
-            nis = np.where(candidate, quad2(innovation(z[j], z_hat), s_inv), np.inf)
-            best = np.argmin(np.where(candidate, nis + log_det, np.inf), axis=1)
-            best_nis = nis[rows, best]
-            accept = best_nis < cfg.gate_accept
-            far = np.all(nis > cfg.gate_new, axis=1)
-        else:
-            best = np.zeros(p, dtype=np.int64)
-            accept = np.zeros(p, dtype=bool)
-            far = np.ones(p, dtype=bool)
-        take = accept & ~taken[rows, best] if c else accept
-        cols[take, j] = best[take]
-        slots[take, j] = cand_slots[rows[take], best[take]]
-        associated[take, j] = True
-        taken[rows[take], best[take]] = True
-        create = ~accept & far
-        slots[create, j] = lm_count[create] + n_new[create]
-        new[create, j] = True
-        n_new += create
+    associate_unknown_kernel(
+        np.ascontiguousarray(poses, dtype=np.float64),
+        np.ascontiguousarray(pose_cov, dtype=np.float64),
+        np.ascontiguousarray(z, dtype=np.float64),
+        np.ascontiguousarray(cand_mean, dtype=np.float64),
+        np.ascontiguousarray(cand_cov, dtype=np.float64),
+        np.ascontiguousarray(cand_slots, dtype=np.int64),
+        np.ascontiguousarray(lm_count, dtype=np.int64),
+        np.ascontiguousarray(sensor.obs_cov, dtype=np.float64),
+        float(sensor.max_range_m + cfg.candidate_margin_m),
+        float(cfg.gate_accept),
+        float(cfg.gate_new),
+        cols,
+        slots,
+        associated,
+        new,
+    )
     return Association(slots, associated, new), cols

@@ -36,7 +36,8 @@ def _recip(x: float) -> float:
 @njit(cache=True)
 def _chol3(a: np.ndarray, out: np.ndarray) -> None:
     """Lower Cholesky factor of a symmetric PSD 3x3 `a` into `out`; pivots that round-off
-    drives to zero or below are clamped to zero with their column (smallmat.chol3)."""
+    drives to zero or below are clamped to zero with their column, so that a rank-deficient
+    covariance (the prediction after one motion step has rank 2) gets a valid factor."""
     l00 = math.sqrt(max(a[0, 0], 0.0))
     r00 = _recip(l00)
     l10 = a[1, 0] * r00
@@ -302,3 +303,180 @@ def predict_kernel(
                 sym = 0.5 * (m[i, k] + m[k, i])
                 m[i, k] = sym
                 m[k, i] = sym
+
+
+@njit(cache=True)
+def associate_unknown_kernel(
+    poses,
+    pose_cov,
+    z,
+    cand_mean,
+    cand_cov,
+    cand_slots,
+    lm_count,
+    r,
+    reach,
+    gate_accept,
+    gate_new,
+    cols,
+    slots,
+    associated,
+    new,
+):
+    """Per-particle maximum-likelihood association with an accept gate and a new-landmark gate
+    (fastslam.core.association.associate_unknown), into `cols`, `slots`, `associated`, `new`
+    `(P, Z)` (set to -1 / False beforehand). Per candidate c, once: z_hat, S = Hv Pv Hv^T +
+    Hf Sigma Hf^T + R (symmetrised), S^-1, log det S; per observation j in order: the
+    candidate of least nis + log det S (the first on ties), associated if its nis is below
+    gate_accept and it is not taken in this frame, new if every candidate's nis exceeds
+    gate_new (or there is none), else ignored."""
+    n_cand = cand_slots.shape[1]
+    zr = np.empty(n_cand)
+    zb = np.empty(n_cand)
+    i00 = np.empty(n_cand)
+    i01 = np.empty(n_cand)
+    i11 = np.empty(n_cand)
+    log_det = np.empty(n_cand)
+    ok = np.empty(n_cand, dtype=np.bool_)
+    taken = np.empty(n_cand, dtype=np.bool_)
+    for p in range(poses.shape[0]):
+        x, y, phi = poses[p, 0], poses[p, 1], poses[p, 2]
+        pv = pose_cov[p]
+        for c in range(n_cand):
+            taken[c] = False
+            ok[c] = False
+            if cand_slots[p, c] < 0:
+                continue
+            dx = cand_mean[p, c, 0] - x
+            dy = cand_mean[p, c, 1] - y
+            d2 = dx * dx + dy * dy
+            d = math.sqrt(d2)
+            if not d <= reach:
+                continue
+            ok[c] = True
+            zr[c] = d
+            zb[c] = _wrap(math.atan2(dy, dx) - phi)
+            a, b = dx / d, dy / d
+            cc, e = -dy / d2, dx / d2
+            # Hv = [[-a, -b, 0], [-cc, -e, -1]]; Hv Pv Hv^T
+            t00 = -a * pv[0, 0] - b * pv[1, 0]
+            t01 = -a * pv[0, 1] - b * pv[1, 1]
+            t02 = -a * pv[0, 2] - b * pv[1, 2]
+            t10 = -cc * pv[0, 0] - e * pv[1, 0] - pv[2, 0]
+            t11 = -cc * pv[0, 1] - e * pv[1, 1] - pv[2, 1]
+            t12 = -cc * pv[0, 2] - e * pv[1, 2] - pv[2, 2]
+            v00 = t00 * -a + t01 * -b
+            v01 = t00 * -cc + t01 * -e + t02 * -1.0
+            v10 = t10 * -a + t11 * -b
+            v11 = t10 * -cc + t11 * -e + t12 * -1.0
+            # Hf Sigma Hf^T, Hf = [[a, b], [cc, e]]
+            s00, s01 = cand_cov[p, c, 0, 0], cand_cov[p, c, 0, 1]
+            s10, s11 = cand_cov[p, c, 1, 0], cand_cov[p, c, 1, 1]
+            h00, h01 = a * s00 + b * s10, a * s01 + b * s11
+            h10, h11 = cc * s00 + e * s10, cc * s01 + e * s11
+            f00 = h00 * a + h01 * b
+            f01 = h00 * cc + h01 * e
+            f10 = h10 * a + h11 * b
+            f11 = h10 * cc + h11 * e
+            q00 = v00 + f00 + r[0, 0]
+            q11 = v11 + f11 + r[1, 1]
+            q01 = 0.5 * ((v01 + f01 + r[0, 1]) + (v10 + f10 + r[1, 0]))
+            det = q00 * q11 - q01 * q01
+            i00[c] = q11 / det
+            i11[c] = q00 / det
+            i01[c] = -q01 / det
+            log_det[c] = math.log(det)
+        n_new = 0
+        for j in range(z.shape[0]):
+            best = -1
+            best_cost = math.inf
+            best_nis = math.inf
+            far = True
+            for c in range(n_cand):
+                if not ok[c]:
+                    continue
+                v0 = z[j, 0] - zr[c]
+                v1 = _wrap(z[j, 1] - zb[c])
+                nis = v0 * v0 * i00[c] + 2.0 * v0 * v1 * i01[c] + v1 * v1 * i11[c]
+                cost = nis + log_det[c]
+                if cost < best_cost:
+                    best_cost = cost
+                    best = c
+                    best_nis = nis
+                if not nis > gate_new:
+                    far = False
+            if best >= 0 and best_nis < gate_accept:
+                if not taken[best]:
+                    taken[best] = True
+                    cols[p, j] = best
+                    slots[p, j] = cand_slots[p, best]
+                    associated[p, j] = True
+            elif far:
+                slots[p, j] = lm_count[p] + n_new
+                new[p, j] = True
+                n_new += 1
+
+
+@njit(cache=True)
+def near_kernel(
+    root,
+    depth,
+    nodes,
+    node_box,
+    leaf,
+    leaf_box,
+    centres,
+    reach,
+    leaf_bits,
+    fanout_bits,
+    out_p,
+    out_slot,
+):
+    """Every used landmark within `reach` of its particle's centre, by a depth-first descent of
+    each particle's tree that enters only subtrees whose box can reach the centre; children
+    in order, so each particle's slots come out ascending. With `out_p` empty only counts."""
+    fanout = nodes.shape[1]
+    n_entries = leaf.shape[1]
+    counting = out_p.shape[0] == 0
+    r2 = reach * reach
+    k = 0
+    stack = np.empty((depth * fanout + 1, 3), dtype=np.int64)  # (node, level, position)
+    for p in range(root.shape[0]):
+        cx, cy = centres[p, 0], centres[p, 1]
+        top = 0
+        stack[0, 0], stack[0, 1], stack[0, 2] = root[p], depth, 0
+        while top >= 0:
+            node, lvl, pos = stack[top, 0], stack[top, 1], stack[top, 2]
+            top -= 1
+            if lvl == 0:
+                for e in range(n_entries):
+                    if leaf[node, e, 6] > 0.0:
+                        dx = leaf[node, e, 0] - cx
+                        dy = leaf[node, e, 1] - cy
+                        if dx * dx + dy * dy <= r2:
+                            if not counting:
+                                out_p[k] = p
+                                out_slot[k] = (pos << leaf_bits) + e
+                            k += 1
+                continue
+            # Push the children that can reach, last first, so they pop in order.
+            for c in range(fanout - 1, -1, -1):
+                child = nodes[node, c]
+                if child == 0:
+                    continue
+                if lvl == 1:
+                    lo_x, lo_y = leaf_box[child, 0, 0], leaf_box[child, 0, 1]
+                    hi_x, hi_y = leaf_box[child, 1, 0], leaf_box[child, 1, 1]
+                else:
+                    lo_x, lo_y = node_box[child, 0, 0], node_box[child, 0, 1]
+                    hi_x, hi_y = node_box[child, 1, 0], node_box[child, 1, 1]
+                if (
+                    lo_x <= cx + reach
+                    and hi_x >= cx - reach
+                    and lo_y <= cy + reach
+                    and hi_y >= cy - reach
+                ):
+                    top += 1
+                    stack[top, 0], stack[top, 1] = child, lvl - 1
+                    stack[top, 2] = (pos << fanout_bits) + c
+    return k

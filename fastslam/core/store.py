@@ -33,6 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from fastslam.core.kernels import near_kernel
+
 _MAX_KEY = 1 << 62  # (particle, slot) keys are int64
 _FIELDS = 7  # per landmark: mean (2), cov (4), used (1)
 _INITIAL_ROWS = 64
@@ -80,25 +82,55 @@ def _segments(sorted_keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _gather_kernel(root, depth, nodes, leaf, p_idx, slots, leaf_bits, fanout_bits, out):
     """out[i] = the leaf record of slot `slots[i]` of particle `p_idx[i]` (zeros outside the
     tree). The child at level l is bits [leaf_bits + (l-1) fanout_bits, + fanout_bits) of the
-    slot."""
+    slot. The path of the previous entry is kept: entries of one particle that share upper
+    nodes (landmarks in view lie in a few blocks) descend only the levels that differ."""
     capacity = 1 << (leaf_bits + depth * fanout_bits)
     child_mask = (1 << fanout_bits) - 1
     entry_mask = (1 << leaf_bits) - 1
-    top_shift = leaf_bits + (depth - 1) * fanout_bits
+    path = np.zeros(depth + 1, dtype=np.int64)  # path[depth]: the root ... path[0]: the leaf
+    keys = np.full(depth + 1, -1, dtype=np.int64)  # the slot's bits above each level
+    prev = -1
     for i in range(p_idx.shape[0]):
         s = slots[i]
         if s < 0 or s >= capacity:
             for k in range(_FIELDS):
                 out[i, k] = 0.0
             continue
-        node = root[p_idx[i]]
-        shift = top_shift
-        for _ in range(depth):
-            node = nodes[node, (s >> shift) & child_mask]
-            shift -= fanout_bits
+        p = p_idx[i]
+        if p != prev:
+            prev = p
+            path[depth] = root[p]
+            keys[:depth] = -1
+        for lvl in range(depth - 1, -1, -1):
+            key = s >> (leaf_bits + lvl * fanout_bits)
+            if key != keys[lvl]:
+                keys[lvl] = key
+                path[lvl] = nodes[path[lvl + 1], key & child_mask]
+                for below in range(lvl):
+                    keys[below] = -1
         e = s & entry_mask
+        node = path[0]
         for k in range(_FIELDS):
             out[i, k] = leaf[node, e, k]
+
+
+@njit(cache=True, inline="always")
+def _copy_node(nodes, node_box, old, new):
+    for c in range(nodes.shape[1]):
+        nodes[new, c] = nodes[old, c]
+    for a in range(2):
+        for b in range(2):
+            node_box[new, a, b] = node_box[old, a, b]
+
+
+@njit(cache=True, inline="always")
+def _copy_leaf(leaf, leaf_box, old, new):
+    for e in range(leaf.shape[1]):
+        for k in range(_FIELDS):
+            leaf[new, e, k] = leaf[old, e, k]
+    for a in range(2):
+        for b in range(2):
+            leaf_box[new, a, b] = leaf_box[old, a, b]
 
 
 @njit(cache=True)
@@ -165,8 +197,7 @@ def _write_kernel(
             prev = p
             new = node_ids[ni]
             ni += 1
-            nodes[new, :] = nodes[root[p], :]
-            node_box[new] = node_box[root[p]]
+            _copy_node(nodes, node_box, root[p], new)
             root[p] = new
             path[depth] = new
             last[:] = -1
@@ -181,33 +212,36 @@ def _write_kernel(
                 if lvl > 0:
                     new = node_ids[ni]
                     ni += 1
-                    nodes[new, :] = nodes[old, :]
-                    node_box[new] = node_box[old]
+                    _copy_node(nodes, node_box, old, new)
                 else:
                     new = leaf_ids[li]
                     li += 1
-                    leaf[new] = leaf[old]
-                    leaf_box[new] = leaf_box[old]
+                    _copy_leaf(leaf, leaf_box, old, new)
                 nodes[parent, child] = new
                 path[lvl] = new
         j = order[i]
-        record = leaf[path[0], s & entry_mask]
+        lf, e = path[0], s & entry_mask
         if used[j]:
             x, y = mean[j, 0], mean[j, 1]
-            record[0], record[1] = x, y
-            record[2], record[3] = cov[j, 0, 0], cov[j, 0, 1]
-            record[4], record[5] = cov[j, 1, 0], cov[j, 1, 1]
-            record[6] = 1.0
-            for lvl in range(depth + 1):
-                box = leaf_box[path[0]] if lvl == 0 else node_box[path[lvl]]
-                box[0, 0] = min(box[0, 0], x)
-                box[0, 1] = min(box[0, 1], y)
-                box[1, 0] = max(box[1, 0], x)
-                box[1, 1] = max(box[1, 1], y)
+            leaf[lf, e, 0], leaf[lf, e, 1] = x, y
+            leaf[lf, e, 2], leaf[lf, e, 3] = cov[j, 0, 0], cov[j, 0, 1]
+            leaf[lf, e, 4], leaf[lf, e, 5] = cov[j, 1, 0], cov[j, 1, 1]
+            leaf[lf, e, 6] = 1.0
+            leaf_box[lf, 0, 0] = min(leaf_box[lf, 0, 0], x)
+            leaf_box[lf, 0, 1] = min(leaf_box[lf, 0, 1], y)
+            leaf_box[lf, 1, 0] = max(leaf_box[lf, 1, 0], x)
+            leaf_box[lf, 1, 1] = max(leaf_box[lf, 1, 1], y)
+            for lvl in range(1, depth + 1):
+                nd = path[lvl]
+                node_box[nd, 0, 0] = min(node_box[nd, 0, 0], x)
+                node_box[nd, 0, 1] = min(node_box[nd, 0, 1], y)
+                node_box[nd, 1, 0] = max(node_box[nd, 1, 0], x)
+                node_box[nd, 1, 1] = max(node_box[nd, 1, 1], y)
             if s + 1 > count[p]:
                 count[p] = s + 1
         else:
-            record[:] = 0.0
+            for k in range(_FIELDS):
+                leaf[lf, e, k] = 0.0
 
 
 @njit(cache=True)
@@ -259,13 +293,14 @@ class _Pool:
         """Fresh node and leaf ids, never reachable from a live version."""
         if len(self.free_nodes) < nodes or len(self.free_leaves) < leaves:
             self._sweep()
-            # Keep half free, so that sweeps stay rare (O(1) per allocation, amortised).
+            # Keep at least half free, growing geometrically: sweeps and copies then cost
+            # O(1) per allocation, amortised.
             rows, live = self.nodes.shape[0], self.nodes.shape[0] - len(self.free_nodes)
             if 2 * (live + nodes) > rows:
-                self._grow_nodes(2 * (live + nodes))
+                self._grow_nodes(max(2 * rows, 2 * (live + nodes)))
             rows, live = self.leaf.shape[0], self.leaf.shape[0] - len(self.free_leaves)
             if 2 * (live + leaves) > rows:
-                self._grow_leaves(2 * (live + leaves))
+                self._grow_leaves(max(2 * rows, 2 * (live + leaves)))
         node_ids = self.free_nodes[len(self.free_nodes) - nodes :][::-1].copy()
         self.free_nodes = self.free_nodes[: len(self.free_nodes) - nodes]
         leaf_ids = self.free_leaves[len(self.free_leaves) - leaves :][::-1].copy()
@@ -493,51 +528,20 @@ class Landmarks:
         """Every used landmark within `reach_m` of its particle's centre `centres (P, 2)`:
         particle indices `(K,)` and slots `(K,)`, ordered by particle, then slot.
 
-        Descends the trees from the roots, testing the children of each distinct node once
-        against the box of the centres of the particles that reach it, so the work grows with
-        the landmarks in range, not with the map (Montemerlo's tree search, vectorised)."""
-        b, f = self.layout.leaf, self.layout.fanout
-        pool = self._pool
-        centres = np.asarray(centres, dtype=np.float64)
-        p = np.arange(self.particles)
-        node = self.root.astype(np.int64)
-        base = np.zeros(self.particles, dtype=np.int64)  # node position within its level
-        for lvl in range(self.depth, 0, -1):
-            order = np.argsort(node, kind="stable")
-            p, node, base = p[order], node[order], base[order]
-            starts, group = _segments(node)
-            c = centres[p]
-            lo = np.minimum.reduceat(c, starts, axis=0) - reach_m
-            hi = np.maximum.reduceat(c, starts, axis=0) + reach_m
-            children = pool.nodes[node[starts]]  # (U, F)
-            box = (pool.node_box if lvl > 1 else pool.leaf_box)[children]  # (U, F, 2, 2)
-            hit = (
-                (children != 0)
-                & np.all(box[:, :, 0] <= hi[:, None], axis=-1)
-                & np.all(box[:, :, 1] >= lo[:, None], axis=-1)
-            )
-            hit_row, hit_col = np.nonzero(hit)  # grouped by distinct node, in child order
-            per_node = hit.sum(axis=1)
-            offset = np.cumsum(per_node) - per_node
-            n_pairs = per_node[group]
-            pair = np.repeat(np.arange(p.shape[0]), n_pairs)
-            k = np.repeat(offset[group] - (np.cumsum(n_pairs) - n_pairs), n_pairs)
-            k += np.arange(pair.shape[0])
-            p = p[pair]
-            node = children[hit_row[k], hit_col[k]].astype(np.int64)
-            base = base[pair] * f + hit_col[k]
-        # Leaves: each pair's own box first, then each landmark exactly.
-        c = centres[p]
-        box = pool.leaf_box[node]
-        keep = np.all(box[:, 0] <= c + reach_m, axis=-1) & np.all(box[:, 1] >= c - reach_m, axis=-1)
-        p, node, base, c = p[keep], node[keep], base[keep], c[keep]
-        rec = pool.leaf[node]
-        d = rec[..., :2] - c[:, None]
-        close = (rec[..., 6] > 0.0) & (np.einsum("kbi,kbi->kb", d, d) <= reach_m * reach_m)
-        row, entry = np.nonzero(close)
-        p_out, slots = p[row], base[row] * b + entry
-        order = np.lexsort((slots, p_out))
-        return p_out[order], slots[order]
+        A depth-first descent of each particle's tree that enters only the subtrees whose box
+        can reach the centre, so the work grows with the landmarks in range, not with the map
+        (Montemerlo's tree search; compiled: `fastslam.core.kernels.near_kernel`)."""
+        pool, layout = self._pool, self.layout
+        centres = np.ascontiguousarray(centres, dtype=np.float64)
+        args = (
+            self.root, self.depth, pool.nodes, pool.node_box, pool.leaf, pool.leaf_box,
+            centres, float(reach_m), layout.leaf_bits, layout.fanout_bits,
+        )  # fmt: skip
+        empty = np.zeros(0, dtype=np.int64)
+        n = near_kernel(*args, empty, empty)
+        p_out, slots = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+        near_kernel(*args, p_out, slots)
+        return p_out, slots
 
     def _reachable(self, weights: np.ndarray | None = None):
         """The distinct non-empty leaves under the roots: ids, positions, the summed weight of
