@@ -13,7 +13,6 @@ trajectories must be equal, and only the map's size differs. Both run through th
 from __future__ import annotations
 
 import argparse
-import json
 import tempfile
 import time
 from pathlib import Path
@@ -42,6 +41,7 @@ def main() -> None:
     parser.add_argument("--particles", type=int, default=1000)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--landmarks", type=int, default=204_859)
+    parser.add_argument("--repeats", type=int, default=3, help="runs of each, alternating")
     args = parser.parse_args()
     world = make_world(WorldSpec(area_km2=5.6, landmarks=args.landmarks, seed=0), name="world")
     full = true_map(world, std_m=0.1, seed=0)
@@ -53,51 +53,57 @@ def main() -> None:
         maps = {"large": tmp / "large" / "map.json", "small": tmp / "small" / "map.json"}
         write_map_json(maps["large"], full.ids, full.means, full.covs)
         write_map_json(maps["small"], full.ids[near], full.means[near], full.covs[near])
-        results = {}
-        for name, prior in maps.items():
-            out = tmp / f"out_{name}"
-            start = time.perf_counter()
-            metrics = demo.run(
-                scenario=scenario,
-                workers=args.workers,
-                particles=args.particles,
-                out=out,
-                max_time_s=args.seconds,
-                prior_map=prior,
-            )
-            wall = time.perf_counter() - start
-            _, poses = read_tum(out / "estimate.tum")
-            rows = (out / "latency.csv").read_text().splitlines()[1:]
-            compute = [float(r.split(",")[6]) for r in rows if r.split(",")[2] != "0"]
-            results[name] = (metrics, wall, poses, 1e3 * float(np.median(compute)))
-            print(f"# {name}: done in {wall:.0f} s", flush=True)
-    (large, wall_l, poses_l, comp_l), (small, wall_s, poses_s, comp_s) = (
-        results["large"],
-        results["small"],
-    )
-    seen = large["landmarks_mapped"]
+        runs: dict[str, list[dict]] = {"large": [], "small": []}
+        trajectories = {}
+        for repeat in range(args.repeats):
+            for name, prior in maps.items():
+                out = tmp / f"out_{name}"
+                start = time.perf_counter()
+                metrics = demo.run(
+                    scenario=scenario,
+                    workers=args.workers,
+                    particles=args.particles,
+                    out=out,
+                    max_time_s=args.seconds,
+                    prior_map=prior,
+                )
+                wall = time.perf_counter() - start
+                trajectories[name] = read_tum(out / "estimate.tum")[1]
+                lines = (out / "latency.csv").read_text().splitlines()
+                cols = lines[0].split(",")
+                obs = [dict(zip(cols, r.split(","), strict=True)) for r in lines[1:]]
+                obs = [r for r in obs if r["observations"] != "0"]
+                row = {
+                    k: 1e3 * float(np.median([float(r[k]) for r in obs]))
+                    for k in ("compute_s", "workers_s", "map_wait_s")
+                }
+                row |= {k: metrics[k] for k in ("obs_latency_p50_ms", "obs_latency_p95_ms")}
+                row |= {"latency_p50_ms": metrics["latency_p50_ms"], "wall_s": wall}
+                row["mapped"] = metrics["landmarks_mapped"]
+                runs[name].append(row)
+                print(f"# run {repeat + 1}, {name} map: {wall:.0f} s", flush=True)
+    med = {n: {k: float(np.median([r[k] for r in rs])) for k in rs[0]} for n, rs in runs.items()}
+    same = np.array_equal(trajectories["large"], trajectories["small"])
+    diff = np.abs(trajectories["large"] - trajectories["small"]).max()
     print(
         f"\n{args.particles:,} particles, {args.workers} workers, {args.seconds:.0f} s of the "
-        f"route, lock-step; trajectories equal: {np.array_equal(poses_l, poses_s)} "
-        f"(max difference {np.abs(poses_l - poses_s).max():.1e})\n"
+        f"route, lock-step, median of {args.repeats} runs each; trajectories equal: {same} "
+        f"(max difference {diff:.1e})\n"
     )
     print(
         "| prior map | landmarks in the final map | observation frames p50 ms | p95 ms "
-        "| all frames p50 ms | tracker compute p50 ms (observation frames) | demo wall s |"
+        "| all frames p50 ms | tracker p50 ms | of which map wait | slowest shard | demo wall s |"
     )
-    print("|---|---:|---:|---:|---:|---:|---:|")
-    for label, m, comp, wall in (
-        (f"{args.landmarks:,} landmarks", large, comp_l, wall_l),
-        ("1,000 landmarks", small, comp_s, wall_s),
-    ):
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for name, label in (("large", f"{args.landmarks:,} landmarks"), ("small", "1,000 landmarks")):
+        m = med[name]
         print(
-            f"| {label} | {m['landmarks_mapped']:,} | {m['obs_latency_p50_ms']:.2f} | "
-            f"{m['obs_latency_p95_ms']:.2f} | {m['latency_p50_ms']:.2f} | {comp:.2f} | "
-            f"{wall:.0f} |"
+            f"| {label} | {m['mapped']:,.0f} | {m['obs_latency_p50_ms']:.2f} | "
+            f"{m['obs_latency_p95_ms']:.2f} | {m['latency_p50_ms']:.2f} | {m['compute_s']:.2f} | "
+            f"{m['map_wait_s']:.2f} | {m['workers_s']:.2f} | {m['wall_s']:.0f} |"
         )
-    ratio = large["obs_latency_p50_ms"] / small["obs_latency_p50_ms"]
-    print(f"\nobservation-frame latency p50, large / small map: x{ratio:.2f} ({seen:,} mapped)")
-    print(json.dumps({"ratio_obs_p50": ratio}))
+    ratio = med["large"]["obs_latency_p50_ms"] / med["small"]["obs_latency_p50_ms"]
+    print(f"\nobservation-frame latency p50, large / small map: x{ratio:.2f}")
 
 
 if __name__ == "__main__":

@@ -154,7 +154,7 @@ def main() -> None:
     )
 
     print("\n## Known association: observation step and record application against M\n")
-    print("| P | M | step ms (median) | mapper apply ms (median) | store bytes / particle |")
+    print("| P | M | step ms (median) | mapper apply ms (median) | private bytes / particle |")
     print("|---:|---:|---:|---:|---:|")
     sizes = (1_000, 100_000, 1_000_000)
     for p in (1000, big_p) if big_p != 1000 else (1000,):
@@ -162,7 +162,7 @@ def main() -> None:
             prior = padded(local_prior, m)
             cfg = FilterConfig(particles=p, seed=0)
             step_ms, apply_ms, state = run_steps(recording, cfg, prior)
-            per = state.landmarks.stats().bytes_per_particle
+            per = state.landmarks.stats().private_bytes_per_particle
             print(f"| {p:,} | {m:,} | {step_ms:.1f} | {apply_ms:.1f} | {per:,.0f} |", flush=True)
 
     print("\n## Unknown association: candidate search and step against M (P = 1,000)\n")
@@ -174,16 +174,20 @@ def main() -> None:
         print(f"| {m:,} | {search_ms:.2f} | {step_ms:.1f} |", flush=True)
 
     print("\n## Store memory against M and P (after the stretch, known association)\n")
-    print("| P | M | store bytes / particle | dense bytes / particle (48 M) | pool MB |")
-    print("|---:|---:|---:|---:|---:|")
+    print(
+        "| P | M | private bytes / particle | shared MB | all bytes / particle "
+        "| dense bytes / particle (48 M) | pool MB |"
+    )
+    print("|---:|---:|---:|---:|---:|---:|---:|")
     for p in (100, 1000):
-        for m in (1_000, 100_000):
+        for m in (1_000, 100_000, 1_000_000):
             cfg = FilterConfig(particles=p, seed=0)
             _, _, state = run_steps(recording, cfg, padded(local_prior, m))
-            stats = state.landmarks.stats()
+            st = state.landmarks.stats()
             print(
-                f"| {p:,} | {m:,} | {stats.bytes_per_particle:,.0f} | {48 * m:,} | "
-                f"{stats.pool_bytes / 1e6:.0f} |",
+                f"| {p:,} | {m:,} | {st.private_bytes_per_particle:,.0f} | "
+                f"{st.shared_bytes / 1e6:.1f} | {st.bytes_per_particle:,.0f} | {48 * m:,} | "
+                f"{st.pool_bytes / 1e6:.0f} |",
                 flush=True,
             )
 

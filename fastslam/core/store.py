@@ -551,7 +551,8 @@ class Landmarks:
         ids, first, inverse = np.unique(self.root, return_index=True, return_inverse=True)
         total = np.bincount(inverse.reshape(-1), weights=w, minlength=ids.shape[0])
         base = np.zeros(ids.shape[0], dtype=np.int64)
-        nodes_seen = [ids.shape[0]]
+        keep = ids != 0
+        nodes_seen = [(int(keep.sum()), int((total[keep] == 1).sum()))]  # (distinct, private)
         for _ in range(self.depth):
             keep = ids != 0
             ids, first, total, base = ids[keep], first[keep], total[keep], base[keep]
@@ -566,7 +567,7 @@ class Landmarks:
             starts, _ = _segments(children)
             ids, first, base = children[starts], first[starts], base[starts]
             total = np.add.reduceat(total, starts) if starts.size else total[:0]
-            nodes_seen.append(ids.shape[0])
+            nodes_seen.append((ids.shape[0], int((total == 1).sum())))
         return ids, base, total, first, nodes_seen
 
     def mixture(self, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -600,12 +601,14 @@ class Landmarks:
         return np.flatnonzero(have), mean[have], cov[have]
 
     def stats(self) -> StoreStats:
-        """What this version reaches, and what its pool holds."""
+        """What this version reaches, what of it only one particle holds, and what its pool
+        holds."""
         b, f = self.layout.leaf, self.layout.fanout
         ids, _, _, _, per_level = self._reachable()
         leaf_bytes = b * _FIELDS * 8 + 32  # records, box
         node_bytes = f * 4 + 32
-        nodes = sum(per_level[:-1])
+        nodes = sum(n for n, _ in per_level[:-1])
+        private = per_level[-1][1] * leaf_bytes + sum(k for _, k in per_level[:-1]) * node_bytes
         pool = self._pool
         pool_bytes = pool.leaf.shape[0] * leaf_bytes + pool.nodes.shape[0] * node_bytes
         return StoreStats(
@@ -614,6 +617,7 @@ class Landmarks:
             leaves=int(ids.shape[0]),
             nodes=int(nodes),
             bytes=int(ids.shape[0] * leaf_bytes + nodes * node_bytes + self.particles * 12),
+            private_bytes=int(private + self.particles * 12),
             pool_bytes=int(pool_bytes),
             sweeps=pool.sweeps,
         )
@@ -622,16 +626,27 @@ class Landmarks:
 @dataclass(frozen=True)
 class StoreStats:
     """Distinct leaves and nodes a version reaches and their bytes (root ids and counts
-    included), the bytes its pool has allocated, and how often the pool was swept."""
+    included); the bytes of those that one particle alone holds (private, with the root ids
+    and counts), the rest being shared; the bytes its pool has allocated, and how often the
+    pool was swept."""
 
     particles: int
     depth: int
     leaves: int
     nodes: int
     bytes: int
+    private_bytes: int
     pool_bytes: int
     sweeps: int
 
     @property
     def bytes_per_particle(self) -> float:
         return self.bytes / self.particles
+
+    @property
+    def private_bytes_per_particle(self) -> float:
+        return self.private_bytes / self.particles
+
+    @property
+    def shared_bytes(self) -> int:
+        return self.bytes - self.private_bytes
