@@ -14,14 +14,13 @@ Steps run through `fastslam.core.filter.step` (onboard, as `fastslam run`); the 
 record application through `fastslam.core.mapping.apply_record` as the mapper calls it
 (reading the map again, no `seen`). Each table reports medians over the observation frames
 after the first second. Peak memory: `fastslam run` as a child process, its peak resident
-set size (getrusage).
+set size (GNU time's %M).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import resource
 import statistics
 import subprocess
 import sys
@@ -123,22 +122,25 @@ def time_candidates(recording, cfg: FilterConfig, prior: PriorMap, skip_s: float
 
 
 def peak_rss_gb(args: list[str]) -> tuple[float, float]:
-    """`fastslam run ARGS` as a child: (its wall time in s, its peak resident set in GB)."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    """`fastslam run ARGS` as a child: (its wall time in s, its peak resident set in GB).
+
+    Measured by GNU time (`/usr/bin/time -f %M`), a small process that starts the run: the
+    run's own getrusage would also count the moment between fork and exec, when a child of
+    this (large) benchmark process holds all of its parent's pages."""
+    command = ["/usr/bin/time", "-f", "%M", sys.executable, "-m", "fastslam", "run", *args]
     start = time.perf_counter()
-    command = [sys.executable, "-m", "fastslam", "run", *args]
-    subprocess.run(command, check=True, capture_output=True)
+    proc = subprocess.run(command, check=True, capture_output=True, text=True)
     wall = time.perf_counter() - start
-    after = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    if after <= before:
-        print("# note: peak RSS of this child not above an earlier child's; reading is a bound")
-    return wall, after / 1e6  # ru_maxrss is in KiB on Linux
+    return wall, int(proc.stderr.strip().splitlines()[-1]) / 1e6  # KiB
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smaller P, fewer seconds")
     parser.add_argument("--seconds", type=float, default=None, help="seconds of the route")
+    parser.add_argument(
+        "--repeats", type=int, default=3, help="runs of each size, interleaved (medians)"
+    )
     args = parser.parse_args()
     seconds = args.seconds or (6.0 if args.quick else 20.0)
     big_p = 1000 if args.quick else 10_000
@@ -154,24 +156,44 @@ def main() -> None:
     )
 
     print("\n## Known association: observation step and record application against M\n")
-    print("| P | M | step ms (median) | mapper apply ms (median) | private bytes / particle |")
-    print("|---:|---:|---:|---:|---:|")
+    print(
+        f"Median over {args.repeats} interleaved runs of each run's median (and the runs' range).\n"
+    )
+    print("| P | M | step ms | (range) | mapper apply ms | (range) | private bytes / particle |")
+    print("|---:|---:|---:|---|---:|---|---:|")
     sizes = (1_000, 100_000, 1_000_000)
     for p in (1000, big_p) if big_p != 1000 else (1000,):
+        got: dict[int, list] = {m: [] for m in sizes}
+        for _ in range(args.repeats):
+            for m in sizes:  # interleaved: a slow spell of the machine hits every size
+                cfg = FilterConfig(particles=p, seed=0)
+                got[m].append(run_steps(recording, cfg, padded(local_prior, m)))
         for m in sizes:
-            prior = padded(local_prior, m)
-            cfg = FilterConfig(particles=p, seed=0)
-            step_ms, apply_ms, state = run_steps(recording, cfg, prior)
-            per = state.landmarks.stats().private_bytes_per_particle
-            print(f"| {p:,} | {m:,} | {step_ms:.1f} | {apply_ms:.1f} | {per:,.0f} |", flush=True)
+            steps = [g[0] for g in got[m]]
+            applies = [g[1] for g in got[m]]
+            per = got[m][-1][2].landmarks.stats().private_bytes_per_particle
+            print(
+                f"| {p:,} | {m:,} | {statistics.median(steps):.1f} | "
+                f"{min(steps):.1f}-{max(steps):.1f} | {statistics.median(applies):.1f} | "
+                f"{min(applies):.1f}-{max(applies):.1f} | {per:,.0f} |",
+                flush=True,
+            )
 
     print("\n## Unknown association: candidate search and step against M (P = 1,000)\n")
-    print("| M | candidate search ms | step ms |")
-    print("|---:|---:|---:|")
-    for m in (1_000, 100_000):
-        cfg = FilterConfig(particles=1000, seed=0, association="unknown")
-        search_ms, step_ms = time_candidates(recording, cfg, padded(local_prior, m))
-        print(f"| {m:,} | {search_ms:.2f} | {step_ms:.1f} |", flush=True)
+    print("| M | candidate search ms | (range) | step ms | (range) |")
+    print("|---:|---:|---|---:|---|")
+    unknown: dict[int, list] = {1_000: [], 100_000: []}
+    for _ in range(args.repeats):
+        for m in unknown:
+            cfg = FilterConfig(particles=1000, seed=0, association="unknown")
+            unknown[m].append(time_candidates(recording, cfg, padded(local_prior, m)))
+    for m, runs in unknown.items():
+        search, steps = [r[0] for r in runs], [r[1] for r in runs]
+        print(
+            f"| {m:,} | {statistics.median(search):.2f} | {min(search):.2f}-{max(search):.2f} | "
+            f"{statistics.median(steps):.1f} | {min(steps):.1f}-{max(steps):.1f} |",
+            flush=True,
+        )
 
     print("\n## Store memory against M and P (after the stretch, known association)\n")
     print(

@@ -1,5 +1,6 @@
 """Does a tracking step grow with the map? Time the pieces of one observation step with M
-landmarks in every particle's map and the same two in view.
+landmarks in every particle's map (shared by all, as a prior map is; the 35 within reach
+changed in each particle) and the same two in view.
 
     python -m benchmarks.map_size [--particles 100 1000] [--landmarks 35 500 5000]
 
@@ -21,6 +22,7 @@ import numpy as np
 
 from fastslam.core.config import FilterConfig, RobotModel
 from fastslam.core.frames import Frame
+from fastslam.core.identities import IdTable
 from fastslam.core.mapping import apply_record, map_slices
 from fastslam.core.observation import observe
 from fastslam.core.state import ParticleState
@@ -30,7 +32,7 @@ from fastslam.core.tracking import conclude, track_particles
 NEAR = 35
 
 
-def synthetic_state(p: int, m: int, rng: np.random.Generator) -> ParticleState:
+def synthetic_state(p: int, m: int, rng: np.random.Generator, association: str) -> ParticleState:
     """M landmarks shared by every particle (a prior map), the NEAR ones in reach changed in
     each particle (its own estimates of what it has seen)."""
     near = rng.uniform(-25, 25, (NEAR, 2))
@@ -54,6 +56,7 @@ def synthetic_state(p: int, m: int, rng: np.random.Generator) -> ParticleState:
         pose_cov=np.tile(np.diag([0.01, 0.01, 0.001]), (p, 1, 1)),
         log_w=np.full(p, -np.log(p)),
         landmarks=landmarks,
+        ids=IdTable.of(np.arange(m)) if association == "known" else None,
     ), truth
 
 
@@ -70,7 +73,7 @@ def time_pieces(association: str, p: int, m: int) -> tuple[float, float, float, 
     """Median ms of: the mapper's slices, a worker's job, the tracker's conclusion, and the
     mapper's application of the record."""
     sensor = RobotModel().sensor
-    state, truth = synthetic_state(p, m, np.random.default_rng(0))
+    state, truth = synthetic_state(p, m, np.random.default_rng(0), association)
     seen = [0, 1]
     z, _, _ = observe(np.zeros((1, 3)), truth[seen][None])
     frame = Frame.make(1, 0.2, 0.025, [3.0, 0.0], z[0], seen)

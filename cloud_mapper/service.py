@@ -243,16 +243,24 @@ class Mapper:
         return slices_reply(state, rm.cfg, rm.model, msg, seq, rows)
 
     def _map(self, query, key: str) -> bytes:
+        """A page of the assembled map; with `near=x,y&radius=r` only the landmarks within r
+        of (x, y) (the robot's fallback asks for the map round it, not a whole city's)."""
         robot = keys.robot_of(key)
         params = {k: v[-1] for k, v in parse_qs(str(query.parameters)).items()}
         try:
             start = int(params.get("start", 0))
             count = int(params.get("count", MAP_PAGE))
             min_seq = int(params.get("min_seq", -1))
+            near = [float(v) for v in params["near"].split(",")] if "near" in params else None
+            radius = float(params["radius"]) if "radius" in params else None
         except ValueError:
-            raise wire.WireError(f"map parameters must be integers: {params}") from None
+            raise wire.WireError(f"map parameters must be numbers: {params}") from None
         if start < 0 or not 0 < count <= MAP_PAGE:
             raise wire.WireError(f"map page start={start} count={count} out of range")
+        if (near is None) != (radius is None) or (
+            near is not None and (len(near) != 2 or not np.isfinite([*near, radius]).all())
+        ):
+            raise wire.WireError("map parameters near=x,y and radius=r go together, finite")
         rm = self._ready(robot, min_seq)
         with self.cond:
             state, seq, cfg, assembled = rm.state, rm.seq, rm.cfg, rm.assembled
@@ -262,6 +270,10 @@ class Mapper:
             est = state_map(state, cfg.association)
             with self.cond:
                 rm.assembled = (seq, est)
+        ids, means, covs = est.ids, est.means, est.covs
+        if near is not None:
+            keep = np.sum((means - np.asarray(near)) ** 2, axis=1) <= radius * radius
+            ids, means, covs = ids[keep], means[keep], covs[keep]
         page = slice(start, start + count)
         return wire.encode(
             "map",
@@ -269,11 +281,11 @@ class Mapper:
                 "robot": robot,
                 "map_seq": seq,
                 "association": cfg.association,
-                "total": len(est.ids),
+                "total": len(ids),
                 "start": start,
-                "ids": est.ids[page],
-                "mean": est.means[page],
-                "cov": est.covs[page],
+                "ids": ids[page],
+                "mean": means[page],
+                "cov": covs[page],
             },
         )
 

@@ -48,6 +48,9 @@ from robot_agent.onboard import OnboardFilter
 
 log = logging.getLogger("robot_agent")
 
+# The fallback's map: the cloud's landmarks within this distance of the newest cloud pose.
+FALLBACK_MAP_RADIUS_M = 300.0
+
 LATENCY_COLUMNS = (
     "seq",
     "t_s",
@@ -403,16 +406,49 @@ def run(
 
 
 def _refresh_map(session, robot_id, fallback: Fallback, link: _Link, every_s, stop) -> None:
-    """Keep the fallback's copy of the cloud's map fresh while the link is up."""
+    """Keep the fallback's copy of the cloud's map fresh while the link is up: the landmarks
+    within FALLBACK_MAP_RADIUS_M of the newest cloud pose (all of a small map, the
+    neighbourhood of a large one), page by page; a refresh that fails is skipped whole."""
     while not stop.wait(every_s):
         if link.net is not None and (link.net.up.cfg.out(link.now())):
             continue
-        try:
-            page = request(session, keys.map_(robot_id), b"", "map", timeout_s=2.0)
-        except Refused:
+        newest = link.poses.get(link.newest_pose)
+        if newest is None:
             continue
-        if page is not None and page["total"] == page["ids"].shape[0]:
-            fallback.set_map(MapEstimate(page["ids"], page["mean"], page["cov"]))
+        x, y = float(newest.mean[0]), float(newest.mean[1])
+        landmarks = map_pages(
+            session, robot_id, f"near={x!r},{y!r}&radius={FALLBACK_MAP_RADIUS_M}", 2.0
+        )
+        if landmarks is not None:
+            fallback.set_map(landmarks)
+
+
+def map_pages(session, robot_id: str, parameters: str, timeout_s: float) -> MapEstimate | None:
+    """Every page of one map query (one try each), or None if any is not answered or the map
+    changed between pages."""
+    ids, means, covs = [], [], []
+    start, total, seq = 0, None, None
+    while total is None or start < total:
+        try:
+            page = request(
+                session, keys.map_(robot_id), b"", "map", timeout_s, f"{parameters}&start={start}"
+            )
+        except Refused:
+            return None
+        if page is None or (seq is not None and page["map_seq"] != seq):
+            return None
+        total, seq = page["total"], page["map_seq"]
+        if page["ids"].shape[0] == 0 and start < total:
+            return None
+        ids.append(page["ids"])
+        means.append(page["mean"])
+        covs.append(page["cov"])
+        start += page["ids"].shape[0]
+    return MapEstimate(
+        np.concatenate(ids),
+        np.concatenate(means).reshape(-1, 2),
+        np.concatenate(covs).reshape(-1, 2, 2),
+    )
 
 
 class SessionRefused(RuntimeError):

@@ -8,11 +8,14 @@ import numpy as np
 import pytest
 
 from fastslam.core.config import FilterConfig
-from fastslam.evaluation.outputs import write_map_json
+from fastslam.evaluation.outputs import read_map_json, write_map_json
 from fastslam.evaluation.runner import run_filter
+from fastslam.net import keys
+from fastslam.net.transport import Refused, request
 from fastslam.sources.prior import load_prior_map
 from fastslam.sources.scenario import load_scenario
 from fastslam.sources.simulator import simulate
+from robot_agent.service import map_pages
 from tests.cloud_harness import SCENARIO, Cloud, assert_same_run, run_demo
 
 MAX_TIME_S = 20.0
@@ -72,5 +75,22 @@ def test_the_mapper_refuses_a_map_it_lacks_or_that_differs(tmp_path):
         cloud.robot(tmp_path / "ok", 2.0, SEED, "--prior-map", cloud_copy, name="r_ok")
         assert cloud.wait("r_ok", 120.0) == 0, cloud.tails()
         assert json.loads((tmp_path / "ok" / "metrics.json").read_text())["steps"] == 80
+        # The map round a point (what the deadline policy's fallback asks for).
+        ids, means, _ = read_map_json(tmp_path / "ok" / "map.json")
+        centre, radius = means[0], 25.0
+        session = cloud.client()
+        try:
+            near = map_pages(
+                session, "robot1", f"near={centre[0]},{centre[1]}&radius={radius}", 5.0
+            )
+            refused = request(session, keys.map_("robot1"), b"", "map", 5.0, "near=1,2")
+        except Refused as exc:
+            refused = exc
+        finally:
+            session.close()
+        inside = np.hypot(*(means - centre).T) <= radius
+        assert 0 < inside.sum() < len(ids)
+        np.testing.assert_array_equal(near.ids, ids[inside])
+        assert isinstance(refused, Refused) and "go together" in str(refused)
     finally:
         cloud.close()
