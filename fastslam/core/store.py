@@ -269,6 +269,10 @@ def _mark_kernel(roots, depth, nodes, node_mark, leaf_mark):
                     stack[top, 0], stack[top, 1] = child, lvl - 1
 
 
+# Per kind of id: its data array, its boxes and its free list (attributes of _Pool).
+_KINDS = {"node": ("nodes", "node_box", "free_nodes"), "leaf": ("leaf", "leaf_box", "free_leaves")}
+
+
 class _Pool:
     """The arrays behind every version of one lineage of maps: leaves (records and boxes) and
     nodes of every level (child ids and boxes); id 0 of each is the empty subtree."""
@@ -291,44 +295,39 @@ class _Pool:
 
     def allocate(self, nodes: int, leaves: int) -> tuple[np.ndarray, np.ndarray]:
         """Fresh node and leaf ids, never reachable from a live version."""
-        if len(self.free_nodes) < nodes or len(self.free_leaves) < leaves:
+        needs = {"node": nodes, "leaf": leaves}
+        if any(len(getattr(self, _KINDS[k][2])) < n for k, n in needs.items()):
             self._sweep()
             # Keep at least half free, growing geometrically: sweeps and copies then cost
             # O(1) per allocation, amortised.
-            rows, live = self.nodes.shape[0], self.nodes.shape[0] - len(self.free_nodes)
-            if 2 * (live + nodes) > rows:
-                self._grow_nodes(max(2 * rows, 2 * (live + nodes)))
-            rows, live = self.leaf.shape[0], self.leaf.shape[0] - len(self.free_leaves)
-            if 2 * (live + leaves) > rows:
-                self._grow_leaves(max(2 * rows, 2 * (live + leaves)))
-        node_ids = self.free_nodes[len(self.free_nodes) - nodes :][::-1].copy()
-        self.free_nodes = self.free_nodes[: len(self.free_nodes) - nodes]
-        leaf_ids = self.free_leaves[len(self.free_leaves) - leaves :][::-1].copy()
-        self.free_leaves = self.free_leaves[: len(self.free_leaves) - leaves]
+            for kind, n in needs.items():
+                data, _, free = _KINDS[kind]
+                rows = getattr(self, data).shape[0]
+                live = rows - len(getattr(self, free))
+                if 2 * (live + n) > rows:
+                    self._grow(kind, max(2 * rows, 2 * (live + n)))
+        node_ids, leaf_ids = (self._take(kind, n) for kind, n in needs.items())
         return node_ids, leaf_ids
 
-    @staticmethod
-    def _bigger(a: np.ndarray, rows: int) -> np.ndarray:
-        # The new rows are free: every id is written whole before it is reachable, so they are
-        # left unset (and the operating system maps their pages only when they are used).
-        out = np.empty((rows, *a.shape[1:]), dtype=a.dtype)
-        out[: a.shape[0]] = a
-        return out
+    def _take(self, kind: str, n: int) -> np.ndarray:
+        attr = _KINDS[kind][2]
+        free = getattr(self, attr)
+        setattr(self, attr, free[: len(free) - n])
+        return free[len(free) - n :][::-1].copy()
 
-    def _grow_nodes(self, rows: int) -> None:
-        # Readers may hold the old arrays: they keep every entry they can reach.
-        old = self.nodes.shape[0]
-        self.nodes = self._bigger(self.nodes, rows)
-        self.node_box = self._bigger(self.node_box, rows)
+    def _grow(self, kind: str, rows: int) -> None:
+        # Readers may hold the old arrays: they keep every entry they can reach. The new rows
+        # are free: every id is written whole before it is reachable, so they are left unset
+        # (and the operating system maps their pages only when they are used).
+        data, box, free = _KINDS[kind]
+        old = getattr(self, data).shape[0]
+        for attr in (data, box):
+            a = getattr(self, attr)
+            bigger = np.empty((rows, *a.shape[1:]), dtype=a.dtype)
+            bigger[:old] = a
+            setattr(self, attr, bigger)
         added = np.arange(rows - 1, old - 1, -1, dtype=np.int32)
-        self.free_nodes = np.concatenate([added, self.free_nodes])
-
-    def _grow_leaves(self, rows: int) -> None:
-        old = self.leaf.shape[0]
-        self.leaf = self._bigger(self.leaf, rows)
-        self.leaf_box = self._bigger(self.leaf_box, rows)
-        added = np.arange(rows - 1, old - 1, -1, dtype=np.int32)
-        self.free_leaves = np.concatenate([added, self.free_leaves])
+        setattr(self, free, np.concatenate([added, getattr(self, free)]))
 
     def _sweep(self) -> None:
         """Free every id that no live version reaches (mark from the roots down)."""
