@@ -221,22 +221,34 @@ class Mapper:
         handlers = {"slices": self._slices, "map": self._map}
         answer_queries(self.reads, self.stop, handlers, log, self.counters)
 
-    def _ready(self, robot: str, min_seq: int) -> RobotMap:
+    def _ready(self, robot: str, min_seq: int, received: int = -1) -> RobotMap:
+        """The robot's maps once the map after record `min_seq` is applied and every record
+        up to `received` has arrived (so that the ancestry of those not yet applied is
+        complete)."""
+
+        def ready() -> bool:
+            rm = self.robots.get(robot)
+            return rm is not None and rm.seq >= min_seq and rm.last_seq >= received
+
         with self.cond:
-            ok = self.cond.wait_for(
-                lambda: (rm := self.robots.get(robot)) is not None and rm.seq >= min_seq,
-                timeout=READY_TIMEOUT_S,
-            )
-            if not ok:
+            if not self.cond.wait_for(ready, timeout=READY_TIMEOUT_S):
                 rm = self.robots.get(robot)
-                have = "no session" if rm is None else f"the map after record {rm.seq}"
-                raise wire.WireError(f"map after record {min_seq} not ready ({have})")
+                have = (
+                    "no session"
+                    if rm is None
+                    else f"the map after record {rm.seq}, records up to {rm.last_seq}"
+                )
+                raise wire.WireError(
+                    f"map after record {min_seq} with records up to {received} not ready ({have})"
+                )
             return self.robots[robot]
 
     def _slices(self, query, key: str) -> bytes:
         msg = wire.decode(payload_bytes(query), "slice_request")
         robot = keys.robot_of(key)
-        rm = self._ready(robot, msg["min_seq"])
+        # The tracker's particles have followed the ancestry of every record up to
+        # `last_record`: wait until all of them are here, applied or not.
+        rm = self._ready(robot, msg["min_seq"], msg["last_record"])
         with self.cond:
             state, seq, ancestry = rm.state, rm.seq, rm.pending_ancestry()
         rows = _rows_through(ancestry, state.particles)

@@ -288,7 +288,13 @@ class Tracker:
     def _slices(self, tr: Track, frame: Frame, poses: np.ndarray, min_seq: int):
         request = wire.encode(
             "slice_request",
-            {"seq": frame.seq, "min_seq": min_seq, "poses": poses, "z_ids": frame.z_ids},
+            {
+                "seq": frame.seq,
+                "min_seq": min_seq,
+                "last_record": tr.last_record,
+                "poses": poses,
+                "z_ids": frame.z_ids,
+            },
         )
         expected = "known_slices" if tr.cfg.association == "known" else "candidates"
         while not self.stop.is_set():

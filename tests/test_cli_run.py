@@ -7,8 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.optimize import linear_sum_assignment
 
+from fastslam.core.angles import wrap_angle
 from fastslam.evaluation.outputs import read_map_json, read_tum
+from fastslam.sources.mrclam import load_mrclam
+from fastslam.sources.scenario import load_scenario
+from tests.test_mrclam import dead_reckon, unaligned_ate_m
 
 DATA = Path(__file__).parent / "data"
 SCENARIO = DATA / "example_webmap.json"
@@ -62,9 +67,27 @@ def test_run_writes_the_documented_files(tmp_path, association):
     # The metrics are those of the written trajectory.
     ate = np.sqrt(np.mean(np.sum((est[:, :2] - gt[:, :2]) ** 2, axis=1)))
     assert metrics["ate_rmse_m"] == pytest.approx(ate, rel=1e-9)
-    ids, _, covs = read_map_json(out / "map.json")
+    heading = np.sqrt(np.mean(wrap_angle(est[:, 2] - gt[:, 2]) ** 2))
+    assert metrics["heading_rmse_rad"] == pytest.approx(heading, rel=1e-9)
+    final = np.hypot(*(est[-1, :2] - gt[-1, :2]))
+    assert metrics["final_error_m"] == pytest.approx(final, rel=1e-9)
+    ids, means, covs = read_map_json(out / "map.json")
     assert len(ids) == metrics["landmarks_mapped"] > 0
     assert np.all(np.linalg.eigvalsh(covs) > 0)
+    # The landmark error of the written map against the scenario's true landmarks: by
+    # identity, or (unknown association) by the largest, cheapest matching within 5 m,
+    # solved here as one dense assignment.
+    truth = load_scenario(SCENARIO).landmarks
+    if association == "known":
+        lm = np.sqrt(np.mean(np.sum((means - truth[ids]) ** 2, axis=1)))
+    else:
+        d2 = np.sum((means[:, None] - truth[None]) ** 2, axis=-1)
+        near = d2 <= 5.0**2
+        rows, cols = linear_sum_assignment(np.where(near, d2 - 1e6, 0.0))
+        used = near[rows, cols]
+        lm = np.sqrt(np.mean(d2[rows, cols][used]))
+        assert metrics["landmarks_matched"] == used.sum()
+    assert metrics["landmark_rmse_m"] == pytest.approx(lm, rel=1e-9)
 
 
 def test_same_seed_same_files_and_other_seed_differs(tmp_path):
@@ -107,7 +130,9 @@ def test_bad_arguments_are_rejected_clearly(tmp_path):
     assert proc.returncode == 2 and "particles" in proc.stderr
 
 
-def test_mrclam_excerpt_runs_and_stays_within_a_metre(tmp_path):
+def test_mrclam_excerpt_beats_dead_reckoning(tmp_path):
+    """On the excerpt the filter scores 0.108 m, dead reckoning 0.169 m, and the filter with
+    every observation ignored 0.191 m: a bound of 0.8 x dead reckoning tells them apart."""
     out = tmp_path / "mr"
     proc = fastslam(
         "run", "--mrclam", DATA / "mrclam6_excerpt", "--robot", 1, "--particles", 50, "--out", out
@@ -115,4 +140,6 @@ def test_mrclam_excerpt_runs_and_stays_within_a_metre(tmp_path):
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["landmarks_mapped"] >= 5
-    assert np.isfinite(metrics["ate_rmse_m"]) and metrics["ate_rmse_m"] < 1.0
+    recording = load_mrclam(DATA / "mrclam6_excerpt", 1)
+    reckoned = unaligned_ate_m(dead_reckon(recording), recording.truth_poses)
+    assert metrics["ate_rmse_m"] < 0.8 * reckoned, (metrics["ate_rmse_m"], reckoned)

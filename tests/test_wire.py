@@ -156,7 +156,13 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
     if kind == "start":
         return {"robot": "robot_1", **robot, **filt, **prior}
     if kind == "slice_request":
-        return {"seq": 12, "min_seq": -1, "poses": rng.normal(size=(P, 3)), "z_ids": [4, -1, 9]}
+        return {
+            "seq": 12,
+            "min_seq": -1,
+            "last_record": 8,
+            "poses": rng.normal(size=(P, 3)),
+            "z_ids": [4, -1, 9],
+        }
     if kind == "known_slices":
         return _known_slices(rng)
     if kind == "candidates":

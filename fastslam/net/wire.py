@@ -146,12 +146,14 @@ SCHEMAS: dict[str, Schema] = {
     # tracker -> mapper (fastslam/<robot>/mapper/start).
     "start": Schema({"robot": Str(name=True), **_ROBOT_FIELDS, **_FILTER_FIELDS, **_PRIOR_FIELDS}),
     # tracker -> mapper (fastslam/<robot>/mapper/slices): the slices for frame `seq`, of the
-    # map after record `min_seq` or later, for the predicted poses (unknown association's
-    # range test).
+    # map after record `min_seq` or later, once every record up to `last_record` (the
+    # tracker's newest) has arrived, for the predicted poses (unknown association's range
+    # test).
     "slice_request": Schema(
         {
             "seq": Num(int, lo=0),
             "min_seq": Num(int, lo=-1),
+            "last_record": Num(int, lo=-1),
             "poses": Arr(F8, ("P", 3)),
             "z_ids": Arr(I8, ("Z",), hi=ID_LIMIT),
         }
