@@ -5,7 +5,9 @@ import re
 
 import pytest
 
-from tests.cloud_harness import Cloud, assert_same_run, onboard, wait_until
+from fastslam.sources.scenario import load_scenario
+from fastslam.sources.simulator import simulate
+from tests.cloud_harness import SCENARIO, Cloud, assert_same_run, onboard, wait_until
 
 MAX_TIME_S = 60.0
 PARTICLES = 60
@@ -79,9 +81,22 @@ def test_all_workers_gone_then_one_returns(cloud, tmp_path):
         start_robot(cloud, tmp_path / "out")
         wait_until(lambda: watch.seq >= 400, 60.0, "the run to get going")
         cloud.kill("w0")
-        cloud.wait_log("tracker", r"no particle workers alive: frame \d+ of robot robot1 waits")
+        m = cloud.wait_log(
+            "tracker", r"no particle workers alive: frame (\d+) of robot robot1 waits"
+        )
+        waiting = int(m.group(1))
+        # The frame that waits is one with observations (the work of workers); every frame
+        # before it has its pose, and none after it passes while no worker is alive (frames
+        # without observations need no worker: at most the 7 between two observation frames
+        # passed since the kill).
+        recording = simulate(load_scenario(SCENARIO), SEED, max_time_s=MAX_TIME_S)
+        assert len(recording.frames[waiting].z) > 0
+        wait_until(lambda: watch.seq == waiting - 1, 10.0, "the poses before the waiting frame")
         stalled = watch.seq
-        # Only frames without observations can pass while no worker is alive (at most 7).
+        # The tracker says it again after 5 s of no worker: still nothing has passed.
+        again = rf"frame {waiting} of robot robot1 waits for one(?s:.*)frame {waiting} of robot"
+        cloud.wait_log("tracker", again, timeout_s=30.0)
+        assert watch.seq == stalled
         assert cloud.procs["robot"].poll() is None
         cloud.worker("w1")
         cloud.wait_log("tracker", r"workers back after [\d.]+ s")

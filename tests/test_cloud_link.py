@@ -2,6 +2,7 @@
 sent again, and the run stays exactly the onboard run."""
 
 import csv
+import json
 
 import numpy as np
 
@@ -41,5 +42,12 @@ def test_delay_and_loss_on_the_robot_link(tmp_path):
     # Up and down, each at least the delay minus the jitter's reach (4 sigma).
     assert latency_ms.min() >= 2 * (DELAY_MS - 4.0)
     assert np.median(latency_ms[resends == 0]) >= 2 * DELAY_MS - 1.0
-    # About 2 % of frames and 2 % of poses are lost: each costs a resend, none a step.
-    assert 0.01 < (resends > 0).mean() < 0.08
+    # About 2 % of frames and 2 % of poses are lost (the seeded link's draws, not the
+    # machine's timing): each costs a resend, none a step (the run above is the exact one).
+    metrics = json.loads((out / "metrics.json").read_text())
+    lost_up, lost_down = metrics["count_lost_uplink"], metrics["count_lost_downlink"]
+    resent = metrics["count_resent_frames"]
+    assert lost_up > 0 and lost_down > 0
+    assert resent >= lost_up + lost_down
+    assert 0.005 < lost_up / (len(rows) + resent) < 0.05
+    assert resends.sum() == resent

@@ -14,26 +14,34 @@ from fastslam.core.resampling import (
     stratified_ancestors,
     systematic_ancestors,
 )
+from fastslam.core.rng import Stream, uniforms
 
 RNG = np.random.default_rng(7)
 R = np.diag([0.1**2, np.deg2rad(1.0) ** 2])
 
 
 def filterpy_update(pose, z, mean, cov):
+    """filterpy's EKF update, with the range-bearing model and its Jacobian written here from
+    the equations (not the project's `observe`, so an error there cannot cancel out)."""
     ekf = ExtendedKalmanFilter(dim_x=2, dim_z=2)
     ekf.x = mean.reshape(2, 1).copy()
     ekf.P = cov.copy()
     ekf.R = R
+    px, py, phi = pose
 
     def h(x):
-        return observe(pose, x.ravel())[0].reshape(2, 1)
+        dx, dy = x[0, 0] - px, x[1, 0] - py
+        bearing = np.arctan2(dy, dx) - phi
+        return np.array([[np.hypot(dx, dy)], [(bearing + np.pi) % (2 * np.pi) - np.pi]])
 
     def jac(x):
-        return observe(pose, x.ravel())[2]
+        dx, dy = x[0, 0] - px, x[1, 0] - py
+        q = dx * dx + dy * dy
+        return np.array([[dx / np.sqrt(q), dy / np.sqrt(q)], [-dy / q, dx / q]])
 
     def residual(a, b):
         d = a - b
-        d[1] = wrap_angle(d[1])
+        d[1] = (d[1] + np.pi) % (2 * np.pi) - np.pi
         return d
 
     ekf.update(z.reshape(2, 1), jac, h, residual=residual)
@@ -90,8 +98,14 @@ def test_resampling_only_below_the_threshold_and_deterministic():
     a1 = draw_ancestors(w, 5, cfg)
     np.testing.assert_array_equal(a1, draw_ancestors(w, 5, cfg))
     assert not np.array_equal(a1, draw_ancestors(w, 6, cfg))
+    # The option chooses the resampler: stratified draws one uniform per particle from the
+    # RESAMPLE stream (ALGORITHM.md 5), systematic one for all.
     strat = draw_ancestors(w, 5, FilterConfig(particles=p, seed=3, resampler="stratified"))
-    assert strat.shape == (p,) and strat.min() >= 0 and strat.max() < p
+    u = uniforms(3, Stream.RESAMPLE, 5, np.arange(p), 1)[:, 0]
+    np.testing.assert_array_equal(strat, stratified_ancestors(w, u))
+    u0 = uniforms(3, Stream.RESAMPLE, 5, np.zeros(1), 1)[0, 0]
+    np.testing.assert_array_equal(a1, systematic_ancestors(w, u0))
+    assert not np.array_equal(strat, a1)
 
 
 def test_effective_sample_size_extremes():

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import queue
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -93,6 +94,18 @@ def get_until_answered(session: zenoh.Session, key: str) -> bytes:
                 return answer.ok.payload.to_bytes()
         time.sleep(0.02)  # the queryable's declaration is still on its way
     raise AssertionError(f"no reply on {key} within {WAIT_S} s")
+
+
+def assert_refused(session: zenoh.Session, key: str, allowed: str) -> None:
+    """No reply to `get(key)`, where `get(allowed)` on the same session and router is
+    answered before and after: the query waits 20 times the allowed one's round trip (at
+    least a second), so a slow router cannot pass for a refusing one."""
+    start = time.monotonic()
+    get_until_answered(session, allowed)
+    round_trip_s = time.monotonic() - start
+    replies = [a for a in session.get(key, timeout=max(1.0, 20 * round_trip_s)) if a.ok is not None]
+    assert replies == [], f"{key} answered: {replies}"
+    get_until_answered(session, allowed)
 
 
 def echo_queryable(session: zenoh.Session, key: str):
@@ -217,9 +230,11 @@ def test_secured_router_confines_a_robot_to_its_namespace():
         # The cloud reaches the mapper's keys; the robot does not, nor another robot's.
         assert get_until_answered(cloud, "fastslam/robot1/mapper/start").startswith(b"echo:")
         for key in ("fastslam/robot1/mapper/start", "fastslam/robot2/session"):
-            assert [a for a in robot.get(key, timeout=0.5) if a.ok is not None] == []
-        # A robot cannot serve queries (its queryable is never declared to the cloud).
-        assert [a for a in cloud.get("fastslam/robot1/fake", timeout=0.5) if a.ok is not None] == []
+            assert_refused(robot, key, allowed="fastslam/robot1/session")
+        # A robot cannot serve queries (its queryable is never declared to the cloud), where
+        # an allowed session's queryable on a key beside it is answered.
+        held.append(echo_queryable(cloud, "fastslam/robot1/fake2"))
+        assert_refused(cloud, "fastslam/robot1/fake", allowed="fastslam/robot1/fake2")
         held.clear()
 
 
@@ -267,7 +282,9 @@ def test_router_command_serves_clients_and_stops_on_sigint(config):
     with router_process(*args) as (proc, lines):
         wait_for_line(lines, "listening on", proc)
         round_trip(bounded(client_config(listen)), bounded(client_config(listen)))
-        start = time.monotonic()
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=5) == 0
-        assert time.monotonic() - start < 5
+        assert proc.wait(timeout=5) == 0  # within 5 s, or wait raises
+        # ... and it has stopped serving: its port refuses connections.
+        host, port = listen.removeprefix("tcp/").rsplit(":", 1)
+        with socket.socket() as s:
+            assert s.connect_ex((host, int(port))) != 0

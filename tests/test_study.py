@@ -20,9 +20,10 @@ def test_same_seed_same_numbers(tmp_path):
         assert (a["delay_ms"], a["loss"], a["policy"]) == (b["delay_ms"], b["loss"], b["policy"])
         if a["policy"] != "deadline":  # deadline decisions follow the wall clock
             assert a["ate_rmse_m"] == b["ate_rmse_m"]
-    # The link's delay shows in the cloud's latency, not onboard's.
+    # The link's delay shows in the cloud's latency: a frame and its pose each wait 10 ms on
+    # the link, so no pose comes back sooner than 20 ms (a bound, whatever the machine's load).
     cloud = {r["delay_ms"]: r for r in first if r["policy"] == "cloud"}
-    assert cloud[10.0]["latency_p50_ms"] > cloud[0.0]["latency_p50_ms"] + 15.0
+    assert cloud[10.0]["latency_p50_ms"] >= 20.0, cloud[10.0]["latency_p50_ms"]
 
 
 def test_study_logs_every_robot_run_under_its_name(tmp_path):

@@ -8,6 +8,7 @@ import functools
 import math
 import re
 import struct
+from pathlib import Path
 
 import hypothesis.extra.numpy as hnp
 import msgpack
@@ -1219,7 +1220,11 @@ def _run(name: str, strategy, check) -> int:
     return calls
 
 
-def test_property_budget_is_over_ten_thousand():
+def test_every_budgeted_property_runs_and_they_sum_over_ten_thousand():
+    """The budget is what the property tests below run (each checks it ran 95 % of its
+    examples): no entry without a test that runs it, no test without an entry."""
+    used = re.findall(r'_run\("(\w+)"', Path(__file__).read_text(encoding="utf-8"))
+    assert sorted(used) == sorted(BUDGET)
     assert sum(BUDGET.values()) >= 10_000
 
 
