@@ -110,7 +110,8 @@ class RobotRun:
 
 def decision_for(source: str, used_latency_s: float, deadline_s: float | None) -> str:
     """`cloud` or `onboard` by where the estimate came from; `late` for a cloud pose used
-    after the deadline (the `cloud` policy waits for it however late)."""
+    after the deadline (the `cloud` policy waits for it however late; the `deadline` policy
+    only when its own thread ran past the deadline and found the cloud's pose there)."""
     if source == "cloud" and deadline_s is not None and used_latency_s > deadline_s:
         return "late"
     return source

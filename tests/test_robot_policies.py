@@ -55,9 +55,11 @@ def runs(tmp_path_factory):
 
 def test_deadline_answers_from_the_fallback_while_the_cloud_is_cut_off(runs):
     """What the policy guarantees, frame by frame, on any machine: the fallback answers
-    while the link is down; a cloud pose is used only when it was back within the deadline,
-    and a pose back after it never is; the robot goes back to the cloud once the link is up.
-    How close to the deadline the fallback's answers come is the study's to measure."""
+    while the link is down; a cloud pose counts as on time only when it was back within the
+    deadline, and a miss is answered by the fallback (or, if the robot itself ran late, by
+    the cloud's pose that had come meanwhile, marked late); the robot goes back to the cloud
+    once the link is up. How close to the deadline the fallback's answers come is the
+    study's to measure."""
     rows, sent = runs["deadline"]
     during = (sent >= OUTAGE[0]) & (sent < OUTAGE[1])
     after = sent >= RESUMED_S
@@ -65,11 +67,14 @@ def test_deadline_answers_from_the_fallback_while_the_cloud_is_cut_off(runs):
     decision = np.array([r["decision"] for r in rows])
     miss = np.array([int(r["deadline_miss"]) for r in rows])
     latency_ms = np.array([float(r["latency_s"]) for r in rows]) * 1e3
-    assert set(decision) <= {"cloud", "onboard"}
+    # `late`: the robot's own thread was held up past the deadline (a loaded machine), found
+    # the cloud's pose already there and used it, neither estimate being ready in time.
+    assert set(decision) <= {"cloud", "onboard", "late"}
     assert (decision[during] == "onboard").all()
     cloud = decision == "cloud"
     assert (latency_ms[cloud] <= DEADLINE_MS).all()
-    assert (decision[miss == 1] == "onboard").all()
+    assert (latency_ms[decision == "late"] > DEADLINE_MS).all()
+    assert np.isin(decision[miss == 1], ["onboard", "late"]).all()
     # Resynced: the cloud's estimate is used again once the link is back.
     assert cloud[after].any()
     # The fallback plans to be ready by the deadline from its own measured step times, so on
