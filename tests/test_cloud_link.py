@@ -45,7 +45,8 @@ def test_delay_and_loss_on_the_robot_link(tmp_path):
     # About 2 % of frames and 2 % of poses are lost (the seeded link's draws, not the
     # machine's timing): each costs a resend, none a step (the run above is the exact one).
     metrics = json.loads((out / "metrics.json").read_text())
-    lost_up, lost_down = metrics["count_lost_uplink"], metrics["count_lost_downlink"]
+    lost_up = metrics.get("count_lost_uplink", 0)
+    lost_down = metrics.get("count_lost_downlink", 0)
     resent = metrics["count_resent_frames"]
     assert lost_up > 0 and lost_down > 0
     assert resent >= lost_up + lost_down

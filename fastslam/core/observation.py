@@ -6,7 +6,19 @@ import numpy as np
 
 from fastslam.core.angles import wrap_angle
 from fastslam.core.config import SensorConfig
-from fastslam.core.smallmat import Mat, join
+
+# A tiny matrix as a nested list of per-particle arrays (rows of entries broadcastable
+# against each other, or the float 0.0 for a structural zero).
+Mat = list[list]
+
+
+def _join(m: Mat, shape: tuple[int, ...]) -> np.ndarray:
+    """Nested list -> `(*shape, n, m)` array."""
+    out = np.empty((*shape, len(m), len(m[0])))
+    for i, row in enumerate(m):
+        for j, v in enumerate(row):
+            out[..., i, j] = v
+    return out
 
 
 def observe_components(x: list, mean: list) -> tuple[list, Mat, Mat]:
@@ -35,7 +47,7 @@ def observe(poses: np.ndarray, lm_xy: np.ndarray) -> tuple[np.ndarray, np.ndarra
     z_hat, hv, hf = observe_components(x, [lm_xy[..., 0], lm_xy[..., 1]])
     shape = np.broadcast_shapes(lm_xy[..., 0].shape, poses[..., 0].shape)
     hv = [[np.broadcast_to(e, shape) for e in row] for row in hv]
-    return np.stack(np.broadcast_arrays(*z_hat), axis=-1), join(hv, shape), join(hf, shape)
+    return np.stack(np.broadcast_arrays(*z_hat), axis=-1), _join(hv, shape), _join(hf, shape)
 
 
 def innovation(z: np.ndarray, z_hat: np.ndarray) -> np.ndarray:
