@@ -159,9 +159,12 @@ def main() -> None:
     print(
         f"Median over {args.repeats} interleaved runs of each run's median (and the runs' range).\n"
     )
-    print("| P | M | step ms | (range) | mapper apply ms | (range) | private bytes / particle |")
-    print("|---:|---:|---:|---|---:|---|---:|")
-    sizes = (1_000, 100_000, 1_000_000)
+    print(
+        "| P | M | tree depth | step ms | (range) | mapper apply ms | (range) "
+        "| private bytes / particle |"
+    )
+    print("|---:|---:|---:|---:|---|---:|---|---:|")
+    sizes = (1_000, 10_000, 100_000, 1_000_000)
     for p in (1000, big_p) if big_p != 1000 else (1000,):
         got: dict[int, list] = {m: [] for m in sizes}
         for _ in range(args.repeats):
@@ -171,9 +174,10 @@ def main() -> None:
         for m in sizes:
             steps = [g[0] for g in got[m]]
             applies = [g[1] for g in got[m]]
-            per = got[m][-1][2].landmarks.stats().private_bytes_per_particle
+            end = got[m][-1][2].landmarks
+            per = end.stats().private_bytes_per_particle
             print(
-                f"| {p:,} | {m:,} | {statistics.median(steps):.1f} | "
+                f"| {p:,} | {m:,} | {end.depth} | {statistics.median(steps):.1f} | "
                 f"{min(steps):.1f}-{max(steps):.1f} | {statistics.median(applies):.1f} | "
                 f"{min(applies):.1f}-{max(applies):.1f} | {per:,.0f} |",
                 flush=True,

@@ -47,6 +47,7 @@ class RobotMap:
     model: RobotModel
     cfg: FilterConfig
     state: ParticleState
+    session: tuple  # what a start that resumes must match: model, cfg, prior map name, digest
     seq: int = -1
     received: deque[StepRecord] = field(default_factory=deque)
     future: dict[int, StepRecord] = field(default_factory=dict)
@@ -140,9 +141,15 @@ class Mapper:
             except PriorMapRefused as exc:
                 log.warning("robot %s: %s", robot, exc)
                 return wire.ack(False, str(exc))
+        session = (model, cfg, msg["prior_map"], msg["prior_map_sha256"])
+        with self.cond:
+            rm = self.robots.get(robot)
+            if msg["resume"] and rm is not None and rm.session == session:
+                log.info("robot %s: maps kept, records up to %d", robot, rm.last_seq)
+                return wire.encode("started", {"robot": robot, "last_seq": rm.last_seq})
         state = initial_state(model, cfg, prior)
         with self.cond:
-            self.robots[robot] = RobotMap(robot, model, cfg, state)
+            self.robots[robot] = RobotMap(robot, model, cfg, state, session)
             self.cond.notify_all()
         log.info(
             "robot %s: %d particles, %s association, %s",
@@ -153,7 +160,7 @@ class Mapper:
             if prior
             else "no prior map",
         )
-        return wire.ack(True, "started")
+        return wire.encode("started", {"robot": robot, "last_seq": -1})
 
     def _record(self, query, key: str) -> bytes:
         msg = wire.decode(payload_bytes(query), "record")
@@ -162,7 +169,7 @@ class Mapper:
         with self.cond:
             rm = self.robots.get(robot)
             if rm is None:
-                raise wire.WireError(f"no session for robot {robot!r}")
+                raise wire.WireError(f"{wire.NO_SESSION} {robot!r}")
             if record.poses.shape[0] != rm.cfg.particles:
                 raise wire.WireError(
                     f"record has {record.poses.shape[0]} particles, robot has {rm.cfg.particles}"
@@ -228,20 +235,19 @@ class Mapper:
 
         def ready() -> bool:
             rm = self.robots.get(robot)
-            return rm is not None and rm.seq >= min_seq and rm.last_seq >= received
+            return rm is None or (rm.seq >= min_seq and rm.last_seq >= received)
 
         with self.cond:
-            if not self.cond.wait_for(ready, timeout=READY_TIMEOUT_S):
-                rm = self.robots.get(robot)
-                have = (
-                    "no session"
-                    if rm is None
-                    else f"the map after record {rm.seq}, records up to {rm.last_seq}"
-                )
+            waited = self.cond.wait_for(ready, timeout=READY_TIMEOUT_S)
+            rm = self.robots.get(robot)
+            if rm is None:  # never started here, or started before this mapper restarted
+                raise wire.WireError(f"{wire.NO_SESSION} {robot!r}")
+            if not waited:
                 raise wire.WireError(
-                    f"map after record {min_seq} with records up to {received} not ready ({have})"
+                    f"map after record {min_seq} with records up to {received} not ready (the "
+                    f"map after record {rm.seq}, records up to {rm.last_seq})"
                 )
-            return self.robots[robot]
+            return rm
 
     def _slices(self, query, key: str) -> bytes:
         msg = wire.decode(payload_bytes(query), "slice_request")

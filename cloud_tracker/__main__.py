@@ -1,10 +1,11 @@
 """python -m cloud_tracker [--particles P] [--seed S] [--association known|unknown]
-[--staleness K] [--connect ENDPOINT]: the tracking service."""
+[--staleness K] [--state-dir DIR] [--connect ENDPOINT]: the tracking service."""
 
 from __future__ import annotations
 
 import argparse
 import threading
+from pathlib import Path
 
 from fastslam.apps.service_args import (
     add_connection_arguments,
@@ -33,6 +34,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=30.0,
         help="give a worker this long for a shard before retrying elsewhere",
     )
+    parser.add_argument(
+        "--state-dir",
+        type=Path,
+        default=None,
+        help="journal every robot's session here, and continue the sessions found here when "
+        "started again (a crash loses nothing); default: none (a restart starts them again)",
+    )
+    parser.add_argument(
+        "--fsync",
+        action="store_true",
+        help="flush each journal entry to disk (survives power loss, not only a crash)",
+    )
 
 
 def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -49,7 +62,15 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         parser.error(str(exc))
     with stop_on_signals(threading.Event()) as stop:
         stats = run(
-            args.connect, cfg, args.staleness, stop, args.config, args.job_timeout_s, viz=viz
+            args.connect,
+            cfg,
+            args.staleness,
+            stop,
+            args.config,
+            args.job_timeout_s,
+            viz=viz,
+            state_dir=args.state_dir,
+            fsync=args.fsync,
         )
     if viz is not None:
         viz.close()

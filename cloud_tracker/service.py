@@ -15,16 +15,18 @@ import queue
 import threading
 import time
 import uuid
-from collections import OrderedDict, deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import zenoh
 
+from cloud_tracker.journal import SessionJournal, recover
+from cloud_tracker.track import Track
 from cloud_tracker.workers import Shard, WorkerPool, run_shards, shard_bounds
 from fastslam.apps.viz import Series, send_series
 from fastslam.core.association import Association
-from fastslam.core.config import FilterConfig, RobotModel
+from fastslam.core.config import FilterConfig
 from fastslam.core.estimate import pose_estimate
 from fastslam.core.frames import Frame
 from fastslam.core.motion import predict
@@ -47,42 +49,6 @@ from fastslam.net.transport import (
 
 log = logging.getLogger("cloud_tracker")
 
-# Poses kept to answer a frame sent again (its pose was lost); frames further back than this
-# are not resent by a robot that waits `resend_s` for each.
-RECENT_POSES = 4096
-
-
-@dataclass
-class Track:
-    """One robot's particle set as the tracker holds it: poses `(P, 3)`, the prediction
-    covariance since the last draw `(P, 3, 3)`, normalised log-weights `(P,)`."""
-
-    robot: str
-    model: RobotModel
-    cfg: FilterConfig
-    poses: np.ndarray
-    pose_cov: np.ndarray
-    log_w: np.ndarray
-    next_seq: int = 0
-    record_seqs: deque[int] = field(default_factory=deque)
-    recent_poses: OrderedDict[int, bytes] = field(default_factory=OrderedDict)
-
-    @staticmethod
-    def start(robot: str, model: RobotModel, cfg: FilterConfig) -> Track:
-        p = cfg.particles
-        return Track(
-            robot,
-            model,
-            cfg,
-            np.tile(np.asarray(model.initial_pose, dtype=float), (p, 1)),
-            np.zeros((p, 3, 3)),
-            np.full(p, -np.log(p)),
-        )
-
-    @property
-    def last_record(self) -> int:
-        return self.record_seqs[-1] if self.record_seqs else -1
-
 
 @dataclass
 class TrackerStats:
@@ -99,8 +65,13 @@ class Tracker:
         stop: threading.Event,
         job_timeout_s: float,
         viz=None,
+        state_dir: Path | None = None,
+        fsync: bool = False,
     ) -> None:
         self.session = session
+        self.state_dir = state_dir  # None: no journals (a restart starts sessions again)
+        self.fsync = fsync
+        self.journals: dict[str, SessionJournal] = {}
         self.viz = viz  # fastslam.apps.viz.BackgroundLog, or None
         self._series: dict[str, Series] = {}  # per robot, what is not yet sent to Rerun
         self.cfg = cfg
@@ -111,7 +82,9 @@ class Tracker:
         self.counters = Counters()
         self.inbox = Inbox()
         self.pose_queries = Inbox()
-        self.records: queue.Queue[tuple[str, int, bytes]] = queue.Queue()
+        # To the mapper, in order: (robot, seq, record bytes), or (robot, -1, None): open the
+        # robot's maps again and send the records the mapper lacks (from the journal).
+        self.records: queue.Queue[tuple[str, int, bytes | None]] = queue.Queue()
         self.pool = WorkerPool(session)
         self._poses_lock = threading.Lock()
         self._latest: dict[str, bytes] = {}
@@ -136,42 +109,79 @@ class Tracker:
                 if tag == "hello":
                     reply(obj, wire.ack(False, str(exc)))
 
-    def _hello(self, query, key: str) -> bytes:
-        msg = wire.decode(payload_bytes(query), "hello")
-        robot = keys.robot_of(key)
-        if msg["robot"] != robot:
-            raise wire.WireError(f"hello.robot {msg['robot']!r} on the key of {robot!r}")
-        model = wire.robot_from(msg)
-        refused = self._start_mapper(robot, model, msg["prior_map"], msg["prior_map_sha256"])
-        if refused is not None:
-            log.warning("robot %s: session refused: %s", robot, refused)
-            return wire.ack(False, refused)
-        self.tracks[robot] = Track.start(robot, model, self.cfg)
+    def recover(self) -> None:
+        """Continue every session journalled in the state directory; the mapper gets the
+        records it lacks first."""
+        for robot, (track, journal) in recover(self.state_dir, self.staleness, self.fsync).items():
+            self.tracks[robot], self.journals[robot] = track, journal
+            self._declare_publisher(robot)
+            self.records.put((robot, -1, None))
+
+    def _declare_publisher(self, robot: str) -> None:
         # Block rather than drop under congestion: a dropped pose costs the robot a resend.
         self._publishers[robot] = self.session.declare_publisher(
             keys.pose(robot), express=True, congestion_control=zenoh.CongestionControl.BLOCK
         )
-        log.info("robot %s: session started (%s motion)", robot, model.motion.kind)
-        return wire.encode("welcome", {"robot": robot, **wire.filter_fields(self.cfg)})
 
-    def _start_mapper(self, robot: str, model: RobotModel, prior: str, sha256: str) -> str | None:
-        """Open the robot's maps on the mapper (from its prior map, if it names one); None, or
-        why not."""
+    def _hello(self, query, key: str) -> bytes:
+        data = payload_bytes(query)
+        msg = wire.decode(data, "hello")
+        robot = keys.robot_of(key)
+        if msg["robot"] != robot:
+            raise wire.WireError(f"hello.robot {msg['robot']!r} on the key of {robot!r}")
+        model = wire.robot_from(msg)
+        prior = (msg["prior_map"], msg["prior_map_sha256"])
+        tr = self.tracks.get(robot)
+        if msg["resume"] and tr is not None and (tr.model, tr.prior) == (model, prior):
+            log.info("robot %s: session resumed at frame %d", robot, tr.next_seq)
+            return self._welcome(tr)
+        refused = self._start_mapper(robot, model, self.cfg, prior, False)
+        if isinstance(refused, str):
+            log.warning("robot %s: session refused: %s", robot, refused)
+            return wire.ack(False, refused)
+        tr = self.tracks[robot] = Track.start(robot, model, self.cfg, prior)
+        self._declare_publisher(robot)
+        welcome = self._welcome(tr)
+        if self.state_dir is not None:
+            journal = self.journals.setdefault(
+                robot, SessionJournal(self.state_dir, robot, self.fsync)
+            )
+            journal.begin(data, welcome)
+        why = "a new run" if not msg["resume"] else "this tracker did not have the session"
+        log.info("robot %s: session started (%s motion; %s)", robot, model.motion.kind, why)
+        return welcome
+
+    def _welcome(self, tr: Track) -> bytes:
+        fields = {"robot": tr.robot, "next_seq": tr.next_seq, **wire.filter_fields(tr.cfg)}
+        return wire.encode("welcome", fields)
+
+    def _start_mapper(self, robot, model, cfg, prior, resume: bool) -> int | str:
+        """Open the robot's maps on the mapper (from its prior map, if it names one); `resume`
+        keeps the maps it has of this session. The mapper's newest record, or why not."""
         start = wire.encode(
             "start",
             {
                 "robot": robot,
+                "resume": resume,
                 **wire.robot_fields(model),
-                **wire.filter_fields(self.cfg),
-                **wire.prior_fields(prior, sha256),
+                **wire.filter_fields(cfg),
+                **wire.prior_fields(*prior),
             },
         )
-        msg = request_until(
-            self.session, keys.mapper_start(robot), start, "ack", self.stop, what="the mapper"
-        )
+        try:
+            msg = request_until(
+                self.session,
+                keys.mapper_start(robot),
+                start,
+                "started",
+                self.stop,
+                what="the mapper",
+            )
+        except Refused as exc:
+            return f"the mapper refused the session: {exc}"
         if msg is None:
             return "tracker stopping"
-        return None if msg["ok"] else f"the mapper refused the session: {msg['detail']}"
+        return msg["last_seq"]
 
     def _frame(self, sample, key: str) -> None:
         robot = keys.robot_of(key)
@@ -191,7 +201,7 @@ class Tracker:
             # robot sends again, and the ones after it with it.
             self.counters.add("out_of_order_frames")
             raise wire.WireError(f"frame {frame.seq} out of order (next is {tr.next_seq})")
-        self._process(tr, frame)
+        self._process(tr, frame, payload_bytes(sample))
 
     VIEW_BATCH_FRAMES = 20
 
@@ -214,7 +224,7 @@ class Tracker:
             if rows:
                 self.viz.put(send_series, rows)
 
-    def _process(self, tr: Track, frame: Frame) -> None:
+    def _process(self, tr: Track, frame: Frame, frame_data: bytes) -> None:
         start = time.perf_counter()
         poses, pose_cov = predict(tr.poses, tr.pose_cov, frame.control, frame.dt_s, tr.model.motion)
         if frame.z.shape[0] == 0:
@@ -223,8 +233,8 @@ class Tracker:
             est = pose_estimate(poses, pose_cov, weights)
             if self.viz is not None:
                 self._view(tr, frame, poses, weights, est.mean, [])
-            self._publish(tr, frame, est.mean, est.cov, tr.last_record, False, start, 0.0, 0.0)
-            tr.next_seq = frame.seq + 1
+            pose = self._pose(tr, frame, est.mean, est.cov, tr.last_record, False, start, 0, 0)
+            self._conclude(tr, frame, frame_data, pose, None)
             return
         k = self.staleness
         min_seq = tr.record_seqs[-1 - k] if len(tr.record_seqs) > k else -1
@@ -245,11 +255,8 @@ class Tracker:
         record = done.record
         prev = tr.last_record
         tr.poses, tr.pose_cov, tr.log_w = record.poses, np.zeros_like(pose_cov), record.log_w
-        tr.record_seqs.append(frame.seq)
-        while len(tr.record_seqs) > k + 1:
-            tr.record_seqs.popleft()
-        tr.next_seq = frame.seq + 1
-        self._publish(
+        tr.note_record(frame.seq, k)
+        pose = self._pose(
             tr,
             frame,
             done.estimate.mean,
@@ -260,30 +267,72 @@ class Tracker:
             workers_s,
             map_wait_s,
         )
-        # Off this thread: the next frame need not wait for the acknowledgement (the mapper
-        # orders records by prev_seq, and the next slice request waits for the map it needs).
-        self.records.put((tr.robot, frame.seq, wire.encode("record", record_fields(record, prev))))
+        self._conclude(
+            tr, frame, frame_data, pose, wire.encode("record", record_fields(record, prev))
+        )
+
+    def _conclude(self, tr: Track, frame: Frame, frame_data: bytes, pose: bytes, record) -> None:
+        """Journal the frame, then publish its pose and send its record: what the robot or the
+        mapper hears of is always in the journal."""
+        journal = self.journals.get(tr.robot)
+        if journal is not None:
+            journal.frame(frame.seq, frame_data, pose, record)
+        tr.next_seq = frame.seq + 1
+        tr.remember_pose(frame.seq, pose)
+        with self._poses_lock:
+            self._latest[tr.robot] = pose
+        self._publishers[tr.robot].put(pose)
+        if record is not None:
+            # Off this thread: the next frame need not wait for the acknowledgement (the
+            # mapper orders records by prev_seq, and the next slice request waits for the map
+            # it needs).
+            self.records.put((tr.robot, frame.seq, record))
 
     # record sender thread
 
     def send_records(self) -> None:
-        """Deliver step records to the mapper in order, each until acknowledged."""
+        """Deliver step records to the mapper in order, each until acknowledged; a mapper
+        that lost the robot's maps (it restarted) gets them again from the journal."""
         while not self.stop.is_set():
             try:
                 robot, seq, data = self.records.get(timeout=0.2)
             except queue.Empty:
                 continue
+            if data is None:
+                self._resync(robot)
+                continue
             ack = request_until(
-                self.session,
-                keys.mapper_record(robot),
-                data,
-                "ack",
-                self.stop,
-                what="the mapper",
+                self.session, keys.mapper_record(robot), data, "ack", self.stop, what="the mapper"
             )
             if ack is not None and not ack["ok"]:
+                if ack["detail"].startswith(wire.NO_SESSION) and robot in self.journals:
+                    self._resync(robot)  # sends this record too
+                    continue
                 self.counters.add("records_refused")
                 log.error("robot %s: mapper refused record %d: %s", robot, seq, ack["detail"])
+
+    def _resync(self, robot: str) -> None:
+        """Open the robot's maps on the mapper again (keeping what it has of this session) and
+        send it the journalled records after its newest."""
+        tr, journal = self.tracks.get(robot), self.journals.get(robot)
+        if tr is None or journal is None:
+            return
+        last = self._start_mapper(robot, tr.model, tr.cfg, tr.prior, True)
+        if isinstance(last, str):
+            log.error("robot %s: maps not reopened: %s", robot, last)
+            return
+        sent = 0
+        for seq, data in journal.records_after(last):
+            ack = request_until(
+                self.session, keys.mapper_record(robot), data, "ack", self.stop, what="the mapper"
+            )
+            if ack is None:
+                return
+            if not ack["ok"]:
+                log.error("robot %s: mapper refused record %d: %s", robot, seq, ack["detail"])
+                return
+            sent += 1
+        log.info("robot %s: mapper had records up to %d; sent it %d more", robot, last, sent)
 
     def _slices(self, tr: Track, frame: Frame, poses: np.ndarray, min_seq: int):
         request = wire.encode(
@@ -309,6 +358,14 @@ class Tracker:
                 )
             except Refused as exc:
                 log.warning("robot %s, frame %d: %s", tr.robot, frame.seq, exc)
+                if str(exc).split(": ", 1)[-1].startswith(wire.NO_SESSION):
+                    if tr.robot not in self.journals:
+                        # Its maps are gone and nothing here can restore them: the session
+                        # ends, the robot finds out (frames refused) and starts it again.
+                        log.error("robot %s: the mapper lost its maps; session dropped", tr.robot)
+                        self.tracks.pop(tr.robot, None)
+                        return None
+                    self.records.put((tr.robot, -1, None))
                 self.stop.wait(0.1)
                 continue
             if msg is None:
@@ -365,8 +422,8 @@ class Tracker:
         assoc = Association(cat("slots"), cat("associated"), cat("new"))
         return prop, assoc, [(m["lo"], m["compute_s"]) for m in parts]
 
-    def _publish(self, tr, frame, mean, cov, map_seq, resampled, start, workers_s, map_wait_s):
-        data = wire.encode(
+    def _pose(self, tr, frame, mean, cov, map_seq, resampled, start, workers_s, map_wait_s):
+        return wire.encode(
             "pose",
             {
                 "robot": tr.robot,
@@ -382,12 +439,6 @@ class Tracker:
                 "map_wait_s": map_wait_s,
             },
         )
-        tr.recent_poses[frame.seq] = data
-        while len(tr.recent_poses) > RECENT_POSES:
-            tr.recent_poses.popitem(last=False)
-        with self._poses_lock:
-            self._latest[tr.robot] = data
-        self._publishers[tr.robot].put(data)
 
     # pose query thread
 
@@ -416,16 +467,23 @@ def run(
     job_timeout_s: float = 30.0,
     service_id: str | None = None,
     viz=None,
+    state_dir: Path | None = None,
+    fsync: bool = False,
 ) -> TrackerStats:
     """Track every robot that says hello, until `stop` is set. `viz`: a
-    fastslam.apps.viz.BackgroundLog to show the particles in Rerun."""
+    fastslam.apps.viz.BackgroundLog to show the particles in Rerun. `state_dir`: journal every
+    session there and continue the sessions found there (cloud_tracker.journal); `fsync`:
+    flush each entry to disk (survives the machine's power loss, not only the process's)."""
     if staleness < 0:
         raise ValueError(f"staleness must be >= 0, got {staleness}")
     cfg = cfg or FilterConfig()
     stop = stop or threading.Event()
     warm_up()  # compiled kernels ready before this service says it is
     session = open_client(connect, config_file)
-    tracker = Tracker(session, cfg, staleness, stop, job_timeout_s, viz)
+    tracker = Tracker(session, cfg, staleness, stop, job_timeout_s, viz, state_dir, fsync)
+    if state_dir is not None:
+        state_dir.mkdir(parents=True, exist_ok=True)
+        tracker.recover()
     threads = [
         threading.Thread(target=tracker.answer_pose_queries, daemon=True),
         threading.Thread(target=tracker.send_records, daemon=True),
@@ -457,6 +515,8 @@ def run(
         if viz is not None:
             tracker.flush_view()
         held.clear()
+        for journal in tracker.journals.values():
+            journal.close()
         session.close()
     return TrackerStats(
         {r: t.next_seq for r, t in tracker.tracks.items()}, tracker.counters.snapshot()

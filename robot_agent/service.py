@@ -5,7 +5,12 @@ It says hello with its own description (motion and sensor model, noise, initial 
 cloud needs no copy of its configuration. Frames go out at the sensor's pace scaled by the
 real-time factor (0: lock-step, each frame once the previous pose is back). A frame whose
 pose does not come back within `resend_s` is sent again (the tracker ignores repeats and
-re-publishes their pose), so a lost message delays a step but never loses one.
+re-publishes their pose), so a lost message delays a step but never loses one. While nothing
+comes back the resends back off (doubling, up to 8 x `resend_s`), and after two unanswered
+rounds the robot asks the tracker, off its own thread, where it has the session (a hello that
+resumes): a tracker that restarted from its journal answers with the frame it takes next, one
+that lost the session starts it again from frame 0, and the robot sends from there. Either way
+the run ends with every pose, the same as without the fault.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ from __future__ import annotations
 import csv
 import heapq
 import logging
+import queue
 import threading
 import time
 from dataclasses import dataclass
@@ -50,6 +56,12 @@ log = logging.getLogger("robot_agent")
 
 # The fallback's map: the cloud's landmarks within this distance of the newest cloud pose.
 FALLBACK_MAP_RADIUS_M = 300.0
+# Resend rounds with no pose back in between: each doubles the wait before the next, up to
+# 2 ** MAX_BACKOFF_DOUBLINGS x resend_s; from PROBE_AFTER_ROUNDS on the robot asks the tracker
+# where it has the session.
+MAX_BACKOFF_DOUBLINGS = 3
+PROBE_AFTER_ROUNDS = 2
+PROBE_TIMEOUT_S = 2.0
 
 LATENCY_COLUMNS = (
     "seq",
@@ -217,6 +229,9 @@ class _Link:
         self.resends: dict[int, int] = {}
         self.outstanding: dict[int, object] = {}  # frames sent whose pose is not back
         self.last_sent: dict[int, float] = {}
+        self.frames: dict[int, object] = {}  # every frame sent, to send again from a tracker's
+        self.quiet_rounds = 0  # resend rounds since the last pose came back
+        self.prober: _Prober | None = None
 
     def now(self) -> float:
         return time.monotonic() - self.t0
@@ -228,6 +243,7 @@ class _Link:
         else:
             self.sent[frame.seq] = self.now()
             self.outstanding[frame.seq] = frame
+            self.frames[frame.seq] = frame
         self.last_sent[frame.seq] = self.now()
         data = wire.encode("frame", frame_fields(frame, self.now()))
         if self.net is None:
@@ -287,7 +303,11 @@ class _Link:
             reject(log, self.counters, self.key, str(exc))
             return
         seq = msg["seq"]
-        if seq in self.poses or seq not in self.sent:
+        if seq not in self.sent:
+            return
+        self.quiet_rounds = 0
+        if seq in self.poses:  # sent again to a tracker that starts from an earlier frame
+            self.outstanding.pop(seq, None)
             return
         received = self.now()
         if self.view is not None:  # the latency latency.csv gives this pose
@@ -304,6 +324,51 @@ class _Link:
             msg["map_seq"],
             msg["resampled"],
         )
+
+    def rewind(self, next_seq: int) -> None:
+        """The tracker takes frame `next_seq` next: every frame sent from there on goes again,
+        at once, in order (poses the robot has are kept; the tracker's repeat them)."""
+        again = [seq for seq in self.frames if seq >= next_seq and seq not in self.outstanding]
+        for seq in again:
+            self.outstanding[seq] = self.frames[seq]
+        if self.outstanding:
+            self.last_sent[min(self.outstanding)] = -np.inf
+        self.quiet_rounds = 0
+
+
+class _Prober:
+    """Asks the tracker, off the robot's thread, where it has the robot's session (a hello that
+    resumes); the answer, a welcome, waits in `take`."""
+
+    def __init__(self, session, robot_id: str, hello: bytes) -> None:
+        self.session = session
+        self.key = keys.session(robot_id)
+        self.hello = hello
+        self._answers: queue.Queue = queue.Queue()
+        self._busy = threading.Event()
+
+    def ask(self) -> None:
+        if not self._busy.is_set():
+            self._busy.set()
+            threading.Thread(target=self._ask, daemon=True).start()
+
+    def _ask(self) -> None:
+        try:
+            msg = request(self.session, self.key, self.hello, "welcome", PROBE_TIMEOUT_S)
+            if msg is not None:
+                self._answers.put(msg)
+        except Refused as exc:
+            log.warning("the tracker refused to resume the session: %s", exc)
+        except Exception as exc:  # the session closing under it at the end of the run
+            log.debug("session probe: %s", exc)
+        finally:
+            self._busy.clear()
+
+    def take(self):
+        try:
+            return self._answers.get_nowait()
+        except queue.Empty:
+            return None
 
 
 def run(
@@ -355,8 +420,10 @@ def run(
         prior = wire.prior_fields()
         if prior_map is not None:
             prior = wire.prior_fields(prior_map.name, read_prior_map(prior_map)[1])
-        hello = wire.encode(
-            "hello", {"robot": robot_id, **wire.robot_fields(recording.robot), **prior}
+        description = {"robot": robot_id, **wire.robot_fields(recording.robot), **prior}
+        hello = wire.encode("hello", {**description, "resume": False})
+        link.prober = _Prober(
+            session, robot_id, wire.encode("hello", {**description, "resume": True})
         )
         try:
             welcome = request_until(
@@ -625,11 +692,19 @@ def _resend_overdue(link: _Link, resend_s: float) -> None:
     """Go-back-N: when the oldest outstanding frame has waited `resend_s` since it was last
     sent, send it and every outstanding frame after it again, in order (the tracker takes
     frames strictly in order, so the ones after a lost frame were refused too)."""
+    welcome = link.prober.take() if link.prober is not None else None
+    if welcome is not None:
+        log.info("the tracker takes frame %d next: sending from there", welcome["next_seq"])
+        link.rewind(welcome["next_seq"])
     if not link.outstanding:
         return
     oldest = min(link.outstanding)
-    if link.now() - link.last_sent[oldest] <= resend_s:
+    wait_s = resend_s * 2 ** min(link.quiet_rounds, MAX_BACKOFF_DOUBLINGS)
+    if link.now() - link.last_sent[oldest] <= wait_s:
         return
+    link.quiet_rounds += 1
+    if link.quiet_rounds >= PROBE_AFTER_ROUNDS and link.prober is not None:
+        link.prober.ask()
     for _, frame in sorted(link.outstanding.items()):  # a copy: sending may take poses in
         link.send(frame)
 

@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import zenoh
 
@@ -162,6 +163,22 @@ class Cloud:
             "scouting": {"delay": 0, "multicast": {"enabled": False}, "gossip": {"enabled": False}},
         }
         return zenoh.open(zenoh.Config.from_json5(json.dumps(cfg)))
+
+
+class PoseWatch:
+    """The newest pose sequence number a robot's tracker published, seen by a plain client."""
+
+    def __init__(self, cloud: Cloud, robot: str = "robot1") -> None:
+        self.seq = -1
+        self.session = cloud.client()
+        self._sub = self.session.declare_subscriber(f"fastslam/{robot}/pose", self._on)
+
+    def _on(self, sample) -> None:
+        msg = msgpack.unpackb(sample.payload.to_bytes())
+        self.seq = max(self.seq, msg["seq"])
+
+    def close(self) -> None:
+        self.session.close()
 
 
 def run_demo(out: Path, max_time_s: float, particles: int, seed: int, *args) -> None:

@@ -7,29 +7,11 @@ import pytest
 
 from fastslam.sources.scenario import load_scenario
 from fastslam.sources.simulator import simulate
-from tests.cloud_harness import SCENARIO, Cloud, assert_same_run, onboard, wait_until
+from tests.cloud_harness import SCENARIO, Cloud, PoseWatch, assert_same_run, onboard, wait_until
 
 MAX_TIME_S = 60.0
 PARTICLES = 60
 SEED = 5
-
-
-class PoseWatch:
-    """The newest pose sequence number a robot's tracker published, seen by a plain client."""
-
-    def __init__(self, cloud: Cloud, robot: str = "robot1") -> None:
-        self.seq = -1
-        self.session = cloud.client()
-        self._sub = self.session.declare_subscriber(f"fastslam/{robot}/pose", self._on)
-
-    def _on(self, sample) -> None:
-        import msgpack
-
-        msg = msgpack.unpackb(sample.payload.to_bytes())
-        self.seq = max(self.seq, msg["seq"])
-
-    def close(self) -> None:
-        self.session.close()
 
 
 @pytest.fixture

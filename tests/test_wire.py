@@ -127,9 +127,9 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
     filt = wire.filter_fields(FILTER)
     prior = wire.prior_fields("world_map.json", "ab" * 32)
     if kind == "hello":
-        return {"robot": "robot_1", **robot, **prior}
+        return {"robot": "robot_1", "resume": True, **robot, **prior}
     if kind == "welcome":
-        return {"robot": "robot_1", **filt}
+        return {"robot": "robot_1", "next_seq": 12, **filt}
     if kind == "frame":
         return {
             "seq": 12,
@@ -155,7 +155,9 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "map_wait_s": 0.001,
         }
     if kind == "start":
-        return {"robot": "robot_1", **robot, **filt, **prior}
+        return {"robot": "robot_1", "resume": False, **robot, **filt, **prior}
+    if kind == "started":
+        return {"robot": "robot_1", "last_seq": 41}
     if kind == "slice_request":
         return {
             "seq": 12,
@@ -371,7 +373,7 @@ def test_wire_layout(kind, nested):
     """The documented layout: v, type, and arrays as {dtype, shape, data} little-endian C order."""
     fields = valid_fields(kind, nested)
     raw = unpacked(kind, nested)
-    assert raw["v"] == WIRE_VERSION == 2
+    assert raw["v"] == WIRE_VERSION == 3
     assert raw["type"] == kind
     for name, spec in SCHEMAS[kind].fields.items():
         if isinstance(spec, Arr):
@@ -382,7 +384,7 @@ def test_wire_layout(kind, nested):
                 "data": arr.astype(spec.dtype).tobytes(order="C"),
             }
     if kind in NESTED:
-        assert raw["slices"]["type"] == nested and raw["slices"]["v"] == 2
+        assert raw["slices"]["type"] == nested and raw["slices"]["v"] == 3
 
 
 def test_encode_normalises_layout_and_byte_order():
@@ -525,6 +527,7 @@ def test_robot_and_filter_conversion_round_trip(window):
     cfg = FilterConfig(particles=64, seed=2**63 - 1, association="unknown")
     fields = {
         "robot": "r",
+        "resume": False,
         **wire.robot_fields(robot),
         **wire.filter_fields(cfg),
         **wire.prior_fields(),
@@ -587,11 +590,11 @@ def test_not_a_map(raw):
     rejects(raw, ALL_KINDS, "not a map")
 
 
-@pytest.mark.parametrize("version", [0, 1, 3, -1, 2**64 - 1, True, 2.0, "2", None, b"\x02", [2]])
+@pytest.mark.parametrize("version", [0, 1, 2, 4, -1, 2**64 - 1, True, 3.0, "3", None, b"\x03", [3]])
 def test_wrong_version(version):
     raw = unpacked("frame")
     raw["v"] = version
-    rejects(raw, "frame", r"wire version .*speaks 2")
+    rejects(raw, "frame", r"wire version .*speaks 3")
 
 
 def test_missing_version():

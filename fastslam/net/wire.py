@@ -22,7 +22,7 @@ import numpy as np
 from fastslam.core.config import ID_LIMIT, FilterConfig, MotionConfig, RobotModel, SensorConfig
 from fastslam.net.keys import check_name
 
-WIRE_VERSION = 2  # 2: known association per particle, no new_ids
+WIRE_VERSION = 3  # 2: known association per particle, no new_ids; 3: sessions resume
 MIB = 1 << 20
 
 
@@ -107,12 +107,19 @@ _TRACK_RESULT = {
 }
 
 SCHEMAS: dict[str, Schema] = {
-    # robot -> tracker (fastslam/<robot>/session): who the robot is.
+    # robot -> tracker (fastslam/<robot>/session): who the robot is. `resume` false starts
+    # the run afresh; true continues the robot's session where the tracker has it (a robot
+    # that hears nothing asks again with it, so it finds a tracker that restarted).
     "hello": Schema(
-        {"robot": Str(name=True), **_ROBOT_FIELDS, **_PRIOR_FIELDS}, max_bytes=64 * 1024
+        {"robot": Str(name=True), "resume": Num(bool), **_ROBOT_FIELDS, **_PRIOR_FIELDS},
+        max_bytes=64 * 1024,
     ),
-    # tracker -> robot: the reply to hello.
-    "welcome": Schema({"robot": Str(name=True), **_FILTER_FIELDS}, max_bytes=64 * 1024),
+    # tracker -> robot: the reply to hello; `next_seq`: the frame the tracker takes next (0
+    # for a new session), the robot sends from there.
+    "welcome": Schema(
+        {"robot": Str(name=True), "next_seq": Num(int, lo=0), **_FILTER_FIELDS},
+        max_bytes=64 * 1024,
+    ),
     # robot -> tracker (fastslam/<robot>/frame).
     "frame": Schema(
         {
@@ -143,8 +150,20 @@ SCHEMAS: dict[str, Schema] = {
         },
         max_bytes=64 * 1024,
     ),
-    # tracker -> mapper (fastslam/<robot>/mapper/start).
-    "start": Schema({"robot": Str(name=True), **_ROBOT_FIELDS, **_FILTER_FIELDS, **_PRIOR_FIELDS}),
+    # tracker -> mapper (fastslam/<robot>/mapper/start): open the robot's maps; `resume` keeps
+    # the maps the mapper has for this same session (else they start again).
+    "start": Schema(
+        {
+            "robot": Str(name=True),
+            "resume": Num(bool),
+            **_ROBOT_FIELDS,
+            **_FILTER_FIELDS,
+            **_PRIOR_FIELDS,
+        }
+    ),
+    # mapper -> tracker: the reply to start; the newest record in order the mapper holds (-1:
+    # none), so a tracker sends the records after it.
+    "started": Schema({"robot": Str(name=True), "last_seq": Num(int, lo=-1)}, max_bytes=1024),
     # tracker -> mapper (fastslam/<robot>/mapper/slices): the slices for frame `seq`, of the
     # map after record `min_seq` or later, once every record up to `last_record` (the
     # tracker's newest) has arrived, for the predicted poses (unknown association's range
@@ -489,6 +508,11 @@ def filter_from(msg: Message) -> FilterConfig:
 
 def prior_fields(name: str = "", sha256: str = "") -> dict[str, Any]:
     return {"prior_map": name, "prior_map_sha256": sha256}
+
+
+# The start of a refusal's detail when the mapper holds no maps of the robot (it restarted):
+# the tracker then opens them again and sends its records (cloud_tracker.journal).
+NO_SESSION = "no session for robot"
 
 
 def ack(ok: bool = True, detail: str = "") -> bytes:

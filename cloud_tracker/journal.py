@@ -1,0 +1,124 @@
+"""The tracker's durable state: one journal per robot session under `--state-dir`.
+
+A session's journal holds the robot's hello and the tracker's welcome, then one entry per frame
+the tracker took, written before the frame's pose is published and its step record sent:
+
+    {"hello": <hello bytes>, "welcome": <welcome bytes>}
+    {"seq": n, "frame": <frame bytes>, "pose": <pose bytes>, "record": <record bytes> | None}
+
+Every message is kept as the bytes that travelled (no second encoding). The tracker's state
+after a frame is a function of these: after an observation frame it is the record's poses and
+log-weights (the prediction covariance zero); after a frame without observations it is the
+prediction from the state before (closed form, the same code, so the same bits). A tracker
+started again on the same directory therefore continues every session exactly where the
+killed one stopped, and the journal's records are what the mapper may lack: a mapper that
+restarted, or missed records while the tracker was down, gets them again (`records_after`).
+Nothing the robot or the mapper was told is missing from the journal: what is not in it was
+never published, and the robot sends that frame again.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from cloud_tracker.track import Track
+from fastslam.core.motion import predict
+from fastslam.net import keys, wire
+from fastslam.net.journal import Journal, JournalError, read
+from fastslam.net.messages import frame_from, record_from
+
+log = logging.getLogger("cloud_tracker")
+
+SUFFIX = ".journal"
+
+
+class SessionJournal:
+    """The journal of one robot's session."""
+
+    def __init__(self, state_dir: Path, robot: str, fsync: bool = False) -> None:
+        self.path = state_dir / f"{keys.check_name(robot)}{SUFFIX}"
+        self.fsync = fsync
+        self._journal: Journal | None = None
+
+    def begin(self, hello: bytes, welcome: bytes) -> None:
+        """A new session: the journal starts again with its hello and welcome."""
+        self.close()
+        self._journal = Journal(self.path, self.fsync, fresh=True)
+        self._journal.append({"hello": hello, "welcome": welcome})
+
+    def reopen(self) -> None:
+        """Go on appending to the session read back by `recover`."""
+        self.close()
+        self._journal = Journal(self.path, self.fsync)
+
+    def frame(self, seq: int, frame: bytes, pose: bytes, record: bytes | None) -> None:
+        assert self._journal is not None, "begin or reopen first"
+        self._journal.append({"seq": seq, "frame": frame, "pose": pose, "record": record})
+
+    def records_after(self, last_seq: int) -> Iterator[tuple[int, bytes]]:
+        """The session's step records after record `last_seq`, in order (read from disk)."""
+        for entry in read(self.path)[1:]:
+            if entry["record"] is not None and entry["seq"] > last_seq:
+                yield entry["seq"], entry["record"]
+
+    def close(self) -> None:
+        if self._journal is not None:
+            self._journal.close()
+            self._journal = None
+
+
+def recover(state_dir: Path, staleness: int, fsync: bool = False):
+    """Every session journalled in `state_dir`: (Track, SessionJournal) by robot id, each Track
+    as it was after the last frame journalled. A journal that does not read back is skipped
+    (and said): its robot starts a new session when it says hello."""
+    sessions = {}
+    for path in sorted(state_dir.glob(f"*{SUFFIX}")):
+        robot = path.name[: -len(SUFFIX)]
+        try:
+            journal = SessionJournal(state_dir, robot, fsync)
+            track = _replay(read(path), robot, staleness)
+        except (JournalError, wire.WireError, ValueError, KeyError, TypeError) as exc:
+            log.error("robot %s: journal %s not recovered: %s", robot, path, exc)
+            continue
+        if track is None:
+            continue
+        journal.reopen()
+        sessions[robot] = (track, journal)
+        log.info("robot %s: session recovered at frame %d", robot, track.next_seq)
+    return sessions
+
+
+def _replay(entries: list[dict], robot: str, staleness: int) -> Track | None:
+    if not entries:
+        return None
+    hello = wire.decode(entries[0]["hello"], "hello")
+    welcome = wire.decode(entries[0]["welcome"], "welcome")
+    if hello["robot"] != robot or welcome["robot"] != robot:
+        raise ValueError(f"journal of {robot!r} holds the session of another robot")
+    track = Track.start(
+        robot,
+        wire.robot_from(hello),
+        wire.filter_from(welcome),
+        (hello["prior_map"], hello["prior_map_sha256"]),
+    )
+    for entry in entries[1:]:
+        seq = entry["seq"]
+        if seq != track.next_seq:
+            raise ValueError(f"entry for frame {seq} where frame {track.next_seq} was next")
+        frame = frame_from(wire.decode(entry["frame"], "frame"))
+        if entry["record"] is None:
+            track.poses, track.pose_cov = predict(
+                track.poses, track.pose_cov, frame.control, frame.dt_s, track.model.motion
+            )
+        else:
+            record = record_from(wire.decode(entry["record"], "record"))
+            track.poses, track.log_w = record.poses, record.log_w
+            track.pose_cov = np.zeros_like(track.pose_cov)
+            track.note_record(seq, staleness)
+        track.remember_pose(seq, entry["pose"])
+        track.next_seq = seq + 1
+    return track

@@ -1,0 +1,85 @@
+"""The tracker or the mapper killed (SIGKILL) mid-run and started again with the same command
+line: the run ends with every pose and equals the fault-free (onboard) run to 1e-9. The
+tracker's journal (`--state-dir`) carries the sessions over; the robot finds the new tracker by
+itself."""
+
+import pytest
+
+from tests.cloud_harness import Cloud, PoseWatch, assert_same_run, onboard, wait_until
+
+MAX_TIME_S = 30.0
+PARTICLES = 60
+SEED = 7
+FRAMES = int(MAX_TIME_S / 0.025)
+
+
+@pytest.fixture
+def cloud(tmp_path):
+    c = Cloud(tmp_path / "logs")
+    c.router()
+    c.service("mapper", "cloud_mapper")
+    c.worker("w0")
+    yield c
+    c.close()
+
+
+def tracker_args(state_dir):
+    return ("cloud_tracker", "--particles", PARTICLES, "--seed", SEED, "--state-dir", state_dir)
+
+
+def kill_and_restart(cloud: Cloud, name: str, args, at_pose: int, watch: PoseWatch) -> int:
+    """SIGKILL `name` once the run has passed pose `at_pose`, start it again (same command,
+    log `<name>2`); the newest pose at the kill."""
+    wait_until(lambda: watch.seq >= at_pose, 90.0, "the run to get going")
+    cloud.kill(name)
+    at_kill = watch.seq
+    cloud.service(f"{name}2", *args)
+    return at_kill
+
+
+def test_tracker_killed_and_started_again(cloud, tmp_path):
+    state = tmp_path / "state"
+    cloud.service("tracker", *tracker_args(state))
+    watch = PoseWatch(cloud)
+    try:
+        cloud.robot(tmp_path / "out", MAX_TIME_S, SEED)
+        at_kill = kill_and_restart(cloud, "tracker", tracker_args(state), 400, watch)
+        assert cloud.wait("robot", 180.0) == 0, cloud.tails()
+    finally:
+        watch.close()
+    assert at_kill < FRAMES - 200, "the kill came too late to test anything"
+    assert "session recovered at frame" in cloud.log("tracker2")
+    assert "the tracker takes frame" in cloud.log("robot")
+    assert_same_run(tmp_path / "out", onboard(MAX_TIME_S, PARTICLES, SEED, "known"))
+
+
+def test_mapper_killed_and_started_again(cloud, tmp_path):
+    cloud.service("tracker", *tracker_args(tmp_path / "state"))
+    watch = PoseWatch(cloud)
+    try:
+        cloud.robot(tmp_path / "out", MAX_TIME_S, SEED)
+        at_kill = kill_and_restart(cloud, "mapper", ("cloud_mapper",), 400, watch)
+        assert cloud.wait("robot", 180.0) == 0, cloud.tails()
+    finally:
+        watch.close()
+    assert at_kill < FRAMES - 200, "the kill came too late to test anything"
+    assert "mapper had records up to -1; sent it" in cloud.log("tracker")
+    assert_same_run(tmp_path / "out", onboard(MAX_TIME_S, PARTICLES, SEED, "known"))
+
+
+def test_tracker_without_journal_starts_the_session_again(cloud, tmp_path):
+    """No --state-dir: the new tracker has no session, the robot (streaming at 4 x real time,
+    not lock-step) hears nothing, asks, and sends every frame again from frame 0."""
+    args = ("cloud_tracker", "--particles", PARTICLES, "--seed", SEED)
+    cloud.service("tracker", *args)
+    watch = PoseWatch(cloud)
+    try:
+        cloud.robot(tmp_path / "out", MAX_TIME_S, SEED, "--realtime-factor", 4)
+        at_kill = kill_and_restart(cloud, "tracker", args, 300, watch)
+        assert cloud.wait("robot", 180.0) == 0, cloud.tails()
+    finally:
+        watch.close()
+    assert at_kill < FRAMES - 200, "the kill came too late to test anything"
+    assert "the tracker takes frame 0 next" in cloud.log("robot")
+    assert "this tracker did not have the session" in cloud.log("tracker2")
+    assert_same_run(tmp_path / "out", onboard(MAX_TIME_S, PARTICLES, SEED, "known"))
