@@ -42,6 +42,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "started again (a crash loses nothing); default: none (a restart starts them again)",
     )
     parser.add_argument(
+        "--max-load",
+        type=float,
+        default=0.7,
+        help="admit robots while their frames take at most this fraction of the tracker's "
+        "time (measured); refuse the hello of one more beyond it (default 0.7)",
+    )
+    parser.add_argument(
+        "--max-burst-ms",
+        type=float,
+        default=40.0,
+        help="admit robots while one observation frame from each, arriving together, waits "
+        "at most this long in all (measured; default 40, for a 50 ms p95 at the robot)",
+    )
+    parser.add_argument(
         "--fsync",
         action="store_true",
         help="flush each journal entry to disk (survives power loss, not only a crash)",
@@ -56,6 +70,8 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     setup_logging(args.verbose)
     if args.staleness < 0:
         parser.error("--staleness must be >= 0")
+    if not args.max_load > 0 or not args.max_burst_ms > 0:
+        parser.error("--max-load and --max-burst-ms must be > 0")
     try:
         cfg = FilterConfig(particles=args.particles, seed=args.seed, association=args.association)
     except ValueError as exc:
@@ -71,6 +87,8 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             viz=viz,
             state_dir=args.state_dir,
             fsync=args.fsync,
+            max_load=args.max_load,
+            max_burst_s=args.max_burst_ms / 1e3,
         )
     if viz is not None:
         viz.close()

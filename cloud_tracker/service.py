@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from cloud_tracker.admission import WINDOW_S, Load
 from cloud_tracker.journal import SessionJournal, recover
 from cloud_tracker.track import Track
 from cloud_tracker.workers import Shard, WorkerPool, run_shards, shard_bounds
@@ -67,8 +68,12 @@ class Tracker:
         viz=None,
         state_dir: Path | None = None,
         fsync: bool = False,
+        max_load: float = 0.7,
+        max_burst_s: float = 0.04,
     ) -> None:
         self.session = session
+        self.load = Load(max_load, max_burst_s)
+        self.held: dict[str, object] = {}  # hellos awaiting admission, by key
         self.state_dir = state_dir  # None: no journals (a restart starts sessions again)
         self.fsync = fsync
         self.journals: dict[str, SessionJournal] = {}
@@ -92,22 +97,62 @@ class Tracker:
 
     # main thread
 
+    LOAD_LOG_S = 5.0
+
     def loop(self) -> None:
+        said = time.monotonic()
         while not self.stop.is_set():
-            item = self.inbox.get(0.2)
+            active = self.load.active()
+            if time.monotonic() - said >= self.LOAD_LOG_S and active:
+                said = time.monotonic()
+                log.info(
+                    "load: busy %.0f %% of the last %.0f s, %.2f ms a frame, %.2f ms an "
+                    "observation frame; %d robots at %.0f frames/s",
+                    100 * self.load.busy_fraction(),
+                    WINDOW_S,
+                    1e3 * (self.load.frame_cost_s() or 0.0),
+                    1e3 * (self.load.observation_cost_s() or 0.0),
+                    len(active),
+                    sum(active.values()),
+                )
+            self._held_hellos()
+            item = self.inbox.get(0.05 if self.held else 0.2)
             if item is None:
                 continue
             tag, obj = item
+            if tag == "hello":
+                self._answer_hello(obj)
+                continue
             key = str(obj.key_expr)
+            start = time.perf_counter()
+            observed = False
             try:
-                if tag == "hello":
-                    reply(obj, self._hello(obj, key))
-                else:
-                    self._frame(obj, key)
+                observed = self._frame(obj, key)
             except (wire.WireError, ValueError) as exc:
                 reject(log, self.counters, key, str(exc))
-                if tag == "hello":
-                    reply(obj, wire.ack(False, str(exc)))
+            self.load.took(time.perf_counter() - start, observed)
+
+    def _answer_hello(self, query) -> None:
+        """Answer a hello, or hold it (admission waits for a measurement)."""
+        key = str(query.key_expr)
+        try:
+            answer = self._hello(query, key)
+        except (wire.WireError, ValueError) as exc:
+            reject(log, self.counters, key, str(exc))
+            answer = wire.ack(False, str(exc))
+        if answer is None:
+            # A robot whose query timed out asks again: hold the newer query only.
+            older = self.held.pop(key, None)
+            if older is not None:
+                older.drop()
+            self.held[key] = query
+        else:
+            reply(query, answer)
+
+    def _held_hellos(self) -> None:
+        held, self.held = self.held, {}
+        for query in held.values():
+            self._answer_hello(query)
 
     def recover(self) -> None:
         """Continue every session journalled in the state directory; the mapper gets the
@@ -123,7 +168,8 @@ class Tracker:
             keys.pose(robot), express=True, congestion_control=zenoh.CongestionControl.BLOCK
         )
 
-    def _hello(self, query, key: str) -> bytes:
+    def _hello(self, query, key: str) -> bytes | None:
+        """The reply to a hello; None: hold it (no measurement to admit it by yet)."""
         data = payload_bytes(query)
         msg = wire.decode(data, "hello")
         robot = keys.robot_of(key)
@@ -135,11 +181,19 @@ class Tracker:
         if msg["resume"] and tr is not None and (tr.model, tr.prior) == (model, prior):
             log.info("robot %s: session resumed at frame %d", robot, tr.next_seq)
             return self._welcome(tr)
+        why_not = self.load.decide(robot, msg["frame_rate_hz"])
+        if why_not == "wait":
+            return None
+        if why_not is not None:
+            self.counters.add("sessions_refused")
+            log.warning("robot %s: session refused: %s", robot, why_not)
+            return wire.ack(False, why_not)
         refused = self._start_mapper(robot, model, self.cfg, prior, False)
         if isinstance(refused, str):
             log.warning("robot %s: session refused: %s", robot, refused)
             return wire.ack(False, refused)
         tr = self.tracks[robot] = Track.start(robot, model, self.cfg, prior)
+        self.load.admit(robot, msg["frame_rate_hz"])
         self._declare_publisher(robot)
         welcome = self._welcome(tr)
         if self.state_dir is not None:
@@ -183,13 +237,15 @@ class Tracker:
             return "tracker stopping"
         return msg["last_seq"]
 
-    def _frame(self, sample, key: str) -> None:
+    def _frame(self, sample, key: str) -> bool:
+        """Take a frame; whether it had observations."""
         robot = keys.robot_of(key)
         msg = wire.decode(payload_bytes(sample), "frame")
         frame = frame_from(msg)
         tr = self.tracks.get(robot)
         if tr is None:
             raise wire.WireError(f"frame {frame.seq} from robot {robot!r} before its hello")
+        self.load.heard(robot)
         if frame.seq < tr.next_seq:
             self.counters.add("repeated_frames")
             again = tr.recent_poses.get(frame.seq)
@@ -202,6 +258,7 @@ class Tracker:
             self.counters.add("out_of_order_frames")
             raise wire.WireError(f"frame {frame.seq} out of order (next is {tr.next_seq})")
         self._process(tr, frame, payload_bytes(sample))
+        return frame.z.shape[0] > 0
 
     VIEW_BATCH_FRAMES = 20
 
@@ -469,18 +526,23 @@ def run(
     viz=None,
     state_dir: Path | None = None,
     fsync: bool = False,
+    max_load: float = 0.7,
+    max_burst_s: float = 0.04,
 ) -> TrackerStats:
     """Track every robot that says hello, until `stop` is set. `viz`: a
     fastslam.apps.viz.BackgroundLog to show the particles in Rerun. `state_dir`: journal every
     session there and continue the sessions found there (cloud_tracker.journal); `fsync`:
-    flush each entry to disk (survives the machine's power loss, not only the process's)."""
+    flush each entry to disk (survives the machine's power loss, not only the process's).
+    `max_load`, `max_burst_s`: admit robots while their frames take at most this fraction of
+    the tracker's main thread and one observation frame from each waits at most this long
+    (cloud_tracker.admission)."""
     if staleness < 0:
         raise ValueError(f"staleness must be >= 0, got {staleness}")
     cfg = cfg or FilterConfig()
     stop = stop or threading.Event()
     warm_up()  # compiled kernels ready before this service says it is
     session = open_client(connect, config_file)
-    tracker = Tracker(session, cfg, staleness, stop, job_timeout_s, viz, state_dir, fsync)
+    tracker = Tracker(session, cfg, staleness, stop, job_timeout_s, viz, state_dir, fsync, max_load)
     if state_dir is not None:
         state_dir.mkdir(parents=True, exist_ok=True)
         tracker.recover()

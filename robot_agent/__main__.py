@@ -146,10 +146,25 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                     prior_map=args.prior_map,
                 )
             except SessionRefused as exc:
-                if viz is not None:
-                    viz.close()
                 print(f"{args.robot_id}: the cloud refused the session: {exc}", file=sys.stderr)
-                return 1
+                if args.policy != "deadline":
+                    if viz is not None:
+                        viz.close()
+                    return 1
+                # The deadline policy's promise is a pose by the deadline: onboard, then.
+                print(f"{args.robot_id}: running onboard instead", file=sys.stderr)
+                done = run_onboard(
+                    recording,
+                    onboard_cfg,
+                    args.realtime_factor,
+                    args.robot_cpu_factor,
+                    args.out,
+                    stop,
+                    args.robot_id,
+                    viz,
+                    prior,
+                    cloud_refused=str(exc),
+                )
     if viz is not None:
         from fastslam.apps.viz import log_robot_run
 

@@ -231,6 +231,10 @@ class _Link:
         self.last_sent: dict[int, float] = {}
         self.frames: dict[int, object] = {}  # every frame sent, to send again from a tracker's
         self.quiet_rounds = 0  # resend rounds since the last pose came back
+        # Smoothed round trip and its variation (Jacobson's, as TCP's RFC 6298), from frames
+        # sent once (Karn: a resent frame's round trip is ambiguous).
+        self.srtt_s: float | None = None
+        self.rttvar_s = 0.0
         self.prober: _Prober | None = None
 
     def now(self) -> float:
@@ -310,6 +314,8 @@ class _Link:
             self.outstanding.pop(seq, None)
             return
         received = self.now()
+        if not self.resends.get(seq):
+            self._sample_round_trip(received - self.sent[seq])
         if self.view is not None:  # the latency latency.csv gives this pose
             self.view.arrived(seq, msg["t_s"], msg["mean"], received - self.sent[seq])
         self.outstanding.pop(seq, None)
@@ -324,6 +330,22 @@ class _Link:
             msg["map_seq"],
             msg["resampled"],
         )
+
+    def _sample_round_trip(self, r: float) -> None:
+        if self.srtt_s is None:
+            self.srtt_s, self.rttvar_s = r, r / 2
+        else:
+            self.rttvar_s = 0.75 * self.rttvar_s + 0.25 * abs(self.srtt_s - r)
+            self.srtt_s = 0.875 * self.srtt_s + 0.125 * r
+
+    def resend_after_s(self, resend_s: float) -> float:
+        """How long the oldest outstanding frame waits before it goes again: `resend_s`, or
+        the round trip plus four times its variation when the cloud is slower than that (a
+        slow cloud is not a lossy one: no resend storm), doubled per quiet round."""
+        base = resend_s
+        if self.srtt_s is not None:
+            base = max(resend_s, self.srtt_s + 4 * self.rttvar_s)
+        return base * 2 ** min(self.quiet_rounds, MAX_BACKOFF_DOUBLINGS)
 
     def rewind(self, next_seq: int) -> None:
         """The tracker takes frame `next_seq` next: every frame sent from there on goes again,
@@ -420,7 +442,12 @@ def run(
         prior = wire.prior_fields()
         if prior_map is not None:
             prior = wire.prior_fields(prior_map.name, read_prior_map(prior_map)[1])
-        description = {"robot": robot_id, **wire.robot_fields(recording.robot), **prior}
+        description = {
+            "robot": robot_id,
+            "frame_rate_hz": frame_rate_hz(recording, realtime_factor),
+            **wire.robot_fields(recording.robot),
+            **prior,
+        }
         hello = wire.encode("hello", {**description, "resume": False})
         link.prober = _Prober(
             session, robot_id, wire.encode("hello", {**description, "resume": True})
@@ -519,6 +546,15 @@ def map_pages(session, robot_id: str, parameters: str, timeout_s: float) -> MapE
     )
 
 
+def frame_rate_hz(recording: Recording, realtime_factor: float) -> float:
+    """The frames a second the robot sends (0: lock-step, or a run too short to say)."""
+    frames = recording.frames
+    span_s = frames[-1].t_s - frames[0].t_s if len(frames) > 1 else 0.0
+    if realtime_factor <= 0 or span_s <= 0:
+        return 0.0
+    return (len(frames) - 1) / span_s * realtime_factor
+
+
 class SessionRefused(RuntimeError):
     """The cloud refused the robot's session (its hello), with the reason."""
 
@@ -533,10 +569,12 @@ def run_onboard(
     robot_id: str = "robot1",
     viz=None,
     prior: PriorMap | None = None,
+    cloud_refused: str | None = None,
 ) -> RobotRun | None:
     """The `onboard` policy: the robot runs the filter itself (from the map `prior`, if given)
     and never touches the network. Frames are paced as for the cloud (0: each as soon as the
-    previous pose is ready)."""
+    previous pose is ready). `cloud_refused`: why the cloud refused the session (the
+    `deadline` policy then runs onboard), kept in the metrics."""
     stop = stop or threading.Event()
     warm_up()
     view = None if viz is None else LiveView(viz, robot_id, recording, None, False)
@@ -593,6 +631,7 @@ def run_onboard(
         "robot_cpu_factor": cpu_factor,
         "robot_cpu_s": cpu_s,
         **_latency_summary(rows),
+        **({"cloud_refused": cloud_refused} if cloud_refused else {}),
     }
     metrics = extra
     if out_dir is not None:
@@ -699,8 +738,7 @@ def _resend_overdue(link: _Link, resend_s: float) -> None:
     if not link.outstanding:
         return
     oldest = min(link.outstanding)
-    wait_s = resend_s * 2 ** min(link.quiet_rounds, MAX_BACKOFF_DOUBLINGS)
-    if link.now() - link.last_sent[oldest] <= wait_s:
+    if link.now() - link.last_sent[oldest] <= link.resend_after_s(resend_s):
         return
     link.quiet_rounds += 1
     if link.quiet_rounds >= PROBE_AFTER_ROUNDS and link.prober is not None:

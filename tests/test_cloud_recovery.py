@@ -83,3 +83,21 @@ def test_tracker_without_journal_starts_the_session_again(cloud, tmp_path):
     assert "the tracker takes frame 0 next" in cloud.log("robot")
     assert "this tracker did not have the session" in cloud.log("tracker2")
     assert_same_run(tmp_path / "out", onboard(MAX_TIME_S, PARTICLES, SEED, "known"))
+
+
+def test_router_killed_and_started_again(cloud, tmp_path):
+    """Every session reconnects by itself (clients wait for their router); the robot's resends
+    and the tracker's retries carry the run over the gap."""
+    cloud.service("tracker", *tracker_args(tmp_path / "state"))
+    watch = PoseWatch(cloud)
+    try:
+        cloud.robot(tmp_path / "out", MAX_TIME_S, SEED)
+        wait_until(lambda: watch.seq >= 400, 90.0, "the run to get going")
+        cloud.kill("router")
+        at_kill = watch.seq
+        cloud.router()
+        assert cloud.wait("robot", 180.0) == 0, cloud.tails()
+    finally:
+        watch.close()
+    assert at_kill < FRAMES - 200, "the kill came too late to test anything"
+    assert_same_run(tmp_path / "out", onboard(MAX_TIME_S, PARTICLES, SEED, "known"))

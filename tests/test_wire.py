@@ -127,7 +127,7 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
     filt = wire.filter_fields(FILTER)
     prior = wire.prior_fields("world_map.json", "ab" * 32)
     if kind == "hello":
-        return {"robot": "robot_1", "resume": True, **robot, **prior}
+        return {"robot": "robot_1", "resume": True, "frame_rate_hz": 40.0, **robot, **prior}
     if kind == "welcome":
         return {"robot": "robot_1", "next_seq": 12, **filt}
     if kind == "frame":

@@ -10,10 +10,6 @@ flatter the run.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.stats import chi2
 
 from fastslam.core.angles import wrap_angle
 from fastslam.core.grid import PointGrid
@@ -165,6 +161,10 @@ def landmark_rmse_assigned_m(
     truth_xy = _check_points(truth_xy, "truth_xy")
     if len(est_xy) == 0 or len(truth_xy) == 0:
         return float("nan"), 0
+    # SciPy is imported where it is used: it takes 0.6 s to import, and every service and
+    # robot process imports this module (a robot's start-up then costs a loaded machine half).
+    from scipy.optimize import linear_sum_assignment
+
     if max_distance_m is None:
         diff = est_xy[:, None, :] - truth_xy[None, :, :]
         cost = np.einsum("mlk,mlk->ml", diff, diff)
@@ -185,6 +185,10 @@ def _gated_assignment(est: np.ndarray, truth: np.ndarray, gate_m: float) -> np.n
         return np.zeros(0)
     d = est[e_idx] - truth[t_idx]
     d2 = np.einsum("ki,ki->k", d, d)
+    from scipy.optimize import linear_sum_assignment
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
     m = len(est)
     graph = coo_matrix((np.ones(e_idx.size), (e_idx, m + t_idx)), shape=(m + len(truth),) * 2)
     _, label = connected_components(graph, directed=False)
@@ -257,6 +261,8 @@ def nees_bounds(dof: int, runs: int, confidence: float = 0.95) -> tuple[float, f
         raise ValueError("dof and runs must be positive")
     if not 0.0 < confidence < 1.0:
         raise ValueError("confidence must be in (0, 1)")
+    from scipy.stats import chi2
+
     k = int(dof) * int(runs)
     lo = chi2.ppf((1.0 - confidence) / 2.0, k) / runs
     hi = chi2.ppf((1.0 + confidence) / 2.0, k) / runs

@@ -110,8 +110,15 @@ SCHEMAS: dict[str, Schema] = {
     # robot -> tracker (fastslam/<robot>/session): who the robot is. `resume` false starts
     # the run afresh; true continues the robot's session where the tracker has it (a robot
     # that hears nothing asks again with it, so it finds a tracker that restarted).
+    # `frame_rate_hz`: the frames a second it will send (0: lock-step), for admission.
     "hello": Schema(
-        {"robot": Str(name=True), "resume": Num(bool), **_ROBOT_FIELDS, **_PRIOR_FIELDS},
+        {
+            "robot": Str(name=True),
+            "resume": Num(bool),
+            "frame_rate_hz": Num(float, lo=0.0, hi=1e6),
+            **_ROBOT_FIELDS,
+            **_PRIOR_FIELDS,
+        },
         max_bytes=64 * 1024,
     ),
     # tracker -> robot: the reply to hello; `next_seq`: the frame the tracker takes next (0
