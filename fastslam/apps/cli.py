@@ -283,6 +283,20 @@ def _service(module: str):
     return add
 
 
+def cmd_certs(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from fastslam.apps.certs import make_certs
+
+    try:
+        issued = make_certs(args.out, tuple(args.robots), tuple(args.hosts))
+    except ValueError as exc:
+        parser.error(str(exc))
+    print(
+        f"wrote {issued.ca}, the router's {issued.router[0].name} and certificates for "
+        f"{', '.join(issued.identities)} in {args.out} (a test CA: for trying TLS out only)"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fastslam", description=__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -387,6 +401,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_rerun_arguments(study)  # every robot run of the study, each under its run name
     study.set_defaults(handler=cmd_study)
+
+    certs = sub.add_parser(
+        "certs", help="a test CA and TLS certificates (router, cloud, robots) for trying TLS"
+    )
+    certs.add_argument("--out", type=Path, default=Path("certs"), help="directory (default certs)")
+    certs.add_argument(
+        "--robots", nargs="*", default=["robot1", "robot2"], help="robot ids to certify"
+    )
+    certs.add_argument(
+        "--hosts", nargs="*", default=[], help="more names or addresses for the router"
+    )
+    certs.set_defaults(handler=cmd_certs)
 
     router = sub.add_parser("router", help="a Zenoh router through the Python API")
     router.add_argument("--config", type=Path, default=None, help="router config (JSON5)")
