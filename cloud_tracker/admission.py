@@ -10,12 +10,13 @@ machine is loaded):
   queue their observation frames behind each other, so the wait for the last of them is the
   sum of their costs; one more robot adds its observation frame to every such burst. The
   burst, at the measured cost of an observation frame, stays under `max_burst_s`.
-Above either bound the hello is refused with the numbers. The costs are taken once they are
-steady: the medians of the observation frames' costs in each of the last two seconds agree to
-within `STEADY`, the larger of them is the cost (a session's first frames, and a machine busy
-starting many robots at once, cost several times the steady cost). Until then the decision
-waits: the hello is held, not answered (a robot whose query times out asks again, and the
-newer query is the one held).
+Above either bound the hello is refused with the numbers. The costs are taken once the first
+robot of a busy spell has run `SETTLE_S` and once they are steady: the medians of the
+observation frames' costs in each of the last two seconds agree to within `STEADY`, and the
+larger of them is the cost (a session's first frames, and a machine busy starting a cloud
+and many robots at once, cost several times the steady cost). Until then the decision waits:
+the hello is held, not answered (a robot whose query times out asks again, and the newer
+query is the one held).
 
 A robot without a rate (0: lock-step, it sends the next frame when the last pose is back) is
 paced by the tracker itself and always admitted, with no reservation. A robot that has sent no
@@ -33,6 +34,7 @@ MIN_FRAMES = 40  # frames measured before the cost of a frame is trusted
 BLOCK_S = 1.0  # observation costs are compared over the last two blocks of this long
 MIN_BLOCK_FRAMES = 3  # observation frames a block needs
 STEADY = 0.25  # the two blocks' medians agree to within this fraction
+SETTLE_S = 5.0  # decisions wait this long after the first robot of a busy spell
 _NEVER = -1e18
 
 
@@ -42,6 +44,7 @@ class Load:
     max_burst_s: float = 0.04
     rates_hz: dict[str, float] = field(default_factory=dict)
     _active: dict[str, float] = field(default_factory=dict)  # robot: last admitted or heard
+    _since: float = _NEVER  # when the first of the active robots was admitted
     _frames: deque[tuple[float, float, bool]] = field(default_factory=deque)  # (at, s, obs)
 
     def took(self, busy_s: float, observed: bool, now: float | None = None) -> None:
@@ -91,11 +94,12 @@ class Load:
 
     def decide(self, robot: str, rate_hz: float, now: float | None = None) -> str | None:
         """None: admit; "wait": no measurement yet; else why not (the hello's refusal)."""
+        now = time.monotonic() if now is None else now
         others = self.active(now, but=robot)
         if rate_hz <= 0 or not others:
             return None  # unpaced, or the first paced robot: nothing to weigh it against
         cost, obs_cost = self.frame_cost_s(), self.observation_cost_s(now)
-        if cost is None or obs_cost is None:
+        if cost is None or obs_cost is None or now - self._since < SETTLE_S:
             return "wait"
         taken = cost * sum(others.values())
         after = taken + cost * rate_hz
@@ -115,5 +119,8 @@ class Load:
         return None
 
     def admit(self, robot: str, rate_hz: float, now: float | None = None) -> None:
+        now = time.monotonic() if now is None else now
+        if rate_hz > 0 and not self.active(now, but=robot):
+            self._since = now
         self.rates_hz[robot] = max(rate_hz, 0.0)
         self.heard(robot, now)

@@ -140,6 +140,10 @@ class Tracker:
         except (wire.WireError, ValueError) as exc:
             reject(log, self.counters, key, str(exc))
             answer = wire.ack(False, str(exc))
+        except Exception as exc:  # a bug here must not take every other robot's tracking down
+            log.exception("hello on %s", key)
+            self.counters.add("hello_errors")
+            answer = wire.ack(False, f"tracker error: {exc}")
         if answer is None:
             # A robot whose query timed out asks again: hold the newer query only.
             older = self.held.pop(key, None)

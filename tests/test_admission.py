@@ -1,6 +1,6 @@
 """The tracker's admission arithmetic (cloud_tracker.admission), on a clock of its own."""
 
-from cloud_tracker.admission import MIN_FRAMES, WINDOW_S, Load
+from cloud_tracker.admission import MIN_FRAMES, SETTLE_S, WINDOW_S, Load
 
 
 def measured(load: Load, cost_s: float, obs_cost_s, now: float = 100.0) -> None:
@@ -14,8 +14,10 @@ def measured(load: Load, cost_s: float, obs_cost_s, now: float = 100.0) -> None:
 
 
 def admitted(load: Load, n: int, rate_hz: float = 40.0, now: float = 100.0) -> list[str]:
-    got = []
-    for i in range(n):
+    """Hellos of r0 ... r(n-1), the first SETTLE_S before `now`, the others at `now`."""
+    load.admit("r0", rate_hz, now=now - SETTLE_S)
+    got = ["r0"]
+    for i in range(1, n):
         if load.decide(f"r{i}", rate_hz, now=now) is None:
             load.admit(f"r{i}", rate_hz, now=now)
             got.append(f"r{i}")
@@ -50,20 +52,26 @@ def test_burst_bound_counts_one_observation_frame_per_robot():
     )
 
 
-def test_decision_waits_until_the_observation_cost_is_steady():
-    """A session's first frames cost several times the steady cost: 20 ms falling to 7."""
+def test_decision_waits_until_the_first_robot_settled_and_the_cost_is_steady():
     load = Load(max_load=1.0, max_burst_s=0.040)
-    load.admit("r0", 40.0, now=100.0)
+    load.admit("r0", 40.0, now=100.0 - SETTLE_S + 0.5)
+    measured(load, 0.0003, 0.007)
+    assert load.decide("r1", 40.0, now=100.0) == "wait"  # r0 has not run SETTLE_S yet
+    measured(load, 0.0003, 0.007, now=100.5)
+    assert load.decide("r1", 40.0, now=100.5) is None
+    # A session's first frames cost several times the steady cost: 20 ms falling to 7.
+    load = Load(max_load=1.0, max_burst_s=0.040)
+    load.admit("r0", 40.0, now=100.0 - SETTLE_S)
     measured(load, 0.0003, lambda t: 0.007 + 0.013 * (t > 1.0))
     assert load.decide("r1", 40.0, now=100.0) == "wait"
-    measured(load, 0.0003, 0.007, now=102.0)
+    measured(load, 0.0003, 0.007, now=102.0)  # the 20 ms frames are two seconds back now
     assert load.decide("r1", 40.0, now=102.0) is None
 
 
 def test_a_robot_saying_hello_again_is_not_counted_twice():
     load = Load(max_load=0.1)
     measured(load, 0.002, 0.002)
-    load.admit("r1", 40.0, now=100.0)
+    load.admit("r1", 40.0, now=100.0 - SETTLE_S)
     assert load.decide("r1", 40.0, now=100.0) is None  # 8 %, itself not counted
     assert load.decide("r2", 40.0, now=100.0) is not None  # 16 %
 
@@ -71,7 +79,8 @@ def test_a_robot_saying_hello_again_is_not_counted_twice():
 def test_robots_gone_quiet_hold_no_reservation_and_old_frames_leave_the_window():
     load = Load(max_load=0.1)
     measured(load, 0.002, 0.002)
-    load.admit("r1", 40.0, now=100.0)
+    load.admit("r1", 40.0, now=100.0 - SETTLE_S)
+    load.heard("r1", now=100.0)
     assert load.decide("r2", 40.0, now=100.0) is not None
     assert load.decide("r2", 40.0, now=100.0 + WINDOW_S + 1) is None  # r1's run ended
     load.took(0.002, False, now=100.0 + WINDOW_S + 1)  # only this frame is in the window now
