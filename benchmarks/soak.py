@@ -1,0 +1,156 @@
+"""Soak: several robots for a long accelerated run; every service's memory stays flat, no frame
+is lost, latency stays steady.
+
+    python -m benchmarks.soak [--robots 4] [--minutes 30] [--realtime-factor 4]
+                              [--particles 50] [--sample-s 5]
+
+A generated world (`fastslam scenario`: 0.04 km², 150 landmarks, the route driven until it
+lasts `--minutes`), a router, a mapper, two workers and a tracker (journalling under
+`--state-dir`), each its own process on loopback, and `--robots` robots each driving the whole
+route at `--realtime-factor` times real time, started 1 s apart. Every `--sample-s` the
+resident memory (VmRSS) of every service is read from /proc. Reported: per service, the RSS
+at the start of the second half and at the end and its least-squares slope over the second
+half (MB per minute); per robot, the poses written against the frames sent and the
+observation-frame latency p95 in each quarter of its run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fastslam.sources.scenario import load_scenario, scenario_document
+from fastslam.sources.simulator import simulate
+from fastslam.sources.worldgen import WorldSpec, make_world
+from tests.cloud_harness import Cloud
+
+SERVICES = ("router", "mapper", "tracker", "w0", "w1")
+
+
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return math.nan
+
+
+def slope_mb_per_min(t_s: np.ndarray, mb: np.ndarray) -> float:
+    return float(np.polyfit(t_s / 60.0, mb, 1)[0]) if len(t_s) > 1 else math.nan
+
+
+def world(path: Path, minutes: float) -> Path:
+    """A small world whose route lasts at least `minutes`."""
+    spec = WorldSpec(area_km2=0.04, landmarks=150, seed=1)
+    one = simulate(make_world(spec, "soak"), 0).frames[-1].t_s
+    spec = WorldSpec(area_km2=0.04, landmarks=150, seed=1, loops=math.ceil(60 * minutes / one))
+    path.write_text(json.dumps(scenario_document(make_world(spec, "soak"))))
+    return path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--robots", type=int, default=4)
+    parser.add_argument("--minutes", type=float, default=30.0)
+    parser.add_argument("--realtime-factor", type=float, default=4.0)
+    parser.add_argument("--particles", type=int, default=50)
+    parser.add_argument("--sample-s", type=float, default=5.0)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        scenario = world(Path(tmp) / "soak.json", args.minutes)
+        frames = len(simulate(load_scenario(scenario), 1, max_time_s=60 * args.minutes).frames)
+        cloud = Cloud(Path(tmp) / "logs")
+        samples: list[tuple[float, dict[str, float]]] = []
+        try:
+            cloud.router()
+            cloud.service("mapper", "cloud_mapper")
+            cloud.worker("w0")
+            cloud.worker("w1")
+            cloud.service(
+                "tracker",
+                "cloud_tracker",
+                "--particles",
+                args.particles,
+                "--state-dir",
+                Path(tmp) / "state",
+                "--max-load",
+                1.0,
+                "--max-burst-ms",
+                1000,
+            )
+            cloud.wait_log("tracker", "tracker ready", 60.0)
+            names = [f"robot{i + 1}" for i in range(args.robots)]
+            start = time.monotonic()
+            for seed, name in enumerate(names, 1):
+                cloud.service(
+                    name,
+                    "robot_agent",
+                    "--scenario",
+                    scenario,
+                    "--max-time-s",
+                    60 * args.minutes,
+                    "--seed",
+                    seed,
+                    "--robot-id",
+                    name,
+                    "--realtime-factor",
+                    args.realtime_factor,
+                    "--out",
+                    Path(tmp) / name,
+                )
+                time.sleep(1.0)
+            while any(cloud.procs[n].poll() is None for n in names):
+                now = time.monotonic() - start
+                samples.append((now, {s: rss_mb(cloud.procs[s].pid) for s in SERVICES}))
+                time.sleep(args.sample_s)
+            wall_s = time.monotonic() - start
+            status = {n: cloud.wait(n, 60.0) for n in names}
+            rows = [_robot_row(Path(tmp) / n, n, status[n], frames) for n in names]
+        finally:
+            cloud.close()
+    t = np.array([s[0] for s in samples])
+    half = t >= t[-1] / 2
+    print(
+        f"{args.robots} robots x {args.minutes:g} min of a generated world (0.04 km², 150 "
+        f"landmarks) at {args.realtime_factor:g} x real time, {args.particles} particles, "
+        f"2 workers; {wall_s / 60:.1f} min wall, RSS sampled every {args.sample_s:g} s\n"
+    )
+    print(
+        "| service | RSS MB at half time | RSS MB at the end | slope over the second half MB/min |"
+    )
+    print("|---|---:|---:|---:|")
+    for s in SERVICES:
+        mb = np.array([x[1][s] for x in samples])
+        print(
+            f"| {s} | {mb[half][0]:.1f} | {mb[-1]:.1f} | "
+            f"{slope_mb_per_min(t[half], mb[half]):+.2f} |"
+        )
+    print("\n| robot | poses / frames | obs p95 ms by quarter of the run |")
+    print("|---|---|---|")
+    for r in rows:
+        print(f"| {r['robot']} | {r['poses']} / {frames} | {r['quarters']} |")
+
+
+def _robot_row(out: Path, name: str, status: int, frames: int) -> dict:
+    if status != 0:
+        return {"robot": name, "poses": f"exit {status}", "quarters": ""}
+    tum = (out / "estimate.tum").read_text().splitlines()
+    poses = sum(1 for line in tum if line and not line.startswith("#"))
+    with open(out / "latency.csv") as fh:
+        obs = [float(r["latency_s"]) for r in csv.DictReader(fh) if int(r["observations"])]
+    quarters = np.array_split(np.array(obs) * 1e3, 4)
+    return {
+        "robot": name,
+        "poses": poses,
+        "quarters": ", ".join(f"{np.percentile(q, 95):.1f}" for q in quarters),
+    }
+
+
+if __name__ == "__main__":
+    main()
