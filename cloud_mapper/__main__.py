@@ -25,6 +25,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="delay each record's application, standing for a slower mapper (studies, tests)",
     )
     parser.add_argument(
+        "--id",
+        default=None,
+        help="this mapper's id among several (default: random); each robot is mapped by one",
+    )
+    parser.add_argument(
         "--maps-dir",
         type=Path,
         default=None,
@@ -47,6 +52,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             apply_delay_s=args.apply_delay_s,
             viz=viz,
             maps_dir=args.maps_dir,
+            service_id=args.id,
         )
     if viz is not None:
         viz.close()

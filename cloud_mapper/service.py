@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import uuid
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +29,7 @@ from fastslam.core.mapping import StepRecord, apply_record, candidates, known_sl
 from fastslam.core.state import ParticleState, initial_state
 from fastslam.core.warmup import warm_up
 from fastslam.net import keys, wire
+from fastslam.net.membership import Membership
 from fastslam.net.messages import record_from, slices_fields
 from fastslam.net.transport import Counters, Inbox, answer_queries, open_client, payload_bytes
 
@@ -110,8 +112,10 @@ class Mapper:
         apply_delay_s: float = 0.0,
         viz=None,
         maps_dir: Path | None = None,
+        members: Membership | None = None,
     ) -> None:
         self.session = session
+        self.members = members  # None: this mapper serves every robot
         self.priors = PriorMaps(maps_dir)
         self.viz = viz  # fastslam.apps.viz.BackgroundLog, or None
         self.stop = stop
@@ -128,9 +132,20 @@ class Mapper:
         handlers = {"start": self._start, "record": self._record}
         answer_queries(self.writes, self.stop, handlers, log, self.counters)
 
-    def _start(self, query, key: str) -> bytes:
-        msg = wire.decode(payload_bytes(query), "start")
+    def _other(self, robot: str) -> bool:
+        """Whether `robot` is another mapper instance's (its maps here, if any, are dropped)."""
+        if self.members is None or self.members.mine(robot):
+            return False
+        with self.cond:
+            if self.robots.pop(robot, None) is not None:
+                log.info("robot %s: now mapped by %s", robot, self.members.owner(robot))
+        return True
+
+    def _start(self, query, key: str) -> bytes | None:
         robot = keys.robot_of(key)
+        if self._other(robot):
+            return None
+        msg = wire.decode(payload_bytes(query), "start")
         if msg["robot"] != robot:
             raise wire.WireError(f"start.robot {msg['robot']!r} on the key of {robot!r}")
         model, cfg = wire.robot_from(msg), wire.filter_from(msg)
@@ -162,10 +177,12 @@ class Mapper:
         )
         return wire.encode("started", {"robot": robot, "last_seq": -1})
 
-    def _record(self, query, key: str) -> bytes:
+    def _record(self, query, key: str) -> bytes | None:
+        robot = keys.robot_of(key)
+        if self._other(robot):
+            return None
         msg = wire.decode(payload_bytes(query), "record")
         record = record_from(msg)
-        robot = keys.robot_of(key)
         with self.cond:
             rm = self.robots.get(robot)
             if rm is None:
@@ -242,6 +259,11 @@ class Mapper:
             rm = self.robots.get(robot)
             if rm is None:  # never started here, or started before this mapper restarted
                 raise wire.WireError(f"{wire.NO_SESSION} {robot!r}")
+            if not waited and rm.last_seq < received:  # sent to another instance, or lost
+                raise wire.WireError(
+                    f"{wire.RECORDS_MISSING} {robot!r}: records up to {received} asked for, "
+                    f"up to {rm.last_seq} here"
+                )
             if not waited:
                 raise wire.WireError(
                     f"map after record {min_seq} with records up to {received} not ready (the "
@@ -249,9 +271,11 @@ class Mapper:
                 )
             return rm
 
-    def _slices(self, query, key: str) -> bytes:
-        msg = wire.decode(payload_bytes(query), "slice_request")
+    def _slices(self, query, key: str) -> bytes | None:
         robot = keys.robot_of(key)
+        if self._other(robot):
+            return None
+        msg = wire.decode(payload_bytes(query), "slice_request")
         # The tracker's particles have followed the ancestry of every record up to
         # `last_record`: wait until all of them are here, applied or not.
         rm = self._ready(robot, msg["min_seq"], msg["last_record"])
@@ -260,10 +284,12 @@ class Mapper:
         rows = _rows_through(ancestry, state.particles)
         return slices_reply(state, rm.cfg, rm.model, msg, seq, rows)
 
-    def _map(self, query, key: str) -> bytes:
+    def _map(self, query, key: str) -> bytes | None:
         """A page of the assembled map; with `near=x,y&radius=r` only the landmarks within r
         of (x, y) (the robot's fallback asks for the map round it, not a whole city's)."""
         robot = keys.robot_of(key)
+        if self._other(robot):
+            return None
         params = {k: v[-1] for k, v in parse_qs(str(query.parameters)).items()}
         try:
             start = int(params.get("start", 0))
@@ -312,7 +338,7 @@ def run(
     connect: str = "tcp/127.0.0.1:7447",
     stop: threading.Event | None = None,
     config_file=None,
-    service_id: str = "mapper",
+    service_id: str | None = None,
     apply_delay_s: float = 0.0,
     viz=None,
     maps_dir: Path | None = None,
@@ -323,7 +349,9 @@ def run(
     stop = stop or threading.Event()
     warm_up()  # compiled kernels ready before this service says it is
     session = open_client(connect, config_file)
-    mapper = Mapper(session, stop, apply_delay_s, viz, maps_dir)
+    service_id = service_id or f"m{uuid.uuid4().hex[:8]}"
+    members = Membership(session, "mapper", service_id)
+    mapper = Mapper(session, stop, apply_delay_s, viz, maps_dir, members)
     threads = [
         threading.Thread(target=fn, name=f"mapper-{fn.__name__}", daemon=True)
         for fn in (mapper.receive, mapper.apply, mapper.serve)

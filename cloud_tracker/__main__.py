@@ -35,6 +35,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="give a worker this long for a shard before retrying elsewhere",
     )
     parser.add_argument(
+        "--id",
+        default=None,
+        help="this tracker's id among several (default: random); each robot is tracked by one",
+    )
+    parser.add_argument(
         "--state-dir",
         type=Path,
         default=None,
@@ -86,6 +91,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             args.job_timeout_s,
             viz=viz,
             state_dir=args.state_dir,
+            service_id=args.id,
             fsync=args.fsync,
             max_load=args.max_load,
             max_burst_s=args.max_burst_ms / 1e3,

@@ -13,6 +13,8 @@ prediction from the state before (closed form, the same code, so the same bits).
 started again on the same directory therefore continues every session exactly where the
 killed one stopped, and the journal's records are what the mapper may lack: a mapper that
 restarted, or missed records while the tracker was down, gets them again (`records_after`).
+Several trackers may share one directory (on shared storage): each writes the journals of
+the robots it serves, and a tracker that takes a robot over reads its journal.
 Nothing the robot or the mapper was told is missing from the journal: what is not in it was
 never published, and the robot sends that frame again.
 """
@@ -65,22 +67,30 @@ class SessionJournal:
             if entry["record"] is not None and entry["seq"] > last_seq:
                 yield entry["seq"], entry["record"]
 
+    def poses(self, lo: int, hi: int) -> list[bytes]:
+        """The published poses of frames lo .. hi - 1 that the journal has (read from disk,
+        beside the writer)."""
+        return [e["pose"] for e in read(self.path, repair=False)[1:] if lo <= e["seq"] < hi]
+
     def close(self) -> None:
         if self._journal is not None:
             self._journal.close()
             self._journal = None
 
 
-def recover(state_dir: Path, staleness: int, fsync: bool = False):
-    """Every session journalled in `state_dir`: (Track, SessionJournal) by robot id, each Track
-    as it was after the last frame journalled. A journal that does not read back is skipped
-    (and said): its robot starts a new session when it says hello."""
+def recover(state_dir: Path, staleness: int, fsync: bool = False, robots=None):
+    """Every session journalled in `state_dir` (or those of `robots`): (Track, SessionJournal)
+    by robot id, each Track as it was after the last frame journalled. A journal that does
+    not read back is skipped (and said): its robot starts a new session when it says hello."""
     sessions = {}
     for path in sorted(state_dir.glob(f"*{SUFFIX}")):
         robot = path.name[: -len(SUFFIX)]
+        if robots is not None and robot not in robots:
+            continue
         try:
             journal = SessionJournal(state_dir, robot, fsync)
-            track = _replay(read(path), robot, staleness)
+            # Taking a robot over from another tracker: it may be finishing its last write.
+            track = _replay(read(path, settle_s=0.0 if robots is None else 0.05), robot, staleness)
         except (JournalError, wire.WireError, ValueError, KeyError, TypeError) as exc:
             log.error("robot %s: journal %s not recovered: %s", robot, path, exc)
             continue
@@ -107,6 +117,8 @@ def _replay(entries: list[dict], robot: str, staleness: int) -> Track | None:
     )
     for entry in entries[1:]:
         seq = entry["seq"]
+        if seq < track.next_seq:
+            continue  # written twice: two trackers served the robot for a moment (a handover)
         if seq != track.next_seq:
             raise ValueError(f"entry for frame {seq} where frame {track.next_seq} was next")
         frame = frame_from(wire.decode(entry["frame"], "frame"))

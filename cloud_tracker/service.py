@@ -17,13 +17,14 @@ import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
+from urllib.parse import parse_qs
 
 import numpy as np
 import zenoh
 
 from cloud_tracker.admission import WINDOW_S, Load
 from cloud_tracker.journal import SessionJournal, recover
-from cloud_tracker.track import Track
+from cloud_tracker.track import EARLY_FRAMES, RECENT_POSES, Track
 from cloud_tracker.workers import Shard, WorkerPool, run_shards, shard_bounds
 from fastslam.apps.viz import Series, send_series
 from fastslam.core.association import Association
@@ -36,6 +37,7 @@ from fastslam.core.state import weights_from_log
 from fastslam.core.tracking import conclude
 from fastslam.core.warmup import warm_up
 from fastslam.net import keys, wire
+from fastslam.net.membership import Membership
 from fastslam.net.messages import frame_from, record_fields, slices_fields, slices_from
 from fastslam.net.transport import (
     Counters,
@@ -70,8 +72,10 @@ class Tracker:
         fsync: bool = False,
         max_load: float = 0.7,
         max_burst_s: float = 0.04,
+        members: Membership | None = None,
     ) -> None:
         self.session = session
+        self.members = members  # None: this tracker serves every robot
         self.load = Load(max_load, max_burst_s)
         self.held: dict[str, object] = {}  # hellos awaiting admission, by key
         self.state_dir = state_dir  # None: no journals (a restart starts sessions again)
@@ -120,10 +124,21 @@ class Tracker:
             if item is None:
                 continue
             tag, obj = item
+            key = str(obj.key_expr)
+            try:
+                robot = keys.robot_of(key)
+            except ValueError as exc:
+                reject(log, self.counters, key, str(exc))
+                if tag == "hello":
+                    reply(obj, wire.ack(False, str(exc)))
+                continue
+            if not self._mine(robot):  # another tracker's robot: it answers
+                if tag == "hello":
+                    obj.drop()
+                continue
             if tag == "hello":
                 self._answer_hello(obj)
                 continue
-            key = str(obj.key_expr)
             start = time.perf_counter()
             observed = False
             try:
@@ -158,13 +173,31 @@ class Tracker:
         for query in held.values():
             self._answer_hello(query)
 
-    def recover(self) -> None:
-        """Continue every session journalled in the state directory; the mapper gets the
-        records it lacks first."""
-        for robot, (track, journal) in recover(self.state_dir, self.staleness, self.fsync).items():
+    def recover(self, robots=None) -> None:
+        """Continue the sessions journalled in the state directory (of this tracker's robots,
+        or of `robots`); the mapper gets the records it lacks first."""
+        found = recover(self.state_dir, self.staleness, self.fsync, robots)
+        for robot, (track, journal) in found.items():
+            if robots is None and not self._mine(robot):
+                journal.close()
+                continue
             self.tracks[robot], self.journals[robot] = track, journal
             self._declare_publisher(robot)
             self.records.put((robot, -1, None))
+
+    def _mine(self, robot: str) -> bool:
+        """Whether this tracker serves `robot`; if not, it lets go of a session it held (the
+        robot moved to another tracker, which reads the journal)."""
+        if self.members is None or self.members.mine(robot):
+            return True
+        if robot in self.tracks:
+            journal = self.journals.pop(robot, None)
+            if journal is not None:
+                journal.close()
+            self.tracks.pop(robot)
+            self._publishers.pop(robot, None)
+            log.info("robot %s: now tracked by %s", robot, self.members.owner(robot))
+        return False
 
     def _declare_publisher(self, robot: str) -> None:
         # Block rather than drop under congestion: a dropped pose costs the robot a resend.
@@ -182,6 +215,9 @@ class Tracker:
         model = wire.robot_from(msg)
         prior = (msg["prior_map"], msg["prior_map_sha256"])
         tr = self.tracks.get(robot)
+        if msg["resume"] and tr is None and self.state_dir is not None:
+            self.recover({robot})  # taken over from another tracker: its journal, if any
+            tr = self.tracks.get(robot)
         if msg["resume"] and tr is not None and (tr.model, tr.prior) == (model, prior):
             log.info("robot %s: session resumed at frame %d", robot, tr.next_seq)
             return self._welcome(tr)
@@ -247,6 +283,11 @@ class Tracker:
         msg = wire.decode(payload_bytes(sample), "frame")
         frame = frame_from(msg)
         tr = self.tracks.get(robot)
+        if tr is None and self.state_dir is not None:
+            self.recover({robot})  # taken over from another tracker: its journal, if any
+            tr = self.tracks.get(robot)
+            if tr is not None:
+                self.load.admit(robot, 0.0)
         if tr is None:
             raise wire.WireError(f"frame {frame.seq} from robot {robot!r} before its hello")
         self.load.heard(robot)
@@ -258,11 +299,24 @@ class Tracker:
             raise wire.WireError(f"frame {frame.seq} repeated (next is {tr.next_seq})")
         if frame.seq > tr.next_seq:
             # Frames from one publisher arrive in order; a gap means a lost frame, which the
-            # robot sends again, and the ones after it with it.
-            self.counters.add("out_of_order_frames")
-            raise wire.WireError(f"frame {frame.seq} out of order (next is {tr.next_seq})")
+            # robot sends again: the ones after it wait here for it (selective repeat).
+            if frame.seq in tr.early:
+                return False
+            if len(tr.early) >= EARLY_FRAMES:
+                self.counters.add("out_of_order_frames")
+                raise wire.WireError(f"frame {frame.seq} out of order (next is {tr.next_seq})")
+            self.counters.add("early_frames")
+            tr.early[frame.seq] = (frame, payload_bytes(sample))
+            return False
+        observed = frame.z.shape[0] > 0
         self._process(tr, frame, payload_bytes(sample))
-        return frame.z.shape[0] > 0
+        while tr.next_seq in tr.early and self.tracks.get(robot) is tr:
+            frame, data = tr.early.pop(tr.next_seq)
+            observed |= frame.z.shape[0] > 0
+            self._process(tr, frame, data)
+        for seq in [s for s in tr.early if s < tr.next_seq]:
+            del tr.early[seq]
+        return observed
 
     VIEW_BATCH_FRAMES = 20
 
@@ -339,8 +393,8 @@ class Tracker:
         if journal is not None:
             journal.frame(frame.seq, frame_data, pose, record)
         tr.next_seq = frame.seq + 1
-        tr.remember_pose(frame.seq, pose)
-        with self._poses_lock:
+        with self._poses_lock:  # the pose query thread reads both
+            tr.remember_pose(frame.seq, pose)
             self._latest[tr.robot] = pose
         self._publishers[tr.robot].put(pose)
         if record is not None:
@@ -419,7 +473,8 @@ class Tracker:
                 )
             except Refused as exc:
                 log.warning("robot %s, frame %d: %s", tr.robot, frame.seq, exc)
-                if str(exc).split(": ", 1)[-1].startswith(wire.NO_SESSION):
+                detail = str(exc).split(": ", 1)[-1]
+                if detail.startswith((wire.NO_SESSION, wire.RECORDS_MISSING)):
                     if tr.robot not in self.journals:
                         # Its maps are gone and nothing here can restore them: the session
                         # ends, the robot finds out (frames refused) and starts it again.
@@ -514,9 +569,64 @@ class Tracker:
             except ValueError as exc:
                 reply(query, wire.ack(False, str(exc)))
                 continue
+            if self.members is not None and not self.members.mine(robot):
+                query.drop()  # another tracker's robot: it answers
+                continue
+            params = {k: v[-1] for k, v in parse_qs(str(query.parameters)).items()}
+            if "from" in params:
+                try:
+                    reply(query, self._pose_history(robot, params))
+                except (ValueError, wire.WireError) as exc:
+                    reject(log, self.counters, str(query.key_expr), str(exc))
+                    reply(query, wire.ack(False, str(exc)))
+                continue
             with self._poses_lock:
                 data = self._latest.get(robot)
             reply(query, data if data is not None else wire.ack(False, f"no pose of {robot}"))
+
+    POSE_PAGE = 2000
+
+    def _pose_history(self, robot: str, params: dict[str, str]) -> bytes:
+        """`poses` of frames from..from+count-1 (count at most POSE_PAGE), every one of them
+        or a refusal: from the session's journal, or without one the last RECENT_POSES."""
+        try:
+            lo, count = int(params["from"]), int(params.get("count", self.POSE_PAGE))
+        except ValueError:
+            raise ValueError(f"pose parameters must be integers: {params}") from None
+        if lo < 0 or not 0 < count <= self.POSE_PAGE:
+            raise ValueError(f"pose page from={lo} count={count} out of range")
+        tr = self.tracks.get(robot)
+        if tr is None:
+            raise ValueError(f"no session of {robot}")
+        hi = min(lo + count, tr.next_seq)
+        journal = self.journals.get(robot)
+        if journal is not None:
+            data = journal.poses(lo, hi)
+        else:
+            with self._poses_lock:
+                data = [tr.recent_poses[s] for s in range(lo, hi) if s in tr.recent_poses]
+        if len(data) != max(hi - lo, 0):
+            raise ValueError(
+                f"poses {lo}..{hi - 1} of {robot} are not all kept here (without --state-dir "
+                f"the tracker keeps the last {RECENT_POSES})"
+            )
+        msgs = [wire.decode(d, "pose") for d in data]
+        col = lambda name, dtype=float: np.array([m[name] for m in msgs], dtype=dtype)  # noqa: E731
+        return wire.encode(
+            "poses",
+            {
+                "robot": robot,
+                "seq": col("seq", np.int64),
+                "t_s": col("t_s"),
+                "mean": col("mean").reshape(-1, 3),
+                "cov": col("cov").reshape(-1, 3, 3),
+                "map_seq": col("map_seq", np.int64),
+                "resampled": col("resampled", bool),
+                "tracker_s": col("tracker_s"),
+                "workers_s": col("workers_s"),
+                "map_wait_s": col("map_wait_s"),
+            },
+        )
 
 
 def run(
@@ -546,7 +656,21 @@ def run(
     stop = stop or threading.Event()
     warm_up()  # compiled kernels ready before this service says it is
     session = open_client(connect, config_file)
-    tracker = Tracker(session, cfg, staleness, stop, job_timeout_s, viz, state_dir, fsync, max_load)
+    service_id = service_id or f"t{uuid.uuid4().hex[:8]}"
+    members = Membership(session, "tracker", service_id)
+    tracker = Tracker(
+        session,
+        cfg,
+        staleness,
+        stop,
+        job_timeout_s,
+        viz,
+        state_dir,
+        fsync,
+        max_load,
+        max_burst_s,
+        members,
+    )
     if state_dir is not None:
         state_dir.mkdir(parents=True, exist_ok=True)
         tracker.recover()
@@ -559,11 +683,11 @@ def run(
         # Declared entities live as long as their Python objects: hold them.
         held += [
             session.declare_queryable(keys.ALL_SESSIONS, tracker.inbox.callback("hello")),
-            session.declare_subscriber(keys.ALL_FRAMES, tracker.inbox.callback("frame")),
-            session.declare_queryable(keys.ALL_POSES, tracker.pose_queries.callback("pose")),
-            session.liveliness().declare_token(
-                keys.service_token("tracker", service_id or f"t{uuid.uuid4().hex[:8]}")
+            session.declare_subscriber(
+                keys.ALL_FRAMES, tracker.inbox.callback("frame", bounded=True)
             ),
+            session.declare_queryable(keys.ALL_POSES, tracker.pose_queries.callback("pose")),
+            session.liveliness().declare_token(keys.service_token("tracker", service_id)),
         ]
         for t in threads:
             t.start()
@@ -584,6 +708,8 @@ def run(
         for journal in tracker.journals.values():
             journal.close()
         session.close()
+    if tracker.inbox.dropped:
+        tracker.counters.add("frames_dropped_behind", tracker.inbox.dropped)
     return TrackerStats(
         {r: t.next_seq for r, t in tracker.tracks.items()}, tracker.counters.snapshot()
     )

@@ -12,6 +12,8 @@ from fastslam.core.config import FilterConfig, RobotModel
 # Poses kept to answer a frame sent again (its pose was lost); frames further back than this
 # are not resent by a robot that waits `resend_s` for each.
 RECENT_POSES = 4096
+# Frames that arrived after a gap (a lost frame), kept until the robot sends the lost one.
+EARLY_FRAMES = 4096
 
 
 @dataclass
@@ -30,6 +32,7 @@ class Track:
     next_seq: int = 0
     record_seqs: deque[int] = field(default_factory=deque)
     recent_poses: OrderedDict[int, bytes] = field(default_factory=OrderedDict)
+    early: dict[int, tuple] = field(default_factory=dict)  # seq: (Frame, its bytes)
 
     @staticmethod
     def start(robot: str, model: RobotModel, cfg: FilterConfig, prior: tuple[str, str]) -> Track:

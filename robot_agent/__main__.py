@@ -40,6 +40,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="start from this map (map.json); in the cloud, the mapper's --maps-dir holds a "
         "file of the same name and content",
     )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="started again after being killed: continue the session the cloud has (its "
+        "earlier poses from the tracker; a new run if it has none)",
+    )
     policy = parser.add_argument_group("offloading")
     policy.add_argument(
         "--policy",
@@ -144,6 +150,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                     deadline_s=deadline_s,
                     fallback_cfg=onboard_cfg if args.policy == "deadline" else None,
                     prior_map=args.prior_map,
+                    resume=args.resume,
                 )
             except SessionRefused as exc:
                 print(f"{args.robot_id}: the cloud refused the session: {exc}", file=sys.stderr)

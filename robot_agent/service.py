@@ -4,12 +4,14 @@ as `fastslam run` (plus latency.csv) for the run it drove.
 It says hello with its own description (motion and sensor model, noise, initial pose), so the
 cloud needs no copy of its configuration. Frames go out at the sensor's pace scaled by the
 real-time factor (0: lock-step, each frame once the previous pose is back). A frame whose
-pose does not come back within `resend_s` is sent again (the tracker ignores repeats and
-re-publishes their pose), so a lost message delays a step but never loses one. While nothing
-comes back the resends back off (doubling, up to 8 x `resend_s`), and after two unanswered
-rounds the robot asks the tracker, off its own thread, where it has the session (a hello that
-resumes): a tracker that restarted from its journal answers with the frame it takes next, one
-that lost the session starts it again from frame 0, and the robot sends from there. Either way
+pose does not come back within the resend timeout (`resend_s`, or the measured round trip
+when the cloud is slower) is sent again (the tracker ignores repeats and re-publishes their
+pose, and keeps the frames after a gap until the lost one comes), so a lost message delays a
+step but never loses one. While the oldest frame's pose does not come the resends back off
+(doubling, up to 8 x), and after two unanswered rounds the robot asks the tracker, off its
+own thread, where it has the session (a hello that resumes): a tracker that restarted from
+its journal answers with the frame it takes next, one that lost the session starts it again
+from frame 0, and the robot sends from there. Either way
 the run ends with every pose, the same as without the fault.
 """
 
@@ -61,6 +63,7 @@ FALLBACK_MAP_RADIUS_M = 300.0
 # where it has the session.
 MAX_BACKOFF_DOUBLINGS = 3
 PROBE_AFTER_ROUNDS = 2
+RESEND_BURST = 32  # frames sent again at one timeout, at most
 PROBE_TIMEOUT_S = 2.0
 
 LATENCY_COLUMNS = (
@@ -121,9 +124,10 @@ class RobotRun:
 
 
 def decision_for(source: str, used_latency_s: float, deadline_s: float | None) -> str:
-    """`cloud` or `onboard` by where the estimate came from; `late` for a cloud pose used
-    after the deadline (the `cloud` policy waits for it however late; the `deadline` policy
-    only when its own thread ran past the deadline and found the cloud's pose there)."""
+    """`cloud`, `onboard` or `resumed` (taken before a restart, `--resume`) by where the
+    estimate came from; `late` for a cloud pose used after the deadline (the `cloud` policy
+    waits for it however late; the `deadline` policy only when its own thread ran past the
+    deadline and found the cloud's pose there)."""
     if source == "cloud" and deadline_s is not None and used_latency_s > deadline_s:
         return "late"
     return source
@@ -230,7 +234,8 @@ class _Link:
         self.outstanding: dict[int, object] = {}  # frames sent whose pose is not back
         self.last_sent: dict[int, float] = {}
         self.frames: dict[int, object] = {}  # every frame sent, to send again from a tracker's
-        self.quiet_rounds = 0  # resend rounds since the last pose came back
+        self.quiet_rounds = 0  # resend rounds since the oldest outstanding frame changed
+        self.timer_seq, self.timer_t = -1, 0.0  # the oldest outstanding frame, since when
         # Smoothed round trip and its variation (Jacobson's, as TCP's RFC 6298), from frames
         # sent once (Karn: a resent frame's round trip is ambiguous).
         self.srtt_s: float | None = None
@@ -309,7 +314,6 @@ class _Link:
         seq = msg["seq"]
         if seq not in self.sent:
             return
-        self.quiet_rounds = 0
         if seq in self.poses:  # sent again to a tracker that starts from an earlier frame
             self.outstanding.pop(seq, None)
             return
@@ -350,12 +354,14 @@ class _Link:
     def rewind(self, next_seq: int) -> None:
         """The tracker takes frame `next_seq` next: every frame sent from there on goes again,
         at once, in order (poses the robot has are kept; the tracker's repeat them)."""
-        again = [seq for seq in self.frames if seq >= next_seq and seq not in self.outstanding]
+        again = sorted(seq for seq in self.frames if seq >= next_seq)
         for seq in again:
             self.outstanding[seq] = self.frames[seq]
-        if self.outstanding:
-            self.last_sent[min(self.outstanding)] = -np.inf
+        for seq in again:
+            if seq in self.outstanding:  # sending may take poses in
+                self.send(self.frames[seq])
         self.quiet_rounds = 0
+        self.timer_t = self.now()
 
 
 class _Prober:
@@ -411,6 +417,7 @@ def run(
     fallback_cfg: FilterConfig | None = None,
     map_refresh_s: float = 2.0,
     prior_map: Path | None = None,
+    resume: bool = False,
 ) -> RobotRun | None:
     """Drive one run through the cloud (the `cloud` policy); None if stopped before it ended.
     `uplink` and `downlink` model the robot's network link (default: ideal). The robot's CPU
@@ -422,7 +429,12 @@ def run(
 
     `prior_map`: the session starts from this map file; the hello names it by its file name
     and SHA-256, which the mapper finds in its maps directory. Raises SessionRefused if the
-    cloud refuses the session (the reason in the message)."""
+    cloud refuses the session (the reason in the message).
+
+    `resume`: a robot started again after it was killed continues the session the cloud has:
+    the poses of the frames the tracker already took come from it (`decision` "resumed" in
+    latency.csv, no latency), and the robot sends from the frame the tracker takes next. If
+    the cloud has no such session, the run starts from the beginning."""
     if realtime_factor < 0:
         raise ValueError(f"realtime factor must be >= 0, got {realtime_factor}")
     keys.check_name(robot_id)
@@ -448,7 +460,7 @@ def run(
             **wire.robot_fields(recording.robot),
             **prior,
         }
-        hello = wire.encode("hello", {**description, "resume": False})
+        hello = wire.encode("hello", {**description, "resume": resume})
         link.prober = _Prober(
             session, robot_id, wire.encode("hello", {**description, "resume": True})
         )
@@ -461,6 +473,18 @@ def run(
         if welcome is None:
             return None
         cfg = wire.filter_from(welcome)
+        start_at = welcome["next_seq"]
+        if start_at and not resume:
+            raise wire.WireError(f"welcome: a new session starting at frame {start_at}")
+        if start_at > len(recording.frames):
+            raise SessionRefused(
+                f"the cloud's session is at frame {start_at}, this run has "
+                f"{len(recording.frames)} frames: not the same run"
+            )
+        if start_at:
+            if not _resume_from(session, link, robot_id, start_at, stop):
+                return None
+            log.info("robot %s: resumed, the cloud had frames 0-%d", robot_id, start_at - 1)
         log.info(
             "robot %s: welcomed (%d particles), %d frames to send",
             robot_id,
@@ -474,6 +498,9 @@ def run(
                 raise ValueError("the deadline policy needs a deadline")
             fallback = Fallback(recording.robot, fallback_cfg, cpu_factor)
             decider = Decider(deadline_s, fallback)
+            for seq in range(start_at):
+                pr = link.poses[seq]
+                decider.used[seq] = (pr.mean, pr.cov, "resumed", np.nan)
             refresher = threading.Thread(
                 target=_refresh_map,
                 args=(session, robot_id, fallback, link, map_refresh_s, refresh_stop),
@@ -481,7 +508,7 @@ def run(
             )
             refresher.start()
         start, cpu0 = time.perf_counter(), time.process_time()
-        streamed = _stream(link, recording, realtime_factor, resend_s, stop, decider)
+        streamed = _stream(link, recording, realtime_factor, resend_s, stop, decider, start_at)
         if view is not None:
             view.flush()
         if not streamed:
@@ -498,6 +525,43 @@ def run(
             refresher.join(timeout=5.0)
         session.close()
     return _finish(recording, cfg, link, landmarks, wall_s, out_dir, counters, deadline_s, decider)
+
+
+def _resume_from(session, link: _Link, robot_id: str, next_seq: int, stop) -> bool:
+    """The cloud's poses of frames 0 .. next_seq - 1 into `link`, page by page (False if
+    stopped). Raises SessionRefused if the tracker no longer has them all."""
+    seq = 0
+    while seq < next_seq:
+        try:
+            msg = request_until(
+                session,
+                keys.pose(robot_id),
+                b"",
+                "poses",
+                stop,
+                what="the earlier poses",
+                parameters=f"from={seq}&count={min(2000, next_seq - seq)}",
+            )
+        except Refused as exc:
+            raise SessionRefused(f"cannot resume: {exc}") from None
+        if msg is None:
+            return False
+        if msg["seq"].size == 0 or msg["seq"][0] != seq:
+            raise SessionRefused(f"cannot resume: the tracker sent poses from {msg['seq'][:1]}")
+        for i, s in enumerate(msg["seq"]):
+            link.poses[int(s)] = PoseRecord(
+                msg["mean"][i],
+                msg["cov"][i],
+                np.nan,
+                msg["tracker_s"][i],
+                msg["workers_s"][i],
+                msg["map_wait_s"][i],
+                int(msg["map_seq"][i]),
+                bool(msg["resampled"][i]),
+            )
+        seq = int(msg["seq"][-1]) + 1
+    link.newest_pose = next_seq - 1
+    return True
 
 
 def _refresh_map(session, robot_id, fallback: Fallback, link: _Link, every_s, stop) -> None:
@@ -641,6 +705,8 @@ def run_onboard(
 
 
 def _latency_summary(rows: list[dict]) -> dict:
+    """Over the frames this process sent (not those of a resumed session's earlier run)."""
+    rows = [r for r in rows if np.isfinite(r["latency_s"])]
     obs = np.array([r["latency_s"] for r in rows if r["observations"]]) * 1e3
     every = np.array([r["latency_s"] for r in rows]) * 1e3
     pct = lambda v, q: float(np.percentile(v, q)) if v.size else float("nan")  # noqa: E731
@@ -704,13 +770,15 @@ def _stream(
     resend_s: float,
     stop: threading.Event,
     decider: Decider | None = None,
+    start_at: int = 0,
 ) -> bool:
+    """Send frames `start_at` onwards, paced; True once every frame has its pose."""
     frames = recording.frames
     if any(f.seq != i for i, f in enumerate(frames)):
         raise ValueError("frames must be numbered 0, 1, 2, ... in order")
-    t_first = frames[0].t_s if frames else 0.0
+    t_first = frames[start_at].t_s if start_at < len(frames) else 0.0
     origin = link.now()
-    for i, frame in enumerate(frames):
+    for i, frame in list(enumerate(frames))[start_at:]:
         if stop.is_set():
             return False
         if factor > 0:
@@ -728,22 +796,38 @@ def _stream(
 
 
 def _resend_overdue(link: _Link, resend_s: float) -> None:
-    """Go-back-N: when the oldest outstanding frame has waited `resend_s` since it was last
-    sent, send it and every outstanding frame after it again, in order (the tracker takes
-    frames strictly in order, so the ones after a lost frame were refused too)."""
+    """Selective repeat, with one timer on the oldest outstanding frame (as TCP's, RFC 6298):
+    when the oldest frame whose pose is not back has not changed for the resend timeout, send
+    it again with the outstanding frames after it that were last sent longer ago than that
+    (at most RESEND_BURST; the tracker keeps frames that come after a gap, so only lost ones
+    need sending), and double the timeout until the oldest changes. A cloud that is slow
+    rather than lossy therefore sees a few resends, not a storm; after PROBE_AFTER_ROUNDS
+    rounds the robot asks the tracker where it has the session, and a tracker that lacks
+    frames (it restarted) gets every one from the frame it names."""
     welcome = link.prober.take() if link.prober is not None else None
     if welcome is not None:
         log.info("the tracker takes frame %d next: sending from there", welcome["next_seq"])
         link.rewind(welcome["next_seq"])
     if not link.outstanding:
         return
+    now = link.now()
     oldest = min(link.outstanding)
-    if link.now() - link.last_sent[oldest] <= link.resend_after_s(resend_s):
+    if oldest != link.timer_seq:  # progress: the timer starts again
+        link.timer_seq, link.timer_t, link.quiet_rounds = oldest, now, 0
+    timeout_s = link.resend_after_s(resend_s)
+    if now - link.timer_t <= timeout_s:
         return
+    base_s = timeout_s / 2 ** min(link.quiet_rounds, MAX_BACKOFF_DOUBLINGS)
     link.quiet_rounds += 1
+    link.timer_t = now
     if link.quiet_rounds >= PROBE_AFTER_ROUNDS and link.prober is not None:
         link.prober.ask()
-    for _, frame in sorted(link.outstanding.items()):  # a copy: sending may take poses in
+    due = [
+        f
+        for seq, f in sorted(link.outstanding.items())  # a copy: sending may take poses in
+        if seq == oldest or now - link.last_sent[seq] > base_s
+    ]
+    for frame in due[:RESEND_BURST]:
         link.send(frame)
 
 
@@ -809,7 +893,7 @@ def _finish(
             f.seq: (
                 link.poses[f.seq].mean,
                 link.poses[f.seq].cov,
-                "cloud",
+                "cloud" if f.seq in link.sent else "resumed",
                 link.poses[f.seq].received_s,
             )
             for f in frames
@@ -829,13 +913,14 @@ def _finish(
         lag = sum(1 for s in records[-64:] if s > pr.map_seq) if f.z.shape[0] else 0
         if f.z.shape[0]:
             records.append(f.seq)
-        latency = pr.received_s - link.sent[f.seq]
+        sent = link.sent.get(f.seq, np.nan)  # none: resumed, taken before this process ran
+        latency = pr.received_s - sent
         rows.append(
             {
                 "seq": f.seq,
                 "t_s": f.t_s,
                 "observations": f.z.shape[0],
-                "sent_s": link.sent[f.seq],
+                "sent_s": sent,
                 "received_s": pr.received_s,
                 "latency_s": latency,
                 "compute_s": pr.tracker_s,
@@ -844,10 +929,8 @@ def _finish(
                 "transport_s": max(latency - pr.tracker_s, 0.0),
                 "map_seq": pr.map_seq,
                 "map_lag": lag,
-                "decision": decision_for(
-                    used[f.seq][2], used[f.seq][3] - link.sent[f.seq], deadline_s
-                ),
-                "used_latency_s": used[f.seq][3] - link.sent[f.seq],
+                "decision": decision_for(used[f.seq][2], used[f.seq][3] - sent, deadline_s),
+                "used_latency_s": used[f.seq][3] - sent,
                 "deadline_miss": int(deadline_s is not None and latency > deadline_s),
                 "resends": link.resends.get(f.seq, 0),
             }

@@ -3,6 +3,9 @@ line: the run ends with every pose and equals the fault-free (onboard) run to 1e
 tracker's journal (`--state-dir`) carries the sessions over; the robot finds the new tracker by
 itself."""
 
+import csv
+import re
+
 import pytest
 
 from tests.cloud_harness import Cloud, PoseWatch, assert_same_run, onboard, wait_until
@@ -100,4 +103,31 @@ def test_router_killed_and_started_again(cloud, tmp_path):
     finally:
         watch.close()
     assert at_kill < FRAMES - 200, "the kill came too late to test anything"
+    assert_same_run(tmp_path / "out", onboard(MAX_TIME_S, PARTICLES, SEED, "known"))
+
+
+def test_robot_killed_and_started_again_with_resume(cloud, tmp_path):
+    """The robot killed mid-run; started again with --resume it takes its earlier poses from
+    the tracker's journal and sends from the frame the tracker takes next."""
+    cloud.service("tracker", *tracker_args(tmp_path / "state"))
+    watch = PoseWatch(cloud)
+    try:
+        cloud.robot(tmp_path / "out", MAX_TIME_S, SEED, "--realtime-factor", 4)
+        wait_until(lambda: watch.seq >= 300, 90.0, "the run to get going")
+        cloud.kill("robot")
+        at_kill = watch.seq
+        cloud.robot(
+            tmp_path / "out", MAX_TIME_S, SEED, "--realtime-factor", 4, "--resume", name="robot2"
+        )
+        assert cloud.wait("robot2", 180.0) == 0, cloud.tails()
+    finally:
+        watch.close()
+    assert at_kill < FRAMES - 200, "the kill came too late to test anything"
+    resumed = re.search(r"resumed, the cloud had frames 0-(\d+)", cloud.log("robot2"))
+    assert resumed and int(resumed.group(1)) >= at_kill
+    with open(tmp_path / "out" / "latency.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    decisions = [r["decision"] for r in rows]
+    n = int(resumed.group(1)) + 1
+    assert decisions[:n] == ["resumed"] * n and set(decisions[n:]) == {"cloud"}
     assert_same_run(tmp_path / "out", onboard(MAX_TIME_S, PARTICLES, SEED, "known"))

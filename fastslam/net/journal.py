@@ -11,6 +11,7 @@ that what is appended next follows a whole one.
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -23,11 +24,27 @@ class JournalError(ValueError):
     """A journal that is not a sequence of msgpack maps (not a torn tail: damage)."""
 
 
-def read(path: Path) -> list[dict[str, Any]]:
-    """Every whole entry of the journal at `path` (none if there is no file), in order; a torn
-    last entry is cut off the file."""
+def read(path: Path, repair: bool = True, settle_s: float = 0.0) -> list[dict[str, Any]]:
+    """Every whole entry of the journal at `path` (none if there is no file), in order.
+
+    A torn last entry is cut off the file with `repair` (a reader beside a live writer must
+    not repair: what looks torn to it is an entry being written). `settle_s`: a reader that
+    takes a journal over from another process, which may still be finishing a write, reads
+    a torn tail again after this long before it repairs it."""
+    entries, whole, size = _entries(path)
+    if whole < size and settle_s > 0:
+        time.sleep(settle_s)
+        entries, whole, size = _entries(path)
+    if repair and whole < size:  # a torn tail: the unpacker waits for the rest, never come
+        with open(path, "r+b") as f:
+            f.truncate(whole)
+    return entries
+
+
+def _entries(path: Path) -> tuple[list[dict[str, Any]], int, int]:
+    """The whole entries, the bytes they span, the file's size."""
     if not path.exists():
-        return []
+        return [], 0, 0
     size = path.stat().st_size
     entries: list[dict[str, Any]] = []
     whole = 0
@@ -43,10 +60,7 @@ def read(path: Path) -> list[dict[str, Any]]:
             if isinstance(exc, JournalError):
                 raise
             raise JournalError(f"{path}: entry {len(entries)} does not decode: {exc}") from None
-    if whole < size:  # a torn tail: the unpacker waits for the rest, which never came
-        with open(path, "r+b") as f:
-            f.truncate(whole)
-    return entries
+    return entries, whole, max(size, whole)
 
 
 class Journal:

@@ -90,14 +90,27 @@ def reject(logger: logging.Logger, counters: Counters, key: str, reason: str) ->
 
 class Inbox:
     """One queue fed by any number of Zenoh callbacks, drained by the service's own thread.
-    Items are `(tag, sample_or_query)`."""
+    Items are `(tag, sample_or_query)`. A bounded callback drops what arrives while
+    `max_queued` items wait (counted in `dropped`): a service that falls behind loses
+    frames, which their senders send again, instead of its memory."""
 
-    def __init__(self) -> None:
+    def __init__(self, max_queued: int = 10_000) -> None:
         self._queue: queue.Queue[tuple[str, Any]] = queue.Queue()
+        self.max_queued = max_queued
+        self.dropped = 0
 
-    def callback(self, tag: str) -> Callable[[Any], None]:
+    def callback(self, tag: str, bounded: bool = False) -> Callable[[Any], None]:
         put = self._queue.put
-        return lambda item: put((tag, item))
+        if not bounded:
+            return lambda item: put((tag, item))
+
+        def put_bounded(item) -> None:
+            if self._queue.qsize() >= self.max_queued:
+                self.dropped += 1  # one callback thread per subscriber: no race on the count
+                return
+            put((tag, item))
+
+        return put_bounded
 
     def get(self, timeout_s: float) -> tuple[str, Any] | None:
         try:
@@ -114,7 +127,8 @@ def answer_queries(
     counters: Counters,
 ) -> None:
     """Answer the queries in `inbox` until `stop`: `handlers[tag](query, key)` returns the
-    reply; a WireError or ValueError is counted, logged and answered with a refusal."""
+    reply (None: none, the query is another instance's); a WireError or ValueError is
+    counted, logged and answered with a refusal."""
     while not stop.is_set():
         item = inbox.get(0.2)
         if item is None:
@@ -126,6 +140,9 @@ def answer_queries(
         except (wire.WireError, ValueError) as exc:
             reject(logger, counters, key, str(exc))
             answer = wire.ack(False, str(exc))
+        if answer is None:  # not this instance's robot: another one answers
+            query.drop()
+            continue
         reply(query, answer)
 
 
@@ -151,11 +168,22 @@ def request(
     timeout_s: float,
     parameters: str = "",
 ) -> wire.Message | None:
-    """One query to a single queryable; its decoded reply, or None (no reply, a timeout, an
-    error reply or an invalid reply, each logged). A refusal (`ack` with ok false) raises."""
+    """One query; its decoded reply, or None (no reply, a timeout, only error or invalid
+    replies, each logged). The query goes to every matching queryable (instances that do not
+    serve the robot answer nothing, fastslam.net.membership); an answer wins over a refusal
+    (`ack` with ok false). A refusal is returned where an `ack` is expected, else raises
+    Refused."""
     kinds = (expected,) if isinstance(expected, str) else tuple(expected)
     selector = f"{key}?{parameters}" if parameters else key
-    for answer in session.get(selector, payload=data, timeout=timeout_s):
+    refusal = None
+    replies = session.get(
+        selector,
+        payload=data,
+        timeout=timeout_s,
+        target=zenoh.QueryTarget.ALL,
+        consolidation=zenoh.ConsolidationMode.NONE,
+    )
+    for answer in replies:
         if answer.ok is None:
             log.debug("error reply on %s: %s", key, payload_bytes(answer.err)[:200])
             continue
@@ -164,9 +192,14 @@ def request(
         except wire.WireError as exc:
             log.warning("invalid reply on %s: %s", key, exc)
             continue
-        if msg.kind == "ack" and "ack" not in kinds:
-            raise Refused(f"{key}: {msg['detail']}")
+        if msg.kind == "ack" and not msg["ok"]:
+            refusal = refusal or msg
+            continue
         return msg
+    if refusal is not None:
+        if "ack" in kinds:
+            return refusal
+        raise Refused(f"{key}: {refusal['detail']}")
     return None
 
 

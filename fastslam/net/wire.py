@@ -157,6 +157,22 @@ SCHEMAS: dict[str, Schema] = {
         },
         max_bytes=64 * 1024,
     ),
+    # tracker -> anyone (fastslam/<robot>/pose?from=S&count=N): the poses of frames S .. S+K-1
+    # (a robot started again with --resume writes its whole run from them).
+    "poses": Schema(
+        {
+            "robot": Str(name=True),
+            "seq": Arr(I8, ("K",), lo=0),
+            "t_s": Arr(F8, ("K",)),
+            "mean": Arr(F8, ("K", 3)),
+            "cov": Arr(F8, ("K", 3, 3)),
+            "map_seq": Arr(I8, ("K",), lo=-1),
+            "resampled": Arr(B1, ("K",)),
+            "tracker_s": Arr(F8, ("K",)),
+            "workers_s": Arr(F8, ("K",)),
+            "map_wait_s": Arr(F8, ("K",)),
+        }
+    ),
     # tracker -> mapper (fastslam/<robot>/mapper/start): open the robot's maps; `resume` keeps
     # the maps the mapper has for this same session (else they start again).
     "start": Schema(
@@ -520,6 +536,8 @@ def prior_fields(name: str = "", sha256: str = "") -> dict[str, Any]:
 # The start of a refusal's detail when the mapper holds no maps of the robot (it restarted):
 # the tracker then opens them again and sends its records (cloud_tracker.journal).
 NO_SESSION = "no session for robot"
+# Likewise when records the tracker sent never arrived (another mapper instance took them).
+RECORDS_MISSING = "records missing for robot"
 
 
 def ack(ok: bool = True, detail: str = "") -> bytes:
