@@ -156,6 +156,20 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
         }
     if kind == "start":
         return {"robot": "robot_1", "resume": False, **robot, **filt, **prior}
+    if kind == "poses":
+        k = 4
+        return {
+            "robot": "robot_1",
+            "seq": np.arange(20, 20 + k),
+            "t_s": 0.5 + 0.025 * np.arange(k),
+            "mean": rng.normal(size=(k, 3)),
+            "cov": _spd(rng, (k,), 3),
+            "map_seq": np.array([-1, 19, 19, 22]),
+            "resampled": np.array([False, True, False, False]),
+            "tracker_s": rng.uniform(0, 0.01, k),
+            "workers_s": rng.uniform(0, 0.01, k),
+            "map_wait_s": rng.uniform(0, 0.01, k),
+        }
     if kind == "started":
         return {"robot": "robot_1", "last_seq": 41}
     if kind == "slice_request":
