@@ -1,17 +1,18 @@
 """Soak: several robots for a long accelerated run; every service's memory stays flat, no frame
 is lost, latency stays steady.
 
-    python -m benchmarks.soak [--robots 4] [--minutes 30] [--realtime-factor 4]
+    python -m benchmarks.soak [--robots 4] [--minutes 30] [--realtime-factor 3]
                               [--particles 50] [--sample-s 5]
 
 A generated world (`fastslam scenario`: 0.04 km², 150 landmarks, the route driven until it
 lasts `--minutes`), a router, a mapper, two workers and a tracker (journalling under
-`--state-dir`), each its own process on loopback, and `--robots` robots each driving the whole
-route at `--realtime-factor` times real time, started 1 s apart. Every `--sample-s` the
-resident memory (VmRSS) of every service is read from /proc. Reported: per service, the RSS
-at the start of the second half and at the end and its least-squares slope over the second
-half (MB per minute); per robot, the poses written against the frames sent and the
-observation-frame latency p95 in each quarter of its run.
+`--state-dir`, admission at its defaults), each its own process on loopback, and `--robots`
+robots each driving the whole route at `--realtime-factor` times real time, started 1 s
+apart. Every `--sample-s` the resident memory (VmRSS) of every service is read from /proc.
+Reported: per service, the RSS at the start of the second half and at the end and its
+least-squares slope over the second half (MB per minute); per robot, whether it was
+admitted, the poses written against the frames, and the observation-frame latency p95 in
+each quarter of its run.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import argparse
 import csv
 import json
 import math
+import re
 import tempfile
 import time
 from pathlib import Path
@@ -54,17 +56,12 @@ def world(path: Path, minutes: float) -> Path:
     return path
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--robots", type=int, default=4)
-    parser.add_argument("--minutes", type=float, default=30.0)
-    parser.add_argument("--realtime-factor", type=float, default=4.0)
-    parser.add_argument("--particles", type=int, default=50)
-    parser.add_argument("--sample-s", type=float, default=5.0)
-    args = parser.parse_args()
+def run(robots: int, minutes: float, factor: float, particles: int, sample_s: float) -> dict:
+    """One soak: {"frames", "wall_s", "t_s" (samples), "rss_mb" (service: samples),
+    "robots" (rows), "tracker_counters"}."""
     with tempfile.TemporaryDirectory() as tmp:
-        scenario = world(Path(tmp) / "soak.json", args.minutes)
-        frames = len(simulate(load_scenario(scenario), 1, max_time_s=60 * args.minutes).frames)
+        scenario = world(Path(tmp) / "soak.json", minutes)
+        frames = len(simulate(load_scenario(scenario), 1, max_time_s=60 * minutes).frames)
         cloud = Cloud(Path(tmp) / "logs")
         samples: list[tuple[float, dict[str, float]]] = []
         try:
@@ -76,16 +73,12 @@ def main() -> None:
                 "tracker",
                 "cloud_tracker",
                 "--particles",
-                args.particles,
+                particles,
                 "--state-dir",
                 Path(tmp) / "state",
-                "--max-load",
-                1.0,
-                "--max-burst-ms",
-                1000,
             )
             cloud.wait_log("tracker", "tracker ready", 60.0)
-            names = [f"robot{i + 1}" for i in range(args.robots)]
+            names = [f"robot{i + 1}" for i in range(robots)]
             start = time.monotonic()
             for seed, name in enumerate(names, 1):
                 cloud.service(
@@ -94,13 +87,13 @@ def main() -> None:
                     "--scenario",
                     scenario,
                     "--max-time-s",
-                    60 * args.minutes,
+                    60 * minutes,
                     "--seed",
                     seed,
                     "--robot-id",
                     name,
                     "--realtime-factor",
-                    args.realtime_factor,
+                    factor,
                     "--out",
                     Path(tmp) / name,
                 )
@@ -108,38 +101,62 @@ def main() -> None:
             while any(cloud.procs[n].poll() is None for n in names):
                 now = time.monotonic() - start
                 samples.append((now, {s: rss_mb(cloud.procs[s].pid) for s in SERVICES}))
-                time.sleep(args.sample_s)
+                time.sleep(sample_s)
             wall_s = time.monotonic() - start
             status = {n: cloud.wait(n, 60.0) for n in names}
-            rows = [_robot_row(Path(tmp) / n, n, status[n], frames) for n in names]
+            rows = [_robot_row(Path(tmp) / n, n, status[n], frames, cloud) for n in names]
+            cloud.stop("tracker")
+            counters = re.search(r"tracker stopped: .*? (\{.*\})", cloud.log("tracker"))
         finally:
             cloud.close()
-    t = np.array([s[0] for s in samples])
+    return {
+        "frames": frames,
+        "wall_s": wall_s,
+        "t_s": np.array([x[0] for x in samples]),
+        "rss_mb": {s: np.array([x[1][s] for x in samples]) for s in SERVICES},
+        "robots": rows,
+        "tracker_counters": counters.group(1) if counters else "",
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--robots", type=int, default=4)
+    parser.add_argument("--minutes", type=float, default=30.0)
+    parser.add_argument("--realtime-factor", type=float, default=3.0)
+    parser.add_argument("--particles", type=int, default=50)
+    parser.add_argument("--sample-s", type=float, default=5.0)
+    args = parser.parse_args()
+    got = run(args.robots, args.minutes, args.realtime_factor, args.particles, args.sample_s)
+    t, frames = got["t_s"], got["frames"]
     half = t >= t[-1] / 2
     print(
         f"{args.robots} robots x {args.minutes:g} min of a generated world (0.04 km², 150 "
         f"landmarks) at {args.realtime_factor:g} x real time, {args.particles} particles, "
-        f"2 workers; {wall_s / 60:.1f} min wall, RSS sampled every {args.sample_s:g} s\n"
+        f"2 workers; {got['wall_s'] / 60:.1f} min wall, RSS sampled every {args.sample_s:g} s\n"
     )
     print(
         "| service | RSS MB at half time | RSS MB at the end | slope over the second half MB/min |"
     )
     print("|---|---:|---:|---:|")
     for s in SERVICES:
-        mb = np.array([x[1][s] for x in samples])
+        mb = got["rss_mb"][s]
         print(
             f"| {s} | {mb[half][0]:.1f} | {mb[-1]:.1f} | "
             f"{slope_mb_per_min(t[half], mb[half]):+.2f} |"
         )
-    print("\n| robot | poses / frames | obs p95 ms by quarter of the run |")
-    print("|---|---|---|")
-    for r in rows:
-        print(f"| {r['robot']} | {r['poses']} / {frames} | {r['quarters']} |")
+    print("\n| robot | poses / frames | admitted | obs p95 ms by quarter of the run |")
+    print("|---|---|---|---|")
+    for r in got["robots"]:
+        print(f"| {r['robot']} | {r['poses']} / {frames} | {r['admitted']} | {r['quarters']} |")
+    print(f"\ntracker's counters: {got['tracker_counters']}")
 
 
-def _robot_row(out: Path, name: str, status: int, frames: int) -> dict:
+def _robot_row(out: Path, name: str, status: int, frames: int, cloud: Cloud) -> dict:
     if status != 0:
-        return {"robot": name, "poses": f"exit {status}", "quarters": ""}
+        refused = re.search(r"refused the session: (.*)", cloud.log(name))
+        why = refused.group(1) if refused else f"exit {status}"
+        return {"robot": name, "poses": 0, "admitted": why, "quarters": ""}
     tum = (out / "estimate.tum").read_text().splitlines()
     poses = sum(1 for line in tum if line and not line.startswith("#"))
     with open(out / "latency.csv") as fh:
@@ -148,6 +165,7 @@ def _robot_row(out: Path, name: str, status: int, frames: int) -> dict:
     return {
         "robot": name,
         "poses": poses,
+        "admitted": "yes",
         "quarters": ", ".join(f"{np.percentile(q, 95):.1f}" for q in quarters),
     }
 

@@ -302,7 +302,7 @@ class Tracker:
             # robot sends again: the ones after it wait here for it (selective repeat).
             if frame.seq in tr.early:
                 return False
-            if len(tr.early) >= EARLY_FRAMES:
+            if frame.seq >= tr.next_seq + EARLY_FRAMES:  # beyond the receive window
                 self.counters.add("out_of_order_frames")
                 raise wire.WireError(f"frame {frame.seq} out of order (next is {tr.next_seq})")
             self.counters.add("early_frames")

@@ -12,7 +12,8 @@ from fastslam.core.config import FilterConfig, RobotModel
 # Poses kept to answer a frame sent again (its pose was lost); frames further back than this
 # are not resent by a robot that waits `resend_s` for each.
 RECENT_POSES = 4096
-# Frames that arrived after a gap (a lost frame), kept until the robot sends the lost one.
+# Frames that arrived after a gap (a lost frame) are kept until the robot sends the lost one,
+# if they are within this many of the next frame (the receive window; beyond it, refused).
 EARLY_FRAMES = 4096
 
 
