@@ -145,10 +145,16 @@ def main() -> None:
             f"| {s} | {mb[half][0]:.1f} | {mb[-1]:.1f} | "
             f"{slope_mb_per_min(t[half], mb[half]):+.2f} |"
         )
-    print("\n| robot | poses / frames | admitted | obs p95 ms by quarter of the run |")
-    print("|---|---|---|---|")
+    print(
+        "\n| robot | poses / frames | admitted | obs p95 ms by quarter of the run "
+        "| of which in the tracker (p95) |"
+    )
+    print("|---|---|---|---|---|")
     for r in got["robots"]:
-        print(f"| {r['robot']} | {r['poses']} / {frames} | {r['admitted']} | {r['quarters']} |")
+        print(
+            f"| {r['robot']} | {r['poses']} / {frames} | {r['admitted']} | {r['quarters']} "
+            f"| {r.get('tracker', '')} |"
+        )
     print(f"\ntracker's counters: {got['tracker_counters']}")
 
 
@@ -156,17 +162,19 @@ def _robot_row(out: Path, name: str, status: int, frames: int, cloud: Cloud) -> 
     if status != 0:
         refused = re.search(r"refused the session: (.*)", cloud.log(name))
         why = refused.group(1) if refused else f"exit {status}"
-        return {"robot": name, "poses": 0, "admitted": why, "quarters": ""}
+        return {"robot": name, "poses": 0, "admitted": why, "quarters": "", "tracker": ""}
     tum = (out / "estimate.tum").read_text().splitlines()
     poses = sum(1 for line in tum if line and not line.startswith("#"))
     with open(out / "latency.csv") as fh:
-        obs = [float(r["latency_s"]) for r in csv.DictReader(fh) if int(r["observations"])]
-    quarters = np.array_split(np.array(obs) * 1e3, 4)
+        rows = [r for r in csv.DictReader(fh) if int(r["observations"])]
+    quarters = np.array_split(np.array([float(r["latency_s"]) for r in rows]) * 1e3, 4)
+    tracker = np.array_split(np.array([float(r["compute_s"]) for r in rows]) * 1e3, 4)
     return {
         "robot": name,
         "poses": poses,
         "admitted": "yes",
         "quarters": ", ".join(f"{np.percentile(q, 95):.1f}" for q in quarters),
+        "tracker": ", ".join(f"{np.percentile(q, 95):.1f}" for q in tracker),
     }
 
 
