@@ -2,7 +2,7 @@
 is lost, latency stays steady.
 
     python -m benchmarks.soak [--robots 4] [--minutes 30] [--realtime-factor 3]
-                              [--particles 50] [--sample-s 5]
+                              [--particles 50] [--sample-s 5] [--max-load 0.7]
 
 A generated world (`fastslam scenario`: 0.04 km², 150 landmarks, the route driven until it
 lasts `--minutes`), a router, a mapper, two workers and a tracker (journalling under
@@ -56,7 +56,14 @@ def world(path: Path, minutes: float) -> Path:
     return path
 
 
-def run(robots: int, minutes: float, factor: float, particles: int, sample_s: float) -> dict:
+def run(
+    robots: int,
+    minutes: float,
+    factor: float,
+    particles: int,
+    sample_s: float,
+    max_load: float = 0.7,
+) -> dict:
     """One soak: {"frames", "wall_s", "t_s" (samples), "rss_mb" (service: samples),
     "robots" (rows), "tracker_counters"}."""
     with tempfile.TemporaryDirectory() as tmp:
@@ -76,6 +83,8 @@ def run(robots: int, minutes: float, factor: float, particles: int, sample_s: fl
                 particles,
                 "--state-dir",
                 Path(tmp) / "state",
+                "--max-load",
+                max_load,
             )
             cloud.wait_log("tracker", "tracker ready", 60.0)
             names = [f"robot{i + 1}" for i in range(robots)]
@@ -126,8 +135,16 @@ def main() -> None:
     parser.add_argument("--realtime-factor", type=float, default=3.0)
     parser.add_argument("--particles", type=int, default=50)
     parser.add_argument("--sample-s", type=float, default=5.0)
+    parser.add_argument("--max-load", type=float, default=0.7, help="the tracker's --max-load")
     args = parser.parse_args()
-    got = run(args.robots, args.minutes, args.realtime_factor, args.particles, args.sample_s)
+    got = run(
+        args.robots,
+        args.minutes,
+        args.realtime_factor,
+        args.particles,
+        args.sample_s,
+        args.max_load,
+    )
     t, frames = got["t_s"], got["frames"]
     half = t >= t[-1] / 2
     print(
