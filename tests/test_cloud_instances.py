@@ -6,7 +6,7 @@ trackers share one journal directory) and every run still equals its onboard run
 from fastslam.net.membership import owner
 from tests.cloud_harness import Cloud, PoseWatch, assert_same_run, onboard, wait_until
 
-MAX_TIME_S = 30.0
+MAX_TIME_S = 60.0
 PARTICLES = 40
 FILTER_SEED = 4
 ROBOTS = {"robot1": 11, "robot2": 12, "robot3": 13}  # robot id: simulation seed
@@ -53,6 +53,10 @@ def test_robots_move_to_the_remaining_tracker_and_mapper(tmp_path):
                     4,
                     name=robot,
                 )
+            # Every robot admitted (after the first robot has settled) and streaming; then
+            # robot1's tracker and mapper go, while every run is under way.
+            for robot in ROBOTS:
+                cloud.wait_log(robot, "welcomed", 60.0)
             wait_until(lambda: watch.seq >= 300, 90.0, "robot1's run to get going")
             tracker, mapper = owner(TRACKERS, "robot1"), owner(MAPPERS, "robot1")
             cloud.kill(tracker)
@@ -70,6 +74,7 @@ def test_robots_move_to_the_remaining_tracker_and_mapper(tmp_path):
             assert f"robot {robot}: session started" in cloud.log(survivor)
         for robot in served[tracker]:
             assert f"robot {robot}: session started" not in cloud.log(survivor)
+            assert f"robot {robot}: session recovered at frame" in cloud.log(survivor)
     finally:
         cloud.close()
     for robot, seed in ROBOTS.items():
