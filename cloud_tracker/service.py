@@ -473,8 +473,7 @@ class Tracker:
                 )
             except Refused as exc:
                 log.warning("robot %s, frame %d: %s", tr.robot, frame.seq, exc)
-                detail = str(exc).split(": ", 1)[-1]
-                if detail.startswith((wire.NO_SESSION, wire.RECORDS_MISSING)):
+                if exc.detail.startswith((wire.NO_SESSION, wire.RECORDS_MISSING)):
                     if tr.robot not in self.journals:
                         # Its maps are gone and nothing here can restore them: the session
                         # ends, the robot finds out (frames refused) and starts it again.

@@ -119,8 +119,9 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     # Poses, latencies and decisions are logged live; the trajectories when the run ends.
     viz = open_rerun(args, parser)
     with stop_on_signals(threading.Event()) as stop:
-        if args.policy == "onboard":
-            done = run_onboard(
+
+        def onboard(cloud_refused: str | None = None):
+            return run_onboard(
                 recording,
                 onboard_cfg,
                 args.realtime_factor,
@@ -130,7 +131,11 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 args.robot_id,
                 viz,
                 prior,
+                cloud_refused=cloud_refused,
             )
+
+        if args.policy == "onboard":
+            done = onboard()
         else:
             try:
                 done = run(
@@ -160,18 +165,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                     return 1
                 # The deadline policy's promise is a pose by the deadline: onboard, then.
                 print(f"{args.robot_id}: running onboard instead", file=sys.stderr)
-                done = run_onboard(
-                    recording,
-                    onboard_cfg,
-                    args.realtime_factor,
-                    args.robot_cpu_factor,
-                    args.out,
-                    stop,
-                    args.robot_id,
-                    viz,
-                    prior,
-                    cloud_refused=str(exc),
-                )
+                done = onboard(cloud_refused=str(exc))
     if viz is not None:
         from fastslam.apps.viz import log_robot_run
 

@@ -209,11 +209,13 @@ class _Link:
         self,
         session,
         robot_id: str,
+        frames: list,
         counters: Counters,
         net: NetLink | None = None,
         view: LiveView | None = None,
     ) -> None:
         self.robot_id = robot_id
+        self.recording_frames = frames  # frame seq is its index: to send again from a seq
         self.view = view
         self.counters = counters
         self.net = net
@@ -233,7 +235,6 @@ class _Link:
         self.resends: dict[int, int] = {}
         self.outstanding: dict[int, object] = {}  # frames sent whose pose is not back
         self.last_sent: dict[int, float] = {}
-        self.frames: dict[int, object] = {}  # every frame sent, to send again from a tracker's
         self.quiet_rounds = 0  # resend rounds since the oldest outstanding frame changed
         self.timer_seq, self.timer_t = -1, 0.0  # the oldest outstanding frame, since when
         # Smoothed round trip and its variation (Jacobson's, as TCP's RFC 6298), from frames
@@ -252,7 +253,6 @@ class _Link:
         else:
             self.sent[frame.seq] = self.now()
             self.outstanding[frame.seq] = frame
-            self.frames[frame.seq] = frame
         self.last_sent[frame.seq] = self.now()
         data = wire.encode("frame", frame_fields(frame, self.now()))
         if self.net is None:
@@ -354,12 +354,11 @@ class _Link:
     def rewind(self, next_seq: int) -> None:
         """The tracker takes frame `next_seq` next: every frame sent from there on goes again,
         at once, in order (poses the robot has are kept; the tracker's repeat them)."""
-        again = sorted(seq for seq in self.frames if seq >= next_seq)
-        for seq in again:
-            self.outstanding[seq] = self.frames[seq]
-        for seq in again:
+        again = {seq: self.recording_frames[seq] for seq in self.sent if seq >= next_seq}
+        self.outstanding.update(again)
+        for seq in sorted(again):
             if seq in self.outstanding:  # sending may take poses in
-                self.send(self.frames[seq])
+                self.send(again[seq])
         self.quiet_rounds = 0
         self.timer_t = self.now()
 
@@ -450,7 +449,7 @@ def run(
         view = None
         if viz is not None:
             view = LiveView(viz, robot_id, recording, deadline_s, fallback_cfg is None)
-        link = _Link(session, robot_id, counters, net, view)
+        link = _Link(session, robot_id, recording.frames, counters, net, view)
         prior = wire.prior_fields()
         if prior_map is not None:
             prior = wire.prior_fields(prior_map.name, read_prior_map(prior_map)[1])

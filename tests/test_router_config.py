@@ -239,10 +239,11 @@ def test_secured_router_confines_a_robot_to_its_namespace():
 
 
 @contextmanager
-def router_process(*args: str) -> Iterator[tuple[subprocess.Popen, queue.Queue]]:
+def router_process(*args: str, cwd: Path = ROOT) -> Iterator[tuple[subprocess.Popen, queue.Queue]]:
+    """`fastslam router ARGS` run in `cwd`, with its stderr lines in a queue."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "fastslam", "router", *args],
-        cwd=ROOT,
+        cwd=cwd,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,

@@ -7,9 +7,6 @@ from __future__ import annotations
 
 import json
 import queue
-import subprocess
-import sys
-import threading
 from contextlib import ExitStack
 from pathlib import Path
 
@@ -28,6 +25,7 @@ from tests.test_router_config import (
     opened,
     put_until_received,
     round_trip,
+    router_process,
     samples_into,
     wait_for_line,
 )
@@ -169,27 +167,7 @@ def test_robot1_certificate_is_confined_to_robot1(certs):
 def test_router_process_reads_certs_relative_to_its_directory(certs):
     """`fastslam router --config secured_tls.json5` run where certs/ is, as the README says."""
     listen = tls_endpoint()
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "fastslam",
-            "router",
-            "--listen",
-            listen,
-            "--config",
-            str(CONFIGS / "secured_tls.json5"),
-        ],
-        cwd=certs,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    lines: queue.Queue = queue.Queue()
-    threading.Thread(target=lambda: [lines.put(x) for x in proc.stderr], daemon=True).start()
-    try:
+    config = str(CONFIGS / "secured_tls.json5")
+    with router_process("--listen", listen, "--config", config, cwd=certs) as (proc, lines):
         wait_for_line(lines, "listening on", proc)
         round_trip(tls_client(certs, listen, "cloud"), tls_client(certs, listen, "cloud"))
-    finally:
-        proc.kill()
-        proc.wait(timeout=5)

@@ -199,12 +199,16 @@ def request(
     if refusal is not None:
         if "ack" in kinds:
             return refusal
-        raise Refused(f"{key}: {refusal['detail']}")
+        raise Refused(key, refusal["detail"])
     return None
 
 
 class Refused(RuntimeError):
-    """The other side decoded the request and refused it."""
+    """The other side decoded the request and refused it; `detail` says why."""
+
+    def __init__(self, key: str, detail: str) -> None:
+        super().__init__(f"{key}: {detail}")
+        self.detail = detail
 
 
 def request_until(
