@@ -2,9 +2,12 @@
 
     python -m benchmarks.accuracy webmap --particles 100 --association known --seeds 10
     python -m benchmarks.accuracy mrclam --particles 100 --seeds 5 [--dataset DIR]
+    python -m benchmarks.accuracy victoria --particles 1 10 100 --seeds 3 [--dataset DIR]
 
 Each webmap run simulates the world with seed s and filters it with seed s (two independent
-streams); one line per run, then the mean, median and standard deviation of the ATE.
+streams); one line per run, then the mean, median and standard deviation of the ATE. Victoria
+Park runs unknown association (the data has no identities) and is scored against GPS.
+`--gate-accept`, `--gate-new` and `--existence-miss` override the filter's defaults.
 """
 
 from __future__ import annotations
@@ -14,31 +17,71 @@ import statistics
 from pathlib import Path
 
 from fastslam.core.config import FilterConfig
+from fastslam.core.frames import truncate
 from fastslam.evaluation.runner import evaluate, run_filter
 from fastslam.sources.mrclam import load_mrclam
 from fastslam.sources.scenario import load_scenario
 from fastslam.sources.simulator import simulate
+from fastslam.sources.victoria import load_victoria
 
 ROOT = Path(__file__).parents[1]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("source", choices=("webmap", "mrclam"))
-    parser.add_argument("--particles", type=int, default=100)
+    parser.add_argument("source", choices=("webmap", "mrclam", "victoria"))
+    parser.add_argument("--particles", type=int, nargs="+", default=[100])
+    parser.add_argument("--gate-accept", type=float, default=None)
+    parser.add_argument("--gate-new", type=float, default=None)
+    parser.add_argument("--existence-miss", type=float, default=None)
+    parser.add_argument("--max-time-s", type=float, default=None)
     parser.add_argument("--association", choices=("known", "unknown"), default="known")
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument(
         "--dataset",
         type=Path,
-        default=ROOT.parent / "shared" / "datasets" / "mrclam" / "MRCLAM_Dataset6",
+        default=None,
+        help="the dataset's directory (default: ../shared/datasets/...)",
     )
     args = parser.parse_args()
+    tuned = {
+        k: v
+        for k, v in (
+            ("gate_accept", args.gate_accept),
+            ("gate_new", args.gate_new),
+            ("existence_miss", args.existence_miss),
+        )
+        if v is not None
+    }
+    for particles in args.particles:
+        one(args, particles, tuned)
+
+
+def one(args: argparse.Namespace, particles: int, tuned: dict) -> None:
+    shared = ROOT.parent / "shared" / "datasets"
+    if args.source == "victoria":
+        recording = load_victoria(args.dataset or shared / "victoria_park", args.max_time_s)
+        errors, counts, walls = [], [], []
+        for seed in range(args.seeds):
+            cfg = FilterConfig(particles=particles, seed=seed, association="unknown", **tuned)
+            m = evaluate(run_filter(recording, cfg, progress=False))
+            errors.append(m["fix_rmse_m"])
+            counts.append(m["landmarks_mapped"])
+            walls.append(m["wall_s"])
+        print(
+            f"| {particles} | {', '.join(f'{e:.2f}' for e in errors)} | "
+            f"{statistics.mean(errors):.2f} | {', '.join(map(str, counts))} | "
+            f"{statistics.mean(walls):.1f} |",
+            flush=True,
+        )
+        return
     if args.source == "webmap":
         scenario = load_scenario(ROOT / "tests" / "data" / "example_webmap.json")
         ates = []
         for seed in range(args.seeds):
-            cfg = FilterConfig(particles=args.particles, seed=seed, association=args.association)
+            cfg = FilterConfig(
+                particles=particles, seed=seed, association=args.association, **tuned
+            )
             m = evaluate(run_filter(simulate(scenario, seed), cfg, progress=False))
             ates.append(m["ate_rmse_m"])
             print(
@@ -47,25 +90,33 @@ def main() -> None:
                 flush=True,
             )
         print(
-            f"P={args.particles} {args.association}: mean {statistics.mean(ates):.2f} m, "
+            f"P={particles} {args.association}: mean {statistics.mean(ates):.2f} m, "
             f"median {statistics.median(ates):.2f} m, sd {statistics.pstdev(ates):.2f} m"
         )
         return
     # MRCLAM: one recording per robot, so the spread is the filter's: `--seeds N` filter seeds.
-    print("| robot | ATE unaligned m, per filter seed | mean | median | aligned mean | median |")
-    print("|---:|---|---:|---:|---:|---:|")
+    print(
+        "| robot | ATE unaligned m, per filter seed | mean | median | aligned mean | median "
+        "| landmarks |"
+    )
+    print("|---:|---|---:|---:|---:|---:|---|")
     for robot in range(1, 6):
-        recording = load_mrclam(args.dataset, robot)
-        ate, aligned = [], []
+        recording = load_mrclam(args.dataset or shared / "mrclam" / "MRCLAM_Dataset6", robot)
+        if args.max_time_s is not None:
+            recording = truncate(recording, args.max_time_s)
+        ate, aligned, counts = [], [], []
         for seed in range(args.seeds):
-            cfg = FilterConfig(particles=args.particles, seed=seed)
+            cfg = FilterConfig(
+                particles=particles, seed=seed, association=args.association, **tuned
+            )
             m = evaluate(run_filter(recording, cfg, progress=False))
             ate.append(m["ate_rmse_m"])
             aligned.append(m["ate_rmse_aligned_m"])
+            counts.append(m["landmarks_mapped"])
         print(
             f"| {robot} | {', '.join(f'{a:.2f}' for a in ate)} | {statistics.mean(ate):.2f} | "
             f"{statistics.median(ate):.2f} | {statistics.mean(aligned):.2f} | "
-            f"{statistics.median(aligned):.2f} |",
+            f"{statistics.median(aligned):.2f} | {', '.join(map(str, counts))} |",
             flush=True,
         )
 

@@ -93,7 +93,7 @@ def run_steps(recording, cfg: FilterConfig, prior: PriorMap, skip_s: float = 1.0
             prop, assoc = track_particles(poses, pose_cov, frame.z, slices, sensor, cfg)
             done = conclude(state.log_w, prop, assoc, frame.seq, frame.z, frame.z_ids, cfg)
             start = time.perf_counter()
-            apply_record(state, done.record, sensor.obs_cov, cfg.association)
+            apply_record(state, done.record, sensor, cfg)
             applies.append(time.perf_counter() - start)
             start = time.perf_counter()
             state, _ = step(state, frame, robot, cfg)

@@ -87,7 +87,7 @@ def time_pieces(association: str, p: int, m: int) -> tuple[float, float, float, 
         median_ms(lambda: map_slices(state, state.poses, frame.z_ids, sensor, association, margin)),
         median_ms(lambda: track_particles(state.poses, state.pose_cov, frame.z, sl, sensor, cfg)),
         median_ms(lambda: conclude(state.log_w, prop, assoc, 1, frame.z, frame.z_ids, cfg)),
-        median_ms(lambda: apply_record(state, record, sensor.obs_cov, association)),
+        median_ms(lambda: apply_record(state, record, sensor, cfg)),
     )
 
 

@@ -3,24 +3,28 @@ is lost, latency stays steady.
 
     python -m benchmarks.soak [--robots 4] [--minutes 30] [--realtime-factor 3]
                               [--particles 50] [--sample-s 5] [--max-load 0.7]
+                              [--max-burst-ms 40]
 
 A generated world (`fastslam scenario`: 0.04 km², 150 landmarks, the route driven until it
 lasts `--minutes`), a router, a mapper, two workers and a tracker (journalling under
-`--state-dir`, admission at its defaults), each its own process on loopback, and `--robots`
-robots each driving the whole route at `--realtime-factor` times real time, started 1 s
-apart. Every `--sample-s` the resident memory (VmRSS) of every service is read from /proc.
+`--state-dir`, admission limits as given), each its own process on loopback, and `--robots`
+robots each driving the whole route at `--realtime-factor` times real time, each started
+once the one before has been answered. Every `--sample-s` the resident memory (VmRSS) and
+the CPU time of every process are read from /proc.
 Reported: per service, the RSS at the start of the second half and at the end and its
 least-squares slope over the second half (MB per minute); per robot, whether it was
 admitted, the poses written against the frames, and the observation-frame latency p95 in
-each quarter of its run.
+each quarter of its run; per process its CPU share by quarter; the tracker's load lines.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import json
 import math
+import os
 import re
 import tempfile
 import time
@@ -43,6 +47,15 @@ def rss_mb(pid: int) -> float:
     return math.nan
 
 
+def cpu_s(pid: int) -> float:
+    """User plus system CPU seconds of a process so far (/proc/PID/stat, fields 14 and 15)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return math.nan  # ended
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def slope_mb_per_min(t_s: np.ndarray, mb: np.ndarray) -> float:
     return float(np.polyfit(t_s / 60.0, mb, 1)[0]) if len(t_s) > 1 else math.nan
 
@@ -63,6 +76,7 @@ def run(
     particles: int,
     sample_s: float,
     max_load: float = 0.7,
+    max_burst_ms: float = 40.0,
 ) -> dict:
     """One soak: {"frames", "wall_s", "t_s" (samples), "rss_mb" (service: samples),
     "robots" (rows), "tracker_counters"}."""
@@ -71,6 +85,7 @@ def run(
         frames = len(simulate(load_scenario(scenario), 1, max_time_s=60 * minutes).frames)
         cloud = Cloud(Path(tmp) / "logs")
         samples: list[tuple[float, dict[str, float]]] = []
+        cpu: list[tuple[float, dict[str, float]]] = []
         try:
             cloud.router()
             cloud.service("mapper", "cloud_mapper")
@@ -85,6 +100,8 @@ def run(
                 Path(tmp) / "state",
                 "--max-load",
                 max_load,
+                "--max-burst-ms",
+                max_burst_ms,
             )
             cloud.wait_log("tracker", "tracker ready", 60.0)
             names = [f"robot{i + 1}" for i in range(robots)]
@@ -106,16 +123,21 @@ def run(
                     "--out",
                     Path(tmp) / name,
                 )
-                time.sleep(1.0)
+                # The next robot starts once this one has its answer: a robot builds its
+                # whole route before its hello, and that work on this shared machine would
+                # inflate the step times an admission decision measures.
+                cloud.wait_log(name, r"welcomed|refused", 300.0)
             while any(cloud.procs[n].poll() is None for n in names):
                 now = time.monotonic() - start
                 samples.append((now, {s: rss_mb(cloud.procs[s].pid) for s in SERVICES}))
+                cpu.append((now, {n: cpu_s(cloud.procs[n].pid) for n in (*SERVICES, *names)}))
                 time.sleep(sample_s)
             wall_s = time.monotonic() - start
             status = {n: cloud.wait(n, 60.0) for n in names}
             rows = [_robot_row(Path(tmp) / n, n, status[n], frames, cloud) for n in names]
             cloud.stop("tracker")
-            counters = re.search(r"tracker stopped: .*? (\{.*\})", cloud.log("tracker"))
+            tracker_log = cloud.log("tracker")
+            counters = re.search(r"tracker stopped: .*? (\{.*\})", tracker_log)
         finally:
             cloud.close()
     return {
@@ -124,6 +146,8 @@ def run(
         "t_s": np.array([x[0] for x in samples]),
         "rss_mb": {s: np.array([x[1][s] for x in samples]) for s in SERVICES},
         "robots": rows,
+        "cpu_share": _cpu_shares(cpu),
+        "tracker_loads": re.findall(r"load: (.*)", tracker_log),
         "tracker_counters": counters.group(1) if counters else "",
     }
 
@@ -136,6 +160,9 @@ def main() -> None:
     parser.add_argument("--particles", type=int, default=50)
     parser.add_argument("--sample-s", type=float, default=5.0)
     parser.add_argument("--max-load", type=float, default=0.7, help="the tracker's --max-load")
+    parser.add_argument(
+        "--max-burst-ms", type=float, default=40.0, help="the tracker's --max-burst-ms"
+    )
     args = parser.parse_args()
     got = run(
         args.robots,
@@ -144,6 +171,7 @@ def main() -> None:
         args.particles,
         args.sample_s,
         args.max_load,
+        args.max_burst_ms,
     )
     t, frames = got["t_s"], got["frames"]
     half = t >= t[-1] / 2
@@ -172,7 +200,33 @@ def main() -> None:
             f"| {r['robot']} | {r['poses']} / {frames} | {r['admitted']} | {r['quarters']} "
             f"| {r.get('tracker', '')} |"
         )
+    print("\n| process | CPU % of one core by quarter of the run |\n|---|---|")
+    for name, shares in got["cpu_share"].items():
+        print(f"| {name} | {', '.join(f'{100 * x:.0f}' for x in shares)} |")
+    print("\nthe tracker's load, every 5 s (each tenth line):")
+    for line in got["tracker_loads"][::10]:
+        print(f"    {line}")
     print(f"\ntracker's counters: {got['tracker_counters']}")
+
+
+def _cpu_shares(cpu: list[tuple[float, dict[str, float]]]) -> dict[str, list[float]]:
+    """Each process's CPU seconds per wall second in each quarter of the sampled time."""
+    if len(cpu) < 5:
+        return {}
+    t = np.array([c[0] for c in cpu])
+    edges = np.searchsorted(t, np.linspace(t[0], t[-1], 5))
+    edges[-1] = len(t) - 1
+    shares = {}
+    for name in cpu[0][1]:
+        used = np.array([c[1][name] for c in cpu])
+        for i in range(1, len(used)):  # a process that ended keeps its last reading
+            if not np.isfinite(used[i]):
+                used[i] = used[i - 1]
+        shares[name] = [
+            (used[b] - used[a]) / (t[b] - t[a]) if b > a else math.nan
+            for a, b in itertools.pairwise(edges)
+        ]
+    return shares
 
 
 def _robot_row(out: Path, name: str, status: int, frames: int, cloud: Cloud) -> dict:

@@ -225,7 +225,7 @@ class Mapper:
             if self.apply_delay_s:
                 self.stop.wait(self.apply_delay_s)  # stands for a slower mapper (study, tests)
             try:
-                new_state = apply_record(state, record, model.sensor.obs_cov, cfg.association)
+                new_state = apply_record(state, record, model.sensor, cfg)
             except (ValueError, IndexError) as exc:
                 # A record that passed decoding but does not fit this map: keep the map as it
                 # is and go on (the step is lost for the map, and said so).

@@ -45,12 +45,16 @@ class Load:
     rates_hz: dict[str, float] = field(default_factory=dict)
     _active: dict[str, float] = field(default_factory=dict)  # robot: last admitted or heard
     _since: float = _NEVER  # when the first of the active robots was admitted
-    _frames: deque[tuple[float, float, bool]] = field(default_factory=deque)  # (at, s, obs)
+    # (at, busy s, observed, s waited in the queue)
+    _frames: deque[tuple[float, float, bool, float]] = field(default_factory=deque)
 
-    def took(self, busy_s: float, observed: bool, now: float | None = None) -> None:
-        """The main thread spent `busy_s` on one frame (`observed`: it had observations)."""
+    def took(
+        self, busy_s: float, observed: bool, now: float | None = None, waited_s: float = 0.0
+    ) -> None:
+        """The main thread spent `busy_s` on one frame (`observed`: it had observations) that
+        had waited `waited_s` in its queue."""
         now = time.monotonic() if now is None else now
-        self._frames.append((now, busy_s, observed))
+        self._frames.append((now, busy_s, observed, waited_s))
         while self._frames and self._frames[0][0] < now - WINDOW_S:
             self._frames.popleft()
 
@@ -58,7 +62,7 @@ class Load:
         """Mean busy seconds per frame over the window; None before MIN_FRAMES."""
         if len(self._frames) < MIN_FRAMES:
             return None
-        return sum(b for _, b, _ in self._frames) / len(self._frames)
+        return sum(f[1] for f in self._frames) / len(self._frames)
 
     def observation_cost_s(self, now: float | None = None) -> float | None:
         """The steady busy seconds of an observation frame (see the module); None if not
@@ -67,7 +71,7 @@ class Load:
         blocks = []
         for k in (1, 2):
             lo, hi = now - k * BLOCK_S, now - (k - 1) * BLOCK_S
-            costs = sorted(b for t, b, o in self._frames if o and lo <= t < hi)
+            costs = sorted(b for t, b, o, _ in self._frames if o and lo <= t < hi)
             if len(costs) < MIN_BLOCK_FRAMES:
                 return None
             blocks.append(costs[len(costs) // 2])
@@ -78,7 +82,13 @@ class Load:
     def busy_fraction(self, now: float | None = None) -> float:
         """The fraction of the last WINDOW_S the thread spent on frames."""
         now = time.monotonic() if now is None else now
-        return sum(b for t, b, _ in self._frames if t >= now - WINDOW_S) / WINDOW_S
+        return sum(b for t, b, _, _ in self._frames if t >= now - WINDOW_S) / WINDOW_S
+
+    def waited_p95_s(self) -> float:
+        """The 95th percentile of the frames' queue waits over the window (0 without
+        frames)."""
+        waits = sorted(f[3] for f in self._frames)
+        return waits[int(0.95 * (len(waits) - 1))] if waits else 0.0
 
     def active(self, now: float | None = None, but: str | None = None) -> dict[str, float]:
         """The paced robots heard from within WINDOW_S, and their rates."""

@@ -81,6 +81,7 @@ class Tracker:
         self.state_dir = state_dir  # None: no journals (a restart starts sessions again)
         self.fsync = fsync
         self.journals: dict[str, SessionJournal] = {}
+        self.journal_s, self.journaled = 0.0, 0  # journal writes since the last load line
         self.viz = viz  # fastslam.apps.viz.BackgroundLog, or None
         self._series: dict[str, Series] = {}  # per robot, what is not yet sent to Rerun
         self.cfg = cfg
@@ -111,14 +112,18 @@ class Tracker:
                 said = time.monotonic()
                 log.info(
                     "load: busy %.0f %% of the last %.0f s, %.2f ms a frame, %.2f ms an "
-                    "observation frame; %d robots at %.0f frames/s",
+                    "observation frame, queue wait p95 %.1f ms, journal %.2f ms a frame; "
+                    "%d robots at %.0f frames/s",
                     100 * self.load.busy_fraction(),
                     WINDOW_S,
                     1e3 * (self.load.frame_cost_s() or 0.0),
                     1e3 * (self.load.observation_cost_s() or 0.0),
+                    1e3 * self.load.waited_p95_s(),
+                    1e3 * self.journal_s / max(self.journaled, 1),
                     len(active),
                     sum(active.values()),
                 )
+                self.journal_s, self.journaled = 0.0, 0
             self._held_hellos()
             item = self.inbox.get(0.05 if self.held else 0.2)
             if item is None:
@@ -145,7 +150,7 @@ class Tracker:
                 observed = self._frame(obj, key)
             except (wire.WireError, ValueError) as exc:
                 reject(log, self.counters, key, str(exc))
-            self.load.took(time.perf_counter() - start, observed)
+            self.load.took(time.perf_counter() - start, observed, waited_s=self.inbox.waited_s)
 
     def _answer_hello(self, query) -> None:
         """Answer a hello, or hold it (admission waits for a measurement)."""
@@ -391,7 +396,10 @@ class Tracker:
         mapper hears of is always in the journal."""
         journal = self.journals.get(tr.robot)
         if journal is not None:
+            began = time.perf_counter()
             journal.frame(frame.seq, frame_data, pose, record)
+            self.journal_s += time.perf_counter() - began
+            self.journaled += 1
         tr.next_seq = frame.seq + 1
         with self._poses_lock:  # the pose query thread reads both
             tr.remember_pose(frame.seq, pose)

@@ -1,5 +1,6 @@
-"""python -m robot_agent (--scenario FILE | --mrclam DIR --robot N) [--realtime-factor X]
-[--robot-id ID] [--out DIR] [--connect ENDPOINT]: a robot streaming to the cloud."""
+"""python -m robot_agent (--scenario FILE | --mrclam DIR --robot N | --victoria DIR)
+[--realtime-factor X] [--robot-id ID] [--out DIR] [--connect ENDPOINT]: a robot streaming to
+the cloud."""
 
 from __future__ import annotations
 
@@ -83,7 +84,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from fastslam.apps.cli import load_prior, load_source
+    from fastslam.apps.cli import association_of, load_prior, load_source
     from fastslam.core.config import FilterConfig
     from fastslam.net.keys import check_map_name, check_name
     from robot_agent.service import SessionRefused, run, run_onboard
@@ -109,7 +110,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         onboard_cfg = FilterConfig(
             particles=args.onboard_particles,
             seed=args.seed if args.filter_seed is None else args.filter_seed,
-            association=args.association,
+            association=association_of(args),
         )
     except ValueError as exc:
         parser.error(str(exc))

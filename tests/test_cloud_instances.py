@@ -32,6 +32,12 @@ def test_robots_move_to_the_remaining_tracker_and_mapper(tmp_path):
                 FILTER_SEED,
                 "--state-dir",
                 state,
+                # Admission is not what this tests (tests/test_cloud_admission.py does): three
+                # robots at 4 x real time are past one tracker's capacity on a slow machine.
+                "--max-load",
+                10,
+                "--max-burst-ms",
+                1000,
             )
         cloud.worker("w0")
         for t in TRACKERS:

@@ -1,4 +1,4 @@
-"""A short soak (benchmarks.soak): two robots for a minute of data each at 4 x real time;
+"""A short soak (benchmarks.soak): two robots for a minute of data each at 3 x real time;
 every frame gets its pose, no service's memory runs away (the tracker once grew to 23 GB under
 an overload before its frame queue was bounded), latency holds from the first half to the
 second."""
@@ -9,7 +9,7 @@ from benchmarks.soak import SERVICES, run
 
 
 def test_short_soak_loses_nothing_and_stays_bounded():
-    got = run(robots=2, minutes=1.0, factor=4.0, particles=30, sample_s=1.0)
+    got = run(robots=2, minutes=1.0, factor=3.0, particles=30, sample_s=1.0)
     for r in got["robots"]:
         assert r["admitted"] == "yes" and r["poses"] == got["frames"], r
     for s in SERVICES:

@@ -77,7 +77,7 @@ def replay(map_seqs: np.ndarray) -> np.ndarray:
         out[i] = done.estimate.mean
         record = done.record
         poses, pose_cov, log_w = record.poses, np.zeros_like(pose_cov), record.log_w
-        maps[frame.seq] = apply_record(maps[newest], record, sensor.obs_cov, cfg.association)
+        maps[frame.seq] = apply_record(maps[newest], record, sensor, cfg)
         newest = frame.seq
         records.append((frame.seq, record.ancestors))
     return out

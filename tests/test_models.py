@@ -23,9 +23,17 @@ def numeric_jacobian(f, x, eps=1e-6):
     return np.stack(cols, axis=-1)
 
 
-@pytest.mark.parametrize("kind", ["bicycle", "unicycle"])
+ACKERMANN = {"encoder_offset_m": 0.76, "sensor_ahead_m": 3.78, "sensor_left_m": 0.5}
+
+
+def motion_of(kind: str, **kw) -> MotionConfig:
+    """A motion model of `kind`; the ackermann one with the Victoria Park car's offsets."""
+    return MotionConfig(kind=kind, **(ACKERMANN if kind == "ackermann" else {}), **kw)
+
+
+@pytest.mark.parametrize("kind", ["bicycle", "unicycle", "ackermann"])
 def test_motion_jacobians_match_finite_differences(kind):
-    motion = MotionConfig(kind=kind, wheelbase_m=2.5)
+    motion = motion_of(kind, wheelbase_m=2.5)
     pose = np.array([1.0, -2.0, 0.7])
     control = np.array([2.0, 0.3])
     dt = 0.1
@@ -41,9 +49,9 @@ def test_motion_jacobians_match_finite_differences(kind):
     )
 
 
-@pytest.mark.parametrize("kind", ["bicycle", "unicycle"])
+@pytest.mark.parametrize("kind", ["bicycle", "unicycle", "ackermann"])
 def test_predicted_covariance_is_the_linearised_propagation(kind):
-    motion = MotionConfig(kind=kind)
+    motion = motion_of(kind)
     poses = RNG.normal(size=(20, 3))
     a = RNG.normal(size=(20, 3, 3))
     cov = a @ a.transpose(0, 2, 1)
@@ -52,6 +60,41 @@ def test_predicted_covariance_is_the_linearised_propagation(kind):
     _, new_cov = predict(poses, cov, control, 0.025, motion)
     expected = gv @ cov @ gv.transpose(0, 2, 1) + gu @ motion.control_cov @ gu.transpose(0, 2, 1)
     np.testing.assert_allclose(new_cov, expected, atol=1e-13)
+
+
+@pytest.mark.parametrize("kind", ["bicycle", "unicycle", "ackermann"])
+def test_compiled_prediction_equals_the_numpy_model(kind):
+    motion = motion_of(kind, wheelbase_m=2.83)
+    poses = RNG.normal(size=(30, 3)) * [20, 20, 3]
+    moved, _, _ = motion_jacobians(poses, np.array([4.0, -0.4]), 0.025, motion)
+    out, _ = predict(poses, np.zeros((30, 3, 3)), np.array([4.0, -0.4]), 0.025, motion)
+    np.testing.assert_allclose(out, moved, atol=1e-12)
+
+
+def test_ackermann_moves_the_sensor_as_a_rigid_point_of_a_car_on_its_arc():
+    """Independent of the model's formulas: a car whose rear axle's centre drives an arc of
+    radius L / tan(alpha) at the speed the rear-left encoder implies (the wheel H to the left
+    runs on radius R - H) carries its sensor, a ahead and b left of the axle's centre, rigidly.
+    Many small Euler steps of the model from the sensor's pose follow that point."""
+    big_l, alpha, v_e, seconds = 2.83, 0.35, 5.0, 2.0
+    motion = motion_of("ackermann", wheelbase_m=big_l)
+    a, b, h = ACKERMANN["sensor_ahead_m"], ACKERMANN["sensor_left_m"], 0.76
+    radius = big_l / np.tan(alpha)
+    v_axle = v_e * radius / (radius - h)  # the encoder wheel is H left of the axle's centre
+    w = v_axle / radius
+
+    def sensor(t):
+        phi = 0.3 + w * t
+        # The axle's centre on its circle about (-R sin 0.3, R cos 0.3) from the start.
+        axle = radius * np.array([np.sin(phi) - np.sin(0.3), np.cos(0.3) - np.cos(phi)])
+        rot = np.array([[np.cos(phi), -np.sin(phi)], [np.sin(phi), np.cos(phi)]])
+        return np.append(axle + rot @ np.array([a, b]), phi)
+
+    pose = sensor(0.0)[None]
+    steps = 20_000
+    for _ in range(steps):
+        pose, _, _ = motion_jacobians(pose, np.array([v_e, alpha]), seconds / steps, motion)
+    np.testing.assert_allclose(pose[0], sensor(seconds), atol=2e-3)
 
 
 def test_observation_jacobians_match_finite_differences():

@@ -144,7 +144,7 @@ def test_resampling_shares_everything_and_a_write_copies_one_path():
     assert grown.nodes <= one.nodes + 1000 * after.depth
     # What each particle owns alone: its leaf and its path, not its share of the map.
     assert one.private_bytes == 1000 * 12  # before the write, only root ids and counts
-    leaf_bytes, node_bytes = 16 * 7 * 8 + 32, 64 * 4 + 32
+    leaf_bytes, node_bytes = 16 * 8 * 8 + 32, 64 * 4 + 32
     assert grown.private_bytes == 1000 * (12 + leaf_bytes + after.depth * node_bytes)
     got = after.get(p_idx, slots)
     np.testing.assert_array_equal(got[0], upd_mean)

@@ -387,7 +387,7 @@ def test_wire_layout(kind, nested):
     """The documented layout: v, type, and arrays as {dtype, shape, data} little-endian C order."""
     fields = valid_fields(kind, nested)
     raw = unpacked(kind, nested)
-    assert raw["v"] == WIRE_VERSION == 3
+    assert raw["v"] == WIRE_VERSION == 4
     assert raw["type"] == kind
     for name, spec in SCHEMAS[kind].fields.items():
         if isinstance(spec, Arr):
@@ -398,7 +398,7 @@ def test_wire_layout(kind, nested):
                 "data": arr.astype(spec.dtype).tobytes(order="C"),
             }
     if kind in NESTED:
-        assert raw["slices"]["type"] == nested and raw["slices"]["v"] == 3
+        assert raw["slices"]["type"] == nested and raw["slices"]["v"] == WIRE_VERSION
 
 
 def test_encode_normalises_layout_and_byte_order():
@@ -533,11 +533,17 @@ def test_result_conversion_round_trip():
     check_rows(msg, P)
 
 
-@pytest.mark.parametrize("window", [None, 0.5])
-def test_robot_and_filter_conversion_round_trip(window):
-    robot = RobotModel(
-        MotionConfig("bicycle", 2.5, (0.3, 0.05), window), SensorConfig(), (1.0, 2.0, 3.0)
-    )
+@pytest.mark.parametrize(
+    "motion",
+    [
+        MotionConfig("bicycle", 2.5, (0.3, 0.05), None),
+        MotionConfig("unicycle", 0.0, (0.3, 0.05), 0.5),
+        MotionConfig("ackermann", 2.83, (0.7, 0.1), 0.025, 0.76, 3.78, 0.5),
+    ],
+    ids=["bicycle", "unicycle", "ackermann"],
+)
+def test_robot_and_filter_conversion_round_trip(motion):
+    robot = RobotModel(motion, SensorConfig(), (1.0, 2.0, 3.0))
     cfg = FilterConfig(particles=64, seed=2**63 - 1, association="unknown")
     fields = {
         "robot": "r",
@@ -604,11 +610,11 @@ def test_not_a_map(raw):
     rejects(raw, ALL_KINDS, "not a map")
 
 
-@pytest.mark.parametrize("version", [0, 1, 2, 4, -1, 2**64 - 1, True, 3.0, "3", None, b"\x03", [3]])
+@pytest.mark.parametrize("version", [0, 1, 3, 5, -1, 2**64 - 1, True, 4.0, "4", None, b"\x04", [4]])
 def test_wrong_version(version):
     raw = unpacked("frame")
     raw["v"] = version
-    rejects(raw, "frame", r"wire version .*speaks 3")
+    rejects(raw, "frame", r"wire version .*speaks 4")
 
 
 def test_missing_version():
@@ -929,7 +935,7 @@ def test_scalar_out_of_bounds(kind, field, value, match):
         ("ack", "detail", 5, "expected a string"),
         ("ack", "detail", b"bytes", "expected a string"),
         ("ack", "detail", "x" * 4097, "at most 4096"),
-        ("hello", "motion_kind", "tricycle", "not one of bicycle, unicycle"),
+        ("hello", "motion_kind", "tricycle", "not one of bicycle, unicycle, ackermann"),
         ("welcome", "association", "Known", "not one of known, unknown"),
         ("welcome", "resampler", "", "not one of systematic, stratified"),
         ("map", "association", None, "expected a string"),

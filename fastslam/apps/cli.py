@@ -57,10 +57,14 @@ def interrupted(command: str, exc: KeyboardInterrupt) -> int:
 
 
 def add_source_arguments(parser: argparse.ArgumentParser) -> None:
-    """--scenario FILE | --mrclam DIR --robot N, shared by every command that drives a robot."""
+    """--scenario FILE | --mrclam DIR --robot N | --victoria DIR, shared by every command that
+    drives a robot."""
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--scenario", type=Path, help="scenario JSON file (simulated robot)")
     source.add_argument("--mrclam", type=Path, help="UTIAS MRCLAM dataset directory")
+    source.add_argument(
+        "--victoria", type=Path, metavar="DIR", help="Victoria Park dataset directory"
+    )
     parser.add_argument("--robot", type=int, help="MRCLAM robot number 1-5 (with --mrclam)")
     parser.add_argument(
         "--max-time-s", type=float, default=None, help="use only the first seconds of the source"
@@ -70,14 +74,34 @@ def add_source_arguments(parser: argparse.ArgumentParser) -> None:
 def add_filter_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--particles", type=int, default=100, help="number of particles")
     parser.add_argument("--seed", type=int, default=0, help="random seed (simulation and filter)")
-    parser.add_argument("--association", choices=("known", "unknown"), default="known")
+    parser.add_argument(
+        "--association",
+        choices=("known", "unknown"),
+        default=None,
+        help="data association (default: known; unknown with --victoria, which has no ids)",
+    )
+
+
+def association_of(args: argparse.Namespace) -> str:
+    """--association, or its default for the source: Victoria Park has no identities."""
+    if args.association is not None:
+        return args.association
+    return "unknown" if getattr(args, "victoria", None) is not None else "known"
 
 
 def load_source(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Recording:
-    """The recording named by --scenario or --mrclam/--robot; parser errors name the cause."""
+    """The recording named by --scenario, --mrclam/--robot or --victoria; parser errors name
+    the cause."""
+    if args.robot is not None and args.mrclam is None:
+        parser.error("--robot goes with --mrclam")
+    if args.victoria is not None:
+        from fastslam.sources.victoria import VictoriaError, load_victoria
+
+        try:
+            return load_victoria(args.victoria, args.max_time_s)
+        except VictoriaError as exc:
+            parser.error(str(exc))
     if args.scenario is not None:
-        if args.robot is not None:
-            parser.error("--robot goes with --mrclam, not --scenario")
         from fastslam.sources.scenario import ScenarioError, load_scenario
         from fastslam.sources.simulator import simulate
 
@@ -103,7 +127,9 @@ def load_source(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Re
 
 def filter_config(args: argparse.Namespace, parser: argparse.ArgumentParser) -> FilterConfig:
     try:
-        return FilterConfig(particles=args.particles, seed=args.seed, association=args.association)
+        return FilterConfig(
+            particles=args.particles, seed=args.seed, association=association_of(args)
+        )
     except ValueError as exc:
         parser.error(str(exc))
 
@@ -184,13 +210,14 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 workers=args.workers,
                 particles=args.particles,
                 seed=args.seed,
-                association=args.association,
+                association=association_of(args),
                 out=args.out,
                 staleness=args.staleness,
                 max_time_s=args.max_time_s,
                 realtime_factor=args.realtime_factor,
                 mrclam=args.mrclam,
                 robot=args.robot,
+                victoria=args.victoria,
                 mapper_delay_s=args.mapper_delay_s,
                 robot_args=link_argv(args) + policy_argv(args),
                 rerun=demo_rerun_target(args, parser),
@@ -320,6 +347,9 @@ def build_parser() -> argparse.ArgumentParser:
     source = demo.add_mutually_exclusive_group()
     source.add_argument("--scenario", type=Path, help="scenario JSON (default: example_webmap)")
     source.add_argument("--mrclam", type=Path, help="UTIAS MRCLAM dataset directory")
+    source.add_argument(
+        "--victoria", type=Path, metavar="DIR", help="Victoria Park dataset directory"
+    )
     demo.add_argument("--robot", type=int, help="MRCLAM robot number 1-5 (with --mrclam)")
     demo.add_argument(
         "--max-time-s", type=float, default=None, help="use only the first seconds of the source"

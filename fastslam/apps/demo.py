@@ -145,6 +145,7 @@ def run(
     realtime_factor: float = 0.0,
     mrclam: Path | None = None,
     robot: int | None = None,
+    victoria: Path | None = None,
     mapper_delay_s: float = 0.0,
     robot_args: list[str] | None = None,
     rerun=None,
@@ -189,11 +190,12 @@ def run(
             rerun_args,
             None if prior_map is None else Path(prior_map).resolve().parent,
         )
-        source = (
-            ["--mrclam", str(mrclam), "--robot", str(robot)]
-            if mrclam is not None
-            else ["--scenario", str(scenario or default_scenario())]
-        )
+        if mrclam is not None:
+            source = ["--mrclam", str(mrclam), "--robot", str(robot)]
+        elif victoria is not None:
+            source = ["--victoria", str(victoria)]
+        else:
+            source = ["--scenario", str(scenario or default_scenario())]
         if max_time_s is not None:
             source += ["--max-time-s", str(max_time_s)]
         robot_proc = cloud.start(

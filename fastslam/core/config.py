@@ -10,7 +10,8 @@ import numpy as np
 # Landmark identities are slots of the landmark store with known association: below 2**40.
 ID_LIMIT = 1 << 40
 
-MotionKind = Literal["bicycle", "unicycle"]
+MotionKind = Literal["bicycle", "unicycle", "ackermann"]
+MOTION_KINDS = ("bicycle", "unicycle", "ackermann")
 AssociationMode = Literal["known", "unknown"]
 ResamplerKind = Literal["systematic", "stratified"]
 
@@ -21,6 +22,11 @@ class MotionConfig:
 
     bicycle: controls (speed_mps, steer_rad), Bailey's front-wheel-steered vehicle.
     unicycle: controls (speed_mps, yaw_rate_radps), the MRCLAM iRobot Create.
+    ackermann: controls (speed_mps measured at a rear wheel, steer_rad), a car whose pose is
+    that of a sensor mounted off its rear axle (ACFR's model of the Victoria Park car, see
+    `fastslam.sources.victoria`): `wheelbase_m` L, `encoder_offset_m` H from the measuring
+    wheel to the axle's centre, the sensor `sensor_ahead_m` a ahead of the rear axle and
+    `sensor_left_m` b left of the centre line.
     `control_std` holds the standard deviation of each control, in the controls' units: per
     step when `noise_window_s` is None (Bailey's simulator, fixed dt), else of the control
     error averaged over `noise_window_s`. The latter models the error as white noise of
@@ -32,16 +38,26 @@ class MotionConfig:
     wheelbase_m: float = 4.0
     control_std: tuple[float, float] = (0.3, 0.05236)
     noise_window_s: float | None = None
+    encoder_offset_m: float = 0.0
+    sensor_ahead_m: float = 0.0
+    sensor_left_m: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.kind not in ("bicycle", "unicycle"):
-            raise ValueError(f"motion kind must be 'bicycle' or 'unicycle', got {self.kind!r}")
-        if self.kind == "bicycle" and not self.wheelbase_m > 0:
+        if self.kind not in MOTION_KINDS:
+            raise ValueError(f"motion kind must be one of {MOTION_KINDS}, got {self.kind!r}")
+        if self.kind != "unicycle" and not self.wheelbase_m > 0:
             raise ValueError(f"wheelbase_m must be > 0, got {self.wheelbase_m}")
         if len(self.control_std) != 2 or not all(s >= 0 for s in self.control_std):
             raise ValueError(f"control_std must be two values >= 0, got {self.control_std}")
         if self.noise_window_s is not None and not self.noise_window_s > 0:
             raise ValueError(f"noise_window_s must be > 0 or None, got {self.noise_window_s}")
+        offsets = (self.encoder_offset_m, self.sensor_ahead_m, self.sensor_left_m)
+        if not all(np.isfinite(offsets)):
+            raise ValueError(f"the sensor and encoder offsets must be finite, got {offsets}")
+        if self.kind != "ackermann" and any(offsets):
+            raise ValueError("encoder and sensor offsets belong to the ackermann model only")
+        if self.kind == "ackermann" and not abs(self.encoder_offset_m) < self.wheelbase_m:
+            raise ValueError("encoder_offset_m must be shorter than the wheelbase")
 
     @property
     def control_cov(self) -> np.ndarray:
@@ -95,6 +111,15 @@ class FilterConfig:
     its maximum-likelihood landmark, above `gate_new` (for every landmark) it creates one, and
     in between it is ambiguous and ignored. Candidates for unknown association are the
     landmarks predicted within `max_range_m + candidate_margin_m`.
+
+    Landmark existence (unknown association, when `existence_miss` > 0; Montemerlo et al.,
+    IJCAI 2003, and Thrun et al., Probabilistic Robotics 13.7): each landmark of a particle
+    keeps a log-odds score of its existence, `existence_hit` when it is created and
+    `existence_hit` more each time an observation is associated with it; a landmark in the
+    sensor's field of view from the particle's pose that no observation of the frame was
+    associated with loses `existence_miss`, and is removed from that particle's map when its
+    score falls below 0. A landmark seen once is thus provisional: it goes after
+    ceil(hit / miss) frames in view without being seen again.
     """
 
     particles: int = 100
@@ -105,6 +130,8 @@ class FilterConfig:
     gate_accept: float = 4.0
     gate_new: float = 25.0
     candidate_margin_m: float = 5.0
+    existence_hit: float = 1.0
+    existence_miss: float = 0.0
 
     def __post_init__(self) -> None:
         if self.particles < 1:
@@ -123,3 +150,7 @@ class FilterConfig:
             raise ValueError("gates must satisfy 0 < gate_accept <= gate_new")
         if not self.candidate_margin_m >= 0:
             raise ValueError(f"candidate_margin_m must be >= 0, got {self.candidate_margin_m}")
+        if not (np.isfinite(self.existence_hit) and self.existence_hit > 0):
+            raise ValueError(f"existence_hit must be finite and > 0, got {self.existence_hit}")
+        if not (np.isfinite(self.existence_miss) and self.existence_miss >= 0):
+            raise ValueError(f"existence_miss must be finite and >= 0, got {self.existence_miss}")

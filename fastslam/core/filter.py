@@ -52,5 +52,5 @@ def step(
     # The map is the one tracking read: the landmarks seen need not be read again.
     rows = done.record.ancestors
     seen = (seen_mean, seen_cov) if rows is None else (seen_mean[rows], seen_cov[rows])
-    state = apply_record(state, done.record, sensor.obs_cov, cfg.association, seen)
+    state = apply_record(state, done.record, sensor, cfg, seen)
     return state, StepInfo(done.estimate, done.weights, done.record.ancestors, assoc)

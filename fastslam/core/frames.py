@@ -8,6 +8,10 @@ import numpy as np
 
 from fastslam.core.config import ID_LIMIT, RobotModel
 
+# A position fix is matched to the frame nearest in time within this (PHD-SLAM 3.0's rule
+# for Victoria Park's GPS).
+FIX_MATCH_S = 0.025
+
 
 @dataclass(frozen=True, eq=False)
 class Frame:
@@ -48,6 +52,8 @@ class Recording:
 
     truth_poses `(T, 3)`: the true pose at each frame's time (NaN rows where ground truth is
     missing). truth_landmark_ids `(L,)` and truth_landmarks `(L, 2)`: the true map.
+    truth_fixes `(G, 3)`: t_s, x_m, y_m of position fixes at their own times (GPS), or None;
+    an estimate is scored against a fix at the frame within FIX_MATCH_S of it.
     """
 
     name: str
@@ -56,6 +62,7 @@ class Recording:
     truth_poses: np.ndarray
     truth_landmark_ids: np.ndarray
     truth_landmarks: np.ndarray
+    truth_fixes: np.ndarray | None = None
 
 
 def truncate(recording: Recording, max_time_s: float) -> Recording:
@@ -65,6 +72,9 @@ def truncate(recording: Recording, max_time_s: float) -> Recording:
         return recording
     t0 = frames[0].t_s
     n = sum(1 for f in frames if f.t_s - t0 <= max_time_s)
+    fixes = recording.truth_fixes
+    if fixes is not None:
+        fixes = fixes[fixes[:, 0] <= frames[n - 1].t_s + FIX_MATCH_S]
     return Recording(
         recording.name,
         recording.robot,
@@ -72,4 +82,5 @@ def truncate(recording: Recording, max_time_s: float) -> Recording:
         recording.truth_poses[:n],
         recording.truth_landmark_ids,
         recording.truth_landmarks,
+        fixes,
     )

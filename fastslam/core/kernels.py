@@ -256,17 +256,52 @@ def map_update_kernel(
 
 @njit(cache=True)
 def predict_kernel(
-    poses, pose_cov, speed, second, dt, bicycle, wheelbase, var0, var1, out, out_cov
+    poses,
+    pose_cov,
+    speed,
+    second,
+    dt,
+    kind,
+    wheelbase,
+    encoder_offset,
+    ahead,
+    left,
+    var0,
+    var1,
+    out,
+    out_cov,
 ):
-    """Every particle moved by the control (speed, steer or yaw rate) over dt, and its
+    """Every particle moved by the control (speed, then steer or yaw rate) over dt, and its
     prediction covariance Gv Pv Gv^T + Gu diag(var0, var1) Gu^T, symmetrised
-    (fastslam.core.motion.predict; Jacobians at the pose before the motion)."""
+    (fastslam.core.motion.predict and motion_jacobians, whose formulas these are; `kind` 0
+    unicycle, 1 bicycle, 2 ackermann; Jacobians at the pose before the motion)."""
     dist = speed * dt
     g = np.empty((3, 2))
+    # ackermann: the speed at the axle's centre and the yaw rate, and their derivatives by
+    # (speed, steer); the same for every particle.
+    v_c = w = dvc0 = dvc1 = dw0 = dw1 = 0.0
+    if kind == 2:
+        tan = math.tan(second)
+        sec2 = 1.0 / (math.cos(second) * math.cos(second))
+        k = 1.0 - tan * encoder_offset / wheelbase
+        v_c = speed / k
+        w = v_c * tan / wheelbase
+        dvc0, dvc1 = 1.0 / k, speed * (encoder_offset / wheelbase) * sec2 / (k * k)
+        dw0, dw1 = dvc0 * tan / wheelbase, (dvc1 * tan + v_c * sec2) / wheelbase
     for p in range(poses.shape[0]):
         phi = poses[p, 2]
-        if bicycle:
+        if kind == 2:
+            c, s = math.cos(phi), math.sin(phi)
+            lever_x, lever_y = ahead * s + left * c, ahead * c - left * s
+            dx = dt * (v_c * c - w * lever_x)
+            dy = dt * (v_c * s + w * lever_y)
+            out[p, 2] = _wrap(phi + dt * w)
+            g[0, 0], g[0, 1] = dt * (dvc0 * c - dw0 * lever_x), dt * (dvc1 * c - dw1 * lever_x)
+            g[1, 0], g[1, 1] = dt * (dvc0 * s + dw0 * lever_y), dt * (dvc1 * s + dw1 * lever_y)
+            g[2, 0], g[2, 1] = dt * dw0, dt * dw1
+        elif kind == 1:
             c, s = math.cos(second + phi), math.sin(second + phi)
+            dx, dy = dist * c, dist * s
             out[p, 2] = _wrap(phi + dist * math.sin(second) / wheelbase)
             g[0, 0], g[0, 1] = dt * c, -dist * s
             g[1, 0], g[1, 1] = dt * s, dist * c
@@ -276,14 +311,15 @@ def predict_kernel(
             )
         else:
             c, s = math.cos(phi), math.sin(phi)
+            dx, dy = dist * c, dist * s
             out[p, 2] = _wrap(phi + second * dt)
             g[0, 0], g[0, 1] = dt * c, 0.0
             g[1, 0], g[1, 1] = dt * s, 0.0
             g[2, 0], g[2, 1] = 0.0, dt
-        out[p, 0] = poses[p, 0] + dist * c
-        out[p, 1] = poses[p, 1] + dist * s
+        out[p, 0] = poses[p, 0] + dx
+        out[p, 1] = poses[p, 1] + dy
         # Gv = I + a e0 e2^T + b e1 e2^T: two row updates, then two column updates.
-        a, b = -dist * s, dist * c
+        a, b = -dy, dx
         m = out_cov[p]
         for k in range(3):
             m[0, k] = pose_cov[p, 0, k] + a * pose_cov[p, 2, k]

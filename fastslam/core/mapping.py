@@ -13,8 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fastslam.core.angles import wrap_angle
 from fastslam.core.association import Association, associate_known, first_uses
-from fastslam.core.config import AssociationMode, SensorConfig
+from fastslam.core.config import AssociationMode, FilterConfig, SensorConfig
 from fastslam.core.identities import IdTable
 from fastslam.core.kernels import map_update_kernel
 from fastslam.core.state import ParticleState
@@ -144,11 +145,12 @@ class StepRecord:
 def apply_record(
     state: ParticleState,
     record: StepRecord,
-    obs_cov: np.ndarray,
-    association: AssociationMode,
+    sensor: SensorConfig,
+    cfg: FilterConfig,
     seen: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> ParticleState:
-    """Follow the ancestry, then update and add landmarks given the sampled poses.
+    """Follow the ancestry, then update and add landmarks given the sampled poses, and (with
+    landmark existence, `FilterConfig`) weaken or remove the landmarks in view not seen.
 
     The association applied: known association is decided again by identity, on this map
     (with staleness 0 it is the tracker's; on a staler map the tracker may have seen as new a
@@ -166,7 +168,7 @@ def apply_record(
     if record.poses.shape[0] != state.particles or record.slots.shape != record.associated.shape:
         raise ValueError("record does not match the map's particles")
     ids = None
-    if association == "known":
+    if cfg.association == "known":
         slots, new_ids = known_slots(state.ids, record.z_ids)
         ids = state.ids.extend(new_ids)
         if seen is None:
@@ -185,8 +187,31 @@ def apply_record(
                 raise ValueError("record associates an observation with a landmark the map lacks")
     if seen is not None:
         mean, cov = seen
-    landmarks = update_map(state.landmarks, record.poses, record.z, assoc, mean, cov, obs_cov)
+    existence = cfg if cfg.association == "unknown" and cfg.existence_miss > 0 else None
+    landmarks = update_map(
+        state.landmarks, record.poses, record.z, assoc, mean, cov, sensor, existence
+    )
     return ParticleState(record.poses, np.zeros_like(state.pose_cov), record.log_w, landmarks, ids)
+
+
+def missed_in_view(
+    landmarks: Landmarks, poses: np.ndarray, assoc: Association, sensor: SensorConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each particle's landmarks in the sensor's field of view from `poses (P, 3)` (within
+    max_range_m, bearing within fov_rad / 2) that no observation of the frame was associated
+    with (`assoc`): particle indices `(K,)` and slots `(K,)`, by particle, then slot."""
+    p_idx, slots = landmarks.near(poses[:, :2], sensor.max_range_m)
+    if p_idx.size == 0:
+        return p_idx, slots
+    mean, _, _ = landmarks.get(p_idx, slots)
+    d = mean - poses[p_idx, :2]
+    bearing = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - poses[p_idx, 2])
+    in_view = np.abs(bearing) <= 0.5 * sensor.fov_rad
+    width = landmarks.capacity
+    seen_p, seen_j = np.nonzero(assoc.associated)
+    seen = seen_p * width + assoc.slots[seen_p, seen_j]
+    missed = in_view & ~np.isin(p_idx * width + slots, seen)
+    return p_idx[missed], slots[missed]
 
 
 def _has_each(landmarks: Landmarks, slots: np.ndarray):
@@ -204,12 +229,16 @@ def update_map(
     assoc: Association,
     prior_mean: np.ndarray,
     prior_cov: np.ndarray,
-    obs_cov: np.ndarray,
+    sensor: SensorConfig,
+    existence: FilterConfig | None = None,
 ) -> Landmarks:
     """Step 7: EKF updates of the associated landmarks (their values before the frame,
     `prior_mean (P, Z, 2)`, `prior_cov (P, Z, 2, 2)`, where associated) and the new
     landmarks, given the sampled poses `(P, 3)` and the frame's observations `z (Z, 2)`,
-    written to the store in one call (compiled: `fastslam.core.kernels.map_update_kernel`)."""
+    written to the store in one call (compiled: `fastslam.core.kernels.map_update_kernel`).
+    With `existence` (its existence_hit and existence_miss) also the landmarks' existence
+    scores: raised for those seen, lowered for those in view not seen (`missed_in_view`),
+    which go when below 0."""
     n = int(assoc.associated.sum() + assoc.new.sum())
     out_p = np.empty(n, dtype=np.int64)
     out_slot = np.empty(n, dtype=np.int64)
@@ -223,10 +252,24 @@ def update_map(
         np.ascontiguousarray(assoc.slots, dtype=np.int64),
         np.ascontiguousarray(prior_mean, dtype=np.float64),
         np.ascontiguousarray(prior_cov, dtype=np.float64),
-        np.ascontiguousarray(obs_cov, dtype=np.float64),
+        np.ascontiguousarray(sensor.obs_cov, dtype=np.float64),
         out_p,
         out_slot,
         out_mean,
         out_cov,
     )
-    return landmarks.write(out_p, out_slot, out_mean, out_cov)
+    if existence is None:
+        return landmarks.write(out_p, out_slot, out_mean, out_cov)
+    # A new landmark's slot is empty, score 0: it starts at existence_hit.
+    score = landmarks.scores(out_p, out_slot) + existence.existence_hit
+    miss_p, miss_slot = missed_in_view(landmarks, sampled, assoc, sensor)
+    miss_mean, miss_cov, _ = landmarks.get(miss_p, miss_slot)
+    miss_score = landmarks.scores(miss_p, miss_slot) - existence.existence_miss
+    return landmarks.write(
+        np.concatenate([out_p, miss_p]),
+        np.concatenate([out_slot, miss_slot]),
+        np.concatenate([out_mean, miss_mean]),
+        np.concatenate([out_cov, miss_cov]),
+        used=np.concatenate([np.ones(n, dtype=bool), miss_score >= 0.0]),
+        score=np.concatenate([score, miss_score]),
+    )

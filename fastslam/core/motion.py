@@ -8,14 +8,22 @@ from fastslam.core.angles import wrap_angle
 from fastslam.core.config import MotionConfig
 from fastslam.core.kernels import predict_kernel
 
+MOTION_CODES = {"unicycle": 0, "bicycle": 1, "ackermann": 2}  # predict_kernel's `kind`
+
 
 def motion_jacobians(
     poses: np.ndarray, control: np.ndarray, dt_s: float, motion: MotionConfig
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Predicted poses `(P, 3)` and the Jacobians `Gv (P, 3, 3)`, `Gu (P, 3, 2)`.
 
-    bicycle (Bailey's `predict`): controls (V, G); unicycle: controls (v, w). Jacobians are
-    taken at the pose before the motion.
+    bicycle (Bailey's `predict`): controls (V, G); unicycle: controls (v, w); ackermann
+    (ACFR's car, `MotionConfig`): controls (v_e, alpha), one Euler step of
+
+        v_c = v_e / (1 - tan(alpha) H / L),   w = v_c tan(alpha) / L
+        x' = v_c cos(phi) - w (a sin(phi) + b cos(phi))
+        y' = v_c sin(phi) + w (a cos(phi) - b sin(phi)),   phi' = w.
+
+    Jacobians are taken at the pose before the motion.
     """
     n = poses.shape[0]
     speed, second = float(control[0]), float(control[1])
@@ -39,6 +47,28 @@ def motion_jacobians(
         gu[:, 1, 1] = dist * c
         gu[:, 2, 0] = dt_s * np.sin(steer) / motion.wheelbase_m
         gu[:, 2, 1] = dist * np.cos(steer) / motion.wheelbase_m
+    elif motion.kind == "ackermann":
+        big_l, h = motion.wheelbase_m, motion.encoder_offset_m
+        a, b = motion.sensor_ahead_m, motion.sensor_left_m
+        tan, sec2 = np.tan(second), 1.0 / np.cos(second) ** 2
+        k = 1.0 - tan * h / big_l
+        v_c = speed / k
+        w = v_c * tan / big_l
+        c, s = np.cos(phi), np.sin(phi)
+        lever_x, lever_y = a * s + b * c, a * c - b * s
+        dx = dt_s * (v_c * c - w * lever_x)
+        dy = dt_s * (v_c * s + w * lever_y)
+        out[:, 0] = poses[:, 0] + dx
+        out[:, 1] = poses[:, 1] + dy
+        out[:, 2] = wrap_angle(phi + dt_s * w)
+        gv[:, 0, 2] = -dy
+        gv[:, 1, 2] = dx
+        dvc = np.array([1.0 / k, speed * (h / big_l) * sec2 / k**2])  # d v_c / d (v_e, alpha)
+        dw = np.array([dvc[0] * tan / big_l, (dvc[1] * tan + v_c * sec2) / big_l])
+        for j in range(2):
+            gu[:, 0, j] = dt_s * (dvc[j] * c - dw[j] * lever_x)
+            gu[:, 1, j] = dt_s * (dvc[j] * s + dw[j] * lever_y)
+            gu[:, 2, j] = dt_s * dw[j]
     else:
         yaw_rate = second
         c, s = np.cos(phi), np.sin(phi)
@@ -78,8 +108,11 @@ def predict(
         float(control[0]),
         float(control[1]),
         float(dt_s),
-        motion.kind == "bicycle",
+        MOTION_CODES[motion.kind],
         float(motion.wheelbase_m),
+        float(motion.encoder_offset_m),
+        float(motion.sensor_ahead_m),
+        float(motion.sensor_left_m),
         float(var[0]),
         float(var[1]),
         out,

@@ -36,7 +36,7 @@ from numba import njit
 from fastslam.core.kernels import near_kernel
 
 _MAX_KEY = 1 << 62  # (particle, slot) keys are int64
-_FIELDS = 7  # per landmark: mean (2), cov (4), used (1)
+_FIELDS = 8  # per landmark: mean (2), cov (4), used (1), existence score (1)
 _INITIAL_ROWS = 64
 
 
@@ -173,15 +173,16 @@ def _write_kernel(
     mean,
     cov,
     used,
+    score,
     leaf_bits,
     fanout_bits,
     node_ids,
     leaf_ids,
 ):
     """Path copying: for entries sorted by (particle, slot) (entry i is input `order[i]` of
-    `mean`, `cov`, `used`), copy each particle's root and the nodes and leaves on the paths to
-    its entries (once each, taking fresh ids in order), write the records, widen the boxes on
-    the path by each used mean, raise the counts. `root` and `count` are the new version's
+    `mean`, `cov`, `used`, `score`), copy each particle's root and the nodes and leaves on the
+    paths to its entries (once each, taking fresh ids in order), write the records, widen the
+    boxes on the path by each used mean, raise the counts. `root` and `count` are the new version's
     own arrays."""
     child_mask = (1 << fanout_bits) - 1
     entry_mask = (1 << leaf_bits) - 1
@@ -227,6 +228,7 @@ def _write_kernel(
             leaf[lf, e, 2], leaf[lf, e, 3] = cov[j, 0, 0], cov[j, 0, 1]
             leaf[lf, e, 4], leaf[lf, e, 5] = cov[j, 1, 0], cov[j, 1, 1]
             leaf[lf, e, 6] = 1.0
+            leaf[lf, e, 7] = score[j]
             leaf_box[lf, 0, 0] = min(leaf_box[lf, 0, 0], x)
             leaf_box[lf, 0, 1] = min(leaf_box[lf, 0, 1], y)
             leaf_box[lf, 1, 0] = max(leaf_box[lf, 1, 0], x)
@@ -386,10 +388,12 @@ class Landmarks:
         layout: StoreLayout | None = None,
     ) -> Landmarks:
         """P particles that all hold the same landmarks, stored once: `mean (M, 2)`,
-        `cov (M, 2, 2)` in `slots (M,)` (default 0 .. M-1)."""
+        `cov (M, 2, 2)` in `slots (M,)` (default 0 .. M-1), with an infinite existence score
+        (a prior map's landmarks are never pruned)."""
         slots = np.arange(len(mean)) if slots is None else np.asarray(slots, dtype=np.int64)
         one = Landmarks.empty(1, layout)
-        one = one.write(np.zeros(len(slots), dtype=np.int64), slots, mean, cov)
+        zeros = np.zeros(len(slots), dtype=np.int64)
+        one = one.write(zeros, slots, mean, cov, score=np.full(len(slots), np.inf))
         return one.select(np.zeros(particles, dtype=np.int64))
 
     # shape
@@ -428,6 +432,11 @@ class Landmarks:
         used `(N,)` (False, with zeros, where the particle has no landmark in that slot)."""
         rec = self._records(p_idx, slots)
         return rec[:, :2], rec[:, 2:6].reshape(-1, 2, 2), rec[:, 6] > 0.0
+
+    def scores(self, p_idx: np.ndarray, slots: np.ndarray) -> np.ndarray:
+        """The existence scores `(N,)` of `slots (N,)` of particles `p_idx (N,)` (0 where the
+        particle has no landmark in that slot)."""
+        return self._records(p_idx, slots)[:, 7]
 
     def dense(self, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every slot below `count.max()` of particles `rows (R,)` (default all): mean
@@ -479,16 +488,23 @@ class Landmarks:
         mean: np.ndarray,
         cov: np.ndarray,
         used: np.ndarray | None = None,
+        score: np.ndarray | None = None,
     ) -> Landmarks:
         """A new version with landmark `slots[i]` of particle `p_idx[i]` set to `mean[i] (2,)`,
-        `cov[i] (2, 2)`, and marked used (or, where `used[i]` is False, removed: the slot is then
-        empty in that particle). Each (particle, slot) at most once per call."""
+        `cov[i] (2, 2)`, existence score `score[i]` (default 0), and marked used (or, where
+        `used[i]` is False, removed: the slot is then empty in that particle). Each
+        (particle, slot) at most once per call."""
         p_idx = np.asarray(p_idx, dtype=np.int64).reshape(-1)
         slots = np.asarray(slots, dtype=np.int64).reshape(-1)
         n = p_idx.shape[0]
         mean = np.ascontiguousarray(mean, dtype=np.float64).reshape(n, 2)
         cov = np.ascontiguousarray(cov, dtype=np.float64).reshape(n, 2, 2)
         used = np.ones(n, dtype=bool) if used is None else np.asarray(used, dtype=bool).reshape(n)
+        score = (
+            np.zeros(n)
+            if score is None
+            else np.ascontiguousarray(score, dtype=np.float64).reshape(n)
+        )
         if slots.shape[0] != n:
             raise ValueError("p_idx and slots must have the same length")
         if n == 0:
@@ -505,9 +521,9 @@ class Landmarks:
         p_idx, slots = p_idx[order], slots[order]
         if np.any((p_idx[1:] == p_idx[:-1]) & (slots[1:] == slots[:-1])):
             raise ValueError("a (particle, slot) pair is written twice in one call")
-        return version._write(p_idx, slots, order, mean, cov, used)
+        return version._write(p_idx, slots, order, mean, cov, used, score)
 
-    def _write(self, p_idx, slots, order, mean, cov, used) -> Landmarks:
+    def _write(self, p_idx, slots, order, mean, cov, used, score) -> Landmarks:
         layout, depth, pool = self.layout, self.depth, self._pool
         lb, fb = layout.leaf_bits, layout.fanout_bits
         n_nodes, n_leaves = _count_copies(p_idx, slots, lb, fb, depth)
@@ -517,7 +533,7 @@ class Landmarks:
             node_ids, leaf_ids = pool.allocate(n_nodes, n_leaves)
             _write_kernel(
                 root, count, depth, pool.nodes, pool.node_box, pool.leaf, pool.leaf_box,
-                p_idx, slots, order, mean, cov, used, lb, fb, node_ids, leaf_ids,
+                p_idx, slots, order, mean, cov, used, score, lb, fb, node_ids, leaf_ids,
             )  # fmt: skip
         return Landmarks(pool, depth, root, count)
 

@@ -267,3 +267,28 @@ def nees_bounds(dof: int, runs: int, confidence: float = 0.95) -> tuple[float, f
     lo = chi2.ppf((1.0 - confidence) / 2.0, k) / runs
     hi = chi2.ppf((1.0 + confidence) / 2.0, k) / runs
     return float(lo), float(hi)
+
+
+def fix_errors_m(
+    t_s: np.ndarray, est_poses: np.ndarray, fixes: np.ndarray, match_s: float
+) -> np.ndarray:
+    """The position error at each fix that has an estimate within `match_s` of its time.
+
+    `t_s (T,)` increasing, `est_poses (T, 3)`, `fixes (G, 3)` rows (t_s, x_m, y_m) -> `(K,)`,
+    K <= G: for each fix, the distance from the estimate nearest in time, if that is within
+    `match_s` (no alignment, no interpolation: Victoria Park's GPS scoring, PHD-SLAM 3.0).
+    """
+    t_s = np.asarray(t_s, dtype=np.float64)
+    est = np.asarray(est_poses, dtype=np.float64)
+    fixes = np.asarray(fixes, dtype=np.float64).reshape(-1, 3)
+    if est.shape != (t_s.shape[0], 3):
+        raise ValueError(f"expected {t_s.shape[0]} estimates (T, 3), got {est.shape}")
+    if t_s.size == 0 or fixes.shape[0] == 0:
+        return np.zeros(0)
+    right = np.clip(np.searchsorted(t_s, fixes[:, 0]), 1, t_s.size - 1) if t_s.size > 1 else 0
+    left = np.maximum(right - 1, 0)
+    nearest = np.where(
+        np.abs(t_s[right] - fixes[:, 0]) < np.abs(fixes[:, 0] - t_s[left]), right, left
+    )
+    ok = np.abs(t_s[nearest] - fixes[:, 0]) <= match_s
+    return np.linalg.norm(est[nearest[ok], :2] - fixes[ok, 1:], axis=1)

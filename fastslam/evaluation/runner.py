@@ -17,12 +17,13 @@ from tqdm import tqdm
 from fastslam.core.config import FilterConfig
 from fastslam.core.estimate import MapEstimate, state_map
 from fastslam.core.filter import step
-from fastslam.core.frames import Recording
+from fastslam.core.frames import FIX_MATCH_S, Recording
 from fastslam.core.state import PriorMap, initial_state
 from fastslam.evaluation import metrics
 from fastslam.evaluation.outputs import write_json, write_map_json, write_tum
 
 ASSIGNMENT_GATE_M = 5.0
+nan = float("nan")
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,12 +113,22 @@ def evaluate(result: RunResult) -> dict:
             result.landmarks.means, rec.truth_landmarks, max_distance_m=ASSIGNMENT_GATE_M
         )
     nees = metrics.pose_nees(result.poses, result.pose_covs, truth)
+    trajectory = {"ate_rmse_m": nan, "ate_rmse_aligned_m": nan, "heading_rmse_rad": nan}
+    trajectory["final_error_m"] = nan
+    if np.all(np.isfinite(truth), axis=1).any():
+        trajectory = {
+            "ate_rmse_m": metrics.ate_rmse_m(result.poses, truth),
+            "ate_rmse_aligned_m": metrics.ate_rmse_aligned_m(result.poses, truth),
+            "heading_rmse_rad": metrics.heading_rmse_rad(result.poses, truth),
+            "final_error_m": metrics.final_error_m(result.poses, truth),
+        }
+    if rec.truth_fixes is not None:  # position fixes (GPS) at their own times
+        errors = metrics.fix_errors_m(result.t_s, result.poses, rec.truth_fixes, FIX_MATCH_S)
+        trajectory["fix_rmse_m"] = float(np.sqrt(np.mean(errors**2))) if errors.size else nan
+        trajectory["fixes_matched"] = int(errors.size)
     return {
         "source": rec.name,
-        "ate_rmse_m": metrics.ate_rmse_m(result.poses, truth),
-        "ate_rmse_aligned_m": metrics.ate_rmse_aligned_m(result.poses, truth),
-        "heading_rmse_rad": metrics.heading_rmse_rad(result.poses, truth),
-        "final_error_m": metrics.final_error_m(result.poses, truth),
+        **trajectory,
         "landmark_rmse_m": lm_rmse,
         "landmarks_mapped": len(result.landmarks.ids),
         "landmarks_matched": matched,
@@ -133,10 +144,18 @@ def evaluate(result: RunResult) -> dict:
 
 
 def write_outputs(out_dir: str | Path, result: RunResult, extra: dict | None = None) -> dict:
-    """estimate.tum, groundtruth.tum, map.json and metrics.json in `out_dir`; returns metrics."""
+    """estimate.tum, groundtruth.tum, map.json and metrics.json in `out_dir`; returns metrics.
+    groundtruth.tum has a line per frame, or with position fixes (GPS) a line per fix at its
+    own time, its heading unknown (nan)."""
     out = Path(out_dir)
+    rec = result.recording
     write_tum(out / "estimate.tum", result.t_s, result.poses)
-    write_tum(out / "groundtruth.tum", result.t_s, result.recording.truth_poses)
+    if rec.truth_fixes is None:
+        write_tum(out / "groundtruth.tum", result.t_s, rec.truth_poses)
+    else:
+        fixes = rec.truth_fixes
+        unknown_heading = np.full((fixes.shape[0], 1), np.nan)
+        write_tum(out / "groundtruth.tum", fixes[:, 0], np.hstack([fixes[:, 1:], unknown_heading]))
     lm = result.landmarks
     write_map_json(out / "map.json", lm.ids, lm.means, lm.covs)
     summary = evaluate(result) | (extra or {})

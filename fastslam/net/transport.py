@@ -92,31 +92,36 @@ class Inbox:
     """One queue fed by any number of Zenoh callbacks, drained by the service's own thread.
     Items are `(tag, sample_or_query)`. A bounded callback drops what arrives while
     `max_queued` items wait (counted in `dropped`): a service that falls behind loses
-    frames, which their senders send again, instead of its memory."""
+    frames, which their senders send again, instead of its memory. `waited_s` is how long
+    the item `get` returned last had waited in the queue (a service's queueing delay, which
+    its own step times do not show)."""
 
     def __init__(self, max_queued: int = 10_000) -> None:
-        self._queue: queue.Queue[tuple[str, Any]] = queue.Queue()
+        self._queue: queue.Queue[tuple[str, Any, float]] = queue.Queue()
         self.max_queued = max_queued
         self.dropped = 0
+        self.waited_s = 0.0
 
     def callback(self, tag: str, bounded: bool = False) -> Callable[[Any], None]:
-        put = self._queue.put
+        put, clock = self._queue.put, time.monotonic
         if not bounded:
-            return lambda item: put((tag, item))
+            return lambda item: put((tag, item, clock()))
 
         def put_bounded(item) -> None:
             if self._queue.qsize() >= self.max_queued:
                 self.dropped += 1  # one callback thread per subscriber: no race on the count
                 return
-            put((tag, item))
+            put((tag, item, clock()))
 
         return put_bounded
 
     def get(self, timeout_s: float) -> tuple[str, Any] | None:
         try:
-            return self._queue.get(timeout=timeout_s)
+            tag, item, arrived = self._queue.get(timeout=timeout_s)
         except queue.Empty:
             return None
+        self.waited_s = time.monotonic() - arrived
+        return tag, item
 
 
 def answer_queries(

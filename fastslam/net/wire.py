@@ -19,10 +19,19 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from fastslam.core.config import ID_LIMIT, FilterConfig, MotionConfig, RobotModel, SensorConfig
+from fastslam.core.config import (
+    ID_LIMIT,
+    MOTION_KINDS,
+    FilterConfig,
+    MotionConfig,
+    RobotModel,
+    SensorConfig,
+)
 from fastslam.net.keys import check_name
 
-WIRE_VERSION = 3  # 2: known association per particle, no new_ids; 3: sessions resume
+# 2: known association per particle, no new_ids; 3: sessions resume; 4: the ackermann motion
+# model and its offsets, landmark existence
+WIRE_VERSION = 4
 MIB = 1 << 20
 
 
@@ -71,8 +80,11 @@ _DTYPES = {F8: np.float64, I8: np.int64, B1: np.bool_}
 _MAX_DIM = 1 << 24
 
 _ROBOT_FIELDS = {
-    "motion_kind": Str(choices=("bicycle", "unicycle")),
+    "motion_kind": Str(choices=MOTION_KINDS),
     "wheelbase_m": Num(float, lo=0.0),
+    "encoder_offset_m": Num(float),
+    "sensor_ahead_m": Num(float),
+    "sensor_left_m": Num(float),
     "control_std": Arr(F8, (2,)),
     "noise_window_s": Num(float, lo=0.0),  # 0: per-step noise (MotionConfig None)
     "range_std_m": Num(float, lo=0.0),
@@ -90,6 +102,8 @@ _FILTER_FIELDS = {
     "gate_accept": Num(float, lo=0.0),
     "gate_new": Num(float, lo=0.0),
     "candidate_margin_m": Num(float, lo=0.0),
+    "existence_hit": Num(float, lo=0.0),
+    "existence_miss": Num(float, lo=0.0),
 }
 # A session's prior map, by name in the mapper's maps directory and the SHA-256 of the file the
 # robot means ("" and "": none).
@@ -478,6 +492,9 @@ def robot_fields(robot: RobotModel) -> dict[str, Any]:
         "wheelbase_m": m.wheelbase_m,
         "control_std": np.asarray(m.control_std, dtype=float),
         "noise_window_s": 0.0 if m.noise_window_s is None else m.noise_window_s,
+        "encoder_offset_m": m.encoder_offset_m,
+        "sensor_ahead_m": m.sensor_ahead_m,
+        "sensor_left_m": m.sensor_left_m,
         **sensor_fields(s),
         "initial_pose": np.asarray(robot.initial_pose, dtype=float),
     }
@@ -510,6 +527,9 @@ def robot_from(msg: Message) -> RobotModel:
             msg["wheelbase_m"],
             tuple(float(v) for v in msg["control_std"]),
             None if window == 0 else window,
+            msg["encoder_offset_m"],
+            msg["sensor_ahead_m"],
+            msg["sensor_left_m"],
         )
     except ValueError as exc:
         raise WireError(f"{msg.kind}: {exc}") from None
