@@ -6,7 +6,8 @@
 
 Each webmap run simulates the world with seed s and filters it with seed s (two independent
 streams); one line per run, then the mean, median and standard deviation of the ATE. Victoria
-Park runs unknown association (the data has no identities) and is scored against GPS.
+Park runs unknown association (the data has no identities) with its gates (VICTORIA_FILTER)
+and is scored against GPS: a table row per particle count.
 `--gate-accept`, `--gate-new` and `--existence-miss` override the filter's defaults.
 """
 
@@ -22,7 +23,7 @@ from fastslam.evaluation.runner import evaluate, run_filter
 from fastslam.sources.mrclam import load_mrclam
 from fastslam.sources.scenario import load_scenario
 from fastslam.sources.simulator import simulate
-from fastslam.sources.victoria import load_victoria
+from fastslam.sources.victoria import VICTORIA_FILTER, load_victoria
 
 ROOT = Path(__file__).parents[1]
 
@@ -63,7 +64,8 @@ def one(args: argparse.Namespace, particles: int, tuned: dict) -> None:
         recording = load_victoria(args.dataset or shared / "victoria_park", args.max_time_s)
         errors, counts, walls = [], [], []
         for seed in range(args.seeds):
-            cfg = FilterConfig(particles=particles, seed=seed, association="unknown", **tuned)
+            gates = VICTORIA_FILTER | tuned
+            cfg = FilterConfig(particles=particles, seed=seed, association="unknown", **gates)
             m = evaluate(run_filter(recording, cfg, progress=False))
             errors.append(m["fix_rmse_m"])
             counts.append(m["landmarks_mapped"])

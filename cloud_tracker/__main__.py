@@ -9,7 +9,9 @@ from pathlib import Path
 
 from fastslam.apps.service_args import (
     add_connection_arguments,
+    add_gate_arguments,
     add_rerun_arguments,
+    gate_overrides,
     open_rerun,
     setup_logging,
 )
@@ -22,6 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--particles", type=int, default=100, help="number of particles")
     parser.add_argument("--seed", type=int, default=0, help="filter random seed")
     parser.add_argument("--association", choices=("known", "unknown"), default="known")
+    add_gate_arguments(parser)
     parser.add_argument(
         "--staleness",
         type=int,
@@ -78,7 +81,12 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if not args.max_load > 0 or not args.max_burst_ms > 0:
         parser.error("--max-load and --max-burst-ms must be > 0")
     try:
-        cfg = FilterConfig(particles=args.particles, seed=args.seed, association=args.association)
+        cfg = FilterConfig(
+            particles=args.particles,
+            seed=args.seed,
+            association=args.association,
+            **gate_overrides(args),
+        )
     except ValueError as exc:
         parser.error(str(exc))
     with stop_on_signals(threading.Event()) as stop:

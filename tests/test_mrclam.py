@@ -212,6 +212,43 @@ def test_bad_robot_and_missing_file(tmp_path):
         load_mrclam(EXCERPT, 2)
 
 
+def _damaged(tmp_path: Path, name: str, edit) -> Path:
+    """A copy of the excerpt with the records of `name` changed by `edit(lines) -> lines`."""
+    directory = tmp_path / "damaged"
+    shutil.copytree(EXCERPT, directory)
+    path = directory / name
+    lines = path.read_text().splitlines()
+    header = [x for x in lines if x.startswith("#")]
+    path.write_text("\n".join(header + edit([x for x in lines if not x.startswith("#")])) + "\n")
+    return directory
+
+
+@pytest.mark.parametrize(
+    ("name", "edit", "message"),
+    [
+        (
+            "Robot1_Odometry.dat",
+            lambda rows: [*rows[:100], rows[100].split()[0], *rows[101:]],
+            r"Robot1_Odometry\.dat: not a table of numbers",
+        ),
+        (
+            "Robot1_Measurement.dat",
+            lambda rows: [rows[2], rows[0], *rows[3:]],
+            r"Robot1_Measurement\.dat: time goes back at record 2",
+        ),
+        (
+            "Robot1_Groundtruth.dat",
+            lambda rows: [*rows[:5], rows[5].replace(rows[5].split()[1], "nan", 1), *rows[6:]],
+            r"Robot1_Groundtruth\.dat: record 6 has a value that is not finite",
+        ),
+    ],
+    ids=["truncated-row", "time-backwards", "nan"],
+)
+def test_damaged_files_are_rejected_naming_the_file_and_record(tmp_path, name, edit, message):
+    with pytest.raises(ValueError, match=message):
+        load_mrclam(_damaged(tmp_path, name, edit), 1)
+
+
 # --- synthetic runs in the MRCLAM file format ---------------------------------------------
 
 

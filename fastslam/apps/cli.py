@@ -15,8 +15,11 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from fastslam.apps.service_args import (
+    add_gate_arguments,
     add_link_arguments,
     add_rerun_arguments,
+    gate_argv,
+    gate_overrides,
     link_argv,
     open_rerun,
     rerun_target,
@@ -81,6 +84,8 @@ def add_filter_arguments(parser: argparse.ArgumentParser) -> None:
         help="data association (default: known; unknown with --victoria, which has no ids)",
     )
 
+    add_gate_arguments(parser)
+
 
 def association_of(args: argparse.Namespace) -> str:
     """--association, or its default for the source: Victoria Park has no identities."""
@@ -128,7 +133,10 @@ def load_source(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Re
 def filter_config(args: argparse.Namespace, parser: argparse.ArgumentParser) -> FilterConfig:
     try:
         return FilterConfig(
-            particles=args.particles, seed=args.seed, association=association_of(args)
+            particles=args.particles,
+            seed=args.seed,
+            association=association_of(args),
+            **gate_overrides(args),
         )
     except ValueError as exc:
         parser.error(str(exc))
@@ -220,6 +228,7 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 victoria=args.victoria,
                 mapper_delay_s=args.mapper_delay_s,
                 robot_args=link_argv(args) + policy_argv(args),
+                tracker_args=gate_argv(gate_overrides(args)),
                 rerun=demo_rerun_target(args, parser),
                 prior_map=args.prior_map,
             )

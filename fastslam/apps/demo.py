@@ -79,6 +79,7 @@ class Cloud:
         mapper_delay_s: float = 0.0,
         rerun_args=lambda name: [],
         maps_dir: Path | None = None,
+        tracker_args: list[str] | None = None,
     ) -> None:
         """A router on loopback `port`, then the mapper (with the prior maps in `maps_dir`),
         the tracker and `workers` particle workers connected to it. `rerun_args(name)`: extra
@@ -113,6 +114,7 @@ class Cloud:
                 association,
                 "--staleness",
                 str(staleness),
+                *(tracker_args or []),
             ],
             log_dir,
         )
@@ -148,6 +150,7 @@ def run(
     victoria: Path | None = None,
     mapper_delay_s: float = 0.0,
     robot_args: list[str] | None = None,
+    tracker_args: list[str] | None = None,
     rerun=None,
     prior_map: Path | None = None,
 ) -> dict:
@@ -189,6 +192,7 @@ def run(
             mapper_delay_s,
             rerun_args,
             None if prior_map is None else Path(prior_map).resolve().parent,
+            tracker_args,
         )
         if mrclam is not None:
             source = ["--mrclam", str(mrclam), "--robot", str(robot)]

@@ -157,3 +157,42 @@ def open_rerun(args: argparse.Namespace, parser: argparse.ArgumentParser):
     from fastslam.apps.viz import BackgroundLog
 
     return BackgroundLog(target, args.recording_id)
+
+
+GATE_OPTIONS = ("gate_accept", "gate_new", "existence_miss")
+
+
+def add_gate_arguments(parser: argparse.ArgumentParser) -> None:
+    """The data association's gates and landmark existence (fastslam.core.config.FilterConfig);
+    unset, the filter's defaults, or with --victoria that source's (VICTORIA_FILTER)."""
+    parser.add_argument(
+        "--gate-accept", type=float, default=None, help="NIS below which observations associate"
+    )
+    parser.add_argument(
+        "--gate-new", type=float, default=None, help="NIS above which it makes a new landmark"
+    )
+    parser.add_argument(
+        "--existence-miss",
+        type=float,
+        default=None,
+        help="log-odds a landmark in view loses when not seen (0: no pruning)",
+    )
+
+
+def gate_overrides(args: argparse.Namespace) -> dict[str, float]:
+    """The FilterConfig fields that --gate-accept, --gate-new and --existence-miss set, over the
+    source's defaults (Victoria Park's with --victoria)."""
+    out: dict[str, float] = {}
+    if getattr(args, "victoria", None) is not None:
+        from fastslam.sources.victoria import VICTORIA_FILTER
+
+        out.update(VICTORIA_FILTER)
+    for name in GATE_OPTIONS:
+        if getattr(args, name, None) is not None:
+            out[name] = getattr(args, name)
+    return out
+
+
+def gate_argv(overrides: dict[str, float]) -> list[str]:
+    """`overrides` as the tracker's options."""
+    return [a for k, v in overrides.items() for a in (f"--{k.replace('_', '-')}", str(v))]

@@ -87,20 +87,35 @@ def _read_table(path: Path, min_columns: int) -> np.ndarray:
     """The numeric rows `(N, C)` of an MRCLAM text file (`#` lines are comments)."""
     if not path.is_file():
         raise FileNotFoundError(f"MRCLAM file not found: {path}")
-    table = np.loadtxt(path, comments="#", ndmin=2)
+    try:
+        table = np.loadtxt(path, comments="#", ndmin=2)
+    except ValueError as exc:  # a truncated or garbled row
+        raise ValueError(f"{path}: not a table of numbers ({exc})") from None
     if table.shape[1] < min_columns:
         raise ValueError(f"{path}: expected >= {min_columns} columns, got {table.shape[1]}")
+    if not np.all(np.isfinite(table)):
+        row = int(np.flatnonzero(~np.all(np.isfinite(table), axis=1))[0])
+        raise ValueError(f"{path}: record {row + 1} has a value that is not finite")
     return table
 
 
-def _time_sorted(table: np.ndarray) -> np.ndarray:
-    # Stable, so rows sharing a timestamp keep file order and "the latest" is the last one.
-    return table[np.argsort(table[:, 0], kind="stable")]
+def _in_time_order(path: Path, table: np.ndarray) -> np.ndarray:
+    """`table`, whose first column (time) must not decrease: the dataset's files are in time
+    order, and a file that is not is damaged, not to be sorted silently. Rows sharing a time
+    keep file order, so "the latest" is the last one."""
+    back = np.flatnonzero(np.diff(table[:, 0]) < 0)
+    if back.size:
+        i = int(back[0])
+        raise ValueError(
+            f"{path}: time goes back at record {i + 2} ({table[i, 0]:.3f} then "
+            f"{table[i + 1, 0]:.3f} s)"
+        )
+    return table
 
 
 @dataclass(frozen=True, eq=False)
 class _RawRobot:
-    """One robot's files as arrays, time-sorted. Times are Unix seconds."""
+    """One robot's files as arrays, in time order. Times are Unix seconds."""
 
     odometry: np.ndarray  # (N_o, 3) time, forward velocity m/s, angular velocity rad/s
     measurement: np.ndarray  # (N_m, 4) time, barcode, range m, bearing rad
@@ -112,9 +127,9 @@ class _RawRobot:
 
 def _read_robot(directory: str | Path, robot: int) -> _RawRobot:
     files = _robot_files(Path(directory), robot)
-    odometry = _time_sorted(_read_table(files["odometry"], 3)[:, :3])
-    measurement = _time_sorted(_read_table(files["measurement"], 4)[:, :4])
-    groundtruth = _time_sorted(_read_table(files["groundtruth"], 4)[:, :4])
+    odometry = _in_time_order(files["odometry"], _read_table(files["odometry"], 3)[:, :3])
+    measurement = _in_time_order(files["measurement"], _read_table(files["measurement"], 4)[:, :4])
+    groundtruth = _in_time_order(files["groundtruth"], _read_table(files["groundtruth"], 4)[:, :4])
     if len(groundtruth) < 2:
         raise ValueError(f"{files['groundtruth']}: need at least two ground-truth rows")
     barcodes = np.rint(_read_table(files["barcodes"], 2)[:, :2]).astype(np.int64)
@@ -437,8 +452,8 @@ def estimate_control_noise(
     err_v, err_w = [], []
     for robot in robots:
         files = _robot_files(directory, robot)
-        odo = _time_sorted(_read_table(files["odometry"], 3))
-        gt = _time_sorted(_read_table(files["groundtruth"], 4))
+        odo = _in_time_order(files["odometry"], _read_table(files["odometry"], 3))
+        gt = _in_time_order(files["groundtruth"], _read_table(files["groundtruth"], 4))
         t = odo[:, 0]
         start, end = max(t[0], gt[0, 0]), min(t[-1], gt[-1, 0]) - window_s
         q0 = np.arange(start, end, window_s)

@@ -44,13 +44,15 @@ LASER_LEFT_M = 0.5
 # The first GPS fix and the heading that published runs start with (PHD-SLAM 3.0 and others).
 START_HEADING_RAD = float(np.deg2rad(35.5))
 
-# Noise, starting from ACFR's example values and PHD-SLAM 3.0's (see the dataset's README);
-# the controls as the error averaged over one 25 ms odometry period.
+# Noise: from ACFR's example values and PHD-SLAM 3.0's (the dataset's README), tuned on the
+# whole run (docs/accuracy.md, "Victoria Park"): the controls as the error averaged over one
+# 25 ms odometry period, 0.35 m/s and 3.5 degrees (half of ACFR's 0.7 m/s and 7 degrees; 0.2
+# m/s or 2 degrees lose the track); range 1 m (0.3-0.5 m is worse), bearing 2 degrees.
 VICTORIA_ROBOT_MODEL = RobotModel(
     motion=MotionConfig(
         kind="ackermann",
         wheelbase_m=WHEELBASE_M,
-        control_std=(0.7, float(np.deg2rad(7.0))),
+        control_std=(0.35, float(np.deg2rad(3.5))),
         noise_window_s=0.025,
         encoder_offset_m=ENCODER_OFFSET_M,
         sensor_ahead_m=LASER_AHEAD_M,
@@ -58,11 +60,17 @@ VICTORIA_ROBOT_MODEL = RobotModel(
     ),
     sensor=SensorConfig(
         range_std_m=1.0,
-        bearing_std_rad=float(np.deg2rad(1.0)),
+        bearing_std_rad=float(np.deg2rad(2.0)),
         max_range_m=50.0,
         fov_rad=np.pi,
     ),
 )
+
+
+# The association's gates for this data (FilterConfig): accept below the 99 % point of the
+# chi-square distribution with 2 degrees of freedom (9.21, the default 4 is 86 %), and a new
+# tree only beyond NIS 50 (25 duplicates trees: 510-650 mapped instead of about 390).
+VICTORIA_FILTER = {"gate_accept": 9.21, "gate_new": 50.0}
 
 
 class VictoriaError(ValueError):
