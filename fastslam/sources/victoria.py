@@ -69,8 +69,10 @@ VICTORIA_ROBOT_MODEL = RobotModel(
 
 # The association's gates for this data (FilterConfig): accept below the 99 % point of the
 # chi-square distribution with 2 degrees of freedom (9.21, the default 4 is 86 %), and a new
-# tree only beyond NIS 50 (25 duplicates trees: 510-650 mapped instead of about 390).
-VICTORIA_FILTER = {"gate_accept": 9.21, "gate_new": 50.0}
+# tree only beyond NIS 50 (25 duplicates trees: 510-650 mapped instead of about 390); a tree
+# in view and not seen loses 0.15 of log-odds (a tree seen once goes after 7 such scans: the
+# laser misses trees behind others, and the detector reports things that are not trees).
+VICTORIA_FILTER = {"gate_accept": 9.21, "gate_new": 50.0, "existence_miss": 0.15}
 
 
 class VictoriaError(ValueError):
