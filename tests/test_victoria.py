@@ -26,9 +26,11 @@ from fastslam.sources.victoria import (
     ODOMETRY_FILE,
     SCANS_FILE,
     START_HEADING_RAD,
+    VICTORIA_FILTER,
     VictoriaError,
     load_victoria,
 )
+from tests.cloud_harness import assert_same_run
 
 EXCERPT = Path(__file__).parent / "data" / "victoria_park_excerpt"
 
@@ -261,3 +263,19 @@ def test_bad_files_are_rejected_naming_the_file_and_field(tmp_path, damage, mess
     damage(d)
     with pytest.raises(VictoriaError, match=message):
         load_victoria(d)
+
+
+def test_the_cloud_equals_onboard_on_victoria_park(tmp_path, excerpt):
+    """`fastslam demo --victoria`: the car's model and the source's gates and pruning reach
+    the tracker, workers and mapper, and the cloud reproduces the onboard run."""
+    out = tmp_path / "demo"
+    done = subprocess.run(
+        [sys.executable, "-m", "fastslam", "demo", "--victoria", str(EXCERPT),
+         "--max-time-s", "15", "--particles", "20", "--seed", "3", "--out", str(out)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    cfg = FilterConfig(particles=20, seed=3, association="unknown", **VICTORIA_FILTER)
+    assert cfg.existence_miss > 0
+    assert_same_run(out, run_filter(truncate(excerpt, 15.0), cfg, progress=False))
+    assert json.loads((out / "metrics.json").read_text())["fixes_matched"] > 50

@@ -172,10 +172,27 @@ def cmd_run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     summary = write_outputs(args.out, result)
     print(
         f"{recording.name}: {summary['steps']} steps, {cfg.particles} particles, "
-        f"ATE {summary['ate_rmse_m']:.3f} m, landmarks {summary['landmarks_mapped']} "
-        f"(RMSE {summary['landmark_rmse_m']:.3f} m), {summary['wall_s']:.1f} s -> {args.out}"
+        f"{accuracy_text(summary)}, {summary['wall_s']:.1f} s -> {args.out}"
     )
     return 0
+
+
+def accuracy_text(m: dict) -> str:
+    """A run's error and map from its metrics (metrics.json writes NaN as null): the ATE
+    against ground truth poses, or the RMS against position fixes (GPS)."""
+
+    def num(key: str) -> str:
+        value = m.get(key)
+        return "n/a" if value is None or value != value else f"{value:.3f}"
+
+    if m.get("fixes_matched"):
+        error = f"RMS against {m['fixes_matched']} GPS fixes {num('fix_rmse_m')} m"
+    else:
+        error = f"ATE {num('ate_rmse_m')} m"
+    lm = f"landmarks {m['landmarks_mapped']}"
+    if num("landmark_rmse_m") != "n/a":
+        lm += f" (RMSE {num('landmark_rmse_m')} m)"
+    return f"{error}, {lm}"
 
 
 def cmd_scenario(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -239,8 +256,7 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         return interrupted("demo", exc)
     print(
         f"{m['source']}: {m['steps']} steps through the cloud ({args.workers} workers, "
-        f"{m['particles']} particles), ATE {m['ate_rmse_m']:.3f} m, landmarks "
-        f"{m['landmarks_mapped']} (RMSE {m['landmark_rmse_m']:.3f} m)\n"
+        f"{m['particles']} particles), {accuracy_text(m)}\n"
         f"latency per step p50 {m['latency_p50_ms']:.2f} ms, p95 {m['latency_p95_ms']:.2f} ms; "
         f"observation steps p50 {m['obs_latency_p50_ms']:.2f} ms, "
         f"p95 {m['obs_latency_p95_ms']:.2f} ms; {m['wall_s']:.1f} s -> {args.out}"
