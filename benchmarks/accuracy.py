@@ -17,6 +17,7 @@ import argparse
 import statistics
 from pathlib import Path
 
+from fastslam.apps.service_args import add_gate_arguments, gate_overrides
 from fastslam.core.config import FilterConfig
 from fastslam.core.frames import truncate
 from fastslam.evaluation.runner import evaluate, run_filter
@@ -32,9 +33,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("source", choices=("webmap", "mrclam", "victoria"))
     parser.add_argument("--particles", type=int, nargs="+", default=[100])
-    parser.add_argument("--gate-accept", type=float, default=None)
-    parser.add_argument("--gate-new", type=float, default=None)
-    parser.add_argument("--existence-miss", type=float, default=None)
+    add_gate_arguments(parser)
     parser.add_argument("--max-time-s", type=float, default=None)
     parser.add_argument("--association", choices=("known", "unknown"), default="known")
     parser.add_argument("--seeds", type=int, default=10)
@@ -45,28 +44,25 @@ def main() -> None:
         help="the dataset's directory (default: ../shared/datasets/...)",
     )
     args = parser.parse_args()
-    tuned = {
-        k: v
-        for k, v in (
-            ("gate_accept", args.gate_accept),
-            ("gate_new", args.gate_new),
-            ("existence_miss", args.existence_miss),
-        )
-        if v is not None
-    }
     for particles in args.particles:
-        one(args, particles, tuned)
+        one(args, particles)
 
 
-def one(args: argparse.Namespace, particles: int, tuned: dict) -> None:
+def one(args: argparse.Namespace, particles: int) -> None:
     shared = ROOT.parent / "shared" / "datasets"
+    # Victoria Park has no identities and its own gates; the options override either.
+    association = "unknown" if args.source == "victoria" else args.association
+    base = VICTORIA_FILTER if args.source == "victoria" else {}
+    gates = base | gate_overrides(args)
+
+    def config(seed: int) -> FilterConfig:
+        return FilterConfig(particles=particles, seed=seed, association=association, **gates)
+
     if args.source == "victoria":
         recording = load_victoria(args.dataset or shared / "victoria_park", args.max_time_s)
         errors, counts, walls = [], [], []
         for seed in range(args.seeds):
-            gates = VICTORIA_FILTER | tuned
-            cfg = FilterConfig(particles=particles, seed=seed, association="unknown", **gates)
-            m = evaluate(run_filter(recording, cfg, progress=False))
+            m = evaluate(run_filter(recording, config(seed), progress=False))
             errors.append(m["fix_rmse_m"])
             counts.append(m["landmarks_mapped"])
             walls.append(m["wall_s"])
@@ -81,10 +77,7 @@ def one(args: argparse.Namespace, particles: int, tuned: dict) -> None:
         scenario = load_scenario(ROOT / "tests" / "data" / "example_webmap.json")
         ates = []
         for seed in range(args.seeds):
-            cfg = FilterConfig(
-                particles=particles, seed=seed, association=args.association, **tuned
-            )
-            m = evaluate(run_filter(simulate(scenario, seed), cfg, progress=False))
+            m = evaluate(run_filter(simulate(scenario, seed), config(seed), progress=False))
             ates.append(m["ate_rmse_m"])
             print(
                 f"seed {seed}: ATE {m['ate_rmse_m']:.3f} m, landmarks {m['landmarks_mapped']}"
@@ -108,10 +101,7 @@ def one(args: argparse.Namespace, particles: int, tuned: dict) -> None:
             recording = truncate(recording, args.max_time_s)
         ate, aligned, counts = [], [], []
         for seed in range(args.seeds):
-            cfg = FilterConfig(
-                particles=particles, seed=seed, association=args.association, **tuned
-            )
-            m = evaluate(run_filter(recording, cfg, progress=False))
+            m = evaluate(run_filter(recording, config(seed), progress=False))
             ate.append(m["ate_rmse_m"])
             aligned.append(m["ate_rmse_aligned_m"])
             counts.append(m["landmarks_mapped"])

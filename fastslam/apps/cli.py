@@ -83,7 +83,6 @@ def add_filter_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="data association (default: known; unknown with --victoria, which has no ids)",
     )
-
     add_gate_arguments(parser)
 
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -11,7 +11,7 @@ import numpy as np
 ID_LIMIT = 1 << 40
 
 MotionKind = Literal["bicycle", "unicycle", "ackermann"]
-MOTION_KINDS = ("bicycle", "unicycle", "ackermann")
+MOTION_KINDS: tuple[str, ...] = get_args(MotionKind)
 AssociationMode = Literal["known", "unknown"]
 ResamplerKind = Literal["systematic", "stratified"]
 
@@ -119,7 +119,7 @@ class FilterConfig:
     sensor's field of view from the particle's pose that no observation of the frame was
     associated with loses `existence_miss`, and is removed from that particle's map when its
     score falls below 0. A landmark seen once is thus provisional: it goes after
-    ceil(hit / miss) frames in view without being seen again.
+    floor(hit / miss) + 1 frames in view without being seen again.
     """
 
     particles: int = 100

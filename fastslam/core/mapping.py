@@ -196,14 +196,13 @@ def apply_record(
 
 def missed_in_view(
     landmarks: Landmarks, poses: np.ndarray, assoc: Association, sensor: SensorConfig
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Each particle's landmarks in the sensor's field of view from `poses (P, 3)` (within
     max_range_m, bearing within fov_rad / 2) that no observation of the frame was associated
-    with (`assoc`): particle indices `(K,)` and slots `(K,)`, by particle, then slot."""
+    with (`assoc`): particle indices `(K,)` and slots `(K,)`, by particle, then slot, and
+    those landmarks' mean `(K, 2)`, cov `(K, 2, 2)` and existence score `(K,)`."""
     p_idx, slots = landmarks.near(poses[:, :2], sensor.max_range_m)
-    if p_idx.size == 0:
-        return p_idx, slots
-    mean, _, _ = landmarks.get(p_idx, slots)
+    mean, cov, _, score = landmarks.get_scored(p_idx, slots)
     d = mean - poses[p_idx, :2]
     bearing = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - poses[p_idx, 2])
     in_view = np.abs(bearing) <= 0.5 * sensor.fov_rad
@@ -211,7 +210,7 @@ def missed_in_view(
     seen_p, seen_j = np.nonzero(assoc.associated)
     seen = seen_p * width + assoc.slots[seen_p, seen_j]
     missed = in_view & ~np.isin(p_idx * width + slots, seen)
-    return p_idx[missed], slots[missed]
+    return p_idx[missed], slots[missed], mean[missed], cov[missed], score[missed]
 
 
 def _has_each(landmarks: Landmarks, slots: np.ndarray):
@@ -262,9 +261,10 @@ def update_map(
         return landmarks.write(out_p, out_slot, out_mean, out_cov)
     # A new landmark's slot is empty, score 0: it starts at existence_hit.
     score = landmarks.scores(out_p, out_slot) + existence.existence_hit
-    miss_p, miss_slot = missed_in_view(landmarks, sampled, assoc, sensor)
-    miss_mean, miss_cov, _ = landmarks.get(miss_p, miss_slot)
-    miss_score = landmarks.scores(miss_p, miss_slot) - existence.existence_miss
+    miss_p, miss_slot, miss_mean, miss_cov, miss_score = missed_in_view(
+        landmarks, sampled, assoc, sensor
+    )
+    miss_score = miss_score - existence.existence_miss
     return landmarks.write(
         np.concatenate([out_p, miss_p]),
         np.concatenate([out_slot, miss_slot]),

@@ -430,13 +430,20 @@ class Landmarks:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Landmarks at `slots (N,)` of particles `p_idx (N,)`: mean `(N, 2)`, cov `(N, 2, 2)`,
         used `(N,)` (False, with zeros, where the particle has no landmark in that slot)."""
+        return self.get_scored(p_idx, slots)[:3]
+
+    def get_scored(
+        self, p_idx: np.ndarray, slots: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """`get` and the landmarks' existence scores `(N,)` (0 where there is none), in one
+        gather."""
         rec = self._records(p_idx, slots)
-        return rec[:, :2], rec[:, 2:6].reshape(-1, 2, 2), rec[:, 6] > 0.0
+        return rec[:, :2], rec[:, 2:6].reshape(-1, 2, 2), rec[:, 6] > 0.0, rec[:, 7]
 
     def scores(self, p_idx: np.ndarray, slots: np.ndarray) -> np.ndarray:
         """The existence scores `(N,)` of `slots (N,)` of particles `p_idx (N,)` (0 where the
         particle has no landmark in that slot)."""
-        return self._records(p_idx, slots)[:, 7]
+        return self.get_scored(p_idx, slots)[3]
 
     def dense(self, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every slot below `count.max()` of particles `rows (R,)` (default all): mean

@@ -113,8 +113,9 @@ def evaluate(result: RunResult) -> dict:
             result.landmarks.means, rec.truth_landmarks, max_distance_m=ASSIGNMENT_GATE_M
         )
     nees = metrics.pose_nees(result.poses, result.pose_covs, truth)
-    trajectory = {"ate_rmse_m": nan, "ate_rmse_aligned_m": nan, "heading_rmse_rad": nan}
-    trajectory["final_error_m"] = nan
+    trajectory = dict.fromkeys(
+        ("ate_rmse_m", "ate_rmse_aligned_m", "heading_rmse_rad", "final_error_m"), nan
+    )
     if np.all(np.isfinite(truth), axis=1).any():
         trajectory = {
             "ate_rmse_m": metrics.ate_rmse_m(result.poses, truth),
