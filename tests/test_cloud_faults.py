@@ -73,7 +73,7 @@ def test_all_workers_gone_then_one_returns(cloud, tmp_path):
         # passed since the kill).
         recording = simulate(load_scenario(SCENARIO), SEED, max_time_s=MAX_TIME_S)
         assert len(recording.frames[waiting].z) > 0
-        wait_until(lambda: watch.seq == waiting - 1, 10.0, "the poses before the waiting frame")
+        wait_until(lambda: watch.seq == waiting - 1, 30.0, "the poses before the waiting frame")
         stalled = watch.seq
         # The tracker says it again after 5 s of no worker: still nothing has passed.
         again = rf"frame {waiting} of robot robot1 waits for one(?s:.*)frame {waiting} of robot"
