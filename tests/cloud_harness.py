@@ -108,11 +108,17 @@ class Cloud:
         path = self.log_dir / f"{name}.log"
         return path.read_text() if path.exists() else ""
 
-    def wait_log(self, name: str, pattern: str, timeout_s: float = 30.0) -> re.Match:
+    def log_mark(self, name: str) -> int:
+        """Where `name`'s log ends now: `wait_log(..., since=mark)` looks only at what follows."""
+        return len(self.log(name))
+
+    def wait_log(
+        self, name: str, pattern: str, timeout_s: float = 30.0, since: int = 0
+    ) -> re.Match:
         found: list[re.Match] = []
 
         def seen() -> bool:
-            m = re.search(pattern, self.log(name))
+            m = re.search(pattern, self.log(name)[since:])
             if m:
                 found.append(m)
             return bool(m)

@@ -58,13 +58,17 @@ def test_worker_killed_mid_run_and_worker_joining(cloud, tmp_path):
 
 def test_all_workers_gone_then_one_returns(cloud, tmp_path):
     cloud.worker("w0")
+    # A robot started before the tracker hears of w0 makes its first frames wait for a
+    # worker too; the frame this test is about is the one waiting after the kill.
+    cloud.wait_log("tracker", r"worker w0 joined")
     watch = PoseWatch(cloud)
     try:
         start_robot(cloud, tmp_path / "out")
         wait_until(lambda: watch.seq >= 400, 60.0, "the run to get going")
+        mark = cloud.log_mark("tracker")
         cloud.kill("w0")
         m = cloud.wait_log(
-            "tracker", r"no particle workers alive: frame (\d+) of robot robot1 waits"
+            "tracker", r"no particle workers alive: frame (\d+) of robot robot1 waits", since=mark
         )
         waiting = int(m.group(1))
         # The frame that waits is one with observations (the work of workers); every frame
@@ -77,11 +81,11 @@ def test_all_workers_gone_then_one_returns(cloud, tmp_path):
         stalled = watch.seq
         # The tracker says it again after 5 s of no worker: still nothing has passed.
         again = rf"frame {waiting} of robot robot1 waits for one(?s:.*)frame {waiting} of robot"
-        cloud.wait_log("tracker", again, timeout_s=30.0)
+        cloud.wait_log("tracker", again, timeout_s=30.0, since=mark)
         assert watch.seq == stalled
         assert cloud.procs["robot"].poll() is None
         cloud.worker("w1")
-        cloud.wait_log("tracker", r"workers back after [\d.]+ s")
+        cloud.wait_log("tracker", r"workers back after [\d.]+ s", since=mark)
         assert cloud.wait("robot", 120.0) == 0, cloud.tails()
     finally:
         watch.close()
