@@ -8,23 +8,26 @@ Each webmap run simulates the world with seed s and filters it with seed s (two 
 streams); one line per run, then the mean, median and standard deviation of the ATE. Victoria
 Park runs unknown association (the data has no identities) with its gates (VICTORIA_FILTER)
 and is scored against GPS: a table row per particle count.
-`--gate-accept`, `--gate-new` and `--existence-miss` override the filter's defaults.
+`--gate-accept`, `--gate-new` and `--existence-miss` override the filter's defaults;
+`--range-std-m`, `--range-std-per-m` and `--bearing-std-rad` the datasets' sensor noise (the
+range std at range r is range_std_m + range_std_per_m * r).
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+from dataclasses import replace
 from pathlib import Path
 
 from fastslam.apps.service_args import add_gate_arguments, gate_overrides
-from fastslam.core.config import FilterConfig
+from fastslam.core.config import FilterConfig, RobotModel
 from fastslam.core.frames import truncate
 from fastslam.evaluation.runner import evaluate, run_filter
-from fastslam.sources.mrclam import load_mrclam
+from fastslam.sources.mrclam import MRCLAM_ROBOT_MODEL, load_mrclam
 from fastslam.sources.scenario import load_scenario
 from fastslam.sources.simulator import simulate
-from fastslam.sources.victoria import VICTORIA_FILTER, load_victoria
+from fastslam.sources.victoria import VICTORIA_FILTER, VICTORIA_ROBOT_MODEL, load_victoria
 
 ROOT = Path(__file__).parents[1]
 
@@ -37,6 +40,13 @@ def main() -> None:
     parser.add_argument("--max-time-s", type=float, default=None)
     parser.add_argument("--association", choices=("known", "unknown"), default="known")
     parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument(
+        "--range-std-m", type=float, default=None, help="datasets: range std at 0 m"
+    )
+    parser.add_argument(
+        "--range-std-per-m", type=float, default=None, help="datasets: range std growth per m"
+    )
+    parser.add_argument("--bearing-std-rad", type=float, default=None, help="datasets")
     parser.add_argument(
         "--dataset",
         type=Path,
@@ -58,8 +68,19 @@ def one(args: argparse.Namespace, particles: int) -> None:
     def config(seed: int) -> FilterConfig:
         return FilterConfig(particles=particles, seed=seed, association=association, **gates)
 
+    def model(base: RobotModel) -> RobotModel:
+        noise = {
+            "range_std_m": args.range_std_m,
+            "range_std_per_m": args.range_std_per_m,
+            "bearing_std_rad": args.bearing_std_rad,
+        }
+        noise = {k: v for k, v in noise.items() if v is not None}
+        return replace(base, sensor=replace(base.sensor, **noise))
+
     if args.source == "victoria":
-        recording = load_victoria(args.dataset or shared / "victoria_park", args.max_time_s)
+        recording = load_victoria(
+            args.dataset or shared / "victoria_park", args.max_time_s, model(VICTORIA_ROBOT_MODEL)
+        )
         errors, counts, walls = [], [], []
         for seed in range(args.seeds):
             m = evaluate(run_filter(recording, config(seed), progress=False))
@@ -96,7 +117,9 @@ def one(args: argparse.Namespace, particles: int) -> None:
     )
     print("|---:|---|---:|---:|---:|---:|---|")
     for robot in range(1, 6):
-        recording = load_mrclam(args.dataset or shared / "mrclam" / "MRCLAM_Dataset6", robot)
+        recording = load_mrclam(
+            args.dataset or shared / "mrclam" / "MRCLAM_Dataset6", robot, model(MRCLAM_ROBOT_MODEL)
+        )
         if args.max_time_s is not None:
             recording = truncate(recording, args.max_time_s)
         ate, aligned, counts = [], [], []

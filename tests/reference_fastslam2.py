@@ -244,8 +244,11 @@ def innovation(z: np.ndarray, h: np.ndarray) -> np.ndarray:
     return v
 
 
-def obs_cov(robot: RobotModel) -> np.ndarray:
+def obs_cov(robot: RobotModel, z: np.ndarray | None = None) -> np.ndarray:
+    """R of observation z (range std growing with its measured range); at range 0 without z."""
     r = robot.sensor.range_std_m
+    if z is not None:
+        r = r + robot.sensor.range_std_per_m * float(z[0])
     b = robot.sensor.bearing_std_rad
     return np.array([[r * r, 0.0], [0.0, b * b]])
 
@@ -263,7 +266,6 @@ def associate(
     cfg: FilterConfig,
 ) -> tuple[list[str], list[int | None]]:
     """Per observation: status and landmark key (the new landmark's key for new ones)."""
-    R = obs_cov(robot)
     status: list[str] = []
     keys: list[int | None] = []
     taken: set[int] = set()
@@ -286,6 +288,7 @@ def associate(
         best_cost = math.inf
         best_nis = math.inf
         all_exceed_new = True
+        R = obs_cov(robot, frame.z[j])
         for key in sorted(particle.landmarks):
             mu, sigma = particle.landmarks[key]
             h, Hv, Hf, d = observe(pose, mu)
@@ -327,9 +330,10 @@ def proposal(
     pose: np.ndarray,
     pose_cov: np.ndarray,
     observations: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
-    R: np.ndarray,
+    R: np.ndarray | list[np.ndarray],
 ) -> tuple[np.ndarray, np.ndarray, list[float]]:
-    """Step 3: observations = [(z, mu, Sigma)] of the associated ones, in frame order.
+    """Step 3: observations = [(z, mu, Sigma)] of the associated ones, in frame order; R one
+    (2, 2) for all or a list of one per observation.
 
     Jacobians at the current xm, Kalman form. Returns xm, Pm and the factors log N(v; 0, S)
     of the refinement steps, each evaluated before its update of xm and Pm.
@@ -337,10 +341,11 @@ def proposal(
     xm = np.array(pose, dtype=float)
     Pm = np.array(pose_cov, dtype=float)
     factors: list[float] = []
-    for z, mu, sigma in observations:
+    Rs = R if isinstance(R, list) else [R] * len(observations)
+    for (z, mu, sigma), Rj in zip(observations, Rs, strict=True):
         h, Hv, Hf, _ = observe(xm, mu)
         v = innovation(z, h)
-        Sf = Hf @ sigma @ Hf.T + R
+        Sf = Hf @ sigma @ Hf.T + Rj
         S = Hv @ Pm @ Hv.T + Sf
         factors.append(gauss_logpdf(v, S))
         K = Pm @ Hv.T @ np.linalg.inv(S)
@@ -349,8 +354,8 @@ def proposal(
     return xm, Pm, factors
 
 
-def log_p0(robot: RobotModel, cfg: FilterConfig) -> float:
-    R = obs_cov(robot)
+def log_p0(robot: RobotModel, cfg: FilterConfig, z: np.ndarray) -> float:
+    R = obs_cov(robot, z)
     return -cfg.gate_new / 2.0 - math.log(TWO_PI) - math.log(np.linalg.det(R)) / 2.0
 
 
@@ -358,7 +363,6 @@ def propose_particle(
     particle: RefParticle, frame: Frame, robot: RobotModel, cfg: FilterConfig
 ) -> ParticleProposal:
     """Steps 1-4 for one particle on a frame with observations. Does not mutate `particle`."""
-    R = obs_cov(robot)
     x, Pv = predict(particle.pose, particle.pose_cov, frame.control, frame.dt_s, robot)
     status, keys = associate(particle, x, Pv, frame, robot, cfg)
 
@@ -368,6 +372,7 @@ def propose_particle(
         for j in range(len(frame.z))
         if status[j] == ASSOCIATED
     ]
+    R = [obs_cov(robot, frame.z[j]) for j in range(len(frame.z)) if status[j] == ASSOCIATED]
     xm, Pm, factors = proposal(x, Pv, obs, R)
 
     # 4. importance weight: the chain-rule marginal likelihood (+ p0 terms, unknown mode)
@@ -376,10 +381,9 @@ def propose_particle(
         log_like += f
     log_p0_total = 0.0
     if cfg.association == "unknown":
-        lp0 = log_p0(robot, cfg)
         for j in range(len(frame.z)):
             if status[j] != ASSOCIATED:
-                log_p0_total += lp0
+                log_p0_total += log_p0(robot, cfg, frame.z[j])
     increment = log_like + log_p0_total
     return ParticleProposal(
         predicted_pose=x,
@@ -436,15 +440,15 @@ def update_map(
     prop: ParticleProposal, xs: np.ndarray, frame: Frame, robot: RobotModel
 ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """Step 7 at the drawn pose, from the proposal's (pre-frame) map and association."""
-    R = obs_cov(robot)
     landmarks = {k: (m.copy(), s.copy()) for k, (m, s) in prop.landmarks.items()}
     for j in range(len(frame.z)):
         if prop.status[j] == ASSOCIATED:
             mu, sigma = prop.landmarks[prop.keys[j]]
+            R = obs_cov(robot, frame.z[j])
             landmarks[prop.keys[j]] = landmark_update(xs, mu, sigma, frame.z[j], R)
     for j in range(len(frame.z)):
         if prop.status[j] == NEW:
-            landmarks[prop.keys[j]] = new_landmark(xs, frame.z[j], R)
+            landmarks[prop.keys[j]] = new_landmark(xs, frame.z[j], obs_cov(robot, frame.z[j]))
     return landmarks
 
 

@@ -5,6 +5,7 @@ log-weight and map, the resampling ancestors and the estimates must agree to 1e-
 association modes, over steps that create landmarks and steps that resample.
 """
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -53,21 +54,30 @@ def assert_same_map(state, ref, association):
 
 
 @pytest.mark.parametrize(
-    ("association", "particles", "threshold"),
-    [("known", 16, 0.75), ("known", 9, 0.95), ("unknown", 12, 0.9)],
+    ("association", "particles", "threshold", "range_std_per_m"),
+    [
+        ("known", 16, 0.75, 0.0),
+        ("known", 9, 0.95, 0.01),
+        ("unknown", 12, 0.9, 0.0),
+        ("unknown", 12, 0.9, 0.02),
+    ],
 )
-def test_vectorised_step_equals_reference(association, particles, threshold):
+def test_vectorised_step_equals_reference(association, particles, threshold, range_std_per_m):
     scenario = load_scenario(SCENARIO)
     recording = simulate(scenario, seed=5, max_steps=8 * 45)
+    # The filter's range noise may grow with range (each observation its own R).
+    robot = replace(
+        recording.robot, sensor=replace(recording.robot.sensor, range_std_per_m=range_std_per_m)
+    )
     cfg = FilterConfig(
         particles=particles, seed=11, association=association, resample_threshold=threshold
     )
-    state = initial_state(recording.robot, cfg)
-    refs = initial_particles(recording.robot, cfg)
+    state = initial_state(robot, cfg)
+    refs = initial_particles(robot, cfg)
     resampled = new_landmarks = 0
     for frame in recording.frames:
-        state, info = step(state, frame, recording.robot, cfg)
-        ref = reference_step(refs, frame, recording.robot, cfg)
+        state, info = step(state, frame, robot, cfg)
+        ref = reference_step(refs, frame, robot, cfg)
         refs = ref.particles
         np.testing.assert_allclose(info.estimate.mean, ref.mean_pose, rtol=0, atol=TOL)
         np.testing.assert_allclose(info.estimate.cov, ref.mean_cov, rtol=0, atol=TOL)

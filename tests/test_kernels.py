@@ -20,7 +20,10 @@ def test_map_update_rows_are_the_update_or_the_new_landmark():
     prior_mean = sampled[:, None, :2] + rng.normal(0, 10, (p, z, 2))
     a = rng.normal(size=(p, z, 2, 2))
     prior_cov = a @ np.swapaxes(a, -1, -2) + 0.1 * np.eye(2)
-    r = np.diag([0.01, 0.0003])
+    # each observation its own noise (range std growing with range)
+    r = np.zeros((z, 2, 2))
+    r[:, 0, 0] = (0.05 + 0.02 * obs[:, 0]) ** 2
+    r[:, 1, 1] = 0.0003
     n = int(associated.sum() + new.sum())
     out = (
         np.empty(n, dtype=np.int64),
@@ -37,10 +40,12 @@ def test_map_update_rows_are_the_update_or_the_new_landmark():
     np.testing.assert_array_equal(out_slot, slots[rows_p, rows_j])
     up = associated[rows_p, rows_j]
     pu, ju = rows_p[up], rows_j[up]
-    want_mean, want_cov = ekf_update(sampled[pu], obs[ju], prior_mean[pu, ju], prior_cov[pu, ju], r)
+    want_mean, want_cov = ekf_update(
+        sampled[pu], obs[ju], prior_mean[pu, ju], prior_cov[pu, ju], r[ju]
+    )
     np.testing.assert_array_equal(out_mean[up], want_mean)
     np.testing.assert_array_equal(out_cov[up], want_cov)
     pn, jn = rows_p[~up], rows_j[~up]
-    want_mean, want_cov = landmark_from_observation(sampled[pn], obs[jn], r)
+    want_mean, want_cov = landmark_from_observation(sampled[pn], obs[jn], r[jn])
     np.testing.assert_allclose(out_mean[~up], want_mean, rtol=0, atol=1e-12)
     np.testing.assert_allclose(out_cov[~up], want_cov, rtol=1e-12, atol=1e-15)

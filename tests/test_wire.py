@@ -387,7 +387,7 @@ def test_wire_layout(kind, nested):
     """The documented layout: v, type, and arrays as {dtype, shape, data} little-endian C order."""
     fields = valid_fields(kind, nested)
     raw = unpacked(kind, nested)
-    assert raw["v"] == WIRE_VERSION == 4
+    assert raw["v"] == WIRE_VERSION == 5
     assert raw["type"] == kind
     for name, spec in SCHEMAS[kind].fields.items():
         if isinstance(spec, Arr):
@@ -543,7 +543,7 @@ def test_result_conversion_round_trip():
     ids=["bicycle", "unicycle", "ackermann"],
 )
 def test_robot_and_filter_conversion_round_trip(motion):
-    robot = RobotModel(motion, SensorConfig(), (1.0, 2.0, 3.0))
+    robot = RobotModel(motion, SensorConfig(range_std_per_m=0.02), (1.0, 2.0, 3.0))
     cfg = FilterConfig(particles=64, seed=2**63 - 1, association="unknown")
     fields = {
         "robot": "r",
@@ -610,11 +610,11 @@ def test_not_a_map(raw):
     rejects(raw, ALL_KINDS, "not a map")
 
 
-@pytest.mark.parametrize("version", [0, 1, 3, 5, -1, 2**64 - 1, True, 4.0, "4", None, b"\x04", [4]])
+@pytest.mark.parametrize("version", [0, 1, 4, 6, -1, 2**64 - 1, True, 5.0, "5", None, b"\x05", [5]])
 def test_wrong_version(version):
     raw = unpacked("frame")
     raw["v"] = version
-    rejects(raw, "frame", r"wire version .*speaks 4")
+    rejects(raw, "frame", r"wire version .*speaks 5")
 
 
 def test_missing_version():
@@ -906,6 +906,7 @@ def test_dt_bounds_are_inclusive():
         ("track_job", "lo", -1, "below 0"),
         ("map", "total", -1, "below 0"),
         ("hello", "range_std_m", -0.1, "below 0.0"),
+        ("hello", "range_std_per_m", -0.01, "below 0.0"),
         ("pose", "workers_s", -1e-9, "below 0.0"),
     ],
 )

@@ -92,7 +92,7 @@ def associate_unknown(
         np.ascontiguousarray(cand_cov, dtype=np.float64),
         np.ascontiguousarray(cand_slots, dtype=np.int64),
         np.ascontiguousarray(lm_count, dtype=np.int64),
-        np.ascontiguousarray(sensor.obs_cov, dtype=np.float64),
+        np.ascontiguousarray(sensor.obs_covs(z), dtype=np.float64),
         float(sensor.max_range_m + cfg.candidate_margin_m),
         float(cfg.gate_accept),
         float(cfg.gate_new),

@@ -74,23 +74,39 @@ class MotionConfig:
 
 @dataclass(frozen=True)
 class SensorConfig:
-    """Range-bearing sensor: noise, maximum range and field of view (centred ahead)."""
+    """Range-bearing sensor: noise, maximum range and field of view (centred ahead).
+
+    The range noise may grow with range: its std is `range_std_m + range_std_per_m * r` at
+    measured range r (real range finders and detectors err more on far objects: MRCLAM's
+    range error is ~0.06 m at 1-2 m and ~0.2 m at 4-5 m, docs/accuracy.md). It is evaluated at
+    the measured range, so every particle uses the same R for an observation."""
 
     range_std_m: float = 0.1
     bearing_std_rad: float = 0.017453
     max_range_m: float = 30.0
     fov_rad: float = np.pi
+    range_std_per_m: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("range_std_m", "bearing_std_rad", "max_range_m", "fov_rad"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {value}")
+        if not (np.isfinite(self.range_std_per_m) and self.range_std_per_m >= 0):
+            raise ValueError(f"range_std_per_m must be finite and >= 0, got {self.range_std_per_m}")
 
     @property
     def obs_cov(self) -> np.ndarray:
-        """Observation noise covariance R `(2, 2)` of (range, bearing)."""
+        """Observation noise covariance R `(2, 2)` of (range, bearing) at range 0."""
         return np.diag([self.range_std_m**2, self.bearing_std_rad**2])
+
+    def obs_covs(self, z: np.ndarray) -> np.ndarray:
+        """R `(Z, 2, 2)` of each observation `z (Z, 2)` (range m, bearing rad)."""
+        range_std = self.range_std_m + self.range_std_per_m * np.asarray(z, dtype=float)[:, 0]
+        r = np.zeros((range_std.shape[0], 2, 2))
+        r[:, 0, 0] = range_std**2
+        r[:, 1, 1] = self.bearing_std_rad**2
+        return r
 
 
 @dataclass(frozen=True)

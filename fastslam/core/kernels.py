@@ -53,7 +53,8 @@ def _chol3(a: np.ndarray, out: np.ndarray) -> None:
 @njit(cache=True)
 def proposal_kernel(poses, pose_cov, z, associated, lm_mean, lm_cov, r, mean, chol, log_weight):
     """The proposal of every particle (fastslam.core.proposal.proposal), into `mean (P, 3)`,
-    `chol (P, 3, 3)`, `log_weight (P,)`; in the whitened coordinates u of the prediction."""
+    `chol (P, 3, 3)`, `log_weight (P,)`; in the whitened coordinates u of the prediction.
+    `r (Z, 2, 2)`: each observation's noise covariance."""
     n_obs = z.shape[0]
     l0 = np.empty((3, 3))
     su = np.empty((3, 3))
@@ -90,9 +91,9 @@ def proposal_kernel(poses, pose_cov, z, associated, lm_mean, lm_cov, r, mean, ch
             s10 = lm_cov[p, j, 1, 0]
             h00, h01 = a * s00 + b * s10, a * s01 + b * s11
             h10, h11 = c * s00 + e * s10, c * s01 + e * s11
-            sf00 = h00 * a + h01 * b + r[0, 0]
-            sf01 = h00 * c + h01 * e + r[0, 1]
-            sf11 = h10 * c + h11 * e + r[1, 1]
+            sf00 = h00 * a + h01 * b + r[j, 0, 0]
+            sf01 = h00 * c + h01 * e + r[j, 0, 1]
+            sf11 = h10 * c + h11 * e + r[j, 1, 1]
             # Ht = Hv L0, Hv = [[-a, -b, 0], [-c, -e, -1]]
             for k in range(3):
                 ht[0, k] = -a * l0[0, k] + -b * l0[1, k]
@@ -204,13 +205,14 @@ def _new_one(x, y, phi, z0, z1, r, out_mean, out_cov, i):
 @njit(cache=True)
 def ekf_update_kernel(poses, z, lm_mean, lm_cov, r, out_mean, out_cov):
     """EKF update of landmark i seen as `z[i]` from `poses[i]`, Joseph form
-    `(I - K Hf) Sigma (I - K Hf)^T + K R K^T` (fastslam.core.landmarks.ekf_update)."""
+    `(I - K Hf) Sigma (I - K Hf)^T + K R K^T` with `R = r[i]`
+    (fastslam.core.landmarks.ekf_update)."""
     for i in range(poses.shape[0]):
         _ekf_one(
             poses[i, 0], poses[i, 1], poses[i, 2], z[i, 0], z[i, 1],
             lm_mean[i, 0], lm_mean[i, 1],
             lm_cov[i, 0, 0], lm_cov[i, 0, 1], lm_cov[i, 1, 0], lm_cov[i, 1, 1],
-            r, out_mean, out_cov, i,
+            r[i], out_mean, out_cov, i,
         )  # fmt: skip
 
 
@@ -231,8 +233,9 @@ def map_update_kernel(
 ):
     """Step 7 for every particle p and observation j: the EKF update of the associated
     landmark (its values before the frame: `prior_mean[p, j]`, `prior_cov[p, j]`) or a new
-    landmark, given the sampled pose; the results in (particle, slot) rows, updates and new
-    landmarks interleaved in (p, j) order. Returns the number of rows."""
+    landmark, given the sampled pose, with observation j's noise `r[j]` `(2, 2)`; the results
+    in (particle, slot) rows, updates and new landmarks interleaved in (p, j) order. Returns
+    the number of rows."""
     k = 0
     for p in range(sampled.shape[0]):
         x, y, phi = sampled[p, 0], sampled[p, 1], sampled[p, 2]
@@ -242,10 +245,10 @@ def map_update_kernel(
                     x, y, phi, z[j, 0], z[j, 1], prior_mean[p, j, 0], prior_mean[p, j, 1],
                     prior_cov[p, j, 0, 0], prior_cov[p, j, 0, 1],
                     prior_cov[p, j, 1, 0], prior_cov[p, j, 1, 1],
-                    r, out_mean, out_cov, k,
+                    r[j], out_mean, out_cov, k,
                 )  # fmt: skip
             elif new[p, j]:
-                _new_one(x, y, phi, z[j, 0], z[j, 1], r, out_mean, out_cov, k)
+                _new_one(x, y, phi, z[j, 0], z[j, 1], r[j], out_mean, out_cov, k)
             else:
                 continue
             out_p[k] = p
@@ -361,18 +364,21 @@ def associate_unknown_kernel(
 ):
     """Per-particle maximum-likelihood association with an accept gate and a new-landmark gate
     (fastslam.core.association.associate_unknown), into `cols`, `slots`, `associated`, `new`
-    `(P, Z)` (set to -1 / False beforehand). Per candidate c, once: z_hat, S = Hv Pv Hv^T +
-    Hf Sigma Hf^T + R (symmetrised), S^-1, log det S; per observation j in order: the
+    `(P, Z)` (set to -1 / False beforehand). Per candidate c, once: z_hat and Hv Pv Hv^T +
+    Hf Sigma Hf^T; per observation j in order, with S = that + R_j (`r (Z, 2, 2)`,
+    symmetrised), S^-1 and log det S: the
     candidate of least nis + log det S (the first on ties), associated if its nis is below
     gate_accept and it is not taken in this frame, new if every candidate's nis exceeds
     gate_new (or there is none), else ignored."""
     n_cand = cand_slots.shape[1]
     zr = np.empty(n_cand)
     zb = np.empty(n_cand)
-    i00 = np.empty(n_cand)
-    i01 = np.empty(n_cand)
-    i11 = np.empty(n_cand)
-    log_det = np.empty(n_cand)
+    # Hv Pv Hv^T + Hf Sigma Hf^T per candidate (upper, lower off-diagonal separately: R is added
+    # per observation, then the sum is symmetrised)
+    w00 = np.empty(n_cand)
+    w01 = np.empty(n_cand)
+    w10 = np.empty(n_cand)
+    w11 = np.empty(n_cand)
     ok = np.empty(n_cand, dtype=np.bool_)
     taken = np.empty(n_cand, dtype=np.bool_)
     for p in range(poses.shape[0]):
@@ -414,14 +420,10 @@ def associate_unknown_kernel(
             f01 = h00 * cc + h01 * e
             f10 = h10 * a + h11 * b
             f11 = h10 * cc + h11 * e
-            q00 = v00 + f00 + r[0, 0]
-            q11 = v11 + f11 + r[1, 1]
-            q01 = 0.5 * ((v01 + f01 + r[0, 1]) + (v10 + f10 + r[1, 0]))
-            det = q00 * q11 - q01 * q01
-            i00[c] = q11 / det
-            i11[c] = q00 / det
-            i01[c] = -q01 / det
-            log_det[c] = math.log(det)
+            w00[c] = v00 + f00
+            w01[c] = v01 + f01
+            w10[c] = v10 + f10
+            w11[c] = v11 + f11
         n_new = 0
         for j in range(z.shape[0]):
             best = -1
@@ -431,10 +433,14 @@ def associate_unknown_kernel(
             for c in range(n_cand):
                 if not ok[c]:
                     continue
+                q00 = w00[c] + r[j, 0, 0]
+                q11 = w11[c] + r[j, 1, 1]
+                q01 = 0.5 * ((w01[c] + r[j, 0, 1]) + (w10[c] + r[j, 1, 0]))
+                det = q00 * q11 - q01 * q01
                 v0 = z[j, 0] - zr[c]
                 v1 = _wrap(z[j, 1] - zb[c])
-                nis = v0 * v0 * i00[c] + 2.0 * v0 * v1 * i01[c] + v1 * v1 * i11[c]
-                cost = nis + log_det[c]
+                nis = (v0 * v0 * (q11 / det) + 2.0 * v0 * v1 * (-q01 / det)) + v1 * v1 * (q00 / det)
+                cost = nis + math.log(det)
                 if cost < best_cost:
                     best_cost = cost
                     best = c

@@ -17,7 +17,8 @@ def ekf_update(
     """EKF update of landmarks observed from known poses, in Joseph form.
 
     poses `(N, 3)`, observations `z (N, 2)`, landmark means `(N, 2)` and covariances
-    `(N, 2, 2)`. The Joseph form `Sigma' = (I - K Hf) Sigma (I - K Hf)^T + K R K^T` equals the
+    `(N, 2, 2)`; obs_cov R `(N, 2, 2)`, or one `(2, 2)` for all. The Joseph form
+    `Sigma' = (I - K Hf) Sigma (I - K Hf)^T + K R K^T` equals the
     textbook `Sigma - K S K^T` in exact arithmetic but stays symmetric positive semi-definite
     under round-off. Compiled: `fastslam.core.kernels.ekf_update_kernel`.
     """
@@ -28,7 +29,7 @@ def ekf_update(
         np.ascontiguousarray(z, dtype=np.float64),
         np.ascontiguousarray(lm_mean, dtype=np.float64),
         np.ascontiguousarray(lm_cov, dtype=np.float64),
-        np.ascontiguousarray(obs_cov, dtype=np.float64),
+        np.ascontiguousarray(np.broadcast_to(obs_cov, (n, 2, 2)), dtype=np.float64),
         mean,
         cov,
     )

@@ -251,7 +251,7 @@ def update_map(
         np.ascontiguousarray(assoc.slots, dtype=np.int64),
         np.ascontiguousarray(prior_mean, dtype=np.float64),
         np.ascontiguousarray(prior_cov, dtype=np.float64),
-        np.ascontiguousarray(sensor.obs_cov, dtype=np.float64),
+        np.ascontiguousarray(sensor.obs_covs(z), dtype=np.float64),
         out_p,
         out_slot,
         out_mean,

@@ -50,7 +50,8 @@ def proposal(
 
     poses `(P, 3)`, pose_cov `(P, 3, 3)`: the prediction. z `(Z, 2)`: the frame's
     observations. associated `(P, Z)` bool: which observations each particle folds in (rows of
-    `lm_mean (P, Z, 2)` and `lm_cov (P, Z, 2, 2)` elsewhere are ignored).
+    `lm_mean (P, Z, 2)` and `lm_cov (P, Z, 2, 2)` elsewhere are ignored). obs_cov: R, `(Z, 2,
+    2)` per observation or one `(2, 2)` for all.
 
     Per particle, in whitened coordinates u (x = x_pred + L0 u, Pv = L0 L0^T): for each
     associated observation j, with Hv, Hf and v at the running mean and Sf = Hf Sigma Hf^T + R,
@@ -71,7 +72,7 @@ def proposal(
         np.ascontiguousarray(associated, dtype=np.bool_),
         np.ascontiguousarray(lm_mean, dtype=np.float64),
         np.ascontiguousarray(lm_cov, dtype=np.float64),
-        np.ascontiguousarray(obs_cov, dtype=np.float64),
+        np.ascontiguousarray(np.broadcast_to(obs_cov, (z.shape[0], 2, 2)), dtype=np.float64),
         mean,
         chol,
         log_weight,

@@ -21,9 +21,10 @@ from fastslam.core.resampling import draw_ancestors
 from fastslam.core.rng import Stream, normals
 
 
-def log_new_landmark_density(sensor: SensorConfig, cfg: FilterConfig) -> float:
-    """log p0: the density of an observation on the new-landmark gate (unknown association)."""
-    _, logdet = np.linalg.slogdet(sensor.obs_cov)
+def log_new_landmark_density(sensor: SensorConfig, cfg: FilterConfig, z: np.ndarray) -> np.ndarray:
+    """log p0 `(Z,)`: the density of each observation `z (Z, 2)` on the new-landmark gate
+    (unknown association), with its own noise R."""
+    _, logdet = np.linalg.slogdet(sensor.obs_covs(z))
     return -0.5 * cfg.gate_new - np.log(2.0 * np.pi) - 0.5 * logdet
 
 
@@ -79,11 +80,11 @@ def weigh(
     """Refine and weigh the particles through their associated landmarks. The proposal's
     `log_weight` is this frame's log-likelihood factor (unknown association: with log p0 for
     each unmatched observation)."""
-    prop = proposal(poses, pose_cov, z, assoc.associated, seen_mean, seen_cov, sensor.obs_cov)
+    prop = proposal(poses, pose_cov, z, assoc.associated, seen_mean, seen_cov, sensor.obs_covs(z))
     if cfg.association == "unknown":
-        unmatched = z.shape[0] - assoc.associated.sum(axis=1)
+        unmatched = ~assoc.associated
         prop = replace(
-            prop, log_weight=prop.log_weight + unmatched * log_new_landmark_density(sensor, cfg)
+            prop, log_weight=prop.log_weight + unmatched @ log_new_landmark_density(sensor, cfg, z)
         )
     return prop
 

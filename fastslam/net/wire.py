@@ -30,8 +30,8 @@ from fastslam.core.config import (
 from fastslam.net.keys import check_name
 
 # 2: known association per particle, no new_ids; 3: sessions resume; 4: the ackermann motion
-# model and its offsets, landmark existence
-WIRE_VERSION = 4
+# model and its offsets, landmark existence; 5: range noise growing with range
+WIRE_VERSION = 5
 MIB = 1 << 20
 
 
@@ -88,6 +88,7 @@ _ROBOT_FIELDS = {
     "control_std": Arr(F8, (2,)),
     "noise_window_s": Num(float, lo=0.0),  # 0: per-step noise (MotionConfig None)
     "range_std_m": Num(float, lo=0.0),
+    "range_std_per_m": Num(float, lo=0.0),
     "bearing_std_rad": Num(float, lo=0.0),
     "max_range_m": Num(float, lo=0.0),
     "fov_rad": Num(float, lo=0.0),
@@ -108,8 +109,9 @@ _FILTER_FIELDS = {
 # A session's prior map, by name in the mapper's maps directory and the SHA-256 of the file the
 # robot means ("" and "": none).
 _PRIOR_FIELDS = {"prior_map": Str(max_len=128), "prior_map_sha256": Str(max_len=64)}
-_SENSOR_FIELDS = {k: _ROBOT_FIELDS[k] for k in ("range_std_m", "bearing_std_rad")} | {
-    k: _ROBOT_FIELDS[k] for k in ("max_range_m", "fov_rad")
+_SENSOR_FIELDS = {
+    k: _ROBOT_FIELDS[k]
+    for k in ("range_std_m", "range_std_per_m", "bearing_std_rad", "max_range_m", "fov_rad")
 }
 _TRACK_RESULT = {
     "mean": Arr(F8, ("P", 3)),
@@ -503,6 +505,7 @@ def robot_fields(robot: RobotModel) -> dict[str, Any]:
 def sensor_fields(s: SensorConfig) -> dict[str, Any]:
     return {
         "range_std_m": s.range_std_m,
+        "range_std_per_m": s.range_std_per_m,
         "bearing_std_rad": s.bearing_std_rad,
         "max_range_m": s.max_range_m,
         "fov_rad": s.fov_rad,
@@ -512,7 +515,11 @@ def sensor_fields(s: SensorConfig) -> dict[str, Any]:
 def sensor_from(msg: Message) -> SensorConfig:
     try:
         return SensorConfig(
-            msg["range_std_m"], msg["bearing_std_rad"], msg["max_range_m"], msg["fov_rad"]
+            msg["range_std_m"],
+            msg["bearing_std_rad"],
+            msg["max_range_m"],
+            msg["fov_rad"],
+            msg["range_std_per_m"],
         )
     except ValueError as exc:
         raise WireError(f"{msg.kind}: {exc}") from None
