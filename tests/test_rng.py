@@ -32,6 +32,41 @@ def test_philox_vectorised_equals_one_by_one():
         np.testing.assert_array_equal(philox4x32(row, key), out)
 
 
+def _numpy_philox(ctr, key):
+    """Philox4x32-10 written with whole-array numpy operations, as the project had it before
+    the compiled kernel: an independent second implementation."""
+    m0, m1, w0, w1 = (np.uint64(v) for v in (0xD2511F53, 0xCD9E8D57, 0x9E3779B9, 0xBB67AE85))
+    mask, s32 = np.uint64(0xFFFFFFFF), np.uint64(32)
+    c0, c1, c2, c3 = (ctr[..., i] & mask for i in range(4))
+    k0, k1 = key[0] & mask, key[1] & mask
+    for r in range(10):
+        if r:
+            k0, k1 = (k0 + w0) & mask, (k1 + w1) & mask
+        p0, p1 = m0 * c0, m1 * c2
+        c0, c1, c2, c3 = (p1 >> s32) ^ c1 ^ k0, p1 & mask, (p0 >> s32) ^ c3 ^ k1, p0 & mask
+    return np.stack([c0, c1, c2, c3], axis=-1)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 6])
+@pytest.mark.parametrize("seed", [0, 5, 2**40 + 3, 2**64 - 1])
+def test_uniforms_equal_numpy_philox_and_res53(seed, n):
+    """The compiled uniforms are the numpy formula's bit for bit: counter (index, step,
+    stream, block), two words per double as genrand_res53."""
+    index = np.array([0, 1, 7, 99, 2**22, 2**32 - 1], dtype=np.uint64)
+    step, blocks = 2**31 + 5, (n + 1) // 2
+    ctr = np.zeros((index.size, blocks, 4), dtype=np.uint64)
+    ctr[..., 0] = index[:, None]
+    ctr[..., 1] = step
+    ctr[..., 2] = int(Stream.RESAMPLE)
+    ctr[..., 3] = np.arange(blocks, dtype=np.uint64)
+    words = _numpy_philox(ctr, np.array([seed & 0xFFFFFFFF, seed >> 32], dtype=np.uint64))
+    hi = (words[..., 0::2] >> np.uint64(5)).astype(np.float64)
+    lo = (words[..., 1::2] >> np.uint64(6)).astype(np.float64)
+    want = ((hi * 67108864.0 + lo + 0.5) / 9007199254740992.0).reshape(index.size, -1)[:, :n]
+    np.testing.assert_array_equal(uniforms(seed, Stream.RESAMPLE, step, index, n), want)
+    np.testing.assert_array_equal(philox4x32(ctr, [seed & 0xFFFFFFFF, seed >> 32]), words)
+
+
 def test_draws_do_not_depend_on_how_indices_are_split():
     """A shard of particles 300..599 draws exactly rows 300..599 of the whole set."""
     whole = normals(7, Stream.PROPOSAL, 42, np.arange(1000), 3)

@@ -522,3 +522,64 @@ def near_kernel(
                     stack[top, 0], stack[top, 1] = child, lvl - 1
                     stack[top, 2] = (pos << fanout_bits) + c
     return k
+
+
+# Philox4x32-10 (Salmon et al., SC'11; fastslam.core.rng). uint64 constants throughout: numba
+# turns uint64 mixed with a plain int into float64.
+_PHILOX_M0 = np.uint64(0xD2511F53)
+_PHILOX_M1 = np.uint64(0xCD9E8D57)
+_PHILOX_W0 = np.uint64(0x9E3779B9)
+_PHILOX_W1 = np.uint64(0xBB67AE85)
+_MASK32 = np.uint64(0xFFFFFFFF)
+_SHIFT32 = np.uint64(32)
+_SHIFT5 = np.uint64(5)
+_SHIFT6 = np.uint64(6)
+
+
+@njit(cache=True, inline="always")
+def _philox(c0, c1, c2, c3, k0, k1, rounds):
+    """One Philox4x32 block: 4 counter words and 2 key words (uint64 below 2**32)."""
+    for r in range(rounds):
+        if r:
+            k0 = (k0 + _PHILOX_W0) & _MASK32
+            k1 = (k1 + _PHILOX_W1) & _MASK32
+        p0 = _PHILOX_M0 * c0
+        p1 = _PHILOX_M1 * c2
+        c0, c1, c2, c3 = (
+            (p1 >> _SHIFT32) ^ c1 ^ k0,
+            p1 & _MASK32,
+            (p0 >> _SHIFT32) ^ c3 ^ k1,
+            p0 & _MASK32,
+        )
+    return c0, c1, c2, c3
+
+
+@njit(cache=True)
+def philox_kernel(ctr, key, rounds, out):
+    """Philox4x32 of every row: `ctr (N, 4)`, `key (N, 2)` uint64 -> `out (N, 4)` uint64."""
+    for i in range(ctr.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = _philox(
+            ctr[i, 0] & _MASK32, ctr[i, 1] & _MASK32, ctr[i, 2] & _MASK32, ctr[i, 3] & _MASK32,
+            key[i, 0] & _MASK32, key[i, 1] & _MASK32, rounds,
+        )  # fmt: skip
+
+
+@njit(cache=True, inline="always")
+def _res53(hi, lo):
+    """A double in (0, 1) from two 32-bit words, as genrand_res53 (+0.5 keeps it off 0, 1)."""
+    return (np.float64(hi >> _SHIFT5) * 67108864.0 + np.float64(lo >> _SHIFT6) + 0.5) / (
+        9007199254740992.0
+    )
+
+
+@njit(cache=True)
+def uniforms_kernel(k0, k1, stream, steps, index, out):
+    """`out (N, n)` uniforms (fastslam.core.rng.uniforms): row i from the counters (index[i],
+    steps[i], stream, block b), block b giving columns 2b and 2b + 1."""
+    n = out.shape[1]
+    for i in range(index.shape[0]):
+        for b in range((n + 1) // 2):
+            w0, w1, w2, w3 = _philox(index[i] & _MASK32, steps[i], stream, np.uint64(b), k0, k1, 10)
+            out[i, 2 * b] = _res53(w0, w1)
+            if 2 * b + 1 < n:
+                out[i, 2 * b + 1] = _res53(w2, w3)

@@ -1,12 +1,13 @@
-"""Counter-based random numbers: Philox4x32-10 (Salmon et al., SC'11), vectorised in numpy.
+"""Counter-based random numbers: Philox4x32-10 (Salmon et al., SC'11), compiled (numba).
 
 Every random number of a run is a pure function of (seed, stream, step, index, draw), where
 `index` is the global particle index (or the observation index in the simulator). A filter
 split over any number of workers, in any shard layout, therefore draws exactly the numbers the
 onboard filter draws. numpy's own `Philox` bit generator is sequential (one counter per
 generator object), and making one object per particle would put a Python loop on the hot path;
-the block function below is the same published algorithm, checked bit for bit against the
-Random123 known-answer vectors in the tests.
+the block function (`fastslam.core.kernels`) is the same published algorithm, checked bit for
+bit against the Random123 known-answer vectors in the tests. Two 32-bit words make one double
+as in genrand_res53.
 
 Counter words: (index, step, stream, block); key words: the seed's low and high 32 bits.
 """
@@ -17,12 +18,7 @@ from enum import IntEnum
 
 import numpy as np
 
-_M0 = np.uint64(0xD2511F53)
-_M1 = np.uint64(0xCD9E8D57)
-_W0 = np.uint64(0x9E3779B9)
-_W1 = np.uint64(0xBB67AE85)
-_MASK32 = np.uint64(0xFFFFFFFF)
-_SHIFT32 = np.uint64(32)
+from fastslam.core.kernels import philox_kernel, uniforms_kernel
 
 
 class Stream(IntEnum):
@@ -41,26 +37,18 @@ class Stream(IntEnum):
 def philox4x32(counter: np.ndarray, key: np.ndarray, rounds: int = 10) -> np.ndarray:
     """Philox4x32 block function.
 
-    counter: `(..., 4)` unsigned integers below 2**32; key: `(2,)` or `(..., 2)`.
-    Returns `(..., 4)` uint64 arrays holding 32-bit words.
+    counter: `(..., 4)` unsigned integers below 2**32 (higher bits are ignored); key: `(2,)`
+    or `(..., 2)`. Returns `(..., 4)` uint64 arrays holding 32-bit words. Compiled:
+    `fastslam.core.kernels.philox_kernel`.
     """
-    ctr = np.asarray(counter, dtype=np.uint64) & _MASK32
-    k = np.asarray(key, dtype=np.uint64) & _MASK32
-    c0, c1, c2, c3 = ctr[..., 0], ctr[..., 1], ctr[..., 2], ctr[..., 3]
-    k0, k1 = k[..., 0], k[..., 1]
-    for r in range(rounds):
-        if r:
-            k0 = (k0 + _W0) & _MASK32
-            k1 = (k1 + _W1) & _MASK32
-        p0 = _M0 * c0
-        p1 = _M1 * c2
-        c0, c1, c2, c3 = (
-            (p1 >> _SHIFT32) ^ c1 ^ k0,
-            p1 & _MASK32,
-            (p0 >> _SHIFT32) ^ c3 ^ k1,
-            p0 & _MASK32,
-        )
-    return np.stack(np.broadcast_arrays(c0, c1, c2, c3), axis=-1)
+    ctr = np.asarray(counter, dtype=np.uint64)
+    k = np.asarray(key, dtype=np.uint64)
+    shape = np.broadcast_shapes(ctr.shape[:-1], k.shape[:-1])
+    ctr = np.ascontiguousarray(np.broadcast_to(ctr, (*shape, 4)).reshape(-1, 4))
+    k = np.ascontiguousarray(np.broadcast_to(k, (*shape, 2)).reshape(-1, 2))
+    out = np.empty_like(ctr)
+    philox_kernel(ctr, k, rounds, out)
+    return out.reshape(*shape, 4)
 
 
 def _key(seed: int) -> np.ndarray:
@@ -81,19 +69,14 @@ def uniforms(
     step_arr = np.asarray(step, dtype=np.int64)
     if step_arr.size and not (step_arr.min() >= 0 and step_arr.max() < 2**32):
         raise ValueError(f"step must be in [0, 2**32), got {step}")
-    rows = np.broadcast_to(step_arr.astype(np.uint64).reshape(-1), index.shape)
-    blocks = (n + 1) // 2
-    ctr = np.zeros((index.size, blocks, 4), dtype=np.uint64)
-    ctr[..., 0] = index[:, None]
-    ctr[..., 1] = rows[:, None]
-    ctr[..., 2] = int(stream)
-    ctr[..., 3] = np.arange(blocks, dtype=np.uint64)[None, :]
-    words = philox4x32(ctr, _key(seed))
-    # Two 32-bit words make one double as in genrand_res53; +0.5 keeps it off 0 and 1.
-    hi = (words[..., 0::2] >> np.uint64(5)).astype(np.float64)
-    lo = (words[..., 1::2] >> np.uint64(6)).astype(np.float64)
-    u = (hi * 67108864.0 + lo + 0.5) / 9007199254740992.0
-    return u.reshape(index.size, 2 * blocks)[:, :n]
+    rows = np.ascontiguousarray(
+        np.broadcast_to(step_arr.astype(np.uint64).reshape(-1), index.shape)
+    )
+    key = _key(seed)
+    out = np.empty((index.size, n))
+    # Counter (index, step, stream, block); block b gives columns 2b, 2b + 1.
+    uniforms_kernel(key[0], key[1], np.uint64(int(stream)), rows, np.ascontiguousarray(index), out)
+    return out
 
 
 def normals(
