@@ -19,7 +19,8 @@ ALLOWED = {
     "sources": {"core"},
     "net": {"core"},
     "evaluation": {"core"},
-    "apps": {"core", "sources", "net", "evaluation"},
+    "ros2": set(),
+    "apps": {"core", "sources", "net", "evaluation", "ros2"},
 }
 # The maths: no I/O, no network, no visualisation.
 CORE_FORBIDDEN = {"zenoh", "rerun", "msgpack", "json", "os", "pathlib", "socket", "tqdm", "io"}
