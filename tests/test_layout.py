@@ -19,7 +19,7 @@ ALLOWED = {
     "sources": {"core"},
     "net": {"core"},
     "evaluation": {"core"},
-    "ros2": set(),
+    "ros2": {"core"},
     "apps": {"core", "sources", "net", "evaluation", "ros2"},
 }
 # The maths: no I/O, no network, no visualisation.
