@@ -194,7 +194,7 @@ class LiveView:
             self.viz.put(send_series, rows)
 
 
-class _Link:
+class CloudLink:
     """The robot's side of the conversation: send frames, collect poses, through the emulated
     network link when there is one.
 
@@ -241,7 +241,7 @@ class _Link:
         # sent once (Karn: a resent frame's round trip is ambiguous).
         self.srtt_s: float | None = None
         self.rttvar_s = 0.0
-        self.prober: _Prober | None = None
+        self.prober: Prober | None = None
 
     def now(self) -> float:
         return time.monotonic() - self.t0
@@ -363,7 +363,7 @@ class _Link:
         self.timer_t = self.now()
 
 
-class _Prober:
+class Prober:
     """Asks the tracker, off the robot's thread, where it has the robot's session (a hello that
     resumes); the answer, a welcome, waits in `take`."""
 
@@ -449,7 +449,7 @@ def run(
         view = None
         if viz is not None:
             view = LiveView(viz, robot_id, recording, deadline_s, fallback_cfg is None)
-        link = _Link(session, robot_id, recording.frames, counters, net, view)
+        link = CloudLink(session, robot_id, recording.frames, counters, net, view)
         prior = wire.prior_fields()
         if prior_map is not None:
             prior = wire.prior_fields(prior_map.name, read_prior_map(prior_map)[1])
@@ -460,7 +460,7 @@ def run(
             **prior,
         }
         hello = wire.encode("hello", {**description, "resume": resume})
-        link.prober = _Prober(
+        link.prober = Prober(
             session, robot_id, wire.encode("hello", {**description, "resume": True})
         )
         try:
@@ -526,7 +526,7 @@ def run(
     return _finish(recording, cfg, link, landmarks, wall_s, out_dir, counters, deadline_s, decider)
 
 
-def _resume_from(session, link: _Link, robot_id: str, next_seq: int, stop) -> bool:
+def _resume_from(session, link: CloudLink, robot_id: str, next_seq: int, stop) -> bool:
     """The cloud's poses of frames 0 .. next_seq - 1 into `link`, page by page (False if
     stopped). Raises SessionRefused if the tracker no longer has them all."""
     seq = 0
@@ -563,7 +563,7 @@ def _resume_from(session, link: _Link, robot_id: str, next_seq: int, stop) -> bo
     return True
 
 
-def _refresh_map(session, robot_id, fallback: Fallback, link: _Link, every_s, stop) -> None:
+def _refresh_map(session, robot_id, fallback: Fallback, link: CloudLink, every_s, stop) -> None:
     """Keep the fallback's copy of the cloud's map fresh while the link is up: the landmarks
     within FALLBACK_MAP_RADIUS_M of the newest cloud pose (all of a small map, the
     neighbourhood of a large one), page by page; a refresh that fails is skipped whole."""
@@ -726,7 +726,7 @@ class Decider:
         self.fallback = fallback
         self.used: dict[int, tuple[np.ndarray, np.ndarray, str, float]] = {}
 
-    def decide(self, link: _Link, frames, i: int, stop: threading.Event) -> None:
+    def decide(self, link: CloudLink, frames, i: int, stop: threading.Event) -> None:
         frame = frames[i]
         fb = self.fallback
         sent = link.sent[frame.seq]
@@ -763,7 +763,7 @@ class Decider:
 
 
 def _stream(
-    link: _Link,
+    link: CloudLink,
     recording: Recording,
     factor: float,
     resend_s: float,
@@ -790,11 +790,11 @@ def _stream(
         elif factor == 0:
             _await(link, frames[i : i + 1], resend_s, stop)
         link.drain(0.0)
-        _resend_overdue(link, resend_s)
+        resend_overdue(link, resend_s)
     return _await(link, frames, resend_s, stop)
 
 
-def _resend_overdue(link: _Link, resend_s: float) -> None:
+def resend_overdue(link: CloudLink, resend_s: float) -> None:
     """Selective repeat, with one timer on the oldest outstanding frame (as TCP's, RFC 6298):
     when the oldest frame whose pose is not back has not changed for the resend timeout, send
     it again with the outstanding frames after it that were last sent longer ago than that
@@ -830,12 +830,12 @@ def _resend_overdue(link: _Link, resend_s: float) -> None:
         link.send(frame)
 
 
-def _await(link: _Link, frames, resend_s: float, stop: threading.Event) -> bool:
+def _await(link: CloudLink, frames, resend_s: float, stop: threading.Event) -> bool:
     """Wait until every frame's pose is back, sending overdue ones again."""
     missing = [f for f in frames if f.seq not in link.poses]
     while missing and not stop.is_set():
         link.drain(0.05)
-        _resend_overdue(link, resend_s)
+        resend_overdue(link, resend_s)
         missing = [f for f in missing if f.seq not in link.poses]
     return not missing
 
@@ -878,7 +878,7 @@ def fetch_map(session, robot_id: str, min_seq: int, stop: threading.Event) -> Ma
 def _finish(
     recording,
     cfg: FilterConfig,
-    link: _Link,
+    link: CloudLink,
     landmarks,
     wall_s,
     out_dir,

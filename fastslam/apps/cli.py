@@ -227,6 +227,14 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.workers < 1:
         parser.error("--workers must be >= 1")
     load_prior(args, parser)  # a bad map is an error here, not in the demo's robot
+    robot_args = link_argv(args) + policy_argv(args)
+    if args.ros2:
+        defaults = build_parser().parse_args(["demo"])
+        if link_argv(args) + policy_argv(args) != link_argv(defaults) + policy_argv(defaults):
+            parser.error("--ros2: the link emulation and the policies are `fastslam robot`'s")
+        if args.prior_map is not None or args.rerun is not None:
+            parser.error("--ros2 takes no --prior-map or --rerun yet")
+        robot_args = []
     try:
         with stop_on_sigterm():
             m = demo.run(
@@ -243,16 +251,23 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 robot=args.robot,
                 victoria=args.victoria,
                 mapper_delay_s=args.mapper_delay_s,
-                robot_args=link_argv(args) + policy_argv(args),
+                robot_args=robot_args,
                 tracker_args=gate_argv(gate_overrides(args)),
                 rerun=demo_rerun_target(args, parser),
                 prior_map=args.prior_map,
+                ros2=args.ros2,
             )
     except (RuntimeError, TimeoutError) as exc:
         print(f"demo failed: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt as exc:
         return interrupted("demo", exc)
+    if args.ros2:
+        print(
+            f"{m['source']}: {m['steps']} steps of a ROS 2 robot through the adapter and the "
+            f"cloud ({args.workers} workers), {accuracy_text(m)}; {m['wall_s']:.1f} s -> {args.out}"
+        )
+        return 0
     print(
         f"{m['source']}: {m['steps']} steps through the cloud ({args.workers} workers, "
         f"{m['particles']} particles), {accuracy_text(m)}\n"
@@ -315,12 +330,13 @@ def cmd_router(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int
 
 
 def _service(module: str):
-    """A subcommand that hands its arguments to a service package's own CLI."""
+    """A subcommand that hands its arguments to a service's own CLI (`module`, or its
+    `__main__` if it is a package)."""
 
     def add(parser: argparse.ArgumentParser) -> None:
         import importlib
 
-        cli = importlib.import_module(f"{module}.__main__")
+        cli = importlib.import_module(module if "." in module else f"{module}.__main__")
         cli.add_arguments(parser)
 
         def handler(args, parser):
@@ -422,6 +438,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="spawn|save:DIR|connect[:URL]",
         help="one Rerun recording from robot, tracker and mapper (save: a .rrd file each in DIR)",
     )
+    demo.add_argument(
+        "--ros2",
+        action="store_true",
+        help="the robot is a ROS 2 robot on rmw_zenoh (`fastslam ros2-robot`) served by the "
+        "adapter (`fastslam ros2`) instead of `fastslam robot`",
+    )
     add_link_arguments(demo)
     demo.set_defaults(handler=cmd_demo)
 
@@ -478,6 +500,8 @@ def build_parser() -> argparse.ArgumentParser:
         ("tracker", "cloud_tracker", "the tracking service"),
         ("mapper", "cloud_mapper", "the mapping service"),
         ("robot", "robot_agent", "a robot streaming a source to the cloud"),
+        ("ros2", "ros2_adapter", "the adapter that lets a ROS 2 robot on rmw_zenoh use the cloud"),
+        ("ros2-robot", "ros2_adapter.robot", "a replaying ROS 2 robot on rmw_zenoh"),
     ):
         _service(module)(sub.add_parser(name, help=text))
     return parser

@@ -153,10 +153,13 @@ def run(
     tracker_args: list[str] | None = None,
     rerun=None,
     prior_map: Path | None = None,
+    ros2: bool = False,
 ) -> dict:
     """Run the demo; returns the robot's metrics (also in `out/metrics.json`). `rerun`: a
     fastslam.apps.viz.RerunTarget (save: a directory), or None. `prior_map`: the robot's
-    session starts from this map (the mapper gets its directory as its maps directory)."""
+    session starts from this map (the mapper gets its directory as its maps directory).
+    `ros2`: the robot is the replaying ROS 2 robot (ros2_adapter.robot), served by the
+    adapter (ros2_adapter), which are the cloud's robot side for it."""
     out = Path(out)
     log_dir = out / "logs"
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -202,10 +205,14 @@ def run(
             source = ["--scenario", str(scenario or default_scenario())]
         if max_time_s is not None:
             source += ["--max-time-s", str(max_time_s)]
+        robot_module = "robot_agent"
+        if ros2:
+            robot_module = "ros2_adapter.robot"
+            cloud.start("adapter", ["ros2_adapter", *conn, *source, "--seed", str(seed)], log_dir)
         robot_proc = cloud.start(
             "robot",
             [
-                "robot_agent",
+                robot_module,
                 *rerun_args("robot"),
                 *conn,
                 *source,

@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from fastslam.core.estimate import MapEstimate
-from fastslam.ros2.frames import NS_PER_S, stamp_ns
+from fastslam.ros2.frames import ros_time, stamp_ns
 from fastslam.ros2.types import MARKER_ARRAY, POSE_WITH_COVARIANCE_STAMPED, RosTypes
 
 MAP_FRAME = "map"
@@ -25,14 +25,8 @@ MARKER_HEIGHT_M = 0.05
 _PLANAR = (0, 1, 5)  # x, y, yaw in the 6 x 6 covariance
 
 
-def _time(types: RosTypes, t_ns: int):
-    return types.message(
-        "builtin_interfaces/msg/Time", sec=t_ns // NS_PER_S, nanosec=t_ns % NS_PER_S
-    )
-
-
 def _header(types: RosTypes, t_ns: int, frame_id: str):
-    return types.message("std_msgs/msg/Header", stamp=_time(types, t_ns), frame_id=frame_id)
+    return types.message("std_msgs/msg/Header", stamp=ros_time(types, t_ns), frame_id=frame_id)
 
 
 def _pose(types: RosTypes, x: float, y: float, yaw: float):
@@ -127,3 +121,22 @@ def map_message(types: RosTypes, t_ns: int, landmarks: MapEstimate, frame_id=MAP
             )
         )
     return t[MARKER_ARRAY](markers=markers)
+
+
+def map_of(msg) -> MapEstimate:
+    """The landmarks of a MarkerArray from `map_message` (covariances from the ellipses)."""
+    ids, means, covs = [], [], []
+    for m in msg.markers:
+        if m.action != 0:  # ADD; the DELETEALL that starts it
+            continue
+        angle = 2.0 * math.atan2(m.pose.orientation.z, m.pose.orientation.w)
+        c, s = math.cos(angle), math.sin(angle)
+        rot = np.array([[c, -s], [s, c]])
+        ids.append(m.id)
+        means.append([m.pose.position.x, m.pose.position.y])
+        covs.append(rot @ np.diag([(m.scale.x / 4.0) ** 2, (m.scale.y / 4.0) ** 2]) @ rot.T)
+    return MapEstimate(
+        np.array(ids, dtype=np.int64),
+        np.array(means, dtype=np.float64).reshape(-1, 2),
+        np.array(covs, dtype=np.float64).reshape(-1, 2, 2),
+    )

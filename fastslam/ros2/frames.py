@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fastslam.core.frames import Frame
+from fastslam.ros2.types import ODOMETRY, RANGE_BEARING, RANGE_BEARING_ARRAY, RosTypes
 
 NS_PER_S = 1_000_000_000
 
@@ -81,6 +82,7 @@ class FrameAssembler:
     _prev_ns: int | None = None
     _seq: int = 0
     dropped_early: int = 0  # observations stamped before the run started
+    stamps_ns: list[int] = field(default_factory=list)  # the stamp of each frame given out
 
     def odometry(self, t_ns: int, control: np.ndarray) -> list[Frame]:
         self._check_order("odom", t_ns)
@@ -103,6 +105,11 @@ class FrameAssembler:
         entry = self._entry(t_ns)
         entry[1], entry[2] = z, ids
         return self._ready()
+
+    @property
+    def pending(self) -> int:
+        """Stamps waiting for the other topic."""
+        return len(self._pending) if self._start_ns is not None else 0
 
     def flush(self) -> list[Frame]:
         """Every pending stamp as a frame (the end of the streams)."""
@@ -135,6 +142,7 @@ class FrameAssembler:
             control, z, ids = self._pending.pop(t_ns)
             dt_s = (t_ns - self._prev_ns) / NS_PER_S
             out.append(Frame.make(self._seq, t_ns / NS_PER_S, dt_s, self._hold, z, ids))
+            self.stamps_ns.append(t_ns)
             self._seq += 1
             self._prev_ns = t_ns
             if control is not None:
@@ -142,20 +150,65 @@ class FrameAssembler:
         return out
 
 
-def recording_messages(frames: list[Frame], first_ns: int | None = None):
+def recording_messages(frames: list[Frame], every_frame: bool = False):
     """A recording's frames as the robot's two topics: `("odom", t_ns, control)` and
     `("landmarks", t_ns, z, ids)` tuples, each topic in time order, from which
     FrameAssembler rebuilds the frames. The first odometry is at the first frame's start
     (t - dt), carrying the first frame's control; frame k's stamp carries frame k + 1's
-    control (the last frame's: its own)."""
+    control (the last frame's: its own). With `every_frame` the landmarks topic has a message
+    at every frame (empty where nothing is seen, as a detector that publishes every scan), so
+    each frame is complete as soon as its odometry comes."""
     if not frames:
         return []
-    start = ns_of(frames[0].t_s - frames[0].dt_s) if first_ns is None else first_ns
-    msgs = [("odom", start, frames[0].control)]
+    msgs = [("odom", ns_of(frames[0].t_s - frames[0].dt_s), frames[0].control)]
     for k, frame in enumerate(frames):
         t_ns = ns_of(frame.t_s)
-        if frame.z.shape[0]:
+        if frame.z.shape[0] or every_frame:
             msgs.append(("landmarks", t_ns, frame.z, frame.z_ids))
         nxt = frames[k + 1].control if k + 1 < len(frames) else frame.control
         msgs.append(("odom", t_ns, nxt))
     return msgs
+
+
+def ros_time(types: RosTypes, t_ns: int):
+    return types.message(
+        "builtin_interfaces/msg/Time", sec=t_ns // NS_PER_S, nanosec=t_ns % NS_PER_S
+    )
+
+
+def odometry_message(types: RosTypes, t_ns: int, control, frame_id="odom", child="base_link"):
+    """nav_msgs/msg/Odometry with `control (2,)` as the twist's linear.x and angular.z (the
+    pose part is not used by the cloud: identity, zero covariance)."""
+    t = types.store.types
+    vec, zero = t["geometry_msgs/msg/Vector3"], np.zeros(36)
+    return t[ODOMETRY](
+        header=t["std_msgs/msg/Header"](stamp=ros_time(types, t_ns), frame_id=frame_id),
+        child_frame_id=child,
+        pose=t["geometry_msgs/msg/PoseWithCovariance"](
+            pose=t["geometry_msgs/msg/Pose"](
+                position=t["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0),
+                orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            ),
+            covariance=zero,
+        ),
+        twist=t["geometry_msgs/msg/TwistWithCovariance"](
+            twist=t["geometry_msgs/msg/Twist"](
+                linear=vec(x=float(control[0]), y=0.0, z=0.0),
+                angular=vec(x=0.0, y=0.0, z=float(control[1])),
+            ),
+            covariance=zero,
+        ),
+    )
+
+
+def observations_message(types: RosTypes, t_ns: int, z, ids, frame_id="base_link"):
+    """fastslam_msgs/msg/RangeBearingArray of `z (Z, 2)` and `ids (Z,)` (-1: unknown)."""
+    t = types.store.types
+    rb = t[RANGE_BEARING]
+    return t[RANGE_BEARING_ARRAY](
+        header=t["std_msgs/msg/Header"](stamp=ros_time(types, t_ns), frame_id=frame_id),
+        observations=[
+            rb(range_m=float(r), bearing_rad=float(b), id=int(i))
+            for (r, b), i in zip(np.asarray(z).reshape(-1, 2), np.asarray(ids), strict=True)
+        ],
+    )

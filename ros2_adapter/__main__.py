@@ -1,0 +1,112 @@
+"""python -m ros2_adapter (--description FILE | --scenario FILE | --mrclam DIR --robot N |
+--victoria DIR) [--robot-id ID] [--namespace NS] [--domain N] [--connect ENDPOINT]: the
+adapter that lets a ROS 2 robot on rmw_zenoh use the cloud (ros2_adapter.service)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+from pathlib import Path
+
+from fastslam.core.config import RobotModel
+from fastslam.net import wire
+from fastslam.net.transport import stop_on_signals
+from fastslam.ros2.node import NodeName
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from fastslam.apps.service_args import add_connection_arguments
+    from ros2_adapter.robot import add_ros_arguments
+
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument(
+        "--description",
+        type=Path,
+        help="the robot's motion and sensor description (JSON, as `fastslam robot ... "
+        "--print-description` writes it)",
+    )
+    source.add_argument("--scenario", type=Path, help="take the description from a scenario")
+    source.add_argument("--mrclam", type=Path, help="... from an MRCLAM dataset (with --robot)")
+    source.add_argument("--victoria", type=Path, metavar="DIR", help="... from Victoria Park")
+    parser.add_argument("--robot", type=int, help="MRCLAM robot number 1-5 (with --mrclam)")
+    parser.add_argument("--seed", type=int, default=0, help="simulation seed (scenario)")
+    parser.add_argument("--max-time-s", type=float, default=None, help=argparse.SUPPRESS)
+    add_connection_arguments(parser)
+    add_ros_arguments(parser)
+    parser.add_argument("--resend-s", type=float, default=0.5, help="frame resend timeout")
+    parser.add_argument("--map-every-s", type=float, default=0.5, help="publish the map so often")
+    parser.add_argument(
+        "--hold-s",
+        type=float,
+        default=0.5,
+        help="a frame waits for the other topic at most this long after the last input",
+    )
+    parser.add_argument(
+        "--frame-rate-hz",
+        type=float,
+        default=0.0,
+        help="frames a second, for admission (0: unknown)",
+    )
+
+
+def description_model(path: Path) -> RobotModel:
+    """The RobotModel in a description file, checked as the cloud checks a hello."""
+    try:
+        fields = json.loads(Path(path).read_text())
+        fields = {**fields, "robot": "description", "resume": False, "frame_rate_hz": 0.0}
+        fields = {**wire.prior_fields(), **fields}
+        return wire.robot_from(wire.decode(wire.encode("hello", fields), "hello"))
+    except (OSError, ValueError, TypeError) as exc:
+        raise ValueError(f"{path}: not a robot description: {exc}") from None
+
+
+def robot_model(args: argparse.Namespace, parser: argparse.ArgumentParser) -> RobotModel:
+    if args.description is not None:
+        try:
+            return description_model(args.description)
+        except ValueError as exc:
+            parser.error(str(exc))
+    from fastslam.apps.cli import load_source
+
+    args.max_time_s = 1.0  # only the robot's description is needed
+    return load_source(args, parser).robot
+
+
+def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from fastslam.apps.service_args import setup_logging
+    from robot_agent.service import SessionRefused
+    from ros2_adapter.service import run
+
+    setup_logging(args.verbose)
+    robot = robot_model(args, parser)
+    name = NodeName(args.domain, args.namespace or f"/{args.robot_id}", "fastslam_cloud")
+    with stop_on_signals(threading.Event()) as stop:
+        try:
+            run(
+                robot,
+                args.robot_id,
+                name,
+                args.connect,
+                args.config,
+                stop,
+                args.resend_s,
+                args.map_every_s,
+                args.hold_s,
+                args.frame_rate_hz,
+            )
+        except SessionRefused as exc:
+            print(f"{args.robot_id}: the cloud refused the session: {exc}", file=sys.stderr)
+            return 1
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m ros2_adapter", description=__doc__)
+    add_arguments(parser)
+    return handle(parser.parse_args(argv), parser)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

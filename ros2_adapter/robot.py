@@ -1,0 +1,242 @@
+"""A replaying ROS 2 robot, to try the adapter without one (issue 15): it publishes a
+recording (scenario, MRCLAM or Victoria Park) as a ROS 2 robot on rmw_zenoh would: its
+odometry on `NS/odom` and its landmark observations on `NS/landmarks` (a message every frame,
+empty where nothing is seen), with rmw_zenoh's keys, tokens, attachments and CDR; it takes the
+adapter's poses from `NS/fastslam/pose` and map from `NS/fastslam/map`, and writes the usual
+output files (estimate.tum, groundtruth.tum, map.json, metrics.json).
+
+It waits to publish until the adapter's subscriptions show in the ROS graph (their MS
+tokens). Lock-step (`realtime_factor` 0) sends a frame once the pose of the one before is
+back; X > 0 paces the frames at X times real time.
+
+    python -m ros2_adapter.robot --scenario FILE [--robot-id ID] [--out DIR] [--connect EP]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fastslam.core.config import FilterConfig
+from fastslam.core.estimate import MapEstimate
+from fastslam.core.frames import Recording
+from fastslam.evaluation.runner import RunResult, write_outputs
+from fastslam.net.transport import Inbox, open_client, stop_on_signals
+from fastslam.ros2.estimates import map_of, pose_of
+from fastslam.ros2.frames import ns_of, observations_message, odometry_message
+from fastslam.ros2.node import NodeName, RosNode
+from fastslam.ros2.rmw import ADMIN_SPACE, AttachmentError, mangle
+from fastslam.ros2.types import (
+    MARKER_ARRAY,
+    ODOMETRY,
+    POSE_WITH_COVARIANCE_STAMPED,
+    RANGE_BEARING_ARRAY,
+    RosDecodeError,
+    RosTypes,
+)
+from ros2_adapter.service import INPUT_QOS, LATCHED, MAP_TOPIC, POSE_TOPIC
+
+log = logging.getLogger("ros2_adapter.robot")
+
+
+def wait_for_subscribers(session, name: NodeName, topics: list[str], stop, timeout_s: float):
+    """Until an MS token of every topic (fully qualified) is in the graph; False if not."""
+    want = {mangle(name.topic(t)) for t in topics}
+    deadline = time.monotonic() + timeout_s
+    while not stop.is_set() and time.monotonic() < deadline:
+        seen = set()
+        for reply in session.liveliness().get(f"{ADMIN_SPACE}/{name.domain}/**", timeout=1.0):
+            if reply.ok is None:
+                continue
+            parts = str(reply.ok.key_expr).split("/")
+            if len(parts) > 10 and parts[5] == "MS":
+                seen.add(parts[9])
+        if want <= seen:
+            return True
+        stop.wait(0.1)
+    return False
+
+
+def run(
+    recording: Recording,
+    robot_id: str = "robot1",
+    name: NodeName | None = None,
+    connect: str = "tcp/127.0.0.1:7447",
+    config_file: Path | None = None,
+    realtime_factor: float = 0.0,
+    out_dir: Path | None = None,
+    association: str = "known",
+    stop: threading.Event | None = None,
+    timeout_s: float = 60.0,
+) -> dict | None:
+    """Replay `recording`; the metrics (also written to `out_dir`), or None if stopped or a
+    pose did not come within `timeout_s`."""
+    if realtime_factor < 0:
+        raise ValueError(f"realtime factor must be >= 0, got {realtime_factor}")
+    stop = stop or threading.Event()
+    name = name or NodeName(namespace=f"/{robot_id}", name="fastslam_replay")
+    types = RosTypes.load()
+    session = open_client(connect, config_file)
+    node = RosNode(session, types, name)
+    try:
+        odom = node.publisher("odom", ODOMETRY, INPUT_QOS)
+        landmarks = node.publisher("landmarks", RANGE_BEARING_ARRAY, INPUT_QOS)
+        inbox = Inbox()
+        node.subscriber(POSE_TOPIC, POSE_WITH_COVARIANCE_STAMPED, inbox.callback("pose"), LATCHED)
+        node.subscriber(MAP_TOPIC, MARKER_ARRAY, inbox.callback("map"), LATCHED)
+        if not wait_for_subscribers(session, name, ["odom", "landmarks"], stop, timeout_s):
+            log.error("no adapter subscribes to %s within %.0f s", name.topic("odom"), timeout_s)
+            return None
+        frames = recording.frames
+        seq_of = {ns_of(f.t_s): f.seq for f in frames}
+        poses: dict[int, tuple] = {}
+        latest_map: list[MapEstimate] = []
+
+        def take(timeout: float) -> None:
+            item = inbox.get(timeout)
+            while item is not None:
+                tag, sample = item[0], item[1]
+                typename = POSE_WITH_COVARIANCE_STAMPED if tag == "pose" else MARKER_ARRAY
+                try:
+                    _, msg = node.decode(sample, typename)
+                except (AttachmentError, RosDecodeError) as exc:
+                    log.warning("rejected %s: %s", tag, exc)
+                else:
+                    if tag == "pose":
+                        t_ns, mean, cov = pose_of(msg)
+                        if t_ns in seq_of:
+                            poses[seq_of[t_ns]] = (mean, cov)
+                    else:
+                        latest_map[:] = [map_of(msg)]
+                item = inbox.get(0.0)
+
+        def wait_pose(seq: int) -> bool:
+            until = time.monotonic() + timeout_s
+            while seq not in poses and not stop.is_set() and time.monotonic() < until:
+                take(0.05)
+            return seq in poses
+
+        start = time.perf_counter()
+        odom.put(odometry_message(types, ns_of(frames[0].t_s - frames[0].dt_s), frames[0].control))
+        for k, frame in enumerate(frames):
+            if realtime_factor > 0:
+                due = start + (frame.t_s - frames[0].t_s) / realtime_factor
+                while (wait := due - time.perf_counter()) > 0 and not stop.is_set():
+                    take(wait)
+            elif k and not wait_pose(k - 1):
+                log.error("no pose of frame %d within %.0f s", k - 1, timeout_s)
+                return None
+            t_ns = ns_of(frame.t_s)
+            landmarks.put(observations_message(types, t_ns, frame.z, frame.z_ids))
+            nxt = frames[k + 1].control if k + 1 < len(frames) else frame.control
+            odom.put(odometry_message(types, t_ns, nxt))
+            take(0.0)
+        if not wait_pose(len(frames) - 1) or any(f.seq not in poses for f in frames):
+            log.error("poses missing: %d of %d back", len(poses), len(frames))
+            return None
+        wall_s = time.perf_counter() - start
+        # The map the adapter publishes after the last frame (it publishes every map_every_s).
+        until = time.monotonic() + 10.0
+        latest_map.clear()
+        while not latest_map and time.monotonic() < until and not stop.is_set():
+            take(0.1)
+    finally:
+        node.close()
+        session.close()
+    means = np.array([poses[f.seq][0] for f in frames])
+    covs = np.array([poses[f.seq][1] for f in frames])
+    empty = MapEstimate(np.zeros(0, dtype=np.int64), np.zeros((0, 2)), np.zeros((0, 2, 2)))
+    lm = latest_map[0] if latest_map else empty
+    result = RunResult(
+        recording,
+        FilterConfig(association=association),
+        np.array([f.t_s for f in frames]),
+        means,
+        covs,
+        lm,
+        0,
+        wall_s,
+    )
+    extra = {"mode": "ros2", "robot_id": robot_id, "steps": len(frames)}
+    if out_dir is None:
+        return extra
+    return write_outputs(out_dir, result, extra)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from fastslam.apps.cli import add_source_arguments
+    from fastslam.apps.service_args import add_connection_arguments
+
+    add_source_arguments(parser)
+    add_connection_arguments(parser)
+    add_ros_arguments(parser)
+    parser.add_argument("--seed", type=int, default=0, help="simulation seed (scenario)")
+    parser.add_argument(
+        "--realtime-factor",
+        type=float,
+        default=0.0,
+        help="X > 0: X times real time; 0: lock-step (each frame once the pose before is back)",
+    )
+    parser.add_argument("--out", type=Path, default=None, help="write the run's files here")
+    parser.add_argument("--timeout-s", type=float, default=60.0, help="wait for a pose so long")
+    parser.add_argument(
+        "--association",
+        choices=("known", "unknown"),
+        default=None,
+        help="the cloud's association, to score the map (default: the source's)",
+    )
+
+
+def add_ros_arguments(parser: argparse.ArgumentParser) -> None:
+    """--robot-id, --namespace, --domain (both sides)."""
+    parser.add_argument("--robot-id", default="robot1", help="the robot's key chunk in the cloud")
+    parser.add_argument("--namespace", default=None, help="ROS namespace (default /ROBOT_ID)")
+    parser.add_argument(
+        "--domain",
+        type=int,
+        default=int(os.environ.get("ROS_DOMAIN_ID", "0")),
+        help="ROS domain id (default: ROS_DOMAIN_ID, else 0)",
+    )
+
+
+def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from fastslam.apps.cli import association_of, load_source
+    from fastslam.apps.service_args import setup_logging
+
+    setup_logging(args.verbose)
+    recording = load_source(args, parser)
+    name = NodeName(args.domain, args.namespace or f"/{args.robot_id}", "fastslam_replay")
+    with stop_on_signals(threading.Event()) as stop:
+        metrics = run(
+            recording,
+            args.robot_id,
+            name,
+            args.connect,
+            args.config,
+            args.realtime_factor,
+            args.out,
+            association_of(args),
+            stop,
+            args.timeout_s,
+        )
+    if metrics is None:
+        return 1
+    log.info("%d poses back -> %s", metrics["steps"], args.out)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m ros2_adapter.robot", description=__doc__)
+    add_arguments(parser)
+    return handle(parser.parse_args(argv), parser)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

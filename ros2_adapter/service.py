@@ -1,0 +1,193 @@
+"""The adapter: the cloud's robot side for a ROS 2 robot on rmw_zenoh.
+
+It is a ROS 2 node to the robot (fastslam.ros2.node): it subscribes to the robot's odometry
+(`NS/odom`, nav_msgs/msg/Odometry) and landmark observations (`NS/landmarks`,
+fastslam_msgs/msg/RangeBearingArray), turns them into frames in time order
+(fastslam.ros2.frames.FrameAssembler), and feeds the cloud as `robot_agent` does (the same
+hello, frames, selective repeat and poses: robot_agent.service.CloudLink). Each pose that
+comes back is published as `NS/fastslam/pose` (geometry_msgs/msg/PoseWithCovarianceStamped,
+stamped with its frame's time); the map, every `map_every_s`, as `NS/fastslam/map`
+(visualization_msgs/msg/MarkerArray). Both are transient local with depth 1, so RViz started
+late still shows them.
+
+The robot's motion and sensor description (what the hello carries) is given, not read from
+ROS: `fastslam ros2 --description FILE`, or the source options of `fastslam robot`.
+Bad ROS input (no attachment, truncated CDR, NaN, a stamp out of its topic's order) is
+rejected, counted and logged, and the run goes on.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+
+from fastslam.core.config import RobotModel
+from fastslam.core.frames import Frame
+from fastslam.net import keys, wire
+from fastslam.net.transport import Counters, Inbox, Refused, client_config, reject, request_until
+from fastslam.ros2.estimates import map_message, pose_message
+from fastslam.ros2.frames import FrameAssembler, RosInputError, observations, odometry_control
+from fastslam.ros2.node import NodeName, RosNode
+from fastslam.ros2.rmw import AttachmentError, QoS
+from fastslam.ros2.types import (
+    MARKER_ARRAY,
+    ODOMETRY,
+    POSE_WITH_COVARIANCE_STAMPED,
+    RANGE_BEARING_ARRAY,
+    RosDecodeError,
+    RosTypes,
+)
+from robot_agent.service import CloudLink, SessionRefused, map_pages, resend_overdue
+
+log = logging.getLogger("ros2_adapter")
+
+INPUT_QOS = QoS(depth=10)
+LATCHED = QoS(transient_local=True, depth=1)
+POSE_TOPIC = "fastslam/pose"
+MAP_TOPIC = "fastslam/map"
+
+
+class Adapter:
+    """One robot's adapter: ROS in, cloud frames out, cloud poses and map back to ROS."""
+
+    def __init__(self, session, types: RosTypes, node: RosNode, robot_id: str, counters):
+        self.session, self.types, self.node, self.robot_id = session, types, node, robot_id
+        self.counters = counters
+        self.frames: list[Frame] = []
+        self.assembler = FrameAssembler()
+        self.link = CloudLink(session, robot_id, self.frames, counters)
+        self.inbox = Inbox()
+        self.published = 0  # poses published up to (not including) this seq
+        self.last_input = time.monotonic()
+        self.pose_pub = node.publisher(POSE_TOPIC, POSE_WITH_COVARIANCE_STAMPED, LATCHED)
+        self.map_pub = node.publisher(MAP_TOPIC, MARKER_ARRAY, LATCHED)
+        self.keys = {
+            "odom": node.subscriber("odom", ODOMETRY, self.inbox.callback("odom"), INPUT_QOS),
+            "landmarks": node.subscriber(
+                "landmarks", RANGE_BEARING_ARRAY, self.inbox.callback("landmarks"), INPUT_QOS
+            ),
+        }
+
+    def take(self, tag: str, sample) -> None:
+        """One ROS sample into the assembler; its complete frames to the cloud."""
+        key = self.keys[tag]
+        try:
+            typename = ODOMETRY if tag == "odom" else RANGE_BEARING_ARRAY
+            _, msg = self.node.decode(sample, typename)
+            if tag == "odom":
+                frames = self.assembler.odometry(*odometry_control(msg))
+            else:
+                frames = self.assembler.observations(*observations(msg))
+        except (AttachmentError, RosDecodeError, RosInputError) as exc:
+            reject(log, self.counters, key, str(exc))
+            return
+        self.counters.add(f"ros_{tag}")
+        self.last_input = time.monotonic()
+        self.send(frames)
+
+    def send(self, frames: list[Frame]) -> None:
+        for frame in frames:
+            self.frames.append(frame)
+            self.link.send(frame)
+
+    def publish_poses(self) -> None:
+        """The poses back from the cloud, in frame order (a pose waits for the ones before)."""
+        while self.published in self.link.poses:
+            seq = self.published
+            pr = self.link.poses[seq]
+            self.pose_pub.put(
+                pose_message(self.types, self.assembler.stamps_ns[seq], pr.mean, pr.cov)
+            )
+            self.published += 1
+
+    def publish_map(self, timeout_s: float = 1.0) -> bool:
+        if not self.frames:
+            return False
+        landmarks = map_pages(self.session, self.robot_id, "", timeout_s)
+        if landmarks is None:
+            return False
+        self.map_pub.put(map_message(self.types, self.assembler.stamps_ns[-1], landmarks))
+        return True
+
+
+def run(
+    robot: RobotModel,
+    robot_id: str = "robot1",
+    name: NodeName | None = None,
+    connect: str = "tcp/127.0.0.1:7447",
+    config_file: Path | None = None,
+    stop: threading.Event | None = None,
+    resend_s: float = 0.5,
+    map_every_s: float = 0.5,
+    hold_s: float = 0.5,
+    frame_rate_hz: float = 0.0,
+) -> Counters:
+    """Serve one ROS 2 robot until `stop`; returns the counters (frames, rejections).
+
+    `hold_s`: a frame waits for the other topic at most this long after the last ROS input
+    (a robot that sees no landmarks may publish none), then goes as it is."""
+    keys.check_name(robot_id)
+    stop = stop or threading.Event()
+    name = name or NodeName(namespace=f"/{robot_id}")
+    counters = Counters()
+    types = RosTypes.load()
+    config = client_config(connect, config_file)
+    # The latched pose and map (transient local) are advanced publishers with a cache, which
+    # stamps samples: Zenoh wants timestamping on for that.
+    config.insert_json5("timestamping/enabled", "true")
+    session = zenoh.open(config)
+    node = None
+    try:
+        hello = wire.encode(
+            "hello",
+            {
+                "robot": robot_id,
+                "frame_rate_hz": frame_rate_hz,
+                "resume": False,
+                **wire.robot_fields(robot),
+                **wire.prior_fields(),
+            },
+        )
+        try:
+            welcome = request_until(
+                session, keys.session(robot_id), hello, "welcome", stop, what="the tracker"
+            )
+        except Refused as exc:
+            raise SessionRefused(str(exc)) from None
+        if welcome is None:
+            return counters
+        log.info(
+            "robot %s: welcomed (%d particles); ROS node %s in %s, domain %d",
+            robot_id, welcome["particles"], name.name, name.namespace, name.domain,
+        )  # fmt: skip
+        node = RosNode(session, types, name)
+        adapter = Adapter(session, types, node, robot_id, counters)
+        log.info("listening on %s", ", ".join(adapter.keys.values()))
+        next_map = time.monotonic() + map_every_s
+        while not stop.is_set():
+            item = adapter.inbox.get(0.001)  # short waits on both queues: ROS in, poses back
+            while item is not None:
+                adapter.take(item[0], item[1])
+                item = adapter.inbox.get(0.0)
+            if adapter.assembler.pending and time.monotonic() - adapter.last_input > hold_s:
+                adapter.send(adapter.assembler.flush())
+            adapter.link.drain(0.001)
+            adapter.publish_poses()
+            resend_overdue(adapter.link, resend_s)
+            if time.monotonic() >= next_map:
+                adapter.publish_map()
+                next_map = time.monotonic() + map_every_s
+        counters.add("frames", len(adapter.frames))
+        log.info(
+            "stopped after %d frames (%d poses published); counts %s",
+            len(adapter.frames), adapter.published, counters.snapshot(),
+        )  # fmt: skip
+    finally:
+        if node is not None:
+            node.close()
+        session.close()
+    return counters
