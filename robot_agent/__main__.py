@@ -5,6 +5,7 @@ the cloud."""
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import threading
 from pathlib import Path
@@ -34,6 +35,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="X > 0: X times real time; 0: lock-step, as fast as the cloud answers",
     )
     parser.add_argument("--out", type=Path, default=None, help="write the run's files here")
+    parser.add_argument(
+        "--print-description",
+        action="store_true",
+        help="print the robot's motion and sensor description (the hello's fields, JSON) and "
+        "exit: `fastslam ros2 --description FILE` takes it",
+    )
     parser.add_argument(
         "--prior-map",
         type=Path,
@@ -83,6 +90,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_rerun_arguments(parser)
 
 
+def description(robot) -> dict:
+    """The robot's fields of the hello (fastslam.net.wire.robot_fields), JSON-ready."""
+    from fastslam.net import wire
+
+    return {
+        k: v.tolist() if hasattr(v, "tolist") else v for k, v in wire.robot_fields(robot).items()
+    }
+
+
 def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from fastslam.apps.cli import association_of, load_prior, load_source
     from fastslam.core.config import FilterConfig
@@ -99,6 +115,9 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     except ValueError as exc:
         parser.error(str(exc))
     recording = load_source(args, parser)
+    if args.print_description:
+        print(json.dumps(description(recording.robot), indent=2))
+        return 0
     prior = load_prior(args, parser)  # checked here, whichever computer runs the filter
     if prior is not None:
         try:

@@ -10,6 +10,8 @@ import sys
 import threading
 from pathlib import Path
 
+import numpy as np
+
 from fastslam.core.config import RobotModel
 from fastslam.net import wire
 from fastslam.net.transport import stop_on_signals
@@ -55,6 +57,11 @@ def description_model(path: Path) -> RobotModel:
     """The RobotModel in a description file, checked as the cloud checks a hello."""
     try:
         fields = json.loads(Path(path).read_text())
+        if not isinstance(fields, dict):
+            raise ValueError("not a JSON object")
+        for name in ("control_std", "initial_pose"):  # arrays on the wire
+            if name in fields:
+                fields[name] = np.asarray(fields[name], dtype=np.float64)
         fields = {**fields, "robot": "description", "resume": False, "frame_rate_hz": 0.0}
         fields = {**wire.prior_fields(), **fields}
         return wire.robot_from(wire.decode(wire.encode("hello", fields), "hello"))

@@ -133,3 +133,32 @@ def test_adapter_tokens_show_it_in_the_ros_graph(cloud):
     pose = next(t for t in tokens if "/MP/" in t and "%pose" in t)
     assert pose.split("/")[-1] == ":1:,1:,:,:,,"  # transient local, depth 1
     assert struct.calcsize("<qqB") + 16 == 33
+
+
+def test_description_from_fastslam_robot_gives_the_same_robot(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from fastslam.sources.scenario import load_scenario
+    from fastslam.sources.simulator import simulate
+    from ros2_adapter.__main__ import description_model
+
+    out = subprocess.run(
+        [sys.executable, "-m", "robot_agent", "--scenario", str(SCENARIO), "--print-description"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    path = tmp_path / "robot.json"
+    path.write_text(out)
+    want = simulate(load_scenario(SCENARIO), 0, max_time_s=1.0).robot
+    assert description_model(path) == want
+    broken = json.loads(out)
+    del broken["wheelbase_m"]
+    path.write_text(json.dumps(broken))
+    with pytest.raises(ValueError, match="wheelbase_m"):
+        description_model(path)
+    path.write_text(json.dumps({**json.loads(out), "range_std_m": -1.0}))
+    with pytest.raises(ValueError, match="range_std_m"):
+        description_model(path)

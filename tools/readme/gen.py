@@ -64,7 +64,7 @@ def options_table(name):
     sp = subparsers()[name]
     rows = ["| option | default | meaning |", "|---|---|---|"]
     for a in sp._actions:
-        if isinstance(a, argparse._HelpAction):
+        if isinstance(a, argparse._HelpAction) or a.help == argparse.SUPPRESS:
             continue
         flag = (
             ", ".join(f"`{o}`" for o in a.option_strings)
