@@ -66,9 +66,15 @@ class Adapter:
         self.pose_pub = node.publisher(POSE_TOPIC, POSE_WITH_COVARIANCE_STAMPED, LATCHED)
         self.map_pub = node.publisher(MAP_TOPIC, MARKER_ARRAY, LATCHED)
         self.keys = {
-            "odom": node.subscriber("odom", ODOMETRY, self.inbox.callback("odom"), INPUT_QOS),
+            "odom": node.subscriber(
+                "odom", ODOMETRY, self.inbox.callback("odom"), INPUT_QOS, any_type=True
+            ),
             "landmarks": node.subscriber(
-                "landmarks", RANGE_BEARING_ARRAY, self.inbox.callback("landmarks"), INPUT_QOS
+                "landmarks",
+                RANGE_BEARING_ARRAY,
+                self.inbox.callback("landmarks"),
+                INPUT_QOS,
+                any_type=True,
             ),
         }
 
@@ -76,6 +82,14 @@ class Adapter:
         """One ROS sample into the assembler; its complete frames to the cloud."""
         key = self.keys[tag]
         try:
+            got = str(sample.key_expr)
+            if got != key:  # another type, or another definition of it (its hash)
+                raise RosInputError(
+                    "type "
+                    + "/".join(got.split("/")[-2:])
+                    + " is not "
+                    + "/".join(key.split("/")[-2:])
+                )
             typename = ODOMETRY if tag == "odom" else RANGE_BEARING_ARRAY
             _, msg = self.node.decode(sample, typename)
             if tag == "odom":

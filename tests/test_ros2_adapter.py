@@ -3,9 +3,13 @@ replaying ROS 2 robot (rmw_zenoh's keys, tokens, attachments and CDR) gets the p
 map of the onboard run; every sample the adapter publishes decodes and carries rmw_zenoh's
 attachment; bad ROS input is rejected, counted and logged, and the run goes on."""
 
+import os
+import shutil
 import struct
+import subprocess
 import time
 
+import numpy as np
 import pytest
 
 from fastslam.ros2.frames import odometry_message
@@ -90,6 +94,7 @@ def test_bad_ros_input_is_rejected_and_the_run_goes_on(cloud, tmp_path):
         (types.encode(odometry_message(types, 6_000_000, [float("nan"), 0.0]), ODOMETRY), att,
          "not finite"),
     ]  # fmt: skip
+    wrong_hash = key.rsplit("/", 1)[0] + "/RIHS01_" + "0" * 64
     session = cloud.client()
     try:
         pub = session.declare_publisher(key)
@@ -98,12 +103,14 @@ def test_bad_ros_input_is_rejected_and_the_run_goes_on(cloud, tmp_path):
                 pub.put(payload)
             else:
                 pub.put(payload, attachment=attachment)
+        session.put(wrong_hash, good, attachment=att)
         pub.put(good, attachment=att)  # the first good odometry starts the run
         old = types.encode(odometry_message(types, 4_000_000, [1.0, 0.0]), ODOMETRY)
         pub.put(old, attachment=Attachment(2, time.time_ns(), bytes(16)).pack())
         for _, _, match in bad:
             cloud.wait_log("adapter", rf"rejected message on {key}: .*{match}")
         cloud.wait_log("adapter", rf"rejected message on {key}: .*not after the previous")
+        cloud.wait_log("adapter", r"rejected message on .*: type .*RIHS01_0{64} is not")
     finally:
         session.close()
     assert cloud.procs["adapter"].poll() is None  # still running
@@ -162,3 +169,133 @@ def test_description_from_fastslam_robot_gives_the_same_robot(tmp_path):
     path.write_text(json.dumps({**json.loads(out), "range_std_m": -1.0}))
     with pytest.raises(ValueError, match="range_std_m"):
         description_model(path)
+
+
+# The issue's definitions, written here again: the test's ROS side does not read the project's.
+RANGE_BEARING_MSG = "float64 range_m\nfloat64 bearing_rad\nint32 id\n"
+RANGE_BEARING_ARRAY_MSG = "std_msgs/Header header\nRangeBearing[] observations\n"
+
+
+def test_a_ros_publisher_written_from_the_note_alone(cloud):
+    """A ROS 2 robot's side built from ../shared/notes/ros2-rmw-zenoh.md with Zenoh and
+    rosbags only: keys by hand, attachments with struct, CDR by rosbags. Its poses come back
+    decodable, stamped with its frames' times, and equal to the onboard run's."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from fastslam.sources.scenario import load_scenario
+    from fastslam.sources.simulator import simulate
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    ts.register(
+        get_types_from_msg(RANGE_BEARING_MSG, "fastslam_msgs/msg/RangeBearing")
+        | get_types_from_msg(RANGE_BEARING_ARRAY_MSG, "fastslam_msgs/msg/RangeBearingArray")
+    )
+    odom_t = "nav_msgs/msg/Odometry"
+    lm_t = "fastslam_msgs/msg/RangeBearingArray"
+    pose_t = "geometry_msgs/msg/PoseWithCovarianceStamped"
+    key_odom = f"0/robot1/odom/nav_msgs::msg::dds_::Odometry_/{ts.hash_rihs01(odom_t)}"
+    key_lm = (
+        f"0/robot1/landmarks/fastslam_msgs::msg::dds_::RangeBearingArray_/{ts.hash_rihs01(lm_t)}"
+    )
+    key_pose = (
+        "0/robot1/fastslam/pose/geometry_msgs::msg::dds_::PoseWithCovarianceStamped_/"
+        + ts.hash_rihs01(pose_t)
+    )
+    T = ts.types
+    recording = simulate(load_scenario(SCENARIO), SEED, max_time_s=3.0)
+    frames = recording.frames
+
+    def stamp(t_s):
+        ns = round(t_s * 1e9)
+        return T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
+
+    def odometry(t_s, control):
+        v3 = T["geometry_msgs/msg/Vector3"]
+        return T[odom_t](
+            header=T["std_msgs/msg/Header"](stamp=stamp(t_s), frame_id="odom"),
+            child_frame_id="base_link",
+            pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                pose=T["geometry_msgs/msg/Pose"](
+                    position=T["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0),
+                    orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+                ),
+                covariance=np.zeros(36),
+            ),
+            twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                twist=T["geometry_msgs/msg/Twist"](
+                    linear=v3(x=float(control[0]), y=0.0, z=0.0),
+                    angular=v3(x=0.0, y=0.0, z=float(control[1])),
+                ),
+                covariance=np.zeros(36),
+            ),
+        )
+
+    def sightings(frame):
+        rb = T["fastslam_msgs/msg/RangeBearing"]
+        return T[lm_t](
+            header=T["std_msgs/msg/Header"](stamp=stamp(frame.t_s), frame_id="base_link"),
+            observations=[
+                rb(range_m=float(r), bearing_rad=float(b), id=int(i))
+                for (r, b), i in zip(frame.z, frame.z_ids, strict=True)
+            ],
+        )
+
+    cloud.service("adapter", "ros2_adapter", "--scenario", SCENARIO, "--seed", SEED)
+    cloud.wait_log("adapter", "listening on")
+    got: list[tuple[bytes, bytes]] = []
+    session = cloud.client()
+    try:
+        session.declare_subscriber(
+            key_pose, lambda s: got.append((s.payload.to_bytes(), s.attachment.to_bytes()))
+        )
+        pubs = {key: session.declare_publisher(key) for key in (key_odom, key_lm)}
+        seqs = {key_odom: 0, key_lm: 0}
+        gid = bytes(range(16))
+
+        def put(key, msg, typename):
+            seqs[key] += 1
+            attachment = struct.pack("<qqB", seqs[key], time.time_ns(), 16) + gid
+            pubs[key].put(bytes(ts.serialize_cdr(msg, typename)), attachment=attachment)
+
+        put(key_odom, odometry(frames[0].t_s - frames[0].dt_s, frames[0].control), odom_t)
+        for k, frame in enumerate(frames):
+            put(key_lm, sightings(frame), lm_t)
+            nxt = frames[k + 1].control if k + 1 < len(frames) else frame.control
+            put(key_odom, odometry(frame.t_s, nxt), odom_t)
+        wait_until(lambda: len(got) >= len(frames), 60.0, "a pose for every frame")
+    finally:
+        session.close()
+    poses = [ts.deserialize_cdr(payload, pose_t) for payload, _ in got]
+    stamps = [p.header.stamp.sec * 10**9 + p.header.stamp.nanosec for p in poses]
+    assert stamps == [round(f.t_s * 1e9) for f in frames]
+    assert all(len(att) == 33 and att[16] == 0x10 for _, att in got)
+    want = onboard(3.0, PARTICLES, SEED, "known")
+    xy = np.array([[p.pose.pose.position.x, p.pose.pose.position.y] for p in poses])
+    np.testing.assert_allclose(xy, want.poses[:, :2], rtol=0, atol=1e-9)
+
+
+@pytest.mark.skipif(
+    shutil.which("ros2") is None,
+    reason="no ROS 2 here: to run it, source a ROS 2 Jazzy (or later) install with "
+    "rmw_zenoh_cpp, build fastslam/ros2/fastslam_msgs into a sourced workspace, and run "
+    "pytest tests/test_ros2_adapter.py -k real_ros2",
+)
+def test_real_ros2_sees_the_adapter(cloud):
+    """With a real ROS 2: `ros2 node list` and `ros2 topic list` over rmw_zenoh, connected to
+    this test's router, show the adapter's node and topics."""
+    cloud.service("adapter", "ros2_adapter", "--scenario", SCENARIO)
+    cloud.wait_log("adapter", "listening on")
+    env = os.environ | {
+        "RMW_IMPLEMENTATION": "rmw_zenoh_cpp",
+        "ZENOH_CONFIG_OVERRIDE": f'mode="client";connect/endpoints=["{cloud.endpoint}"]',
+    }
+
+    def run(*args):
+        return subprocess.run(
+            ["ros2", *args, "--no-daemon"], env=env, capture_output=True, text=True, timeout=60
+        ).stdout
+
+    assert "/robot1/fastslam_cloud" in run("node", "list")
+    topics = run("topic", "list")
+    for topic in ("/robot1/odom", "/robot1/landmarks", "/robot1/fastslam/pose"):
+        assert topic in topics

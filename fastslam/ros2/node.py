@@ -98,19 +98,28 @@ class RosNode:
         return pub
 
     def subscriber(
-        self, relative: str, typename: str, callback: Callable[[zenoh.Sample], None], qos: QoS
+        self,
+        relative: str,
+        typename: str,
+        callback: Callable[[zenoh.Sample], None],
+        qos: QoS,
+        any_type: bool = False,
     ) -> str:
-        """Subscribe on the topic's exact data key (rmw_zenoh's subscribers do the same);
-        returns the key. The callback gets the raw sample (decode off Zenoh's thread)."""
+        """Subscribe on the topic's data key; returns the key. rmw_zenoh's subscribers take
+        the exact key, so a publisher with another type or hash is silence to them; with
+        `any_type` the subscription takes every type and hash on the topic, for the caller
+        to refuse the wrong ones by name. The callback gets the raw sample (decode off
+        Zenoh's thread)."""
         topic = self.name.topic(relative)
         type_hash = self.types.type_hash(typename)
         key = data_key(self.name.domain, topic, dds_type(typename), type_hash)
+        wanted = data_key(self.name.domain, topic, "*", "*") if any_type else key
         token = endpoint_token(
             "MS", self.name.domain, self.zid, self.node_id, self._entity(), self.name.namespace,
             self.name.name, topic, dds_type(typename), type_hash, qos,
         )  # fmt: skip
         self._tokens.append(self.session.liveliness().declare_token(token))
-        self._declared.append(self.session.declare_subscriber(key, callback))
+        self._declared.append(self.session.declare_subscriber(wanted, callback))
         return key
 
     def decode(self, sample: zenoh.Sample, typename: str) -> tuple[Attachment, Any]:
