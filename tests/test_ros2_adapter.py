@@ -21,7 +21,7 @@ from fastslam.ros2.types import (
     RosTypes,
     dds_type,
 )
-from tests.cloud_harness import SCENARIO, Cloud, assert_same_run, onboard, wait_until
+from tests.cloud_harness import SCENARIO, Cloud, assert_same_run, onboard, run_demo, wait_until
 
 MAX_TIME_S = 15.0
 PARTICLES = 30
@@ -299,3 +299,10 @@ def test_real_ros2_sees_the_adapter(cloud):
     topics = run("topic", "list")
     for topic in ("/robot1/odom", "/robot1/landmarks", "/robot1/fastslam/pose"):
         assert topic in topics
+
+
+def test_demo_ros2_equals_onboard(tmp_path):
+    """`fastslam demo --ros2`: the whole path on this machine (router, mapper, tracker,
+    workers, adapter, replaying ROS 2 robot) gives the onboard run's poses and map."""
+    run_demo(tmp_path / "out", 10.0, PARTICLES, SEED, "--ros2", "--workers", 1)
+    assert_same_run(tmp_path / "out", onboard(10.0, PARTICLES, SEED, "known"))
