@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--hold-s",
         type=float,
         default=0.5,
-        help="a frame waits for the other topic at most this long after the last input",
+        help="a frame waits for the other topic at most this long after its own message",
     )
     parser.add_argument(
         "--frame-rate-hz",

@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 import zenoh
@@ -62,7 +63,7 @@ class Adapter:
         self.link = CloudLink(session, robot_id, self.frames, counters)
         self.inbox = Inbox()
         self.published = 0  # poses published up to (not including) this seq
-        self.last_input = time.monotonic()
+        self.arrivals: deque[tuple[float, int]] = deque()  # (monotonic s, stamp ns) of inputs
         self.pose_pub = node.publisher(POSE_TOPIC, POSE_WITH_COVARIANCE_STAMPED, LATCHED)
         self.map_pub = node.publisher(MAP_TOPIC, MARKER_ARRAY, LATCHED)
         self.keys = {
@@ -93,15 +94,28 @@ class Adapter:
             typename = ODOMETRY if tag == "odom" else RANGE_BEARING_ARRAY
             _, msg = self.node.decode(sample, typename)
             if tag == "odom":
-                frames = self.assembler.odometry(*odometry_control(msg))
+                t_ns, control = odometry_control(msg)
+                frames = self.assembler.odometry(t_ns, control)
             else:
-                frames = self.assembler.observations(*observations(msg))
+                t_ns, z, ids = observations(msg)
+                frames = self.assembler.observations(t_ns, z, ids)
         except (AttachmentError, RosDecodeError, RosInputError) as exc:
             reject(log, self.counters, key, str(exc))
             return
         self.counters.add(f"ros_{tag}")
-        self.last_input = time.monotonic()
+        self.arrivals.append((time.monotonic(), t_ns))
         self.send(frames)
+
+    def release_held(self, hold_s: float) -> None:
+        """Frames whose stamp came more than `hold_s` ago go without the other topic (a
+        detector that publishes only when it sees something leaves the landmarks topic
+        silent for a while)."""
+        cut = None
+        now = time.monotonic()
+        while self.arrivals and now - self.arrivals[0][0] > hold_s:
+            cut = self.arrivals.popleft()[1]
+        if cut is not None and self.assembler.pending:
+            self.send(self.assembler.flush_until(cut))
 
     def send(self, frames: list[Frame]) -> None:
         for frame in frames:
@@ -118,14 +132,17 @@ class Adapter:
             )
             self.published += 1
 
-    def publish_map(self, timeout_s: float = 1.0) -> bool:
-        if not self.frames:
-            return False
-        landmarks = map_pages(self.session, self.robot_id, "", timeout_s)
-        if landmarks is None:
-            return False
-        self.map_pub.put(map_message(self.types, self.assembler.stamps_ns[-1], landmarks))
-        return True
+    def publish_maps(self, every_s: float, stop: threading.Event) -> None:
+        """Every `every_s`, the mapper's map as markers (a thread of its own: a slow map query
+        must not hold frames up)."""
+        while not stop.wait(every_s):
+            stamps = self.assembler.stamps_ns
+            if not stamps:
+                continue
+            t_ns = stamps[-1]
+            landmarks = map_pages(self.session, self.robot_id, "", timeout_s=max(every_s, 1.0))
+            if landmarks is not None:
+                self.map_pub.put(map_message(self.types, t_ns, landmarks))
 
 
 def run(
@@ -142,7 +159,7 @@ def run(
 ) -> Counters:
     """Serve one ROS 2 robot until `stop`; returns the counters (frames, rejections).
 
-    `hold_s`: a frame waits for the other topic at most this long after the last ROS input
+    `hold_s`: a frame waits for the other topic at most this long after its own message came
     (a robot that sees no landmarks may publish none), then goes as it is."""
     keys.check_name(robot_id)
     stop = stop or threading.Event()
@@ -181,20 +198,20 @@ def run(
         node = RosNode(session, types, name)
         adapter = Adapter(session, types, node, robot_id, counters)
         log.info("listening on %s", ", ".join(adapter.keys.values()))
-        next_map = time.monotonic() + map_every_s
+        mapper = threading.Thread(
+            target=adapter.publish_maps, args=(map_every_s, stop), daemon=True
+        )
+        mapper.start()
         while not stop.is_set():
             item = adapter.inbox.get(0.001)  # short waits on both queues: ROS in, poses back
             while item is not None:
                 adapter.take(item[0], item[1])
                 item = adapter.inbox.get(0.0)
-            if adapter.assembler.pending and time.monotonic() - adapter.last_input > hold_s:
-                adapter.send(adapter.assembler.flush())
+            adapter.release_held(hold_s)
             adapter.link.drain(0.001)
             adapter.publish_poses()
             resend_overdue(adapter.link, resend_s)
-            if time.monotonic() >= next_map:
-                adapter.publish_map()
-                next_map = time.monotonic() + map_every_s
+        mapper.join(timeout=5.0)
         counters.add("frames", len(adapter.frames))
         log.info(
             "stopped after %d frames (%d poses published); counts %s",

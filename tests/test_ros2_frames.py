@@ -180,3 +180,18 @@ def test_bad_messages_are_refused(types):
                 observations=[rb(range_m=float("inf"), bearing_rad=0.0, id=0)],
             )
         )
+
+
+def test_a_silent_topic_is_not_waited_for_past_the_hold(recording):
+    """Odometry only (a detector that publishes nothing): no frame until the adapter's hold
+    releases them; a landmark message that then comes for a released stamp is late."""
+    assembler = FrameAssembler()
+    odom = [m for m in recording_messages(recording.frames[:20]) if m[0] == "odom"]
+    assert feed(assembler, odom) == []
+    assert assembler.pending == 20
+    released = assembler.flush_until(odom[10][1])
+    assert [f.seq for f in released] == list(range(10))
+    assert all(f.z.shape == (0, 2) for f in released)
+    with pytest.raises(RosInputError, match="after its frame"):
+        assembler.observations(odom[5][1], np.array([[3.0, 0.1]]), np.array([-1]))
+    assert [f.seq for f in assembler.flush()] == list(range(10, 20))

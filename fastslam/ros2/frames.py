@@ -115,6 +115,11 @@ class FrameAssembler:
         """Every pending stamp as a frame (the end of the streams)."""
         return self._emit(lambda t: True)
 
+    def flush_until(self, t_ns: int) -> list[Frame]:
+        """The pending stamps up to `t_ns` as frames, without waiting for the other topic (a
+        message of it stamped before `t_ns` that comes later is then refused as late)."""
+        return self._emit(lambda t: t <= t_ns)
+
     def _check_order(self, topic: str, t_ns: int) -> None:
         last = self._last_ns.get(topic)
         if last is not None and t_ns <= last:
