@@ -103,6 +103,10 @@ class Adapter:
             reject(log, self.counters, key, str(exc))
             return
         self.counters.add(f"ros_{tag}")
+        early = self.assembler.dropped_early - self.counters.snapshot().get("ros_early", 0)
+        if early:  # before the first odometry: the run had not started
+            self.counters.add("ros_early", early)
+            log.info("%d observation message(s) before the first odometry: not used", early)
         self.arrivals.append((time.monotonic(), t_ns))
         self.send(frames)
 
