@@ -1,5 +1,12 @@
 """Suite-wide set-up."""
 
+import os
+
+# Every message encoded in the tests, here and in the service processes they start (which
+# inherit the environment), is decoded again by its sender: nothing invalid leaves
+# (fastslam.net.wire.CHECK_ENCODED). Set before the project is imported.
+os.environ["FASTSLAM_WIRE_CHECK"] = "1"
+
 import pytest
 
 from fastslam.core.warmup import warm_up

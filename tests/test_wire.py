@@ -1571,3 +1571,20 @@ def test_check_decoder_catches_invalid_messages():
         assert_conforms(Message("pose", dict(pose.fields) | {"robot": "workers"}), ("pose",))
     with pytest.raises(AssertionError):
         assert_same(pose, Message("pose", dict(pose.fields) | {"t_s": -pose["t_s"]}))
+
+
+def test_the_suite_checks_every_encoded_message():
+    """The tests run with the sender's check on (tests/conftest.py), so a message that does not
+    decode is caught where it is made; services run without it (the receiver checks)."""
+    assert wire.CHECK_ENCODED
+    import subprocess
+    import sys
+
+    off = subprocess.run(
+        [sys.executable, "-c", "from fastslam.net import wire; print(wire.CHECK_ENCODED)"],
+        capture_output=True,
+        text=True,
+        env={k: v for k, v in __import__("os").environ.items() if k != "FASTSLAM_WIRE_CHECK"},
+        check=True,
+    )
+    assert off.stdout.strip() == "False"

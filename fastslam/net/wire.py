@@ -12,6 +12,7 @@ can count and log the rejection and change no state.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -409,12 +410,20 @@ def _encode_fields(kind: str, fields: Mapping[str, Any]) -> dict:
     return out
 
 
+# Whether `encode` decodes what it made (FASTSLAM_WIRE_CHECK=1, which the test suite sets for
+# itself and the services it starts). Every receiver validates on decode anyway; a second
+# decode on the sender costs about three quarters of an encode (77 of 103 us for a pose), on
+# the hot path of every frame, so in service it is left to the tests.
+CHECK_ENCODED = os.environ.get("FASTSLAM_WIRE_CHECK") == "1"
+
+
 def encode(kind: str, fields: Mapping[str, Any]) -> bytes:
-    """The wire bytes of message `kind`; checks them with `decode` so nothing invalid leaves."""
+    """The wire bytes of message `kind` (with CHECK_ENCODED, checked by `decode` too)."""
     if kind not in SCHEMAS:
         raise WireError(f"unknown message type {kind!r}")
     data = msgpack.packb(_encode_fields(kind, fields), use_bin_type=True)
-    decode(data, kind)
+    if CHECK_ENCODED:
+        decode(data, kind)
     return data
 
 
