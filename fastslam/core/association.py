@@ -93,6 +93,7 @@ def associate_unknown(
         np.ascontiguousarray(cand_slots, dtype=np.int64),
         np.ascontiguousarray(lm_count, dtype=np.int64),
         np.ascontiguousarray(sensor.obs_covs(z), dtype=np.float64),
+        sensor.range_std_per_m == 0,  # one R for every observation
         float(sensor.max_range_m + cfg.candidate_margin_m),
         float(cfg.gate_accept),
         float(cfg.gate_new),

@@ -354,6 +354,7 @@ def associate_unknown_kernel(
     cand_slots,
     lm_count,
     r,
+    same_r,
     reach,
     gate_accept,
     gate_new,
@@ -365,11 +366,11 @@ def associate_unknown_kernel(
     """Per-particle maximum-likelihood association with an accept gate and a new-landmark gate
     (fastslam.core.association.associate_unknown), into `cols`, `slots`, `associated`, `new`
     `(P, Z)` (set to -1 / False beforehand). Per candidate c, once: z_hat and Hv Pv Hv^T +
-    Hf Sigma Hf^T; per observation j in order, with S = that + R_j (`r (Z, 2, 2)`,
-    symmetrised), S^-1 and log det S: the
-    candidate of least nis + log det S (the first on ties), associated if its nis is below
-    gate_accept and it is not taken in this frame, new if every candidate's nis exceeds
-    gate_new (or there is none), else ignored."""
+    Hf Sigma Hf^T; with S = that + R_j (`r (Z, 2, 2)`, symmetrised), S^-1 and log det S, once
+    per candidate when every observation has the same R (`same_r`), else per observation;
+    per observation j in order: the candidate of least nis + log det S (the first on ties),
+    associated if its nis is below gate_accept and it is not taken in this frame, new if
+    every candidate's nis exceeds gate_new (or there is none), else ignored."""
     n_cand = cand_slots.shape[1]
     zr = np.empty(n_cand)
     zb = np.empty(n_cand)
@@ -379,6 +380,10 @@ def associate_unknown_kernel(
     w01 = np.empty(n_cand)
     w10 = np.empty(n_cand)
     w11 = np.empty(n_cand)
+    i00 = np.empty(n_cand)
+    i01 = np.empty(n_cand)
+    i11 = np.empty(n_cand)
+    log_det = np.empty(n_cand)
     ok = np.empty(n_cand, dtype=np.bool_)
     taken = np.empty(n_cand, dtype=np.bool_)
     for p in range(poses.shape[0]):
@@ -426,6 +431,17 @@ def associate_unknown_kernel(
             w11[c] = v11 + f11
         n_new = 0
         for j in range(z.shape[0]):
+            if j == 0 or not same_r:
+                for c in range(n_cand):
+                    if ok[c]:
+                        q00 = w00[c] + r[j, 0, 0]
+                        q11 = w11[c] + r[j, 1, 1]
+                        q01 = 0.5 * ((w01[c] + r[j, 0, 1]) + (w10[c] + r[j, 1, 0]))
+                        det = q00 * q11 - q01 * q01
+                        i00[c] = q11 / det
+                        i11[c] = q00 / det
+                        i01[c] = -q01 / det
+                        log_det[c] = math.log(det)
             best = -1
             best_cost = math.inf
             best_nis = math.inf
@@ -433,14 +449,10 @@ def associate_unknown_kernel(
             for c in range(n_cand):
                 if not ok[c]:
                     continue
-                q00 = w00[c] + r[j, 0, 0]
-                q11 = w11[c] + r[j, 1, 1]
-                q01 = 0.5 * ((w01[c] + r[j, 0, 1]) + (w10[c] + r[j, 1, 0]))
-                det = q00 * q11 - q01 * q01
                 v0 = z[j, 0] - zr[c]
                 v1 = _wrap(z[j, 1] - zb[c])
-                nis = (v0 * v0 * (q11 / det) + 2.0 * v0 * v1 * (-q01 / det)) + v1 * v1 * (q00 / det)
-                cost = nis + math.log(det)
+                nis = v0 * v0 * i00[c] + 2.0 * v0 * v1 * i01[c] + v1 * v1 * i11[c]
+                cost = nis + log_det[c]
                 if cost < best_cost:
                     best_cost = cost
                     best = c
