@@ -363,6 +363,22 @@ class CloudLink:
         self.timer_t = self.now()
 
 
+def hello_until_welcome(session, description: dict, resume: bool, stop: threading.Event):
+    """Say hello with `description` (the hello's fields but `resume`) until the tracker
+    welcomes the robot: (the welcome, or None if stopped; the Prober that later asks where
+    the tracker has the session). Raises SessionRefused with the tracker's reason."""
+    robot_id = description["robot"]
+    hello = wire.encode("hello", {**description, "resume": resume})
+    prober = Prober(session, robot_id, wire.encode("hello", {**description, "resume": True}))
+    try:
+        welcome = request_until(
+            session, keys.session(robot_id), hello, "welcome", stop, what="the tracker"
+        )
+    except Refused as exc:
+        raise SessionRefused(str(exc)) from None
+    return welcome, prober
+
+
 class Prober:
     """Asks the tracker, off the robot's thread, where it has the robot's session (a hello that
     resumes); the answer, a welcome, waits in `take`."""
@@ -459,16 +475,7 @@ def run(
             **wire.robot_fields(recording.robot),
             **prior,
         }
-        hello = wire.encode("hello", {**description, "resume": resume})
-        link.prober = Prober(
-            session, robot_id, wire.encode("hello", {**description, "resume": True})
-        )
-        try:
-            welcome = request_until(
-                session, keys.session(robot_id), hello, "welcome", stop, what="the tracker"
-            )
-        except Refused as exc:
-            raise SessionRefused(str(exc)) from None
+        welcome, link.prober = hello_until_welcome(session, description, resume, stop)
         if welcome is None:
             return None
         cfg = wire.filter_from(welcome)

@@ -29,7 +29,7 @@ import zenoh
 from fastslam.core.config import RobotModel
 from fastslam.core.frames import Frame
 from fastslam.net import keys, wire
-from fastslam.net.transport import Counters, Inbox, Refused, client_config, reject, request_until
+from fastslam.net.transport import Counters, Inbox, client_config, reject
 from fastslam.ros2.estimates import map_message, pose_message
 from fastslam.ros2.frames import FrameAssembler, RosInputError, observations, odometry_control
 from fastslam.ros2.node import NodeName, RosNode
@@ -42,7 +42,7 @@ from fastslam.ros2.types import (
     RosDecodeError,
     RosTypes,
 )
-from robot_agent.service import CloudLink, SessionRefused, map_pages, resend_overdue
+from robot_agent.service import CloudLink, hello_until_welcome, map_pages, resend_overdue
 
 log = logging.getLogger("ros2_adapter")
 
@@ -64,6 +64,7 @@ class Adapter:
         self.inbox = Inbox()
         self.published = 0  # poses published up to (not including) this seq
         self.arrivals: deque[tuple[float, int]] = deque()  # (monotonic s, stamp ns) of inputs
+        self.early_counted = 0  # of assembler.dropped_early
         self.pose_pub = node.publisher(POSE_TOPIC, POSE_WITH_COVARIANCE_STAMPED, LATCHED)
         self.map_pub = node.publisher(MAP_TOPIC, MARKER_ARRAY, LATCHED)
         self.keys = {
@@ -103,8 +104,9 @@ class Adapter:
             reject(log, self.counters, key, str(exc))
             return
         self.counters.add(f"ros_{tag}")
-        early = self.assembler.dropped_early - self.counters.snapshot().get("ros_early", 0)
+        early = self.assembler.dropped_early - self.early_counted
         if early:  # before the first odometry: the run had not started
+            self.early_counted += early
             self.counters.add("ros_early", early)
             log.info("%d observation message(s) before the first odometry: not used", early)
         self.arrivals.append((time.monotonic(), t_ns))
@@ -177,22 +179,13 @@ def run(
     session = zenoh.open(config)
     node = None
     try:
-        hello = wire.encode(
-            "hello",
-            {
-                "robot": robot_id,
-                "frame_rate_hz": frame_rate_hz,
-                "resume": False,
-                **wire.robot_fields(robot),
-                **wire.prior_fields(),
-            },
-        )
-        try:
-            welcome = request_until(
-                session, keys.session(robot_id), hello, "welcome", stop, what="the tracker"
-            )
-        except Refused as exc:
-            raise SessionRefused(str(exc)) from None
+        description = {
+            "robot": robot_id,
+            "frame_rate_hz": frame_rate_hz,
+            **wire.robot_fields(robot),
+            **wire.prior_fields(),
+        }
+        welcome, prober = hello_until_welcome(session, description, False, stop)
         if welcome is None:
             return counters
         log.info(
@@ -201,6 +194,9 @@ def run(
         )  # fmt: skip
         node = RosNode(session, types, name)
         adapter = Adapter(session, types, node, robot_id, counters)
+        # A tracker that restarts is found again as robot_agent finds it: after quiet resend
+        # rounds a resuming hello asks where it has the session, and the frames go from there.
+        adapter.link.prober = prober
         log.info("listening on %s", ", ".join(adapter.keys.values()))
         mapper = threading.Thread(
             target=adapter.publish_maps, args=(map_every_s, stop), daemon=True

@@ -4,6 +4,7 @@ map of the onboard run; every sample the adapter publishes decodes and carries r
 attachment; bad ROS input is rejected, counted and logged, and the run goes on."""
 
 import os
+import re
 import shutil
 import struct
 import subprocess
@@ -115,7 +116,8 @@ def test_bad_ros_input_is_rejected_and_the_run_goes_on(cloud, tmp_path):
         session.close()
     assert cloud.procs["adapter"].poll() is None  # still running
     cloud.stop("adapter")
-    assert "rejected" in cloud.log("adapter")
+    # Counted too: the four bad samples, the wrong hash and the stale odometry.
+    assert re.search(r"counts \{.*'rejected': 6[,}]", cloud.log("adapter")), cloud.log("adapter")
 
 
 def test_adapter_tokens_show_it_in_the_ros_graph(cloud):
@@ -139,7 +141,6 @@ def test_adapter_tokens_show_it_in_the_ros_graph(cloud):
     assert odom.endswith(f"/%r7%odom/{dds_type(ODOMETRY)}/{types.type_hash(ODOMETRY)}/::,10:,:,:,,")
     pose = next(t for t in tokens if "/MP/" in t and "%pose" in t)
     assert pose.split("/")[-1] == ":1:,1:,:,:,,"  # transient local, depth 1
-    assert struct.calcsize("<qqB") + 16 == 33
 
 
 def test_description_from_fastslam_robot_gives_the_same_robot(tmp_path):
@@ -306,3 +307,32 @@ def test_demo_ros2_equals_onboard(tmp_path):
     workers, adapter, replaying ROS 2 robot) gives the onboard run's poses and map."""
     run_demo(tmp_path / "out", 10.0, PARTICLES, SEED, "--ros2", "--workers", 1)
     assert_same_run(tmp_path / "out", onboard(10.0, PARTICLES, SEED, "known"))
+
+
+def test_tracker_restart_under_the_adapter(cloud, tmp_path):
+    """The tracker is killed mid-run and started again without a journal: the adapter finds it
+    as robot_agent does (a resuming hello after quiet resend rounds) and sends every frame
+    again, and the ROS 2 robot still gets the onboard run."""
+    types = RosTypes.load()
+    poses = []
+    spy = cloud.client()
+    spy.declare_subscriber(
+        ros_key(types, "/robot1/fastslam/pose", POSE_WITH_COVARIANCE_STAMPED), poses.append
+    )
+    try:
+        cloud.service("adapter", "ros2_adapter", "--scenario", SCENARIO, "--seed", SEED)
+        cloud.wait_log("adapter", "listening on")
+        cloud.service(
+            "rosrobot", "ros2_adapter.robot", "--scenario", SCENARIO, "--seed", SEED,
+            "--max-time-s", MAX_TIME_S, "--out", tmp_path / "out",
+        )  # fmt: skip
+        wait_until(lambda: len(poses) >= 200, 90.0, "the run to get going")
+        cloud.kill("tracker")
+        at_kill = len(poses)
+        cloud.service("tracker2", "cloud_tracker", "--particles", PARTICLES, "--seed", SEED)
+        assert cloud.wait("rosrobot", 180.0) == 0, cloud.tails()
+    finally:
+        spy.close()
+    assert at_kill < int(MAX_TIME_S / 0.025) - 100, "the kill came too late to test anything"
+    assert "the tracker takes frame 0 next" in cloud.log("adapter")
+    assert_same_run(tmp_path / "out", onboard(MAX_TIME_S, PARTICLES, SEED, "known"))
