@@ -19,22 +19,19 @@ from fastslam.ros2.node import NodeName
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from fastslam.apps.cli import add_source_arguments
     from fastslam.apps.service_args import add_connection_arguments
     from ros2_adapter.robot import add_ros_arguments
 
-    source = parser.add_mutually_exclusive_group(required=True)
+    # The robot's description: from a file, or from a source as `fastslam robot` takes it.
+    source = add_source_arguments(parser, max_time=False)
     source.add_argument(
         "--description",
         type=Path,
         help="the robot's motion and sensor description (JSON, as `fastslam robot ... "
         "--print-description` writes it)",
     )
-    source.add_argument("--scenario", type=Path, help="take the description from a scenario")
-    source.add_argument("--mrclam", type=Path, help="... from an MRCLAM dataset (with --robot)")
-    source.add_argument("--victoria", type=Path, metavar="DIR", help="... from Victoria Park")
-    parser.add_argument("--robot", type=int, help="MRCLAM robot number 1-5 (with --mrclam)")
     parser.add_argument("--seed", type=int, default=0, help="simulation seed (scenario)")
-    parser.add_argument("--max-time-s", type=float, default=None, help=argparse.SUPPRESS)
     add_connection_arguments(parser)
     add_ros_arguments(parser)
     parser.add_argument("--resend-s", type=float, default=0.5, help="frame resend timeout")
@@ -77,7 +74,7 @@ def robot_model(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Ro
             parser.error(str(exc))
     from fastslam.apps.cli import load_source
 
-    args.max_time_s = 1.0  # only the robot's description is needed
+    args.max_time_s = 1.0  # only the robot's description is needed from the source
     return load_source(args, parser).robot
 
 

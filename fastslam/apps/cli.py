@@ -59,9 +59,9 @@ def interrupted(command: str, exc: KeyboardInterrupt) -> int:
     return 128 + signum
 
 
-def add_source_arguments(parser: argparse.ArgumentParser) -> None:
-    """--scenario FILE | --mrclam DIR --robot N | --victoria DIR, shared by every command that
-    drives a robot."""
+def add_source_arguments(parser: argparse.ArgumentParser, max_time: bool = True):
+    """--scenario FILE | --mrclam DIR --robot N | --victoria DIR (and --max-time-s), shared by
+    every command that drives a robot; returns the group of the three (one is required)."""
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--scenario", type=Path, help="scenario JSON file (simulated robot)")
     source.add_argument("--mrclam", type=Path, help="UTIAS MRCLAM dataset directory")
@@ -69,9 +69,14 @@ def add_source_arguments(parser: argparse.ArgumentParser) -> None:
         "--victoria", type=Path, metavar="DIR", help="Victoria Park dataset directory"
     )
     parser.add_argument("--robot", type=int, help="MRCLAM robot number 1-5 (with --mrclam)")
-    parser.add_argument(
-        "--max-time-s", type=float, default=None, help="use only the first seconds of the source"
-    )
+    if max_time:
+        parser.add_argument(
+            "--max-time-s",
+            type=float,
+            default=None,
+            help="use only the first seconds of the source",
+        )
+    return source
 
 
 def add_filter_arguments(parser: argparse.ArgumentParser) -> None:

@@ -203,12 +203,15 @@ def run(
             source = ["--victoria", str(victoria)]
         else:
             source = ["--scenario", str(scenario or default_scenario())]
+        description = list(source)  # the adapter's: the robot, not how long it drives
         if max_time_s is not None:
             source += ["--max-time-s", str(max_time_s)]
         robot_module = "robot_agent"
         if ros2:
             robot_module = "ros2_adapter.robot"
-            cloud.start("adapter", ["ros2_adapter", *conn, *source, "--seed", str(seed)], log_dir)
+            cloud.start(
+                "adapter", ["ros2_adapter", *conn, *description, "--seed", str(seed)], log_dir
+            )
         robot_proc = cloud.start(
             "robot",
             [
