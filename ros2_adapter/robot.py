@@ -164,7 +164,9 @@ def run(
         0,
         wall_s,
     )
-    extra = {"mode": "ros2", "robot_id": robot_id, "steps": len(frames)}
+    # A ROS 2 robot does not learn the cloud's filter: those metrics are unknown here.
+    unknown = {"particles": None, "seed": None, "resamples": None}
+    extra = {"mode": "ros2", "robot_id": robot_id, "steps": len(frames), **unknown}
     if out_dir is None:
         return extra
     return write_outputs(out_dir, result, extra)

@@ -3,6 +3,7 @@ replaying ROS 2 robot (rmw_zenoh's keys, tokens, attachments and CDR) gets the p
 map of the onboard run; every sample the adapter publishes decodes and carries rmw_zenoh's
 attachment; bad ROS input is rejected, counted and logged, and the run goes on."""
 
+import json
 import os
 import re
 import shutil
@@ -307,6 +308,9 @@ def test_demo_ros2_equals_onboard(tmp_path):
     workers, adapter, replaying ROS 2 robot) gives the onboard run's poses and map."""
     run_demo(tmp_path / "out", 10.0, PARTICLES, SEED, "--ros2", "--workers", 1)
     assert_same_run(tmp_path / "out", onboard(10.0, PARTICLES, SEED, "known"))
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert metrics["mode"] == "ros2" and metrics["steps"] == 400
+    assert metrics["particles"] is None  # the robot is not told the cloud's filter
 
 
 def test_tracker_restart_under_the_adapter(cloud, tmp_path):
