@@ -30,7 +30,12 @@ from fastslam.core.frames import Recording
 from fastslam.evaluation.runner import RunResult, write_outputs
 from fastslam.net.transport import Inbox, open_client, stop_on_signals
 from fastslam.ros2.estimates import map_of, pose_of
-from fastslam.ros2.frames import ns_of, observations_message, odometry_message
+from fastslam.ros2.frames import (
+    ns_of,
+    observations_message,
+    odometry_message,
+    recording_messages,
+)
 from fastslam.ros2.node import NodeName, RosNode
 from fastslam.ros2.rmw import ADMIN_SPACE, AttachmentError, mangle
 from fastslam.ros2.types import (
@@ -124,19 +129,22 @@ def run(
             return seq in poses
 
         start = time.perf_counter()
-        odom.put(odometry_message(types, ns_of(frames[0].t_s - frames[0].dt_s), frames[0].control))
-        for k, frame in enumerate(frames):
-            if realtime_factor > 0:
-                due = start + (frame.t_s - frames[0].t_s) / realtime_factor
-                while (wait := due - time.perf_counter()) > 0 and not stop.is_set():
-                    take(wait)
-            elif k and not wait_pose(k - 1):
-                log.error("no pose of frame %d within %.0f s", k - 1, timeout_s)
-                return None
-            t_ns = ns_of(frame.t_s)
-            landmarks.put(observations_message(types, t_ns, frame.z, frame.z_ids))
-            nxt = frames[k + 1].control if k + 1 < len(frames) else frame.control
-            odom.put(odometry_message(types, t_ns, nxt))
+        current = None  # the frame whose messages are going out
+        for msg in recording_messages(frames, every_frame=True):
+            k = seq_of.get(msg[1])  # None: the first odometry, at the run's start
+            if k is not None and k != current:  # frame k's first message: pace, or lock-step
+                current = k
+                if realtime_factor > 0:
+                    due = start + (frames[k].t_s - frames[0].t_s) / realtime_factor
+                    while (wait := due - time.perf_counter()) > 0 and not stop.is_set():
+                        take(wait)
+                elif k and not wait_pose(k - 1):
+                    log.error("no pose of frame %d within %.0f s", k - 1, timeout_s)
+                    return None
+            if msg[0] == "odom":
+                odom.put(odometry_message(types, msg[1], msg[2]))
+            else:
+                landmarks.put(observations_message(types, msg[1], msg[2], msg[3]))
             take(0.0)
         if not wait_pose(len(frames) - 1) or any(f.seq not in poses for f in frames):
             log.error("poses missing: %d of %d back", len(poses), len(frames))

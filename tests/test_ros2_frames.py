@@ -63,9 +63,10 @@ def assert_same_frames(got, want):
         np.testing.assert_array_equal(g.z_ids, w.z_ids)
 
 
+@pytest.mark.parametrize("every_frame", [False, True])
 @pytest.mark.parametrize("order", ["as sent", "odometry first", "landmarks first", "random"])
-def test_the_two_topics_give_back_the_recordings_frames(recording, order):
-    msgs = recording_messages(recording.frames)
+def test_the_two_topics_give_back_the_recordings_frames(recording, order, every_frame):
+    msgs = recording_messages(recording.frames, every_frame)
     if order == "odometry first":
         msgs = sorted(msgs, key=lambda m: m[0] != "odom")
     elif order == "landmarks first":
