@@ -127,7 +127,7 @@ def map_of(msg) -> MapEstimate:
     """The landmarks of a MarkerArray from `map_message` (covariances from the ellipses)."""
     ids, means, covs = [], [], []
     for m in msg.markers:
-        if m.action != 0:  # ADD; the DELETEALL that starts it
+        if m.action != m.ADD:  # the DELETEALL that starts it
             continue
         angle = 2.0 * math.atan2(m.pose.orientation.z, m.pose.orientation.w)
         c, s = math.cos(angle), math.sin(angle)
