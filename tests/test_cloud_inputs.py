@@ -9,6 +9,7 @@ import threading
 import msgpack
 import numpy as np
 import pytest
+import zenoh
 
 from fastslam.core.frames import Frame
 from fastslam.evaluation.outputs import read_map_json, read_tum
@@ -92,8 +93,11 @@ def attacked_run(tmp_path_factory):
         progress = threading.Event()
 
         def on_pose(sample):
-            msg = msgpack.unpackb(sample.payload.to_bytes())
-            if msg.get("type") == "pose":
+            try:
+                msg = msgpack.unpackb(sample.payload.to_bytes())
+            except ValueError:
+                return  # the garbage this test itself puts on the pose key below
+            if isinstance(msg, dict) and msg.get("type") == "pose":
                 seen["seq"] = max(seen["seq"], msg["seq"])
                 if seen["seq"] >= 100:
                     progress.set()
@@ -102,9 +106,20 @@ def attacked_run(tmp_path_factory):
         cloud.robot(out, MAX_TIME_S, SEED, "--realtime-factor", 8)
         assert progress.wait(60), cloud.tails()
         details = {}
+        # Zenoh drops a put whose queue is full unless told to block (its default for put is
+        # CongestionControl.DROP); the 1.7 MB frame fills that queue, and what came after it
+        # was lost before it reached the tracker. Every bad input must arrive to be rejected.
+        attack = session.declare_publisher(
+            f"fastslam/{ROBOT}/frame", congestion_control=zenoh.CongestionControl.BLOCK
+        )
         for data in bad_frames().values():
-            session.put(f"fastslam/{ROBOT}/frame", data)
-        session.put(f"fastslam/{ROBOT}/pose", b"garbage pose for the robot")
+            attack.put(data)
+        attack.undeclare()
+        session.put(
+            f"fastslam/{ROBOT}/pose",
+            b"garbage pose for the robot",
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
         record = wire.encode("ack", {"ok": True, "detail": ""})
         for key, payload in {
             f"fastslam/{ROBOT}/session": b"garbage",

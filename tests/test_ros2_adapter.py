@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 import pytest
+import zenoh
 
 from fastslam.ros2.frames import odometry_message
 from fastslam.ros2.rmw import Attachment
@@ -99,13 +100,15 @@ def test_bad_ros_input_is_rejected_and_the_run_goes_on(cloud, tmp_path):
     wrong_hash = key.rsplit("/", 1)[0] + "/RIHS01_" + "0" * 64
     session = cloud.client()
     try:
-        pub = session.declare_publisher(key)
+        pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
         for payload, attachment, _ in bad:
             if attachment is None:
                 pub.put(payload)
             else:
                 pub.put(payload, attachment=attachment)
-        session.put(wrong_hash, good, attachment=att)
+        session.put(
+            wrong_hash, good, attachment=att, congestion_control=zenoh.CongestionControl.BLOCK
+        )
         pub.put(good, attachment=att)  # the first good odometry starts the run
         old = types.encode(odometry_message(types, 4_000_000, [1.0, 0.0]), ODOMETRY)
         pub.put(old, attachment=Attachment(2, time.time_ns(), bytes(16)).pack())
