@@ -10,7 +10,7 @@ Park runs unknown association (the data has no identities) with its gates (VICTO
 and is scored against GPS: a table row per particle count.
 `--gate-accept`, `--gate-new` and `--existence-miss` override the filter's defaults;
 `--range-std-m`, `--range-std-per-m` and `--bearing-std-rad` the datasets' sensor noise (the
-range std at range r is range_std_m + range_std_per_m * r).
+range std at range r is range_std_m + range_std_per_m * r); `--order` the step order.
 """
 
 from __future__ import annotations
@@ -41,6 +41,9 @@ def main() -> None:
     parser.add_argument("--association", choices=("known", "unknown"), default="known")
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument(
+        "--order", choices=("resample_first", "draw_first"), default="resample_first"
+    )
+    parser.add_argument(
         "--range-std-m", type=float, default=None, help="datasets: range std at 0 m"
     )
     parser.add_argument(
@@ -66,7 +69,9 @@ def one(args: argparse.Namespace, particles: int) -> None:
     gates = base | gate_overrides(args)
 
     def config(seed: int) -> FilterConfig:
-        return FilterConfig(particles=particles, seed=seed, association=association, **gates)
+        return FilterConfig(
+            particles=particles, seed=seed, association=association, order=args.order, **gates
+        )
 
     def model(base: RobotModel) -> RobotModel:
         noise = {

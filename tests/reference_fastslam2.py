@@ -606,6 +606,8 @@ def reference_step(
 
     # 1-4 per particle: prediction, association, proposal and its chain-rule weight
     props = [propose_particle(part, frame, robot, cfg) for part in particles]
+    if cfg.order == "draw_first":
+        return draw_first_step(props, frame, robot, cfg)
 
     # 4. normalise; the estimates: mixture of the proposals with the weights before resampling
     w, lse = normalised_weights([prop.log_w for prop in props])
@@ -650,4 +652,72 @@ def reference_step(
         mean_cov=cov,
         best=best,
         map_estimate=reference_map(result_particles, final_w, cfg),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Bailey's Version 2.0 order: draw, weigh at the draw, update the map, then resample
+
+
+def sample_log_weight(
+    prop: ParticleProposal, xs: np.ndarray, frame: Frame, robot: RobotModel
+) -> float:
+    """log(likelihood x prior / proposal) at the drawn pose xs, Bailey's `sample_proposal`:
+    the associated observations' likelihood with h and Hf at xs and the landmarks before the
+    frame, the prior N(xs; x, Pv) and the proposal N(xs; xm, Pm), each a full-rank density
+    evaluated with inv and det."""
+    like = 0.0
+    for j in range(len(frame.z)):
+        if prop.status[j] == ASSOCIATED:
+            mu, sigma = prop.landmarks[prop.keys[j]]
+            h, _, Hf, _ = observe(xs, mu)
+            like += gauss_logpdf(
+                innovation(frame.z[j], h), Hf @ sigma @ Hf.T + obs_cov(robot, frame.z[j])
+            )
+    prior = gauss_logpdf(pose_difference(xs, prop.predicted_pose), prop.predicted_cov)
+    proposal_density = gauss_logpdf(pose_difference(xs, prop.proposal_mean), prop.proposal_cov)
+    return like + prior - proposal_density
+
+
+def draw_first_step(
+    props: list[ParticleProposal], frame: Frame, robot: RobotModel, cfg: FilterConfig
+) -> RefStepResult:
+    """Every particle p draws from its own proposal with ITS index p, is weighed at the draw
+    (+ p0 terms, unknown mode) and updates its map at the draw; then the weights are
+    normalised, the estimate is their weighted mean of the drawn poses, and if the effective
+    sample size is low the particles (pose, map) are copied by resampling, l = -log P."""
+    P = len(props)
+    drawn, log_ws = [], []
+    for p, prop in enumerate(props):
+        _, xs = draw_pose(prop, p, frame.seq, cfg)
+        log_w = prop.log_w - prop.log_like + sample_log_weight(prop, xs, frame, robot)
+        drawn.append(
+            RefParticle(xs.copy(), np.zeros((3, 3)), log_w, update_map(prop, xs, frame, robot))
+        )
+        log_ws.append(log_w)
+    w, lse = normalised_weights(log_ws)
+    mean, cov = pose_estimate([part.pose for part in drawn], [part.pose_cov for part in drawn], w)
+    best = best_index(w)
+    sampled = np.array([part.pose for part in drawn])
+    ess = 1.0 / float(sum(wi * wi for wi in w))
+    ancestors = None
+    if ess < cfg.resample_threshold * P:
+        ancestors = resample_ancestors(w, cfg, frame.seq)
+        result = [copy.deepcopy(drawn[int(a)]) for a in ancestors]
+        for part in result:
+            part.log_w = -math.log(P)
+    else:
+        result = drawn
+        for part, lw in zip(result, log_ws, strict=True):
+            part.log_w = lw - lse
+    final_w, _ = normalised_weights([part.log_w for part in result])
+    return RefStepResult(
+        particles=result,
+        weights=w,
+        ancestors=ancestors,
+        sampled_poses=sampled,
+        mean_pose=mean,
+        mean_cov=cov,
+        best=best,
+        map_estimate=reference_map(result, final_w, cfg),
     )

@@ -14,8 +14,15 @@ from fastslam.core.filter import step
 from fastslam.core.frames import Frame
 from fastslam.core.mapping import apply_record, map_slices
 from fastslam.core.motion import predict
+from fastslam.core.rng import Stream, normals
 from fastslam.core.state import initial_state
-from fastslam.core.tracking import conclude, track_particles
+from fastslam.core.tracking import (
+    associate,
+    conclude,
+    conclude_drawn,
+    sample_and_weigh,
+    track_particles,
+)
 from fastslam.sources.scenario import load_scenario
 from fastslam.sources.simulator import simulate
 from tests.test_cloud_staleness import SCENARIO
@@ -71,17 +78,25 @@ def test_without_a_miss_nothing_is_pruned():
     assert landmark_counts(state) == [2] * 4
 
 
-@pytest.mark.parametrize("miss", [0.0, 1.0])
-def test_the_mappers_application_equals_the_onboard_step(miss):
+@pytest.mark.parametrize(
+    ("miss", "order"), [(0.0, "resample_first"), (1.0, "resample_first"), (1.0, "draw_first")]
+)
+def test_the_mappers_application_equals_the_onboard_step(miss, order):
     """The mapper reads the associated landmarks and the scores from its own map again
-    (apply_record without `seen`); onboard hands tracking's over. Same maps, bit for bit."""
+    (apply_record without `seen`); onboard hands tracking's over. Same maps, bit for bit, in
+    either step order (draw first: the record's rows are before resampling)."""
     recording = simulate(load_scenario(SCENARIO), 3, max_time_s=60.0)
     # The filter thinks its sensor reaches 10 m further than the simulated one does: the
     # landmarks the robot leaves behind are in its view there and not seen, so they go.
     sensor = replace(recording.robot.sensor, max_range_m=recording.robot.sensor.max_range_m + 10)
     robot = replace(recording.robot, sensor=sensor)
     cfg = FilterConfig(
-        particles=20, seed=5, association="unknown", existence_hit=0.1, existence_miss=miss
+        particles=20,
+        seed=5,
+        association="unknown",
+        existence_hit=0.1,
+        existence_miss=miss,
+        order=order,
     )
     onboard = mapper = initial_state(robot, cfg)
     for f in recording.frames:
@@ -91,8 +106,16 @@ def test_the_mappers_application_equals_the_onboard_step(miss):
             mapper = replace(mapper, poses=poses, pose_cov=pose_cov)
             continue
         slices = map_slices(mapper, poses, f.z_ids, sensor, "unknown", cfg.candidate_margin_m)
-        prop, assoc = track_particles(poses, pose_cov, f.z, slices, sensor, cfg)
-        done = conclude(mapper.log_w, prop, assoc, f.seq, f.z, f.z_ids, cfg)
+        if order == "draw_first":
+            assoc, seen_mean, seen_cov = associate(poses, pose_cov, f.z, slices, sensor, cfg)
+            draws = normals(cfg.seed, Stream.PROPOSAL, f.seq, np.arange(20), 3)
+            sample = sample_and_weigh(
+                poses, pose_cov, f.z, assoc, seen_mean, seen_cov, sensor, cfg, draws
+            )
+            done = conclude_drawn(mapper.log_w, sample, assoc, f.seq, f.z, f.z_ids, cfg)
+        else:
+            prop, assoc = track_particles(poses, pose_cov, f.z, slices, sensor, cfg)
+            done = conclude(mapper.log_w, prop, assoc, f.seq, f.z, f.z_ids, cfg)
         mapper = apply_record(mapper, done.record, sensor, cfg)
     np.testing.assert_array_equal(mapper.poses, onboard.poses)
     for a, b in zip(mapper.landmarks.dense(), onboard.landmarks.dense(), strict=True):

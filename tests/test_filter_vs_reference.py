@@ -54,15 +54,19 @@ def assert_same_map(state, ref, association):
 
 
 @pytest.mark.parametrize(
-    ("association", "particles", "threshold", "range_std_per_m"),
+    ("association", "particles", "threshold", "range_std_per_m", "order"),
     [
-        ("known", 16, 0.75, 0.0),
-        ("known", 9, 0.95, 0.01),
-        ("unknown", 12, 0.9, 0.0),
-        ("unknown", 12, 0.9, 0.02),
+        ("known", 16, 0.75, 0.0, "resample_first"),
+        ("known", 9, 0.95, 0.01, "resample_first"),
+        ("unknown", 12, 0.9, 0.0, "resample_first"),
+        ("unknown", 12, 0.9, 0.02, "resample_first"),
+        ("known", 16, 0.75, 0.0, "draw_first"),
+        ("unknown", 12, 0.9, 0.02, "draw_first"),
     ],
 )
-def test_vectorised_step_equals_reference(association, particles, threshold, range_std_per_m):
+def test_vectorised_step_equals_reference(
+    association, particles, threshold, range_std_per_m, order
+):
     scenario = load_scenario(SCENARIO)
     recording = simulate(scenario, seed=5, max_steps=8 * 45)
     # The filter's range noise may grow with range (each observation its own R).
@@ -70,7 +74,11 @@ def test_vectorised_step_equals_reference(association, particles, threshold, ran
         recording.robot, sensor=replace(recording.robot.sensor, range_std_per_m=range_std_per_m)
     )
     cfg = FilterConfig(
-        particles=particles, seed=11, association=association, resample_threshold=threshold
+        particles=particles,
+        seed=11,
+        association=association,
+        resample_threshold=threshold,
+        order=order,
     )
     state = initial_state(robot, cfg)
     refs = initial_particles(robot, cfg)

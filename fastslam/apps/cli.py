@@ -140,6 +140,7 @@ def filter_config(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
             particles=args.particles,
             seed=args.seed,
             association=association_of(args),
+            order=getattr(args, "order", "resample_first"),
             **gate_overrides(args),
         )
     except ValueError as exc:
@@ -376,6 +377,12 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run FastSLAM 2.0 onboard (offline) over a source")
     add_source_arguments(run)
     add_filter_arguments(run)
+    run.add_argument(
+        "--order",
+        choices=("resample_first", "draw_first"),
+        default="resample_first",
+        help="step order (docs/ALGORITHM.md; the cloud runs resample_first only, for now)",
+    )
     run.add_argument("--out", type=Path, default=Path("out/run"), help="output directory")
     run.add_argument(
         "--prior-map", type=Path, default=None, help="start from this map (a run's map.json)"

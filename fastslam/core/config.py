@@ -14,6 +14,7 @@ MotionKind = Literal["bicycle", "unicycle", "ackermann"]
 MOTION_KINDS: tuple[str, ...] = get_args(MotionKind)
 AssociationMode = Literal["known", "unknown"]
 ResamplerKind = Literal["systematic", "stratified"]
+StepOrder = Literal["resample_first", "draw_first"]
 
 
 @dataclass(frozen=True)
@@ -136,6 +137,12 @@ class FilterConfig:
     associated with loses `existence_miss`, and is removed from that particle's map when its
     score falls below 0. A landmark seen once is thus provisional: it goes after
     floor(hit / miss) + 1 frames in view without being seen again.
+
+    `order` (docs/ALGORITHM.md): "resample_first" weighs each particle by its proposal's
+    marginal likelihood, resamples, then draws each copy from its ancestor's proposal (Bailey's
+    `compute_weightr` order); "draw_first" draws each particle from its own proposal, weighs it
+    at the draw (likelihood x prior / proposal, Bailey's Version 2.0 `sample_proposal`),
+    updates its map, then resamples. The cloud services run "resample_first" only, for now.
     """
 
     particles: int = 100
@@ -148,6 +155,7 @@ class FilterConfig:
     candidate_margin_m: float = 5.0
     existence_hit: float = 1.0
     existence_miss: float = 0.0
+    order: StepOrder = "resample_first"
 
     def __post_init__(self) -> None:
         if self.particles < 1:
@@ -160,6 +168,8 @@ class FilterConfig:
             raise ValueError(
                 f"resampler must be 'systematic' or 'stratified', got {self.resampler!r}"
             )
+        if self.order not in ("resample_first", "draw_first"):
+            raise ValueError(f"order must be 'resample_first' or 'draw_first', got {self.order!r}")
         if not 0 <= self.resample_threshold <= 1:
             raise ValueError(f"resample_threshold must be in [0, 1], got {self.resample_threshold}")
         if not 0 < self.gate_accept <= self.gate_new:

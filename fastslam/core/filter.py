@@ -19,8 +19,9 @@ from fastslam.core.estimate import PoseEstimate, pose_estimate
 from fastslam.core.frames import Frame
 from fastslam.core.mapping import apply_record, map_slices
 from fastslam.core.motion import predict
+from fastslam.core.rng import Stream, normals
 from fastslam.core.state import ParticleState
-from fastslam.core.tracking import associate, conclude, weigh
+from fastslam.core.tracking import associate, conclude, conclude_drawn, sample_and_weigh, weigh
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,6 +48,14 @@ def step(
     sensor = robot.sensor
     slices = map_slices(state, poses, frame.z_ids, sensor, cfg.association, cfg.candidate_margin_m)
     assoc, seen_mean, seen_cov = associate(poses, pose_cov, frame.z, slices, sensor, cfg)
+    if cfg.order == "draw_first":
+        draws = normals(cfg.seed, Stream.PROPOSAL, frame.seq, np.arange(state.particles), 3)
+        sample = sample_and_weigh(
+            poses, pose_cov, frame.z, assoc, seen_mean, seen_cov, sensor, cfg, draws
+        )
+        done = conclude_drawn(state.log_w, sample, assoc, frame.seq, frame.z, frame.z_ids, cfg)
+        state = apply_record(state, done.record, sensor, cfg, (seen_mean, seen_cov))
+        return state, StepInfo(done.estimate, done.weights, done.record.ancestors, assoc)
     prop = weigh(poses, pose_cov, frame.z, assoc, seen_mean, seen_cov, sensor, cfg)
     done = conclude(state.log_w, prop, assoc, frame.seq, frame.z, frame.z_ids, cfg)
     # The map is the one tracking read: the landmarks seen need not be read again.

@@ -51,11 +51,21 @@ def _chol3(a: np.ndarray, out: np.ndarray) -> None:
 
 
 @njit(cache=True)
-def proposal_kernel(poses, pose_cov, z, associated, lm_mean, lm_cov, r, mean, chol, log_weight):
+def proposal_kernel(
+    poses, pose_cov, z, associated, lm_mean, lm_cov, r, mean, chol, log_weight,
+    normals, sampled, sample_log_weight,
+):  # fmt: skip
     """The proposal of every particle (fastslam.core.proposal.proposal), into `mean (P, 3)`,
     `chol (P, 3, 3)`, `log_weight (P,)`; in the whitened coordinates u of the prediction.
-    `r (Z, 2, 2)`: each observation's noise covariance."""
+    `r (Z, 2, 2)`: each observation's noise covariance.
+
+    With `normals (P, 3)` (else an empty `(0, 3)`), also the draw `sampled (P, 3)` =
+    mean + chol normals and its importance weight `sample_log_weight (P,)`: likelihood x
+    prior / proposal at the sample (Bailey's Version 2.0 `sample_proposal`), the likelihood
+    of the associated observations with h and Hf at the sample, prior and proposal in u
+    (`fastslam.core.proposal.sample_proposal`)."""
     n_obs = z.shape[0]
+    draw = normals.shape[0] > 0
     l0 = np.empty((3, 3))
     su = np.empty((3, 3))
     ht = np.empty((2, 3))
@@ -135,6 +145,53 @@ def proposal_kernel(poses, pose_cov, z, associated, lm_mean, lm_cov, r, mean, ch
                     acc += l0[i, m] * su_chol[m, k]
                 chol[p, i, k] = acc
         log_weight[p] = lw
+        if draw:
+            _sample_one(p, x0, x1, x2, l0, u0, u1, u2, su_chol, z, associated, lm_mean, lm_cov,
+                        r, normals, sampled, sample_log_weight)  # fmt: skip
+
+
+@njit(cache=True, inline="always")
+def _sample_one(
+    p, x0, x1, x2, l0, u0, u1, u2, su_chol, z, associated, lm_mean, lm_cov, r, normals,
+    sampled, sample_log_weight,
+):  # fmt: skip
+    """Particle p's draw u_s = u + chol(Su) n, x_s = x_pred + L0 u_s, and log(likelihood x
+    prior / proposal) at it. In u the prior is N(0, I) and the proposal N(u, Su), so their
+    ratio is exp(-|u_s|^2 / 2 + |n|^2 / 2) det(chol(Su)) (the Jacobian L0 cancels, and a
+    singular Pv needs no inverse)."""
+    n0, n1, n2 = normals[p, 0], normals[p, 1], normals[p, 2]
+    us0 = u0 + su_chol[0, 0] * n0
+    us1 = u1 + (su_chol[1, 0] * n0 + su_chol[1, 1] * n1)
+    us2 = u2 + (su_chol[2, 0] * n0 + su_chol[2, 1] * n1 + su_chol[2, 2] * n2)
+    xs0 = x0 + l0[0, 0] * us0
+    xs1 = x1 + (l0[1, 0] * us0 + l0[1, 1] * us1)
+    xs2 = _wrap(x2 + (l0[2, 0] * us0 + l0[2, 1] * us1 + l0[2, 2] * us2))
+    lw = -0.5 * (us0 * us0 + us1 * us1 + us2 * us2) + 0.5 * (n0 * n0 + n1 * n1 + n2 * n2)
+    for i in range(3):
+        lw += math.log(max(su_chol[i, i], _TINY))
+    for j in range(z.shape[0]):
+        if not associated[p, j]:
+            continue
+        dx = lm_mean[p, j, 0] - xs0
+        dy = lm_mean[p, j, 1] - xs1
+        d2 = dx * dx + dy * dy
+        d = math.sqrt(d2)
+        a, b = dx / d, dy / d
+        c, e = -dy / d2, dx / d2
+        v0 = z[j, 0] - d
+        v1 = _wrap(z[j, 1] - _wrap(math.atan2(dy, dx) - xs2))
+        s00, s01, s11 = lm_cov[p, j, 0, 0], lm_cov[p, j, 0, 1], lm_cov[p, j, 1, 1]
+        s10 = lm_cov[p, j, 1, 0]
+        h00, h01 = a * s00 + b * s10, a * s01 + b * s11
+        h10, h11 = c * s00 + e * s10, c * s01 + e * s11
+        q00 = h00 * a + h01 * b + r[j, 0, 0]
+        q01 = h00 * c + h01 * e + r[j, 0, 1]
+        q11 = h10 * c + h11 * e + r[j, 1, 1]
+        det = q00 * q11 - q01 * q01
+        quad = (v0 * v0 * q11 - 2.0 * v0 * v1 * q01 + v1 * v1 * q00) / det
+        lw += -0.5 * quad - _LOG_TWO_PI - 0.5 * math.log(det)
+    sampled[p, 0], sampled[p, 1], sampled[p, 2] = xs0, xs1, xs2
+    sample_log_weight[p] = lw
 
 
 @njit(cache=True, inline="always")

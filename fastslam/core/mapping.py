@@ -129,6 +129,9 @@ class StepRecord:
     ancestors `(P,)` (None: no resampling), then for the particles after resampling: the
     sampled poses `(P, 3)`, log-weights `(P,)`, and the association, `slots (P, Z)`,
     `associated (P, Z)`, `new (P, Z)`, of the frame's observations z `(Z, 2)`, z_ids `(Z,)`.
+    With `resample_after` (FilterConfig.order "draw_first") the poses, log-weights and
+    association are those of the particles before resampling: their maps are updated first,
+    then copied by `ancestors`.
     """
 
     seq: int
@@ -140,6 +143,7 @@ class StepRecord:
     slots: np.ndarray
     associated: np.ndarray
     new: np.ndarray
+    resample_after: bool = False
 
 
 def apply_record(
@@ -159,11 +163,12 @@ def apply_record(
     landmarks after this map's own.
 
     `seen`: mean `(P, Z, 2)` and cov `(P, Z, 2, 2)` of the record's associated landmarks,
-    after resampling, read from this same map (the onboard step has them from tracking): the
-    record's association is then applied as it is, and the map is not read again.
+    of the record's rows (after resampling, unless `resample_after`), read from this same map
+    (the onboard step has them from tracking): the record's association is then applied as it
+    is, and the map is not read again.
     Raises ValueError (and changes nothing) if the record does not fit the map.
     """
-    if record.ancestors is not None:
+    if record.ancestors is not None and not record.resample_after:
         state = state.select(record.ancestors)
     if record.poses.shape[0] != state.particles or record.slots.shape != record.associated.shape:
         raise ValueError("record does not match the map's particles")
@@ -191,7 +196,10 @@ def apply_record(
     landmarks = update_map(
         state.landmarks, record.poses, record.z, assoc, mean, cov, sensor, existence
     )
-    return ParticleState(record.poses, np.zeros_like(state.pose_cov), record.log_w, landmarks, ids)
+    state = ParticleState(record.poses, np.zeros_like(state.pose_cov), record.log_w, landmarks, ids)
+    if record.ancestors is not None and record.resample_after:
+        state = state.select(record.ancestors)
+    return state
 
 
 def missed_in_view(

@@ -61,10 +61,47 @@ def proposal(
     exactly for that model and does not depend on the draw. Compiled:
     `fastslam.core.kernels.proposal_kernel`.
     """
+    prop, _ = _run(poses, pose_cov, z, associated, lm_mean, lm_cov, obs_cov, np.zeros((0, 3)))
+    return prop
+
+
+@dataclass(frozen=True, eq=False)
+class Sample:
+    """Per particle: the pose drawn from its proposal `(P, 3)` and that draw's importance
+    weight `(P,)`, log(likelihood x prior / proposal) at the draw."""
+
+    poses: np.ndarray
+    log_weight: np.ndarray
+
+
+def sample_proposal(
+    poses: np.ndarray,
+    pose_cov: np.ndarray,
+    z: np.ndarray,
+    associated: np.ndarray,
+    lm_mean: np.ndarray,
+    lm_cov: np.ndarray,
+    obs_cov: np.ndarray,
+    normals: np.ndarray,
+) -> tuple[Proposal, Sample]:
+    """The proposal (as `proposal`) and a draw from it with standard normals `(P, 3)`,
+    weighed at the draw as Bailey's Version 2.0 `sample_proposal` does: the likelihood of the
+    associated observations with h and Hf evaluated at the sampled pose, times the prior over
+    the proposal density there (both in the whitened coordinates u, where the prior is N(0, I);
+    the log-determinant of chol(Su) is the proposal's normaliser). For a linear observation
+    model this equals the proposal's marginal `log_weight` for every draw; the difference is
+    the nonlinearity, which it lets the weight see. The draw equals `draw(mean, chol,
+    normals)` to rounding."""
+    return _run(poses, pose_cov, z, associated, lm_mean, lm_cov, obs_cov, normals)
+
+
+def _run(poses, pose_cov, z, associated, lm_mean, lm_cov, obs_cov, normals):
     p = poses.shape[0]
     mean = np.empty((p, 3))
     chol = np.empty((p, 3, 3))
     log_weight = np.empty(p)
+    sampled = np.empty((normals.shape[0], 3))
+    sample_log_weight = np.empty(normals.shape[0])
     proposal_kernel(
         np.ascontiguousarray(poses, dtype=np.float64),
         np.ascontiguousarray(pose_cov, dtype=np.float64),
@@ -76,8 +113,11 @@ def proposal(
         mean,
         chol,
         log_weight,
+        np.ascontiguousarray(normals, dtype=np.float64),
+        sampled,
+        sample_log_weight,
     )
-    return Proposal(mean, chol, log_weight)
+    return Proposal(mean, chol, log_weight), Sample(sampled, sample_log_weight)
 
 
 def draw(mean: np.ndarray, chol: np.ndarray, normals: np.ndarray) -> np.ndarray:

@@ -16,7 +16,7 @@ from fastslam.core.association import Association, associate_unknown
 from fastslam.core.config import FilterConfig, SensorConfig
 from fastslam.core.estimate import PoseEstimate, pose_estimate
 from fastslam.core.mapping import Candidates, KnownSlices, MapSlices, StepRecord
-from fastslam.core.proposal import Proposal, draw, proposal
+from fastslam.core.proposal import Proposal, Sample, draw, proposal, sample_proposal
 from fastslam.core.resampling import draw_ancestors
 from fastslam.core.rng import Stream, normals
 
@@ -89,6 +89,30 @@ def weigh(
     return prop
 
 
+def sample_and_weigh(
+    poses: np.ndarray,
+    pose_cov: np.ndarray,
+    z: np.ndarray,
+    assoc: Association,
+    seen_mean: np.ndarray,
+    seen_cov: np.ndarray,
+    sensor: SensorConfig,
+    cfg: FilterConfig,
+    draws: np.ndarray,
+) -> Sample:
+    """FilterConfig.order "draw_first": each particle's pose drawn from its own proposal with
+    standard normals `draws (P, 3)` and weighed at the draw (unknown association: with log p0
+    for each unmatched observation, as `weigh`)."""
+    _, sample = sample_proposal(
+        poses, pose_cov, z, assoc.associated, seen_mean, seen_cov, sensor.obs_covs(z), draws
+    )
+    if cfg.association == "unknown":
+        unmatched = ~assoc.associated
+        log_p0 = unmatched @ log_new_landmark_density(sensor, cfg, z)
+        sample = replace(sample, log_weight=sample.log_weight + log_p0)
+    return sample
+
+
 def track_particles(
     poses: np.ndarray,
     pose_cov: np.ndarray,
@@ -145,4 +169,30 @@ def conclude(
     record = StepRecord(
         seq, z, z_ids, ancestors, sampled, log_w, assoc.slots, assoc.associated, assoc.new
     )
+    return Concluded(estimate, weights, record)
+
+
+def conclude_drawn(
+    log_w: np.ndarray,
+    sample: Sample,
+    assoc: Association,
+    seq: int,
+    z: np.ndarray,
+    z_ids: np.ndarray,
+    cfg: FilterConfig,
+) -> Concluded:
+    """FilterConfig.order "draw_first", given every particle's weighed draw: normalise, the
+    estimate (the weighted moments of the drawn poses), and the resampling that follows the
+    map update (the record's `resample_after`).
+
+    log_w `(P,)`: the log-weights before this frame.
+    """
+    log_w = normalise_log_weights(log_w + sample.log_weight)
+    weights = np.exp(log_w)
+    estimate = pose_estimate(sample.poses, np.zeros((log_w.shape[0], 3, 3)), weights)
+    ancestors = draw_ancestors(weights, seq, cfg)
+    record = StepRecord(
+        seq, z, z_ids, ancestors, sample.poses, log_w, assoc.slots, assoc.associated, assoc.new,
+        resample_after=True,
+    )  # fmt: skip
     return Concluded(estimate, weights, record)
