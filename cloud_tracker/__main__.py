@@ -24,6 +24,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--particles", type=int, default=100, help="number of particles")
     parser.add_argument("--seed", type=int, default=0, help="filter random seed")
     parser.add_argument("--association", choices=("known", "unknown"), default="known")
+    parser.add_argument(
+        "--order",
+        choices=("resample_first", "draw_first"),
+        default="resample_first",
+        help="step order (docs/ALGORITHM.md): drawing first, the workers draw and weigh",
+    )
     add_gate_arguments(parser)
     parser.add_argument(
         "--staleness",
@@ -85,6 +91,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             particles=args.particles,
             seed=args.seed,
             association=args.association,
+            order=args.order,
             **gate_overrides(args),
         )
     except ValueError as exc:

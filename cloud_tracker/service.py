@@ -32,13 +32,18 @@ from fastslam.core.config import FilterConfig
 from fastslam.core.estimate import pose_estimate
 from fastslam.core.frames import Frame
 from fastslam.core.motion import predict
-from fastslam.core.proposal import Proposal
+from fastslam.core.proposal import Proposal, Sample
 from fastslam.core.state import weights_from_log
-from fastslam.core.tracking import conclude
+from fastslam.core.tracking import conclude, conclude_drawn
 from fastslam.core.warmup import warm_up
 from fastslam.net import keys, wire
 from fastslam.net.membership import Membership
-from fastslam.net.messages import frame_from, record_fields, slices_fields, slices_from
+from fastslam.net.messages import (
+    frame_from,
+    record_fields,
+    slices_fields,
+    slices_from,
+)
 from fastslam.net.transport import (
     Counters,
     Inbox,
@@ -367,14 +372,22 @@ class Tracker:
         results = self._track(tr, frame, poses, pose_cov, slices_msg, slices)
         if results is None:
             return
-        prop, assoc, shard_s = results
+        tracked, assoc, shard_s = results
         workers_s = max(t for _, t in shard_s)
-        done = conclude(tr.log_w, prop, assoc, frame.seq, frame.z, frame.z_ids, tr.cfg)
-        if self.viz is not None:  # the proposals, coloured by their weights
-            self._view(tr, frame, prop.mean, done.weights, done.estimate.mean, shard_s)
+        if isinstance(tracked, Sample):
+            done = conclude_drawn(tr.log_w, tracked, assoc, frame.seq, frame.z, frame.z_ids, tr.cfg)
+            shown = tracked.poses
+        else:
+            done = conclude(tr.log_w, tracked, assoc, frame.seq, frame.z, frame.z_ids, tr.cfg)
+            shown = tracked.mean
+        if self.viz is not None:  # the proposals or draws, coloured by their weights
+            self._view(tr, frame, shown, done.weights, done.estimate.mean, shard_s)
         record = done.record
         prev = tr.last_record
         tr.poses, tr.pose_cov, tr.log_w = record.poses, np.zeros_like(pose_cov), record.log_w
+        if record.resample_after and record.ancestors is not None:  # the copies, as the mapper
+            p = record.ancestors.shape[0]
+            tr.poses, tr.log_w = record.poses[record.ancestors], np.full(p, -np.log(p))
         tr.note_record(frame.seq, k)
         pose = self._pose(
             tr,
@@ -507,6 +520,8 @@ class Tracker:
             "gate_accept": tr.cfg.gate_accept,
             "gate_new": tr.cfg.gate_new,
             "candidate_margin_m": tr.cfg.candidate_margin_m,
+            "order": tr.cfg.order,
+            "seed": tr.cfg.seed,
         }
         shards = []
         for lo, hi in shard_bounds(p, max(1, len(self.pool.live()))):
@@ -536,14 +551,18 @@ class Tracker:
             self.stop,
             self.counters,
             self.job_timeout_s,
+            tr.cfg.order,
         )
         if done is None:
             return None
         parts = [done[lo] for lo in sorted(done)]
         cat = lambda name: np.concatenate([m[name] for m in parts])  # noqa: E731
-        prop = Proposal(cat("mean"), cat("chol"), cat("log_weight"))
+        if tr.cfg.order == "draw_first":
+            tracked = Sample(cat("sampled"), cat("log_weight"))
+        else:
+            tracked = Proposal(cat("mean"), cat("chol"), cat("log_weight"))
         assoc = Association(cat("slots"), cat("associated"), cat("new"))
-        return prop, assoc, [(m["lo"], m["compute_s"]) for m in parts]
+        return tracked, assoc, [(m["lo"], m["compute_s"]) for m in parts]
 
     def _pose(self, tr, frame, mean, cov, map_seq, resampled, start, workers_s, map_wait_s):
         return wire.encode(

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import zenoh
 
 from fastslam.net import keys, wire
-from fastslam.net.messages import check_rows
+from fastslam.net.messages import check_rows, tracked_from
 from fastslam.net.transport import Counters, payload_bytes
 
 log = logging.getLogger("cloud_tracker.workers")
@@ -85,8 +85,10 @@ def run_shards(
     stop: threading.Event,
     counters: Counters,
     timeout_s: float,
+    order: str,
 ) -> dict[int, wire.Message] | None:
-    """Every shard's track_result, keyed by `lo`; None if stopped first."""
+    """Every shard's track_result, keyed by `lo`, each checked to carry what the step `order`
+    needs (`tracked_from`); None if stopped first."""
     done: dict[int, wire.Message] = {}
     todo = list(shards)
     rounds = 0
@@ -111,7 +113,7 @@ def run_shards(
         rounds += 1
         todo = []
         for shard, worker, replies in flights:
-            result = _first_valid(replies, shard, worker, robot, seq, counters)
+            result = _first_valid(replies, shard, worker, robot, seq, counters, order)
             if result is None:
                 todo.append(shard)
             else:
@@ -122,7 +124,7 @@ def run_shards(
 
 
 def _first_valid(
-    replies, shard: Shard, worker: str, robot: str, seq: int, counters: Counters
+    replies, shard: Shard, worker: str, robot: str, seq: int, counters: Counters, order: str
 ) -> wire.Message | None:
     result = None
     for answer in replies:
@@ -135,7 +137,8 @@ def _first_valid(
             msg = wire.decode(answer.ok.payload.to_bytes(), ("track_result", "ack"))
             if msg.kind == "ack":
                 raise wire.WireError(f"worker refused the job: {msg['detail']}")
-            check_rows(msg, msg["mean"].shape[0])
+            check_rows(msg, msg["log_weight"].shape[0])
+            tracked_from(msg, order)
             if (msg["robot"], msg["seq"], msg["lo"], msg["hi"]) != (robot, seq, shard.lo, shard.hi):
                 raise wire.WireError("result for another job")
             result = msg

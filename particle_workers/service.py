@@ -1,9 +1,11 @@
 """A stateless particle worker: serves tracking jobs on its own key until stopped.
 
 A job carries everything it needs (the shard's predicted poses, their map slices, the frame's
-observations, the sensor model and the gates) and the reply carries the shard's proposals,
-weights and association. Randomness is not drawn here: the tracker draws with counter-based
-streams keyed by global particle index, so which worker served which rows never matters.
+observations, the sensor model, the gates and the step order) and the reply carries the
+shard's proposals (resampling first) or draws (drawing first), weights and association.
+Random numbers come from counter-based streams keyed by global particle index: drawing first
+the worker draws them for its rows, resampling first the tracker draws after resampling; so
+which worker served which rows never matters.
 """
 
 from __future__ import annotations
@@ -14,8 +16,10 @@ import time
 import uuid
 from dataclasses import dataclass
 
+import numpy as np
+
 from fastslam.core.config import FilterConfig
-from fastslam.core.tracking import track_particles
+from fastslam.core.tracking import sample_particles, track_particles
 from fastslam.core.warmup import warm_up
 from fastslam.net import keys, wire
 from fastslam.net.messages import check_rows, result_fields, slices_from
@@ -45,9 +49,17 @@ def compute(job: wire.Message) -> bytes:
         gate_accept=job["gate_accept"],
         gate_new=max(job["gate_new"], job["gate_accept"]),
         candidate_margin_m=job["candidate_margin_m"],
+        order=job["order"],
+        seed=job["seed"],
     )
-    prop, assoc = track_particles(poses, job["pose_cov"], job["z"], slices, sensor, cfg)
-    fields = result_fields(job["robot"], job["seq"], job["lo"], prop, assoc)
+    if cfg.order == "draw_first":
+        rows = np.arange(job["lo"], job["hi"])
+        tracked, assoc = sample_particles(
+            poses, job["pose_cov"], job["z"], slices, sensor, cfg, rows, job["seq"]
+        )
+    else:
+        tracked, assoc = track_particles(poses, job["pose_cov"], job["z"], slices, sensor, cfg)
+    fields = result_fields(job["robot"], job["seq"], job["lo"], tracked, assoc)
     fields["compute_s"] = time.perf_counter() - start
     return wire.encode("track_result", fields)
 

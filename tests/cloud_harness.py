@@ -215,13 +215,18 @@ def run_demo(out: Path, max_time_s: float, particles: int, seed: int, *args) -> 
 
 
 def onboard(
-    max_time_s: float, particles: int, seed: int, association: str, filter_seed: int | None = None
+    max_time_s: float,
+    particles: int,
+    seed: int,
+    association: str,
+    filter_seed: int | None = None,
+    order: str = "resample_first",
 ):
     """The onboard run the cloud must reproduce (same scenario, seed and particles); the
     simulation uses `seed`, the filter `filter_seed` (default the same)."""
     recording = simulate(load_scenario(SCENARIO), seed, max_time_s=max_time_s)
     filter_seed = seed if filter_seed is None else filter_seed
-    cfg = FilterConfig(particles=particles, seed=filter_seed, association=association)
+    cfg = FilterConfig(particles=particles, seed=filter_seed, association=association, order=order)
     return run_filter(recording, cfg, progress=False)
 
 

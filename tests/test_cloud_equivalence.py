@@ -1,6 +1,6 @@
 """`fastslam demo` (router, mapper, tracker, workers and robot as real processes on loopback)
 reproduces `fastslam run` exactly, whatever the number of workers, in both association
-modes."""
+modes and both step orders."""
 
 import json
 
@@ -13,12 +13,25 @@ PARTICLES = 40
 SEED = 3
 
 
-@pytest.mark.parametrize("association", ["known", "unknown"])
-@pytest.mark.parametrize("workers", [1, 3])
-def test_demo_equals_onboard(tmp_path, workers, association):
+@pytest.mark.parametrize(
+    ("association", "workers", "order"),
+    [
+        ("known", 1, "resample_first"),
+        ("known", 3, "resample_first"),
+        ("unknown", 1, "resample_first"),
+        ("unknown", 3, "resample_first"),
+        # Drawing first, the workers draw (keyed by global row) and weigh at the draw.
+        ("known", 3, "draw_first"),
+        ("unknown", 1, "draw_first"),
+    ],
+)
+def test_demo_equals_onboard(tmp_path, workers, association, order):
     out = tmp_path / "demo"
-    run_demo(out, MAX_TIME_S, PARTICLES, SEED, "--workers", workers, "--association", association)
-    result = onboard(MAX_TIME_S, PARTICLES, SEED, association)
+    run_demo(
+        out, MAX_TIME_S, PARTICLES, SEED, "--workers", workers, "--association", association,
+        "--order", order,
+    )  # fmt: skip
+    result = onboard(MAX_TIME_S, PARTICLES, SEED, association, order=order)
     # The stretch must exercise what could break: resampling and new landmarks.
     assert result.resamples > 0
     assert len(result.landmarks.ids) >= 3

@@ -21,7 +21,7 @@ from fastslam.core.association import Association
 from fastslam.core.config import FilterConfig, MotionConfig, RobotModel, SensorConfig
 from fastslam.core.frames import Frame
 from fastslam.core.mapping import Candidates, KnownSlices, StepRecord
-from fastslam.core.proposal import Proposal
+from fastslam.core.proposal import Proposal, Sample
 from fastslam.net import wire
 from fastslam.net.messages import (
     check_rows,
@@ -32,6 +32,7 @@ from fastslam.net.messages import (
     result_fields,
     slices_fields,
     slices_from,
+    tracked_from,
 )
 from fastslam.net.wire import (
     MIB,
@@ -116,6 +117,7 @@ def _record(rng: np.random.Generator) -> dict:
         "slots": np.where(associated, 1, np.where(new, 4, -1)),
         "associated": associated,
         "new": new,
+        "resample_after": False,
     }
 
 
@@ -196,6 +198,8 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "gate_accept": 5.0,
             "gate_new": 20.0,
             "candidate_margin_m": 2.5,
+            "order": "resample_first",
+            "seed": 7,
             "poses": rng.normal(size=(P, 3)),
             "pose_cov": _spd(rng, (P,), 3),
             "z": np.array([[2.0, 0.1], [4.5, -0.7], [0.3, 1.2]]),
@@ -210,6 +214,7 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "compute_s": 0.0125,
             "mean": rng.normal(size=(P, 3)),
             "chol": np.linalg.cholesky(_spd(rng, (P,), 3)),
+            "sampled": np.zeros((0, 3)),
             "log_weight": -rng.uniform(0.0, 5.0, P),
             "slots": np.tile([0, -1, 2], (P, 1)),
             "associated": np.tile([True, False, False], (P, 1)),
@@ -387,7 +392,7 @@ def test_wire_layout(kind, nested):
     """The documented layout: v, type, and arrays as {dtype, shape, data} little-endian C order."""
     fields = valid_fields(kind, nested)
     raw = unpacked(kind, nested)
-    assert raw["v"] == WIRE_VERSION == 5
+    assert raw["v"] == WIRE_VERSION == 6
     assert raw["type"] == kind
     for name, spec in SCHEMAS[kind].fields.items():
         if isinstance(spec, Arr):
@@ -531,6 +536,27 @@ def test_result_conversion_round_trip():
     msg = decode(encode("track_result", fields), "track_result")
     assert_matches(msg, "track_result", fields)
     check_rows(msg, P)
+    assert tracked_from(msg, "resample_first").chol.shape == (P, 3, 3)
+    with pytest.raises(WireError, match="drawing first needs the draws"):
+        tracked_from(msg, "draw_first")
+
+
+def test_a_draw_first_result_carries_the_draws_and_no_proposals():
+    f = valid_fields("track_result")
+    sample = Sample(f["mean"], f["log_weight"])
+    assoc = Association(f["slots"], f["associated"], f["new"])
+    fields = result_fields("robot_1", 12, 5, sample, assoc) | {"compute_s": 0.01}
+    msg = decode(encode("track_result", fields), "track_result")
+    assert msg["mean"].shape == (0, 3) and msg["chol"].shape == (0, 3, 3)
+    got = tracked_from(msg, "draw_first")
+    np.testing.assert_array_equal(got.poses, sample.poses)
+    np.testing.assert_array_equal(got.log_weight, sample.log_weight)
+    with pytest.raises(WireError, match="resampling first needs the proposals"):
+        tracked_from(msg, "resample_first")
+    # Draws for other rows than the weights' are refused.
+    short = decode(encode("track_result", fields | {"sampled": f["mean"][:3]}), "track_result")
+    with pytest.raises(WireError, match="drawing first needs the draws"):
+        tracked_from(short, "draw_first")
 
 
 @pytest.mark.parametrize(
@@ -610,11 +636,11 @@ def test_not_a_map(raw):
     rejects(raw, ALL_KINDS, "not a map")
 
 
-@pytest.mark.parametrize("version", [0, 1, 4, 6, -1, 2**64 - 1, True, 5.0, "5", None, b"\x05", [5]])
+@pytest.mark.parametrize("version", [0, 1, 5, 7, -1, 2**64 - 1, True, 6.0, "6", None, b"\x06", [6]])
 def test_wrong_version(version):
     raw = unpacked("frame")
     raw["v"] = version
-    rejects(raw, "frame", r"wire version .*speaks 5")
+    rejects(raw, "frame", r"wire version .*speaks 6")
 
 
 def test_missing_version():

@@ -88,6 +88,12 @@ def add_filter_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="data association (default: known; unknown with --victoria, which has no ids)",
     )
+    parser.add_argument(
+        "--order",
+        choices=("resample_first", "draw_first"),
+        default="resample_first",
+        help="step order (docs/ALGORITHM.md): drawing first, each particle's whole step is one job",
+    )
     add_gate_arguments(parser)
 
 
@@ -258,7 +264,7 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 victoria=args.victoria,
                 mapper_delay_s=args.mapper_delay_s,
                 robot_args=robot_args,
-                tracker_args=gate_argv(gate_overrides(args)),
+                tracker_args=[*gate_argv(gate_overrides(args)), "--order", args.order],
                 rerun=demo_rerun_target(args, parser),
                 prior_map=args.prior_map,
                 ros2=args.ros2,
@@ -377,12 +383,6 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run FastSLAM 2.0 onboard (offline) over a source")
     add_source_arguments(run)
     add_filter_arguments(run)
-    run.add_argument(
-        "--order",
-        choices=("resample_first", "draw_first"),
-        default="resample_first",
-        help="step order (docs/ALGORITHM.md; the cloud runs resample_first only, for now)",
-    )
     run.add_argument("--out", type=Path, default=Path("out/run"), help="output directory")
     run.add_argument(
         "--prior-map", type=Path, default=None, help="start from this map (a run's map.json)"

@@ -142,7 +142,8 @@ class FilterConfig:
     marginal likelihood, resamples, then draws each copy from its ancestor's proposal (Bailey's
     `compute_weightr` order); "draw_first" draws each particle from its own proposal, weighs it
     at the draw (likelihood x prior / proposal, Bailey's Version 2.0 `sample_proposal`),
-    updates its map, then resamples. The cloud services run "resample_first" only, for now.
+    updates its map, then resamples: a particle's whole step before the one global decision,
+    so the cloud's workers draw and weigh their own shards.
     """
 
     particles: int = 100

@@ -126,6 +126,26 @@ def track_particles(
     return weigh(poses, pose_cov, z, assoc, seen_mean, seen_cov, sensor, cfg), assoc
 
 
+def sample_particles(
+    poses: np.ndarray,
+    pose_cov: np.ndarray,
+    z: np.ndarray,
+    slices: MapSlices,
+    sensor: SensorConfig,
+    cfg: FilterConfig,
+    rows: np.ndarray,
+    seq: int,
+) -> tuple[Sample, Association]:
+    """A worker's job when drawing first (FilterConfig.order): associate, then draw and weigh
+    predicted particles, global rows `rows (P,)` of the set; the draws are keyed by those
+    rows, so any split of the set into shards gives the same numbers."""
+    assoc, seen_mean, seen_cov = associate(poses, pose_cov, z, slices, sensor, cfg)
+    draws = normals(cfg.seed, Stream.PROPOSAL, seq, rows, 3)
+    return sample_and_weigh(poses, pose_cov, z, assoc, seen_mean, seen_cov, sensor, cfg, draws), (
+        assoc
+    )
+
+
 @dataclass(frozen=True, eq=False)
 class Concluded:
     """The tracker's result for one frame: the estimate and normalised weights `(P,)` before

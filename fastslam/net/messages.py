@@ -8,7 +8,7 @@ import numpy as np
 from fastslam.core.association import Association
 from fastslam.core.frames import Frame
 from fastslam.core.mapping import Candidates, KnownSlices, MapSlices, StepRecord
-from fastslam.core.proposal import Proposal
+from fastslam.core.proposal import Proposal, Sample
 from fastslam.net.wire import Message, WireError
 
 
@@ -65,19 +65,41 @@ def slices_from(msg: Message) -> MapSlices:
     return Candidates(slots, msg["mean"], msg["cov"], msg["count"])
 
 
-def result_fields(robot: str, seq: int, lo: int, prop: Proposal, assoc: Association) -> dict:
+def result_fields(
+    robot: str, seq: int, lo: int, tracked: Proposal | Sample, assoc: Association
+) -> dict:
+    """A shard's result: its proposals (resampling first) or its draws (drawing first)."""
+    rows = assoc.slots.shape[0]
+    if isinstance(tracked, Proposal):
+        mean, chol, sampled = tracked.mean, tracked.chol, np.zeros((0, 3))
+    else:
+        mean, chol, sampled = np.zeros((0, 3)), np.zeros((0, 3, 3)), tracked.poses
     return {
         "robot": robot,
         "seq": seq,
         "lo": lo,
-        "hi": lo + prop.mean.shape[0],
-        "mean": prop.mean,
-        "chol": prop.chol,
-        "log_weight": prop.log_weight,
+        "hi": lo + rows,
+        "mean": mean,
+        "chol": chol,
+        "sampled": sampled,
+        "log_weight": tracked.log_weight,
         "slots": assoc.slots,
         "associated": assoc.associated,
         "new": assoc.new,
     }
+
+
+def tracked_from(msg: Message, order: str) -> Proposal | Sample:
+    """A track_result's proposals or draws, as the step `order` needs (WireError if it
+    carries the other)."""
+    p = msg["log_weight"].shape[0]
+    if order == "draw_first":
+        if msg["sampled"].shape[0] != p or msg["mean"].shape[0] != 0:
+            raise WireError("track_result: drawing first needs the draws and no proposals")
+        return Sample(msg["sampled"], msg["log_weight"])
+    if msg["mean"].shape[0] != p or msg["sampled"].shape[0] != 0:
+        raise WireError("track_result: resampling first needs the proposals and no draws")
+    return Proposal(msg["mean"], msg["chol"], msg["log_weight"])
 
 
 def check_rows(msg: Message, rows: int) -> None:
@@ -95,6 +117,7 @@ def record_fields(record: StepRecord, prev_seq: int) -> dict:
         "poses": record.poses,
         "log_w": record.log_w,
         "ancestors": np.zeros(0, dtype=np.int64) if record.ancestors is None else record.ancestors,
+        "resample_after": record.resample_after,
         "slots": record.slots,
         "associated": record.associated,
         "new": record.new,
@@ -122,4 +145,5 @@ def record_from(msg: Message) -> StepRecord:
         msg["slots"],
         msg["associated"],
         msg["new"],
+        msg["resample_after"],
     )

@@ -32,7 +32,7 @@ from fastslam.net.keys import check_name
 
 # 2: known association per particle, no new_ids; 3: sessions resume; 4: the ackermann motion
 # model and its offsets, landmark existence; 5: range noise growing with range
-WIRE_VERSION = 5
+WIRE_VERSION = 6
 MIB = 1 << 20
 
 
@@ -106,6 +106,7 @@ _FILTER_FIELDS = {
     "candidate_margin_m": Num(float, lo=0.0),
     "existence_hit": Num(float, lo=0.0),
     "existence_miss": Num(float, lo=0.0),
+    "order": Str(choices=("resample_first", "draw_first")),
 }
 # A session's prior map, by name in the mapper's maps directory and the SHA-256 of the file the
 # robot means ("" and "": none).
@@ -114,9 +115,12 @@ _SENSOR_FIELDS = {
     k: _ROBOT_FIELDS[k]
     for k in ("range_std_m", "range_std_per_m", "bearing_std_rad", "max_range_m", "fov_rad")
 }
+# Resampling first: the proposals (Q = P) and their marginal weights, no draw (S = 0). Drawing
+# first: no proposals (Q = 0), the draws (S = P) and their weights at the draw.
 _TRACK_RESULT = {
-    "mean": Arr(F8, ("P", 3)),
-    "chol": Arr(F8, ("P", 3, 3)),
+    "mean": Arr(F8, ("Q", 3)),
+    "chol": Arr(F8, ("Q", 3, 3)),
+    "sampled": Arr(F8, ("S", 3)),
     "log_weight": Arr(F8, ("P",)),
     "slots": Arr(I8, ("P", "Z"), lo=-1),
     "associated": Arr(B1, ("P", "Z")),
@@ -250,7 +254,14 @@ SCHEMAS: dict[str, Schema] = {
             **_SENSOR_FIELDS,
             **{
                 k: _FILTER_FIELDS[k]
-                for k in ("association", "gate_accept", "gate_new", "candidate_margin_m")
+                for k in (
+                    "association",
+                    "gate_accept",
+                    "gate_new",
+                    "candidate_margin_m",
+                    "order",
+                    "seed",
+                )
             },
             "poses": Arr(F8, ("P", 3)),
             "pose_cov": Arr(F8, ("P", 3, 3)),
@@ -279,6 +290,7 @@ SCHEMAS: dict[str, Schema] = {
             "poses": Arr(F8, ("P", 3)),
             "log_w": Arr(F8, ("P",)),
             "ancestors": Arr(I8, ("A",), lo=0, hi="P"),  # A = 0 (no resampling) or P
+            "resample_after": Num(bool),  # draw first: the rows are before resampling
             "slots": Arr(I8, ("P", "Z"), lo=-1),
             "associated": Arr(B1, ("P", "Z")),
             "new": Arr(B1, ("P", "Z")),
