@@ -2,6 +2,7 @@
 
     python -m benchmarks.cloud_latency [--particles 100 500 1000 10000] [--workers 1 2 4]
                                        [--max-time-s 20] [--staleness 0]
+                                       [--order resample_first|draw_first]
 
 For each particle count the onboard filter (`fastslam.core.filter.step`) is timed frame by frame
 over the first `--max-time-s` seconds of example_webmap; then for each worker count a whole
@@ -15,12 +16,17 @@ answered by the tracker alone):
   the mapper's slices and the job round trips);
 - the parts: workers (the slowest shard's compute), tracker (frame in to pose out) and
   transport (latency minus tracker).
+A second table gives the CPU each process used per frame (from /proc, from the moment every
+service was ready to the end of the robot's run: `fastslam.apps.demo.run(measure_cpu=True)`),
+and the serial fraction: the tracker's and the mapper's share of the CPU of the tracker,
+mapper and workers (the router's is shown apart).
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 import tempfile
 import time
 from pathlib import Path
@@ -37,9 +43,9 @@ from fastslam.sources.simulator import simulate
 SCENARIO = Path(__file__).parents[1] / "tests" / "data" / "example_webmap.json"
 
 
-def onboard_times(recording, particles: int, seed: int) -> np.ndarray:
+def onboard_times(recording, particles: int, seed: int, order: str) -> np.ndarray:
     """Seconds per frame of the onboard filter, `(T,)`."""
-    cfg = FilterConfig(particles=particles, seed=seed)
+    cfg = FilterConfig(particles=particles, seed=seed, order=order)
     state = initial_state(recording.robot, cfg)
     times = np.empty(len(recording.frames))
     for i, frame in enumerate(recording.frames):
@@ -52,7 +58,8 @@ def onboard_times(recording, particles: int, seed: int) -> np.ndarray:
 def read_latency(path: Path) -> dict[str, np.ndarray]:
     with open(path) as fh:
         rows = list(csv.DictReader(fh))
-    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+    text = {"decision"}  # the one column that is not a number
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0] if k not in text}
 
 
 def ms(values: np.ndarray, q: float) -> float:
@@ -66,22 +73,26 @@ def main() -> None:
     parser.add_argument("--max-time-s", type=float, default=20.0)
     parser.add_argument("--staleness", type=int, default=0)
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--order", choices=("resample_first", "draw_first"), default="resample_first"
+    )
     args = parser.parse_args()
 
     recording = simulate(load_scenario(SCENARIO), args.seed, max_time_s=args.max_time_s)
     obs = np.array([f.z.shape[0] > 0 for f in recording.frames])
     print(
         f"example_webmap, first {args.max_time_s:g} s: {len(obs)} frames, {obs.sum()} with "
-        f"observations; staleness {args.staleness}; times in ms\n"
+        f"observations; staleness {args.staleness}; order {args.order}; times in ms\n"
     )
     print(
         "| P | workers | obs p50 | obs p95 | onboard obs p50 | onboard obs p95 | overhead p50 "
         "| workers p50 | tracker p50 | transport p50 | predict-only p50 | onboard predict p50 |"
     )
     print("|---:" * 12 + "|")
+    cpu_rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for p in args.particles:
-            onboard = onboard_times(recording, p, args.seed)
+            onboard = onboard_times(recording, p, args.seed, args.order)
             for w in args.workers:
                 out = Path(tmp) / f"p{p}_w{w}"
                 demo.run(
@@ -92,7 +103,11 @@ def main() -> None:
                     out=out,
                     staleness=args.staleness,
                     max_time_s=args.max_time_s,
+                    tracker_args=["--order", args.order],
+                    measure_cpu=True,
                 )
+                cpu = json.loads((out / "cpu.json").read_text())["cpu_s"]
+                cpu_rows.append((p, w, cpu))
                 lat = read_latency(out / "latency.csv")
                 o = lat["observations"] > 0
                 overhead = lat["latency_s"][o] - onboard[o]
@@ -105,6 +120,18 @@ def main() -> None:
                     f"{ms(onboard[~o], 50):.2f} |",
                     flush=True,
                 )
+    frames = len(recording.frames)
+    print(f"\nCPU per frame, ms (over all {frames} frames, {obs.sum()} with observations)\n")
+    print("| P | workers | tracker | mapper | workers (sum) | router | serial fraction |")
+    print("|---:" * 7 + "|")
+    for p, w, cpu in cpu_rows:
+        per = {k: v / frames * 1e3 for k, v in cpu.items()}
+        work = sum(v for k, v in per.items() if k.startswith("worker"))
+        serial = per["tracker"] + per["mapper"]
+        print(
+            f"| {p:,} | {w} | {per['tracker']:.2f} | {per['mapper']:.2f} | {work:.2f} | "
+            f"{per['router']:.2f} | {serial / (serial + work):.2f} |"
+        )
 
 
 if __name__ == "__main__":

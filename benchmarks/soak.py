@@ -24,7 +24,6 @@ import csv
 import itertools
 import json
 import math
-import os
 import re
 import tempfile
 import time
@@ -32,28 +31,13 @@ from pathlib import Path
 
 import numpy as np
 
+from fastslam.apps.procstat import cpu_s, rss_mb
 from fastslam.sources.scenario import load_scenario, scenario_document
 from fastslam.sources.simulator import simulate
 from fastslam.sources.worldgen import WorldSpec, make_world
 from tests.cloud_harness import Cloud
 
 SERVICES = ("router", "mapper", "tracker", "w0", "w1")
-
-
-def rss_mb(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    return math.nan
-
-
-def cpu_s(pid: int) -> float:
-    """User plus system CPU seconds of a process so far (/proc/PID/stat, fields 14 and 15)."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return math.nan  # ended
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def slope_mb_per_min(t_s: np.ndarray, mb: np.ndarray) -> float:

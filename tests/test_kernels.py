@@ -1,9 +1,12 @@
 """The fused map update kernel (step 7) gives, row for row, the landmark EKF update
 (fastslam.core.landmarks.ekf_update, checked against filterpy elsewhere) and the new landmark
-of Bailey's add_feature (fastslam.core.observation.landmark_from_observation)."""
+of Bailey's add_feature (fastslam.core.observation.landmark_from_observation); the estimate's
+kernel gives the moments written in numpy."""
 
 import numpy as np
 
+from fastslam.core.angles import wrap_angle
+from fastslam.core.estimate import pose_estimate
 from fastslam.core.kernels import map_update_kernel
 from fastslam.core.landmarks import ekf_update
 from fastslam.core.observation import landmark_from_observation
@@ -49,3 +52,28 @@ def test_map_update_rows_are_the_update_or_the_new_landmark():
     want_mean, want_cov = landmark_from_observation(sampled[pn], obs[jn], r[jn])
     np.testing.assert_allclose(out_mean[~up], want_mean, rtol=0, atol=1e-12)
     np.testing.assert_allclose(out_cov[~up], want_cov, rtol=1e-12, atol=1e-15)
+
+
+def test_pose_estimate_is_the_mixtures_moments():
+    """Against the moments written in numpy (ALGORITHM.md, Estimates): the weighted mean with
+    a circular heading, sum_p w_p (d_p d_p^T + Pv_p); headings straddle +-pi."""
+    rng = np.random.default_rng(5)
+    p = 300
+    poses = np.column_stack([rng.normal(3, 2, (p, 2)), wrap_angle(np.pi + rng.normal(0, 0.3, p))])
+    a = rng.normal(size=(p, 3, 3))
+    pose_cov = 0.01 * a @ np.swapaxes(a, 1, 2)
+    pose_cov[:, 0, 1] += 0.001  # not symmetric: the estimate's halves are averaged
+    weights = rng.random(p)
+    weights /= weights.sum()
+    heading = np.arctan2(weights @ np.sin(poses[:, 2]), weights @ np.cos(poses[:, 2]))
+    mean = np.array([weights @ poses[:, 0], weights @ poses[:, 1], heading])
+    d = poses - mean
+    d[:, 2] = wrap_angle(d[:, 2])
+    cov = np.einsum("p,pi,pj->ij", weights, d, d) + np.einsum("p,pij->ij", weights, pose_cov)
+    est = pose_estimate(poses, pose_cov, weights)
+    np.testing.assert_allclose(est.mean, mean, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(est.cov, 0.5 * (cov + cov.T), rtol=0, atol=1e-12)
+    assert abs(est.mean[2]) > 3.0 and est.cov[2, 2] < 0.2  # the mean heading is near +-pi
+    assert est.best == int(np.argmax(weights))
+    tied = np.full(p, 1.0 / p)
+    assert pose_estimate(poses, pose_cov, tied).best == 0

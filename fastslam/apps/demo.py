@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from fastslam.apps.procstat import cpu_s
 from fastslam.core.warmup import warm_up
 
 log = logging.getLogger("fastslam.apps.demo")
@@ -121,6 +122,25 @@ class Cloud:
         for i in range(workers):
             self.start(f"worker{i}", ["particle_workers", *conn, "--id", f"w{i}"], log_dir)
 
+    def wait_ready(self, log_dir: Path, timeout_s: float = 60.0) -> None:
+        """Until the mapper, the tracker and every worker have logged that they serve (their
+        kernels compiled or loaded): what they use from then on is the run's."""
+        ready = {"mapper": "mapper ready", "tracker": "tracker ready"}
+        names = [n for n, _ in self.procs if n in ready or n.startswith("worker")]
+        deadline = time.monotonic() + timeout_s
+        while names:
+            text = (log_dir / f"{names[0]}.log").read_text()
+            if ready.get(names[0], " serving ") in text:
+                names.pop(0)
+            elif time.monotonic() > deadline:
+                raise TimeoutError(f"{names[0]} not ready after {timeout_s} s")
+            else:
+                time.sleep(0.05)
+
+    def cpu_s(self) -> dict[str, float]:
+        """CPU seconds each running process has used so far."""
+        return {name: cpu_s(proc.pid) for name, proc in self.procs if proc.poll() is None}
+
     def stop(self) -> None:
         for _, proc in reversed(self.procs):
             if proc.poll() is None:
@@ -154,12 +174,15 @@ def run(
     rerun=None,
     prior_map: Path | None = None,
     ros2: bool = False,
+    measure_cpu: bool = False,
 ) -> dict:
     """Run the demo; returns the robot's metrics (also in `out/metrics.json`). `rerun`: a
     fastslam.apps.viz.RerunTarget (save: a directory), or None. `prior_map`: the robot's
     session starts from this map (the mapper gets its directory as its maps directory).
     `ros2`: the robot is the replaying ROS 2 robot (ros2_adapter.robot), served by the
-    adapter (ros2_adapter), which are the cloud's robot side for it."""
+    adapter (ros2_adapter), which are the cloud's robot side for it. `measure_cpu`: the robot
+    starts once the services are ready, and `out/cpu.json` gets the CPU seconds each service
+    used from then until the robot's run ended (`{"cpu_s": {name: seconds}}`)."""
     out = Path(out)
     log_dir = out / "logs"
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -206,6 +229,9 @@ def run(
         description = list(source)  # the adapter's: the robot, not how long it drives
         if max_time_s is not None:
             source += ["--max-time-s", str(max_time_s)]
+        if measure_cpu:
+            cloud.wait_ready(log_dir)
+            cpu_before = cloud.cpu_s()
         robot_module = "robot_agent"
         if ros2:
             robot_module = "ros2_adapter.robot"
@@ -230,13 +256,19 @@ def run(
             ],
             log_dir,
         )
+        cpu_last: dict[str, float] = {}
         while robot_proc.poll() is None:
             for name, proc in cloud.procs:
                 if proc is not robot_proc and proc.poll() is not None:
                     raise RuntimeError(
                         f"{name} exited with {proc.returncode}; see {log_dir / (name + '.log')}"
                     )
-            time.sleep(0.1)
+            if measure_cpu:  # the services' CPU up to the robot's last moments
+                cpu_last = cloud.cpu_s()
+            time.sleep(0.05)
+        if measure_cpu:
+            used = {n: cpu_last[n] - cpu_before[n] for n in cpu_before if n in cpu_last}
+            (out / "cpu.json").write_text(json.dumps({"cpu_s": used}, indent=1))
         if robot_proc.returncode != 0:
             raise RuntimeError(
                 f"robot exited with {robot_proc.returncode}; see {log_dir / 'robot.log'}"

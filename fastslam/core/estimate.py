@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fastslam.core.angles import circular_mean, wrap_angle
 from fastslam.core.config import AssociationMode
+from fastslam.core.kernels import pose_estimate_kernel
 
 
 @dataclass(frozen=True, eq=False)
@@ -29,13 +29,20 @@ class MapEstimate:
 
 
 def pose_estimate(poses: np.ndarray, pose_cov: np.ndarray, weights: np.ndarray) -> PoseEstimate:
-    """Weighted mean of poses `(P, 3)`; covariance sum_p w_p (d_p d_p^T + Pv_p)."""
-    mean = np.array([weights @ poses[:, 0], weights @ poses[:, 1], 0.0])
-    mean[2] = circular_mean(poses[:, 2], weights)
-    d = poses - mean
-    d[:, 2] = wrap_angle(d[:, 2])
-    cov = np.einsum("p,pi,pj->ij", weights, d, d) + np.einsum("p,pij->ij", weights, pose_cov)
-    return PoseEstimate(mean, 0.5 * (cov + cov.T), int(np.argmax(weights)))
+    """Weighted mean of poses `(P, 3)` (circular in heading); covariance sum_p w_p (d_p d_p^T
+    + Pv_p), `pose_cov (P, 3, 3)`, with `d_p` the offset from the mean (heading wrapped).
+    Compiled (`fastslam.core.kernels.pose_estimate_kernel`): as five numpy reductions it was
+    as dear as the prediction itself at P = 10,000, on every frame."""
+    mean = np.empty(3)
+    cov = np.empty((3, 3))
+    best = pose_estimate_kernel(
+        np.ascontiguousarray(poses, dtype=np.float64),
+        np.ascontiguousarray(pose_cov, dtype=np.float64),
+        np.ascontiguousarray(weights, dtype=np.float64),
+        mean,
+        cov,
+    )
+    return PoseEstimate(mean, cov, int(best))
 
 
 def state_map(state, association: AssociationMode) -> MapEstimate:

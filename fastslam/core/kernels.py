@@ -652,3 +652,39 @@ def uniforms_kernel(k0, k1, stream, steps, index, out):
             out[i, 2 * b] = _res53(w0, w1)
             if 2 * b + 1 < n:
                 out[i, 2 * b + 1] = _res53(w2, w3)
+
+
+@njit(cache=True)
+def pose_estimate_kernel(poses, pose_cov, weights, mean, cov):
+    """The moments of the weighted particle set (fastslam.core.estimate.pose_estimate) into
+    `mean (3,)` and `cov (3, 3)`; returns the index of the heaviest particle (the first on
+    ties). Two passes: the mean (circular in heading), then the spread about it plus the
+    weighted particle covariances (made symmetric)."""
+    sx = sy = ss = sc = 0.0
+    best = 0
+    for p in range(poses.shape[0]):
+        w = weights[p]
+        sx += w * poses[p, 0]
+        sy += w * poses[p, 1]
+        ss += w * math.sin(poses[p, 2])
+        sc += w * math.cos(poses[p, 2])
+        if w > weights[best]:
+            best = p
+    mean[0], mean[1], mean[2] = sx, sy, math.atan2(ss, sc)
+    spread = np.zeros((3, 3))
+    within = np.zeros((3, 3))
+    d = np.empty(3)
+    for p in range(poses.shape[0]):
+        w = weights[p]
+        d[0] = poses[p, 0] - mean[0]
+        d[1] = poses[p, 1] - mean[1]
+        d[2] = _wrap(poses[p, 2] - mean[2])
+        for i in range(3):
+            for k in range(i, 3):
+                spread[i, k] += w * d[i] * d[k]
+            for k in range(3):
+                within[i, k] += w * pose_cov[p, i, k]
+    for i in range(3):
+        for k in range(i, 3):
+            cov[i, k] = cov[k, i] = spread[i, k] + 0.5 * (within[i, k] + within[k, i])
+    return best
