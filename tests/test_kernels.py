@@ -77,3 +77,9 @@ def test_pose_estimate_is_the_mixtures_moments():
     assert est.best == int(np.argmax(weights))
     tied = np.full(p, 1.0 / p)
     assert pose_estimate(poses, pose_cov, tied).best == 0
+    # Given Cholesky factors instead (the proposals'), the same moments.
+    spd = 0.5 * (pose_cov + np.swapaxes(pose_cov, 1, 2)) + 0.01 * np.eye(3)
+    by_factor = pose_estimate(poses, np.linalg.cholesky(spd), weights, factor=True)
+    np.testing.assert_allclose(
+        by_factor.cov, pose_estimate(poses, spd, weights).cov, rtol=0, atol=1e-14
+    )

@@ -67,6 +67,22 @@ def test_uniforms_equal_numpy_philox_and_res53(seed, n):
     np.testing.assert_array_equal(philox4x32(ctr, [seed & 0xFFFFFFFF, seed >> 32]), words)
 
 
+@pytest.mark.parametrize("n", [1, 2, 3, 4])
+def test_normals_are_box_muller_on_the_uniforms(n):
+    """The compiled normals against Box-Muller written in numpy over `uniforms` (one ulp of
+    libm's log, sin or cos apart at most; bit for bit on the project's machine)."""
+    index = np.arange(5000)
+    pairs = (n + 1) // 2
+    u = uniforms(4, Stream.SIM_OBSERVATION, 17, index, 2 * pairs).reshape(-1, pairs, 2)
+    radius = np.sqrt(-2.0 * np.log(u[..., 0]))
+    angle = 2.0 * np.pi * u[..., 1]
+    want = np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=-1)
+    want = want.reshape(-1, 2 * pairs)[:, :n]
+    np.testing.assert_allclose(
+        normals(4, Stream.SIM_OBSERVATION, 17, index, n), want, rtol=1e-15, atol=1e-15
+    )
+
+
 def test_draws_do_not_depend_on_how_indices_are_split():
     """A shard of particles 300..599 draws exactly rows 300..599 of the whole set."""
     whole = normals(7, Stream.PROPOSAL, 42, np.arange(1000), 3)

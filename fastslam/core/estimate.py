@@ -28,9 +28,12 @@ class MapEstimate:
     covs: np.ndarray
 
 
-def pose_estimate(poses: np.ndarray, pose_cov: np.ndarray, weights: np.ndarray) -> PoseEstimate:
+def pose_estimate(
+    poses: np.ndarray, pose_cov: np.ndarray, weights: np.ndarray, factor: bool = False
+) -> PoseEstimate:
     """Weighted mean of poses `(P, 3)` (circular in heading); covariance sum_p w_p (d_p d_p^T
     + Pv_p), `pose_cov (P, 3, 3)`, with `d_p` the offset from the mean (heading wrapped).
+    `factor`: `pose_cov` holds lower Cholesky factors L of the covariances, L L^T.
     Compiled (`fastslam.core.kernels.pose_estimate_kernel`): as five numpy reductions it was
     as dear as the prediction itself at P = 10,000, on every frame."""
     mean = np.empty(3)
@@ -39,6 +42,7 @@ def pose_estimate(poses: np.ndarray, pose_cov: np.ndarray, weights: np.ndarray) 
         np.ascontiguousarray(poses, dtype=np.float64),
         np.ascontiguousarray(pose_cov, dtype=np.float64),
         np.ascontiguousarray(weights, dtype=np.float64),
+        factor,
         mean,
         cov,
     )

@@ -655,11 +655,28 @@ def uniforms_kernel(k0, k1, stream, steps, index, out):
 
 
 @njit(cache=True)
-def pose_estimate_kernel(poses, pose_cov, weights, mean, cov):
+def normals_kernel(k0, k1, stream, steps, index, out):
+    """`out (N, n)` standard normals (fastslam.core.rng.normals): Box-Muller on the pairs of
+    uniforms of `uniforms_kernel` (pair b: columns 2b, 2b + 1), radius from the first, angle
+    from the second, as the numpy formula and in its order of operations."""
+    n = out.shape[1]
+    for i in range(index.shape[0]):
+        for b in range((n + 1) // 2):
+            w0, w1, w2, w3 = _philox(index[i] & _MASK32, steps[i], stream, np.uint64(b), k0, k1, 10)
+            radius = math.sqrt(-2.0 * math.log(_res53(w0, w1)))
+            angle = 2.0 * math.pi * _res53(w2, w3)
+            out[i, 2 * b] = radius * math.cos(angle)
+            if 2 * b + 1 < n:
+                out[i, 2 * b + 1] = radius * math.sin(angle)
+
+
+@njit(cache=True)
+def pose_estimate_kernel(poses, pose_cov, weights, factor, mean, cov):
     """The moments of the weighted particle set (fastslam.core.estimate.pose_estimate) into
     `mean (3,)` and `cov (3, 3)`; returns the index of the heaviest particle (the first on
     ties). Two passes: the mean (circular in heading), then the spread about it plus the
-    weighted particle covariances (made symmetric)."""
+    weighted particle covariances (made symmetric); with `factor`, `pose_cov` holds lower
+    Cholesky factors L and each covariance is L L^T."""
     sx = sy = ss = sc = 0.0
     best = 0
     for p in range(poses.shape[0]):
@@ -683,7 +700,13 @@ def pose_estimate_kernel(poses, pose_cov, weights, mean, cov):
             for k in range(i, 3):
                 spread[i, k] += w * d[i] * d[k]
             for k in range(3):
-                within[i, k] += w * pose_cov[p, i, k]
+                if factor:
+                    c = 0.0
+                    for m in range(min(i, k) + 1):
+                        c += pose_cov[p, i, m] * pose_cov[p, k, m]
+                    within[i, k] += w * c
+                else:
+                    within[i, k] += w * pose_cov[p, i, k]
     for i in range(3):
         for k in range(i, 3):
             cov[i, k] = cov[k, i] = spread[i, k] + 0.5 * (within[i, k] + within[k, i])

@@ -18,7 +18,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from fastslam.core.kernels import philox_kernel, uniforms_kernel
+from fastslam.core.kernels import normals_kernel, philox_kernel, uniforms_kernel
 
 
 class Stream(IntEnum):
@@ -65,6 +65,18 @@ def uniforms(
     `step` is one step for every row, or `(N,)` steps, one per row (the simulator draws a
     whole run's noise in one call).
     """
+    return _draw(uniforms_kernel, seed, stream, step, index, n)
+
+
+def normals(
+    seed: int, stream: Stream, step: int | np.ndarray, index: np.ndarray, n: int
+) -> np.ndarray:
+    """`(N, n)` standard normal draws: Box-Muller on pairs of uniforms, `(u0, u1)` giving
+    `sqrt(-2 log u0) (cos, sin)(2 pi u1)` (compiled with the uniforms in one loop)."""
+    return _draw(normals_kernel, seed, stream, step, index, n)
+
+
+def _draw(kernel, seed, stream, step, index, n) -> np.ndarray:
     index = np.asarray(index, dtype=np.uint64).reshape(-1)
     step_arr = np.asarray(step, dtype=np.int64)
     if step_arr.size and not (step_arr.min() >= 0 and step_arr.max() < 2**32):
@@ -75,17 +87,5 @@ def uniforms(
     key = _key(seed)
     out = np.empty((index.size, n))
     # Counter (index, step, stream, block); block b gives columns 2b, 2b + 1.
-    uniforms_kernel(key[0], key[1], np.uint64(int(stream)), rows, np.ascontiguousarray(index), out)
+    kernel(key[0], key[1], np.uint64(int(stream)), rows, np.ascontiguousarray(index), out)
     return out
-
-
-def normals(
-    seed: int, stream: Stream, step: int | np.ndarray, index: np.ndarray, n: int
-) -> np.ndarray:
-    """`(N, n)` standard normal draws (Box-Muller on pairs of uniforms)."""
-    pairs = (n + 1) // 2
-    u = uniforms(seed, stream, step, index, 2 * pairs).reshape(-1, pairs, 2)
-    radius = np.sqrt(-2.0 * np.log(u[..., 0]))
-    angle = 2.0 * np.pi * u[..., 1]
-    z = np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=-1)
-    return z.reshape(-1, 2 * pairs)[:, :n]

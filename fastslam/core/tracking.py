@@ -172,8 +172,7 @@ def conclude(
     p = log_w.shape[0]
     log_w = normalise_log_weights(log_w + prop.log_weight)
     weights = np.exp(log_w)
-    prop_cov = prop.chol @ np.swapaxes(prop.chol, 1, 2)
-    estimate = pose_estimate(prop.mean, prop_cov, weights)
+    estimate = pose_estimate(prop.mean, prop.chol, weights, factor=True)
 
     # The weight does not depend on the draw, so resampling comes first and the copies of a
     # particle then draw different poses (Bailey's fastslam2_sim: "resampling *before*
