@@ -28,3 +28,42 @@ def test_map_size_runs_in_both_association_modes():
         if line.startswith("| known") or line.startswith("| unknown")
     ]
     assert len(rows) == 4
+
+
+def run_benchmark(*args: str) -> str:
+    proc = subprocess.run(
+        [sys.executable, "-m", *args], capture_output=True, text=True, timeout=600
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc.stdout
+
+
+def table_rows(text: str, first: str) -> list[list[str]]:
+    return [
+        [cell.strip() for cell in line.strip("|").split("|")]
+        for line in text.splitlines()
+        if line.startswith(f"| {first} |")
+    ]
+
+
+def test_cloud_latency_reports_latency_and_cpu_per_process():
+    out = run_benchmark(
+        "benchmarks.cloud_latency", "--particles", "30", "--workers", "1", "--max-time-s", "4",
+        "--order", "draw_first",
+    )  # fmt: skip
+    latency, cpu = table_rows(out, "30")
+    assert len(latency) == 12 and float(latency[2]) > float(latency[4]) > 0  # cloud > onboard
+    tracker, mapper, workers, router, serial = map(float, cpu[2:])
+    assert min(tracker, mapper, workers, router) > 0  # every service worked during the run
+    assert 0 < serial < 1 and abs(serial - (tracker + mapper) / (tracker + mapper + workers)) < 0.01
+
+
+def test_the_scaling_model_matches_its_one_worker_run():
+    out = run_benchmark(
+        "benchmarks.scaling", "--particles", "40", "--workers", "1", "--predict", "4",
+        "--max-time-s", "4",
+    )  # fmt: skip
+    (one,) = table_rows(out, "1")
+    (four,) = table_rows(out, "4")
+    assert one[7] == one[8]  # the rest is taken from the one-worker run: model = measured
+    assert four[8] == "-" and int(four[1]) == 10  # 40 particles in 4 shards
