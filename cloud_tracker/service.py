@@ -38,12 +38,7 @@ from fastslam.core.tracking import conclude, conclude_drawn
 from fastslam.core.warmup import warm_up
 from fastslam.net import keys, wire
 from fastslam.net.membership import Membership
-from fastslam.net.messages import (
-    frame_from,
-    record_fields,
-    slices_fields,
-    slices_from,
-)
+from fastslam.net.messages import frame_from, record_fields, slices_fields, slices_from
 from fastslam.net.transport import (
     Counters,
     Inbox,

@@ -3,7 +3,9 @@
 `track_particles` is a particle worker's job: association, proposal and importance weight for
 any rows of the particle set, given their map slices. It is elementwise over rows, so shards
 computed apart and stacked equal the whole set computed at once. `conclude` is the tracker's
-part: normalise, estimate, resample and draw, over the whole set.
+part: normalise, estimate, resample and draw, over the whole set. Drawing first
+(FilterConfig.order), the worker's job is `sample_particles` (the draw and its weight too) and
+the tracker's `conclude_drawn` (normalise, estimate, the resampling indices).
 """
 
 from __future__ import annotations
@@ -141,9 +143,8 @@ def sample_particles(
     rows, so any split of the set into shards gives the same numbers."""
     assoc, seen_mean, seen_cov = associate(poses, pose_cov, z, slices, sensor, cfg)
     draws = normals(cfg.seed, Stream.PROPOSAL, seq, rows, 3)
-    return sample_and_weigh(poses, pose_cov, z, assoc, seen_mean, seen_cov, sensor, cfg, draws), (
-        assoc
-    )
+    sample = sample_and_weigh(poses, pose_cov, z, assoc, seen_mean, seen_cov, sensor, cfg, draws)
+    return sample, assoc
 
 
 @dataclass(frozen=True, eq=False)
