@@ -3,6 +3,7 @@ everything that is not a wall-clock time (the cloud and onboard policies' ATE); 
 every robot run is logged under its run name; and the break-even delay is read off its table
 correctly."""
 
+import math
 from collections import Counter
 
 import pytest
@@ -69,3 +70,47 @@ def test_break_even_interpolates_where_the_cloud_gets_slower_than_onboard():
     assert break_even(rows, 100) == 0.0
     rows[-1]["obs_latency_p50_ms"] = 500.0
     assert break_even(rows, 100) is None
+
+
+def test_accuracy_bought_picks_the_largest_counts_that_meet_each_deadline(tmp_path):
+    from fastslam.apps.study_accuracy import exp_accuracy
+
+    cfg = StudyConfig.make(
+        True,
+        run_s=2.0,
+        mrclam_s=3.0,
+        accuracy_particles=(20, 60),
+        accuracy_deadlines_ms=(10.0, 1000.0),
+        accuracy_delays_ms=(0.0, 20.0),
+    )
+    latency, table = exp_accuracy(cfg, tmp_path)
+    assert [r["particles"] for r in latency] == [20, 60]
+    # A pose that waits 20 ms on the link each way is never back within 10 ms.
+    assert all(r["cloud_obs_p95_ms_d20"] >= 40.0 for r in latency)
+    rows = {(r["deadline_ms"], r["delay_ms"]): r for r in table}
+    assert len(rows) == 4
+    assert rows[(10.0, 20.0)]["cloud_particles"] == "-"
+    assert math.isnan(rows[(10.0, 20.0)]["cloud_webmap_ate_m"])
+    # Within a second every count measured is in time, the largest is taken, and the ATE is
+    # where the filter ran's business no more: onboard and cloud give the same.
+    for d in (0.0, 20.0):
+        row = rows[(1000.0, d)]
+        assert row["onboard_particles"] == row["cloud_particles"] == 60
+        assert row["onboard_webmap_ate_m"] == row["cloud_webmap_ate_m"] > 0
+        assert row["onboard_mrclam_ate_m"] == row["cloud_mrclam_ate_m"] > 0
+
+
+def test_largest_meeting_and_the_experiments_check(tmp_path):
+    from fastslam.apps.study import check_experiments, read_csv, write_csv
+    from fastslam.apps.study_accuracy import largest_meeting
+
+    assert largest_meeting({30: 5.0, 100: 9.5, 300: 12.0}, 10.0) == 100
+    assert largest_meeting({30: 11.0}, 10.0) is None
+    with pytest.raises(ValueError, match="letters"):
+        check_experiments(tmp_path, "ag")
+    with pytest.raises(ValueError, match="no a_workers"):
+        check_experiments(tmp_path, "f")
+    check_experiments(tmp_path, "abcdef")
+    rows = [{"particles": 100, "delay_ms": 5.0, "policy": "cloud", "onboard_particles": "-"}]
+    write_csv(tmp_path / "t.csv", rows)
+    assert read_csv(tmp_path / "t.csv") == rows

@@ -308,10 +308,14 @@ def policy_argv(args: argparse.Namespace) -> list[str]:
 
 
 def cmd_study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from fastslam.apps.study import StudyConfig, run
+    from fastslam.apps.study import StudyConfig, check_experiments, run
 
     if not args.cpu_factor >= 1:
         parser.error("--cpu-factor must be >= 1")
+    try:
+        check_experiments(args.out, args.experiments)
+    except ValueError as exc:
+        parser.error(str(exc))
     cfg = StudyConfig.make(
         args.quick,
         seed=args.seed,
@@ -321,7 +325,7 @@ def cmd_study(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     viz = open_rerun(args, parser)
     try:
         with stop_on_sigterm():
-            report = run(cfg, args.out, viz)
+            report = run(cfg, args.out, viz, args.experiments)
     except KeyboardInterrupt as exc:
         return interrupted("study", exc)
     finally:
@@ -486,6 +490,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     study.add_argument(
         "--deadline-ms", type=float, default=20.0, help="the deadline policy's per-step deadline"
+    )
+    study.add_argument(
+        "--experiments",
+        default="abcdef",
+        metavar="LETTERS",
+        help="which to run (a-f); the others' tables are read back from --out for the report",
     )
     add_rerun_arguments(study)  # every robot run of the study, each under its run name
     study.set_defaults(handler=cmd_study)

@@ -10,7 +10,10 @@ Experiments (CSV, PNG and report.md in the output directory):
   d. accuracy and latency against the tracker's staleness bound K (with a mapper slower than
      the tracker, else K changes nothing);
   e. the trade-off again on real data (MRCLAM Dataset 6; the excerpt in tests/data when the
-     full dataset is not there).
+     full dataset is not there);
+  f. accuracy bought in the cloud: per deadline and one-way delay, the largest particle count
+     the robot meets onboard and the largest the cloud meets, and the ATE they give
+     (`fastslam.apps.study_accuracy`).
 
 Every cloud is real processes on loopback (`fastslam.apps.demo.Cloud`); robots run in this process
 one after another, each with its own robot id. Numbers that depend on the wall clock (latency,
@@ -59,6 +62,10 @@ class StudyConfig:
     mrclam_s: float = 15.0
     delays_ms: tuple[float, ...] = (0.0, 5.0, 20.0, 50.0, 100.0, 200.0)
     losses: tuple[float, ...] = (0.0, 0.01, 0.05)
+    accuracy_particles: tuple[int, ...] = (30, 100, 300, 1000, 3000, 10000)
+    accuracy_deadlines_ms: tuple[float, ...] = (10.0, 20.0, 50.0, 100.0)
+    accuracy_delays_ms: tuple[float, ...] = (0.0, 5.0, 20.0)
+    accuracy_seeds: int = 10
 
     @staticmethod
     def make(quick: bool, **changes) -> StudyConfig:
@@ -69,6 +76,10 @@ class StudyConfig:
                 "mrclam_s": 4.0,
                 "delays_ms": (0.0, 20.0, 100.0),
                 "losses": (0.0, 0.05),
+                "accuracy_particles": (30, 100),
+                "accuracy_deadlines_ms": (10.0, 50.0),
+                "accuracy_delays_ms": (0.0, 20.0),
+                "accuracy_seeds": 1,
                 **changes,
             }
         return StudyConfig(quick=quick, **changes)
@@ -322,14 +333,35 @@ def mrclam_recording(cfg: StudyConfig) -> tuple[Recording, str]:
     from fastslam.core.frames import truncate
     from fastslam.sources.mrclam import load_mrclam
 
-    full = MRCLAM_FULL / "MRCLAM_Dataset6"
-    if full.exists() and not cfg.quick:
-        path, what = full, "MRCLAM Dataset 6"
-    else:
-        path, what = MRCLAM_EXCERPT, "MRCLAM Dataset 6 excerpt (tests/data)"
+    path, _ = mrclam_path(cfg)
+    what = "MRCLAM Dataset 6" if path != MRCLAM_EXCERPT else "MRCLAM Dataset 6 excerpt (tests/data)"
     return truncate(
         load_mrclam(path, 1), cfg.mrclam_s
     ), f"{what}, robot 1, first {cfg.mrclam_s:g} s"
+
+
+def mrclam_path(cfg: StudyConfig) -> tuple[Path, tuple[int, ...]]:
+    """The MRCLAM Dataset 6 directory and its robots: the full dataset's five (not in a quick
+    study), else the excerpt's robot 1."""
+    full = MRCLAM_FULL / "MRCLAM_Dataset6"
+    if full.exists() and not cfg.quick:
+        return full, (1, 2, 3, 4, 5)
+    return MRCLAM_EXCERPT, (1,)
+
+
+def read_csv(path: Path) -> list[dict]:
+    """A table `write_csv` wrote, numbers as numbers."""
+
+    def value(text: str):
+        for kind in (int, float):
+            try:
+                return kind(text)
+            except ValueError:
+                pass
+        return text
+
+    with open(path, newline="") as fh:
+        return [{k: value(v) for k, v in row.items()} for row in csv.DictReader(fh)]
 
 
 def break_even(rows: list[dict], p: int, loss: float = 0.0) -> float | None:
@@ -352,26 +384,63 @@ def break_even(rows: list[dict], p: int, loss: float = 0.0) -> float | None:
     return None
 
 
-def run(cfg: StudyConfig, out: Path, viz=None) -> Path:
-    """Run every experiment; returns the report's path. With `viz` (a
+EXPERIMENTS = "abcdef"
+TABLES = {
+    "a": ("a_workers",),
+    "b": ("b_noise",),
+    "c": ("c_tradeoff",),
+    "d": ("d_staleness",),
+    "e": ("e_mrclam",),
+    "f": ("f_latency", "f_accuracy"),
+}
+
+
+def check_experiments(out: Path, experiments: str) -> None:
+    """ValueError unless `experiments` are letters a-f and the tables of a-e not among them
+    are in `out` (the report needs them)."""
+    if not experiments or set(experiments) - set(EXPERIMENTS):
+        raise ValueError(f"experiments are letters of {EXPERIMENTS!r}, got {experiments!r}")
+    missing = [
+        name
+        for letter in "abcde"
+        if letter not in experiments
+        for name in TABLES[letter]
+        if not (out / f"{name}.csv").exists()
+    ]
+    if missing:
+        raise ValueError(f"no {', '.join(missing)} in {out} for the report: run them too")
+
+
+def run(cfg: StudyConfig, out: Path, viz=None, experiments: str = EXPERIMENTS) -> Path:
+    """Run the experiments named (letters a-f, all by default); returns the report's path.
+    The report has every experiment: those not run this time are read back from their CSV
+    files in `out` (a-e must be there; f is left out where it is not). With `viz` (a
     fastslam.apps.viz.BackgroundLog) every robot run of the study is logged, under its run name."""
+    from fastslam.apps.study_accuracy import exp_accuracy
     from fastslam.apps.study_report import write_report
 
+    check_experiments(out, experiments)
     out.mkdir(parents=True, exist_ok=True)
-    results = {}
-    for name, fn in (
-        ("a_workers", exp_workers),
-        ("b_noise", exp_noise),
-        ("d_staleness", exp_staleness),
-    ):
-        log.info("study: %s", name)
-        results[name] = fn(cfg, out, viz)
-        write_csv(out / f"{name}.csv", results[name])
-    log.info("study: c_tradeoff")
-    results["c_tradeoff"] = exp_tradeoff(cfg, out, webmap(cfg, cfg.run_s), "c", viz=viz)
-    write_csv(out / "c_tradeoff.csv", results["c_tradeoff"])
     rec, what = mrclam_recording(cfg)
-    log.info("study: e_mrclam (%s)", what)
-    results["e_mrclam"] = exp_tradeoff(cfg, out, rec, "e", robot_particles=(100,), viz=viz)
-    write_csv(out / "e_mrclam.csv", results["e_mrclam"])
+    simple = {"a": exp_workers, "b": exp_noise, "d": exp_staleness}
+    results: dict[str, list[dict]] = {}
+    for letter in EXPERIMENTS:
+        names = TABLES[letter]
+        if letter not in experiments:
+            for name in names:
+                if (out / f"{name}.csv").exists():
+                    results[name] = read_csv(out / f"{name}.csv")
+            continue
+        log.info("study: %s", names[0])
+        if letter in simple:
+            tables = (simple[letter](cfg, out, viz),)
+        elif letter == "c":
+            tables = (exp_tradeoff(cfg, out, webmap(cfg, cfg.run_s), "c", viz=viz),)
+        elif letter == "e":
+            tables = (exp_tradeoff(cfg, out, rec, "e", robot_particles=(100,), viz=viz),)
+        else:
+            tables = exp_accuracy(cfg, out, viz)
+        for name, rows in zip(names, tables, strict=True):
+            results[name] = rows
+            write_csv(out / f"{name}.csv", rows)
     return write_report(cfg, out, results, what)

@@ -78,6 +78,31 @@ def _table(rows: list[dict], columns: list[str]) -> str:
     return "\n".join(lines)
 
 
+def _accuracy_section(cfg: StudyConfig, results: dict) -> list[str]:
+    if "f_accuracy" not in results:
+        return []
+    return [
+        "## f. Accuracy bought in the cloud",
+        "",
+        f"The largest particle count whose observation steps meet the deadline (pose latency "
+        f"p95 at most D): onboard on the robot ({cfg.cpu_factor:g}x slower than this machine), "
+        f"and through the cloud (2 workers) with the one-way delay on the robot's link; then "
+        f"the ATE those counts give: example_webmap's two loops, mean over "
+        f"{cfg.accuracy_seeds} seeds, and MRCLAM Dataset 6, mean over its robots (known "
+        f"association; the cloud equals onboard, so the ATE is measured offline). '-': no "
+        f"count measured meets D. Counts tried: "
+        + ", ".join(str(p) for p in cfg.accuracy_particles)
+        + ".",
+        "",
+        _table(results["f_accuracy"], list(results["f_accuracy"][0])),
+        "",
+        "Observation-step latency p95 (ms) per particle count:",
+        "",
+        _table(results["f_latency"], list(results["f_latency"][0])),
+        "",
+    ]
+
+
 def write_report(cfg: StudyConfig, out: Path, results: dict, mrclam_what: str) -> Path:
     plots = _plots(out, results)
     c = results["c_tradeoff"]
@@ -166,6 +191,7 @@ def write_report(cfg: StudyConfig, out: Path, results: dict, mrclam_what: str) -
         "",
         *[f"![{n}]({n})" for n in plots if n.startswith("e_")],
         "",
+        *_accuracy_section(cfg, results),
     ]
     path = out / "report.md"
     path.write_text("\n".join(lines))

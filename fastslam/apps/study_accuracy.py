@@ -1,0 +1,131 @@
+"""The study's experiment f, accuracy bought in the cloud: for each deadline D and one-way delay
+d, the largest particle count that the robot meets onboard (its computer `cpu_factor` times
+slower than this machine) and the largest that the cloud meets, and the ATE those particle
+counts give over whole runs (the paper's central claim: offloading lets a robot run more
+particles, for better poses and maps).
+
+A particle count meets D when the observation steps' pose latency p95 is at most D (at most 5 %
+of them miss): onboard, the robot's own step; in the cloud, the pose's round trip through a
+real cloud (2 workers) over the emulated link with delay d each way, lock-step. The ATE does not
+depend on where the filter ran (the cloud equals onboard exactly, tests/test_cloud_equivalence),
+so it is measured offline: example_webmap's two loops over `accuracy_seeds` seeds (simulation
+and filter seed s) and MRCLAM Dataset 6's five robots (filter seed 0), known association.
+"""
+
+from __future__ import annotations
+
+import logging
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from fastslam.net.link import LinkConfig
+
+log = logging.getLogger("fastslam.apps.study")
+
+
+def largest_meeting(p95_by_particles: dict[int, float], deadline_ms: float) -> int | None:
+    """The largest particle count whose p95 is within the deadline (None: none is)."""
+    met = [p for p, v in p95_by_particles.items() if v <= deadline_ms]
+    return max(met) if met else None
+
+
+def _webmap_ate(particles: int, seed: int, max_time_s: float | None) -> float:
+    from fastslam.apps.demo import default_scenario
+    from fastslam.core.config import FilterConfig
+    from fastslam.evaluation.runner import evaluate, run_filter
+    from fastslam.sources.scenario import load_scenario
+    from fastslam.sources.simulator import simulate
+
+    rec = simulate(load_scenario(default_scenario()), seed, max_time_s=max_time_s)
+    cfg = FilterConfig(particles=particles, seed=seed)
+    return float(evaluate(run_filter(rec, cfg, progress=False))["ate_rmse_m"])
+
+
+def _mrclam_ate(particles: int, path: str, robot: int, max_time_s: float | None) -> float:
+    from fastslam.core.config import FilterConfig
+    from fastslam.core.frames import truncate
+    from fastslam.evaluation.runner import evaluate, run_filter
+    from fastslam.sources.mrclam import load_mrclam
+
+    rec = load_mrclam(Path(path), robot)
+    if max_time_s is not None:
+        rec = truncate(rec, max_time_s)
+    cfg = FilterConfig(particles=particles, seed=0)
+    return float(evaluate(run_filter(rec, cfg, progress=False))["ate_rmse_m"])
+
+
+def ate_by_particles(cfg, particles: set[int], mrclam: tuple[Path, tuple[int, ...]]) -> dict:
+    """{P: (webmap mean ATE, MRCLAM mean ATE)} over the seeds and robots, two processes at a
+    time (the runs are independent and do not time anything)."""
+    webmap_s = cfg.run_s if cfg.quick else None
+    mrclam_s = cfg.mrclam_s if cfg.quick else None
+    path, robots = mrclam
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        jobs = {
+            p: (
+                [pool.submit(_webmap_ate, p, s, webmap_s) for s in range(cfg.accuracy_seeds)],
+                [pool.submit(_mrclam_ate, p, str(path), r, mrclam_s) for r in robots],
+            )
+            for p in sorted(particles)
+        }
+        return {
+            p: (
+                float(np.mean([f.result() for f in web])),
+                float(np.mean([f.result() for f in mr])),
+            )
+            for p, (web, mr) in jobs.items()
+        }
+
+
+def exp_accuracy(cfg, out: Path, viz=None) -> tuple[list[dict], list[dict]]:
+    """f. The latencies per particle count (onboard; cloud per delay), then per deadline and
+    delay the largest particle counts met and their ATE. Returns (latency rows, table rows)."""
+    from fastslam.apps.study import StudyCloud, drive, mrclam_path, webmap
+
+    rec = webmap(cfg, cfg.run_s)
+    onboard: dict[int, float] = {}
+    cloud: dict[float, dict[int, float]] = {d: {} for d in cfg.accuracy_delays_ms}
+    latency_rows = []
+    for p in cfg.accuracy_particles:
+        on = drive(rec, "onboard", None, cfg, p, realtime_factor=0, name=f"f_p{p}_onboard", viz=viz)
+        onboard[p] = on["obs_latency_p95_ms"]
+        row = {"particles": p, "onboard_obs_p95_ms": onboard[p]}
+        with StudyCloud(out / "logs" / f"f_p{p}", p, 2, cfg.seed) as sc:
+            for d in cfg.accuracy_delays_ms:
+                link = LinkConfig(delay_ms=d) if d > 0 else None
+                m = drive(
+                    rec, "cloud", sc.endpoint, cfg, p, link, realtime_factor=0,
+                    name=f"f_p{p}_d{d:g}ms", viz=viz,
+                )  # fmt: skip
+                cloud[d][p] = m["obs_latency_p95_ms"]
+                row[f"cloud_obs_p95_ms_d{d:g}"] = cloud[d][p]
+        latency_rows.append(row)
+        log.info("f: P=%d %s", p, row)
+    choices = [
+        (deadline, d, largest_meeting(onboard, deadline), largest_meeting(cloud[d], deadline))
+        for deadline in cfg.accuracy_deadlines_ms
+        for d in cfg.accuracy_delays_ms
+    ]
+    needed = {p for _, _, a, b in choices for p in (a, b) if p is not None}
+    ate = ate_by_particles(cfg, needed, mrclam_path(cfg))
+    table = []
+    for deadline, d, on_p, cl_p in choices:
+
+        def pick(p, k):
+            return ate[p][k] if p is not None else float("nan")
+
+        table.append(
+            {
+                "deadline_ms": deadline,
+                "delay_ms": d,
+                "onboard_particles": on_p if on_p is not None else "-",
+                "cloud_particles": cl_p if cl_p is not None else "-",
+                "onboard_webmap_ate_m": pick(on_p, 0),
+                "cloud_webmap_ate_m": pick(cl_p, 0),
+                "onboard_mrclam_ate_m": pick(on_p, 1),
+                "cloud_mrclam_ate_m": pick(cl_p, 1),
+            }
+        )
+    return latency_rows, table
