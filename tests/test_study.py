@@ -79,6 +79,7 @@ def test_accuracy_bought_picks_the_largest_counts_that_meet_each_deadline(tmp_pa
         True,
         run_s=2.0,
         mrclam_s=3.0,
+        accuracy_run_s=2.0,
         accuracy_particles=(20, 60),
         accuracy_deadlines_ms=(10.0, 1000.0),
         accuracy_delays_ms=(0.0, 20.0),

@@ -66,6 +66,7 @@ class StudyConfig:
     accuracy_deadlines_ms: tuple[float, ...] = (10.0, 20.0, 50.0, 100.0)
     accuracy_delays_ms: tuple[float, ...] = (0.0, 5.0, 20.0)
     accuracy_seeds: int = 10
+    accuracy_run_s: float = 30.0  # its latency runs: about 140 observation steps for the p95
 
     @staticmethod
     def make(quick: bool, **changes) -> StudyConfig:
@@ -80,6 +81,7 @@ class StudyConfig:
                 "accuracy_deadlines_ms": (10.0, 50.0),
                 "accuracy_delays_ms": (0.0, 20.0),
                 "accuracy_seeds": 1,
+                "accuracy_run_s": 4.0,
                 **changes,
             }
         return StudyConfig(quick=quick, **changes)

@@ -84,7 +84,7 @@ def exp_accuracy(cfg, out: Path, viz=None) -> tuple[list[dict], list[dict]]:
     delay the largest particle counts met and their ATE. Returns (latency rows, table rows)."""
     from fastslam.apps.study import StudyCloud, drive, mrclam_path, webmap
 
-    rec = webmap(cfg, cfg.run_s)
+    rec = webmap(cfg, cfg.accuracy_run_s)
     onboard: dict[int, float] = {}
     cloud: dict[float, dict[int, float]] = {d: {} for d in cfg.accuracy_delays_ms}
     latency_rows = []

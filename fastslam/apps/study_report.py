@@ -85,7 +85,8 @@ def _accuracy_section(cfg: StudyConfig, results: dict) -> list[str]:
         "## f. Accuracy bought in the cloud",
         "",
         f"The largest particle count whose observation steps meet the deadline (pose latency "
-        f"p95 at most D): onboard on the robot ({cfg.cpu_factor:g}x slower than this machine), "
+        f"p95 at most D, over {cfg.accuracy_run_s:g} s of example_webmap, lock-step): onboard "
+        f"on the robot ({cfg.cpu_factor:g}x slower than this machine), "
         f"and through the cloud (2 workers) with the one-way delay on the robot's link; then "
         f"the ATE those counts give: example_webmap's two loops, mean over "
         f"{cfg.accuracy_seeds} seeds, and MRCLAM Dataset 6, mean over its robots (known "
