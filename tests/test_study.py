@@ -3,7 +3,6 @@ everything that is not a wall-clock time (the cloud and onboard policies' ATE); 
 every robot run is logged under its run name; and the break-even delay is read off its table
 correctly."""
 
-import math
 from collections import Counter
 
 import pytest
@@ -91,7 +90,7 @@ def test_accuracy_bought_picks_the_largest_counts_that_meet_each_deadline(tmp_pa
     rows = {(r["deadline_ms"], r["delay_ms"]): r for r in table}
     assert len(rows) == 4
     assert rows[(10.0, 20.0)]["cloud_particles"] == "-"
-    assert math.isnan(rows[(10.0, 20.0)]["cloud_webmap_ate_m"])
+    assert rows[(10.0, 20.0)]["cloud_webmap_ate_m"] == "-"
     # Within a second every count measured is in time, the largest is taken, and the ATE is
     # where the filter ran's business no more: onboard and cloud give the same.
     for d in (0.0, 20.0):

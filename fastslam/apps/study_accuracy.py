@@ -114,7 +114,7 @@ def exp_accuracy(cfg, out: Path, viz=None) -> tuple[list[dict], list[dict]]:
     for deadline, d, on_p, cl_p in choices:
 
         def pick(p, k):
-            return ate[p][k] if p is not None else float("nan")
+            return ate[p][k] if p is not None else "-"
 
         table.append(
             {
