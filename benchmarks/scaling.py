@@ -26,14 +26,13 @@ have the cores to themselves while the tracker waits for them.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks.bench_step import time_calls
 from benchmarks.cloud_latency import read_latency
 from fastslam.apps import demo
 from fastslam.core.config import FilterConfig
@@ -52,13 +51,9 @@ ECHO_KEY = "bench/echo"
 
 
 def median_s(fn, repeats: int = 15) -> float:
+    """The median time of `fn()` after one call to warm it up."""
     fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    return time_calls(fn, repeats)
 
 
 def shard_parts(particles: int, order: str, shards: list[int]) -> dict[int, dict[str, float]]:
@@ -121,26 +116,10 @@ def echo(connect: str) -> None:
 def transport_fit(sizes: list[int]) -> tuple[float, float]:
     """(t0 seconds, bytes per second) of a get with request and reply of the given total
     size, split evenly, between two processes through a router on loopback."""
-    import subprocess
-
+    from benchmarks.loopback import peer, router
     from fastslam.net.transport import open_client
 
-    port = demo.free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    router = subprocess.Popen(
-        [sys.executable, "-m", "fastslam", "router", "--listen", endpoint],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    demo.wait_for_port(port, 15.0, router)
-    peer = subprocess.Popen(
-        [sys.executable, "-m", "benchmarks.scaling", "--echo", endpoint],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert peer.stdout.readline().strip() == "echo ready"
+    with router() as endpoint, peer("benchmarks.scaling", "--echo", endpoint):
         session = open_client(endpoint)
         times = []
         for size in sizes:
@@ -152,11 +131,6 @@ def transport_fit(sizes: list[int]) -> tuple[float, float]:
 
             times.append(median_s(get, 30))
         session.close()
-    finally:
-        peer.stdin.close()
-        peer.wait(10)
-        router.terminate()
-        router.wait(10)
     slope, t0 = np.polyfit(np.array(sizes, dtype=float), np.array(times), 1)
     return float(t0), float(1.0 / slope)
 

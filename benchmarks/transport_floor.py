@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import queue
-import subprocess
 import sys
 import threading
 import time
@@ -23,7 +22,7 @@ import time
 import numpy as np
 import zenoh
 
-from fastslam.apps import demo
+from benchmarks.loopback import peer, router
 from fastslam.net.transport import open_client
 
 PING, PONG = "bench/floor/ping", "bench/floor/pong"
@@ -61,15 +60,8 @@ def echo(connect: str, handoff: bool) -> None:
 
 
 def ping_pong(connect: str, handoff: bool, pings: int, size: int) -> np.ndarray:
-    peer = subprocess.Popen(
-        [sys.executable, "-m", "benchmarks.transport_floor", "--echo", connect]
-        + (["--handoff"] if handoff else []),
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert peer.stdout.readline().strip() == "echo ready"
+    echo_args = ["--handoff"] if handoff else []
+    with peer("benchmarks.transport_floor", "--echo", connect, *echo_args):
         session = open_client(connect)
         got = threading.Event()
         sub = session.declare_subscriber(PONG, lambda sample: got.set())
@@ -86,9 +78,6 @@ def ping_pong(connect: str, handoff: bool, pings: int, size: int) -> np.ndarray:
                 times.append(time.perf_counter() - start)
         sub.undeclare()
         session.close()
-    finally:
-        peer.stdin.close()
-        peer.wait(10)
     return np.array(times)
 
 
@@ -102,15 +91,7 @@ def main() -> None:
     if args.echo:
         echo(args.echo, args.handoff)
         return
-    port = demo.free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    router = subprocess.Popen(
-        [sys.executable, "-m", "fastslam", "router", "--listen", endpoint],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
-        demo.wait_for_port(port, 15.0, router)
+    with router() as endpoint:
         print(f"{args.pings} pings of {args.bytes} bytes through a router on loopback, ms\n")
         print("| echo answers | p50 | p95 |")
         print("|---|---:|---:|")
@@ -118,9 +99,6 @@ def main() -> None:
             t = ping_pong(endpoint, handoff, args.pings, args.bytes) * 1e3
             how = "from a thread, through a queue" if handoff else "from Zenoh's callback"
             print(f"| {how} | {np.percentile(t, 50):.3f} | {np.percentile(t, 95):.3f} |")
-    finally:
-        router.terminate()
-        router.wait(10)
 
 
 if __name__ == "__main__":

@@ -50,6 +50,29 @@ def _chol3(a: np.ndarray, out: np.ndarray) -> None:
     out[2, 0], out[2, 1], out[2, 2] = l20, l21, l22
 
 
+@njit(cache=True, inline="always")
+def _observe(x, y, phi, z, lm_mean, lm_cov, r, p, j):
+    """Observation j of particle p's landmark from pose (x, y, phi): Hf = [[a, b], [c, e]]
+    (Hv = [[-a, -b, 0], [-c, -e, -1]]), the innovation (v0, v1) with its bearing wrapped, and
+    Sf = Hf Sigma Hf^T + R (sf00, sf01, sf11)."""
+    dx = lm_mean[p, j, 0] - x
+    dy = lm_mean[p, j, 1] - y
+    d2 = dx * dx + dy * dy
+    d = math.sqrt(d2)
+    a, b = dx / d, dy / d
+    c, e = -dy / d2, dx / d2
+    v0 = z[j, 0] - d
+    v1 = _wrap(z[j, 1] - _wrap(math.atan2(dy, dx) - phi))
+    s00, s01, s11 = lm_cov[p, j, 0, 0], lm_cov[p, j, 0, 1], lm_cov[p, j, 1, 1]
+    s10 = lm_cov[p, j, 1, 0]
+    h00, h01 = a * s00 + b * s10, a * s01 + b * s11
+    h10, h11 = c * s00 + e * s10, c * s01 + e * s11
+    sf00 = h00 * a + h01 * b + r[j, 0, 0]
+    sf01 = h00 * c + h01 * e + r[j, 0, 1]
+    sf11 = h10 * c + h11 * e + r[j, 1, 1]
+    return a, b, c, e, v0, v1, sf00, sf01, sf11
+
+
 @njit(cache=True)
 def proposal_kernel(
     poses, pose_cov, z, associated, lm_mean, lm_cov, r, mean, chol, log_weight,
@@ -88,22 +111,9 @@ def proposal_kernel(
             xm0 = x0 + l0[0, 0] * u0
             xm1 = x1 + (l0[1, 0] * u0 + l0[1, 1] * u1)
             xm2 = x2 + (l0[2, 0] * u0 + l0[2, 1] * u1 + l0[2, 2] * u2)
-            dx = lm_mean[p, j, 0] - xm0
-            dy = lm_mean[p, j, 1] - xm1
-            d2 = dx * dx + dy * dy
-            d = math.sqrt(d2)
-            a, b = dx / d, dy / d
-            c, e = -dy / d2, dx / d2
-            v0 = z[j, 0] - d
-            v1 = _wrap(z[j, 1] - _wrap(math.atan2(dy, dx) - xm2))
-            # Sf = Hf Sigma Hf^T + R, Hf = [[a, b], [c, e]]
-            s00, s01, s11 = lm_cov[p, j, 0, 0], lm_cov[p, j, 0, 1], lm_cov[p, j, 1, 1]
-            s10 = lm_cov[p, j, 1, 0]
-            h00, h01 = a * s00 + b * s10, a * s01 + b * s11
-            h10, h11 = c * s00 + e * s10, c * s01 + e * s11
-            sf00 = h00 * a + h01 * b + r[j, 0, 0]
-            sf01 = h00 * c + h01 * e + r[j, 0, 1]
-            sf11 = h10 * c + h11 * e + r[j, 1, 1]
+            a, b, c, e, v0, v1, sf00, sf01, sf11 = _observe(
+                xm0, xm1, xm2, z, lm_mean, lm_cov, r, p, j
+            )
             # Ht = Hv L0, Hv = [[-a, -b, 0], [-c, -e, -1]]
             for k in range(3):
                 ht[0, k] = -a * l0[0, k] + -b * l0[1, k]
@@ -172,21 +182,7 @@ def _sample_one(
     for j in range(z.shape[0]):
         if not associated[p, j]:
             continue
-        dx = lm_mean[p, j, 0] - xs0
-        dy = lm_mean[p, j, 1] - xs1
-        d2 = dx * dx + dy * dy
-        d = math.sqrt(d2)
-        a, b = dx / d, dy / d
-        c, e = -dy / d2, dx / d2
-        v0 = z[j, 0] - d
-        v1 = _wrap(z[j, 1] - _wrap(math.atan2(dy, dx) - xs2))
-        s00, s01, s11 = lm_cov[p, j, 0, 0], lm_cov[p, j, 0, 1], lm_cov[p, j, 1, 1]
-        s10 = lm_cov[p, j, 1, 0]
-        h00, h01 = a * s00 + b * s10, a * s01 + b * s11
-        h10, h11 = c * s00 + e * s10, c * s01 + e * s11
-        q00 = h00 * a + h01 * b + r[j, 0, 0]
-        q01 = h00 * c + h01 * e + r[j, 0, 1]
-        q11 = h10 * c + h11 * e + r[j, 1, 1]
+        _, _, _, _, v0, v1, q00, q01, q11 = _observe(xs0, xs1, xs2, z, lm_mean, lm_cov, r, p, j)
         det = q00 * q11 - q01 * q01
         quad = (v0 * v0 * q11 - 2.0 * v0 * v1 * q01 + v1 * v1 * q00) / det
         lw += -0.5 * quad - _LOG_TWO_PI - 0.5 * math.log(det)
