@@ -2,6 +2,7 @@
 plainly written per-particle reference (tests/reference_fastslam2.py) in the same run.
 
     python -m benchmarks.bench_step [--particles 100 1000 10000 100000] [--reference-max 1000]
+                                    [--order resample_first|draw_first]
 
 The filter first runs onboard over the first `--warmup-s` seconds (to build a map), then the
 next observation frames with at least one observation are timed, each from the same starting
@@ -55,6 +56,9 @@ def main() -> None:
     parser.add_argument("--reference-max", type=int, default=1000)
     parser.add_argument("--warmup-s", type=float, default=30.0)
     parser.add_argument("--frames", type=int, default=10, help="observation frames timed")
+    parser.add_argument(
+        "--order", choices=("resample_first", "draw_first"), default="resample_first"
+    )
     args = parser.parse_args()
 
     scenario = load_scenario(SCENARIO)
@@ -64,12 +68,12 @@ def main() -> None:
     timed = [f for f in recording.frames[len(warm) :] if len(f.z)][: args.frames]
     print(
         f"# {len(timed)} observation frames, {np.mean([len(f.z) for f in timed]):.2f} "
-        f"observations each, after {args.warmup_s:.0f} s of warm-up"
+        f"observations each, after {args.warmup_s:.0f} s of warm-up; order {args.order}"
     )
     print("| particles | core ms/step | reference ms/step | ratio | predict-only ms/step |")
     print("|---:|---:|---:|---:|---:|")
     for p in args.particles:
-        cfg = FilterConfig(particles=p, seed=1)
+        cfg = FilterConfig(particles=p, seed=1, order=args.order)
         state = initial_state(robot, cfg)
         for f in warm:
             state, _ = step(state, f, robot, cfg)
