@@ -41,7 +41,7 @@ from fastslam.core.mapping import map_slices
 from fastslam.core.motion import predict
 from fastslam.core.state import initial_state
 from fastslam.net import wire
-from fastslam.net.messages import slices_fields
+from fastslam.net.messages import job_fields
 from fastslam.sources.scenario import load_scenario
 from fastslam.sources.simulator import simulate
 from particle_workers.service import compute
@@ -73,20 +73,14 @@ def shard_parts(particles: int, order: str, shards: list[int]) -> dict[int, dict
     out = {}
     for n in shards:
         hi = max(1, particles // n)
-        kind, fields = slices_fields(slices.rows(0, hi), 0)
-        job_fields = {
-            "robot": "robot1", "seq": frame.seq, "lo": 0, "hi": hi,
-            **wire.sensor_fields(sensor), "association": cfg.association,
-            "gate_accept": cfg.gate_accept, "gate_new": cfg.gate_new,
-            "candidate_margin_m": cfg.candidate_margin_m, "order": order, "seed": cfg.seed,
-            "poses": poses[:hi], "pose_cov": pose_cov[:hi], "z": frame.z,
-            "slices": (kind, fields),
-        }  # fmt: skip
-        job = wire.encode("track_job", job_fields)
+        fields = job_fields(
+            "robot1", frame.seq, 0, hi, sensor, cfg, poses, pose_cov, frame.z, slices, 0
+        )  # the tracker's job for shard 0
+        job = wire.encode("track_job", fields)
         decoded = wire.decode(job, "track_job")
         result = compute(decoded)
         out[n] = {
-            "encode": median_s(lambda f=job_fields: wire.encode("track_job", f)),
+            "encode": median_s(lambda f=fields: wire.encode("track_job", f)),
             "decode": median_s(lambda j=job: wire.decode(j, "track_job")),
             "compute": median_s(lambda d=decoded: compute(d)),
             "decode_result": median_s(lambda r=result: wire.decode(r, "track_result")),

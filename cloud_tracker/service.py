@@ -38,7 +38,7 @@ from fastslam.core.tracking import conclude, conclude_drawn
 from fastslam.core.warmup import warm_up
 from fastslam.net import keys, wire
 from fastslam.net.membership import Membership
-from fastslam.net.messages import frame_from, record_fields, slices_fields, slices_from
+from fastslam.net.messages import frame_from, job_fields, record_fields, slices_from
 from fastslam.net.transport import (
     Counters,
     Inbox,
@@ -508,35 +508,13 @@ class Tracker:
         return None
 
     def _track(self, tr, frame, poses, pose_cov, slices_msg, slices):
-        p = tr.cfg.particles
-        sensor = wire.sensor_fields(tr.model.sensor)
-        gates = {
-            "association": tr.cfg.association,
-            "gate_accept": tr.cfg.gate_accept,
-            "gate_new": tr.cfg.gate_new,
-            "candidate_margin_m": tr.cfg.candidate_margin_m,
-            "order": tr.cfg.order,
-            "seed": tr.cfg.seed,
-        }
         shards = []
-        for lo, hi in shard_bounds(p, max(1, len(self.pool.live()))):
-            kind, fields = slices_fields(slices.rows(lo, hi), slices_msg["map_seq"])
-            job = wire.encode(
-                "track_job",
-                {
-                    "robot": tr.robot,
-                    "seq": frame.seq,
-                    "lo": lo,
-                    "hi": hi,
-                    **sensor,
-                    **gates,
-                    "poses": poses[lo:hi],
-                    "pose_cov": pose_cov[lo:hi],
-                    "z": frame.z,
-                    "slices": (kind, fields),
-                },
-            )
-            shards.append(Shard(lo, hi, job))
+        for lo, hi in shard_bounds(tr.cfg.particles, max(1, len(self.pool.live()))):
+            fields = job_fields(
+                tr.robot, frame.seq, lo, hi, tr.model.sensor, tr.cfg, poses, pose_cov, frame.z,
+                slices, slices_msg["map_seq"],
+            )  # fmt: skip
+            shards.append(Shard(lo, hi, wire.encode("track_job", fields)))
         done = run_shards(
             self.session,
             self.pool,

@@ -83,3 +83,8 @@ def test_pose_estimate_is_the_mixtures_moments():
     np.testing.assert_allclose(
         by_factor.cov, pose_estimate(poses, spd, weights).cov, rtol=0, atol=1e-14
     )
+    # Without covariances of their own (drawn poses), the spread alone.
+    np.testing.assert_array_equal(
+        pose_estimate(poses, None, weights).cov,
+        pose_estimate(poses, np.zeros((p, 3, 3)), weights).cov,
+    )

@@ -31,6 +31,16 @@ PARTICLES = 30
 SEED = 3
 
 
+def start_ros_run(cloud: Cloud, out) -> None:
+    """The adapter, then the replaying ROS 2 robot on the test's scenario, writing to `out`."""
+    cloud.service("adapter", "ros2_adapter", "--scenario", SCENARIO, "--seed", SEED)
+    cloud.wait_log("adapter", "listening on")
+    cloud.service(
+        "rosrobot", "ros2_adapter.robot", "--scenario", SCENARIO, "--seed", SEED,
+        "--max-time-s", MAX_TIME_S, "--out", out,
+    )  # fmt: skip
+
+
 @pytest.fixture
 def cloud(tmp_path):
     c = Cloud(tmp_path / "logs")
@@ -59,12 +69,7 @@ def test_ros2_robot_through_the_adapter_equals_onboard(cloud, tmp_path):
             lambda s, tag=tag: seen[tag].append((s.payload.to_bytes(), s.attachment.to_bytes())),
         )
     try:
-        cloud.service("adapter", "ros2_adapter", "--scenario", SCENARIO, "--seed", SEED)
-        cloud.wait_log("adapter", "listening on")
-        cloud.service(
-            "rosrobot", "ros2_adapter.robot", "--scenario", SCENARIO, "--seed", SEED,
-            "--max-time-s", MAX_TIME_S, "--out", tmp_path / "out",
-        )  # fmt: skip
+        start_ros_run(cloud, tmp_path / "out")
         assert cloud.wait("rosrobot", 180.0) == 0, cloud.tails()
         frames = int(MAX_TIME_S / 0.025)
         wait_until(lambda: len(seen["pose"]) >= frames, 10.0, "every pose at the spy")
@@ -327,12 +332,7 @@ def test_tracker_restart_under_the_adapter(cloud, tmp_path):
         ros_key(types, "/robot1/fastslam/pose", POSE_WITH_COVARIANCE_STAMPED), poses.append
     )
     try:
-        cloud.service("adapter", "ros2_adapter", "--scenario", SCENARIO, "--seed", SEED)
-        cloud.wait_log("adapter", "listening on")
-        cloud.service(
-            "rosrobot", "ros2_adapter.robot", "--scenario", SCENARIO, "--seed", SEED,
-            "--max-time-s", MAX_TIME_S, "--out", tmp_path / "out",
-        )  # fmt: skip
+        start_ros_run(cloud, tmp_path / "out")
         wait_until(lambda: len(poses) >= 200, 90.0, "the run to get going")
         cloud.kill("tracker")
         at_kill = len(poses)

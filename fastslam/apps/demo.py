@@ -265,7 +265,7 @@ def run(
                     )
             if measure_cpu:  # the services' CPU up to the robot's last moments
                 cpu_last = cloud.cpu_s()
-            time.sleep(0.05)
+            time.sleep(0.1)
         if measure_cpu:
             used = {n: cpu_last[n] - cpu_before[n] for n in cpu_before if n in cpu_last}
             (out / "cpu.json").write_text(json.dumps({"cpu_s": used}, indent=1))

@@ -336,10 +336,14 @@ def mrclam_recording(cfg: StudyConfig) -> tuple[Recording, str]:
     from fastslam.sources.mrclam import load_mrclam
 
     path, _ = mrclam_path(cfg)
+    return truncate(load_mrclam(path, 1), cfg.mrclam_s), mrclam_label(cfg)
+
+
+def mrclam_label(cfg: StudyConfig) -> str:
+    """What experiment e runs on, for the report."""
+    path, _ = mrclam_path(cfg)
     what = "MRCLAM Dataset 6" if path != MRCLAM_EXCERPT else "MRCLAM Dataset 6 excerpt (tests/data)"
-    return truncate(
-        load_mrclam(path, 1), cfg.mrclam_s
-    ), f"{what}, robot 1, first {cfg.mrclam_s:g} s"
+    return f"{what}, robot 1, first {cfg.mrclam_s:g} s"
 
 
 def mrclam_path(cfg: StudyConfig) -> tuple[Path, tuple[int, ...]]:
@@ -423,7 +427,6 @@ def run(cfg: StudyConfig, out: Path, viz=None, experiments: str = EXPERIMENTS) -
 
     check_experiments(out, experiments)
     out.mkdir(parents=True, exist_ok=True)
-    rec, what = mrclam_recording(cfg)
     simple = {"a": exp_workers, "b": exp_noise, "d": exp_staleness}
     results: dict[str, list[dict]] = {}
     for letter in EXPERIMENTS:
@@ -439,10 +442,11 @@ def run(cfg: StudyConfig, out: Path, viz=None, experiments: str = EXPERIMENTS) -
         elif letter == "c":
             tables = (exp_tradeoff(cfg, out, webmap(cfg, cfg.run_s), "c", viz=viz),)
         elif letter == "e":
+            rec, _ = mrclam_recording(cfg)
             tables = (exp_tradeoff(cfg, out, rec, "e", robot_particles=(100,), viz=viz),)
         else:
             tables = exp_accuracy(cfg, out, viz)
         for name, rows in zip(names, tables, strict=True):
             results[name] = rows
             write_csv(out / f"{name}.csv", rows)
-    return write_report(cfg, out, results, what)
+    return write_report(cfg, out, results, mrclam_label(cfg))

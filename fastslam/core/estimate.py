@@ -29,20 +29,22 @@ class MapEstimate:
 
 
 def pose_estimate(
-    poses: np.ndarray, pose_cov: np.ndarray, weights: np.ndarray, factor: bool = False
+    poses: np.ndarray, pose_cov: np.ndarray | None, weights: np.ndarray, factor: bool = False
 ) -> PoseEstimate:
     """Weighted mean of poses `(P, 3)` (circular in heading); covariance sum_p w_p (d_p d_p^T
     + Pv_p), `pose_cov (P, 3, 3)`, with `d_p` the offset from the mean (heading wrapped).
-    `factor`: `pose_cov` holds lower Cholesky factors L of the covariances, L L^T.
+    `factor`: `pose_cov` holds lower Cholesky factors L of the covariances, L L^T. None: the
+    particles have no covariance of their own (drawn poses).
     Compiled (`fastslam.core.kernels.pose_estimate_kernel`): as five numpy reductions it was
     as dear as the prediction itself at P = 10,000, on every frame."""
     mean = np.empty(3)
     cov = np.empty((3, 3))
+    within = 0 if pose_cov is None else 2 if factor else 1
     best = pose_estimate_kernel(
         np.ascontiguousarray(poses, dtype=np.float64),
-        np.ascontiguousarray(pose_cov, dtype=np.float64),
+        np.zeros((0, 3, 3)) if pose_cov is None else np.ascontiguousarray(pose_cov, np.float64),
         np.ascontiguousarray(weights, dtype=np.float64),
-        factor,
+        within,
         mean,
         cov,
     )

@@ -667,12 +667,13 @@ def normals_kernel(k0, k1, stream, steps, index, out):
 
 
 @njit(cache=True)
-def pose_estimate_kernel(poses, pose_cov, weights, factor, mean, cov):
+def pose_estimate_kernel(poses, pose_cov, weights, within, mean, cov):
     """The moments of the weighted particle set (fastslam.core.estimate.pose_estimate) into
     `mean (3,)` and `cov (3, 3)`; returns the index of the heaviest particle (the first on
     ties). Two passes: the mean (circular in heading), then the spread about it plus the
-    weighted particle covariances (made symmetric); with `factor`, `pose_cov` holds lower
-    Cholesky factors L and each covariance is L L^T."""
+    weighted particle covariances (made symmetric). `within`: 0, the particles have none
+    (`pose_cov` is not read); 1, `pose_cov` holds them; 2, it holds their lower Cholesky
+    factors L, each covariance L L^T."""
     sx = sy = ss = sc = 0.0
     best = 0
     for p in range(poses.shape[0]):
@@ -685,7 +686,7 @@ def pose_estimate_kernel(poses, pose_cov, weights, factor, mean, cov):
             best = p
     mean[0], mean[1], mean[2] = sx, sy, math.atan2(ss, sc)
     spread = np.zeros((3, 3))
-    within = np.zeros((3, 3))
+    inner = np.zeros((3, 3))
     d = np.empty(3)
     for p in range(poses.shape[0]):
         w = weights[p]
@@ -696,14 +697,14 @@ def pose_estimate_kernel(poses, pose_cov, weights, factor, mean, cov):
             for k in range(i, 3):
                 spread[i, k] += w * d[i] * d[k]
             for k in range(3):
-                if factor:
+                if within == 2:
                     c = 0.0
                     for m in range(min(i, k) + 1):
                         c += pose_cov[p, i, m] * pose_cov[p, k, m]
-                    within[i, k] += w * c
-                else:
-                    within[i, k] += w * pose_cov[p, i, k]
+                    inner[i, k] += w * c
+                elif within == 1:
+                    inner[i, k] += w * pose_cov[p, i, k]
     for i in range(3):
         for k in range(i, 3):
-            cov[i, k] = cov[k, i] = spread[i, k] + 0.5 * (within[i, k] + within[k, i])
+            cov[i, k] = cov[k, i] = spread[i, k] + 0.5 * (inner[i, k] + inner[k, i])
     return best

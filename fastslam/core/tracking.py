@@ -209,7 +209,7 @@ def conclude_drawn(
     """
     log_w = normalise_log_weights(log_w + sample.log_weight)
     weights = np.exp(log_w)
-    estimate = pose_estimate(sample.poses, np.zeros((log_w.shape[0], 3, 3)), weights)
+    estimate = pose_estimate(sample.poses, None, weights)
     ancestors = draw_ancestors(weights, seq, cfg)
     record = StepRecord(
         seq, z, z_ids, ancestors, sample.poses, log_w, assoc.slots, assoc.associated, assoc.new,

@@ -6,10 +6,11 @@ from __future__ import annotations
 import numpy as np
 
 from fastslam.core.association import Association
+from fastslam.core.config import FilterConfig, SensorConfig
 from fastslam.core.frames import Frame
 from fastslam.core.mapping import Candidates, KnownSlices, MapSlices, StepRecord
 from fastslam.core.proposal import Proposal, Sample
-from fastslam.net.wire import Message, WireError
+from fastslam.net.wire import JOB_FILTER_FIELDS, Message, WireError, sensor_fields
 
 
 def frame_fields(frame: Frame, sent_s: float) -> dict:
@@ -63,6 +64,36 @@ def slices_from(msg: Message) -> MapSlices:
     if slots.size and (slots >= msg["count"][:, None]).any():
         raise WireError("candidates.slots: a slot beyond the particle's landmark count")
     return Candidates(slots, msg["mean"], msg["cov"], msg["count"])
+
+
+def job_fields(
+    robot: str,
+    seq: int,
+    lo: int,
+    hi: int,
+    sensor: SensorConfig,
+    cfg: FilterConfig,
+    poses: np.ndarray,
+    pose_cov: np.ndarray,
+    z: np.ndarray,
+    slices: MapSlices,
+    map_seq: int,
+) -> dict:
+    """The track_job for rows lo..hi of the predicted set `poses (P, 3)`, `pose_cov (P, 3, 3)`
+    with its map `slices` (of the map after record `map_seq`) and the frame's `z (Z, 2)`."""
+    kind, fields = slices_fields(slices.rows(lo, hi), map_seq)
+    return {
+        "robot": robot,
+        "seq": seq,
+        "lo": lo,
+        "hi": hi,
+        **sensor_fields(sensor),
+        **{k: getattr(cfg, k) for k in JOB_FILTER_FIELDS},
+        "poses": poses[lo:hi],
+        "pose_cov": pose_cov[lo:hi],
+        "z": z,
+        "slices": (kind, fields),
+    }
 
 
 def result_fields(

@@ -115,6 +115,10 @@ _SENSOR_FIELDS = {
     k: _ROBOT_FIELDS[k]
     for k in ("range_std_m", "range_std_per_m", "bearing_std_rad", "max_range_m", "fov_rad")
 }
+# The filter settings a worker's job needs (FilterConfig fields of the same names).
+JOB_FILTER_FIELDS = (
+    "association", "gate_accept", "gate_new", "candidate_margin_m", "order", "seed",
+)  # fmt: skip
 # Resampling first: the proposals (Q = P) and their marginal weights, no draw (S = 0). Drawing
 # first: no proposals (Q = 0), the draws (S = P) and their weights at the draw.
 _TRACK_RESULT = {
@@ -252,17 +256,7 @@ SCHEMAS: dict[str, Schema] = {
             "lo": Num(int, lo=0),
             "hi": Num(int, lo=1),
             **_SENSOR_FIELDS,
-            **{
-                k: _FILTER_FIELDS[k]
-                for k in (
-                    "association",
-                    "gate_accept",
-                    "gate_new",
-                    "candidate_margin_m",
-                    "order",
-                    "seed",
-                )
-            },
+            **{k: _FILTER_FIELDS[k] for k in JOB_FILTER_FIELDS},
             "poses": Arr(F8, ("P", 3)),
             "pose_cov": Arr(F8, ("P", 3, 3)),
             "z": Arr(F8, ("Z", 2)),
