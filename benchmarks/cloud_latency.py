@@ -3,6 +3,7 @@
     python -m benchmarks.cloud_latency [--particles 100 500 1000 10000] [--workers 1 2 4]
                                        [--max-time-s 20] [--staleness 0]
                                        [--order resample_first|draw_first]
+                                       [--links direct router] [--repeats 1]
 
 For each particle count the onboard filter (`fastslam.core.filter.step`) is timed frame by frame
 over the first `--max-time-s` seconds of example_webmap; then for each worker count a whole
@@ -14,12 +15,15 @@ answered by the tracker alone):
 - latency p50 / p95, and onboard p50 / p95 of the same frames;
 - overhead p50: latency minus the onboard time of the same frame (serialisation, transport,
   the mapper's slices and the job round trips);
-- the parts: workers (the slowest shard's compute), tracker (frame in to pose out) and
+- the parts: workers (the slowest shard's compute), slices (the tracker's wait for the
+  mapper's slices: a round trip and the mapper's work), tracker (frame in to pose out) and
   transport (latency minus tracker).
 A second table gives the CPU each process used per frame (from /proc, from the moment every
 service was ready to the end of the robot's run: `fastslam.apps.demo.run(measure_cpu=True)`),
 and the serial fraction: the tracker's and the mapper's share of the CPU of the tracker,
 mapper and workers (the router's is shown apart).
+`--links`: the services linked directly (the default) and/or through the router
+(`--via-router`), each cloud run `--repeats` times, alternately.
 """
 
 from __future__ import annotations
@@ -76,6 +80,8 @@ def main() -> None:
     parser.add_argument(
         "--order", choices=("resample_first", "draw_first"), default="resample_first"
     )
+    parser.add_argument("--links", choices=("direct", "router"), nargs="+", default=["direct"])
+    parser.add_argument("--repeats", type=int, default=1)
     args = parser.parse_args()
 
     recording = simulate(load_scenario(SCENARIO), args.seed, max_time_s=args.max_time_s)
@@ -85,16 +91,18 @@ def main() -> None:
         f"observations; staleness {args.staleness}; order {args.order}; times in ms\n"
     )
     print(
-        "| P | workers | obs p50 | obs p95 | onboard obs p50 | onboard obs p95 | overhead p50 "
-        "| workers p50 | tracker p50 | transport p50 | predict-only p50 | onboard predict p50 |"
+        "| P | workers | links | obs p50 | obs p95 | onboard obs p50 | onboard obs p95 "
+        "| overhead p50 | workers p50 | slices p50 | slices p95 | tracker p50 | transport p50 "
+        "| predict-only p50 | onboard predict p50 |"
     )
-    print("|---:" * 12 + "|")
+    print("|---:|---:|---" + "|---:" * 12 + "|")
     cpu_rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for p in args.particles:
             onboard = onboard_times(recording, p, args.seed, args.order)
-            for w in args.workers:
-                out = Path(tmp) / f"p{p}_w{w}"
+            runs = [(w, k) for w in args.workers for _ in range(args.repeats) for k in args.links]
+            for i, (w, links) in enumerate(runs):
+                out = Path(tmp) / f"p{p}_w{w}_{i}"
                 demo.run(
                     scenario=SCENARIO,
                     workers=w,
@@ -105,31 +113,33 @@ def main() -> None:
                     max_time_s=args.max_time_s,
                     tracker_args=["--order", args.order],
                     measure_cpu=True,
+                    via_router=links == "router",
                 )
                 cpu = json.loads((out / "cpu.json").read_text())["cpu_s"]
-                cpu_rows.append((p, w, cpu))
+                cpu_rows.append((p, w, links, cpu))
                 lat = read_latency(out / "latency.csv")
                 o = lat["observations"] > 0
                 overhead = lat["latency_s"][o] - onboard[o]
                 print(
-                    f"| {p:,} | {w} | {ms(lat['latency_s'][o], 50):.2f} | "
+                    f"| {p:,} | {w} | {links} | {ms(lat['latency_s'][o], 50):.2f} | "
                     f"{ms(lat['latency_s'][o], 95):.2f} | {ms(onboard[o], 50):.2f} | "
                     f"{ms(onboard[o], 95):.2f} | {ms(overhead, 50):.2f} | "
-                    f"{ms(lat['workers_s'][o], 50):.2f} | {ms(lat['compute_s'][o], 50):.2f} | "
+                    f"{ms(lat['workers_s'][o], 50):.2f} | {ms(lat['map_wait_s'][o], 50):.2f} | "
+                    f"{ms(lat['map_wait_s'][o], 95):.2f} | {ms(lat['compute_s'][o], 50):.2f} | "
                     f"{ms(lat['transport_s'][o], 50):.2f} | {ms(lat['latency_s'][~o], 50):.2f} | "
                     f"{ms(onboard[~o], 50):.2f} |",
                     flush=True,
                 )
     frames = len(recording.frames)
     print(f"\nCPU per frame, ms (over all {frames} frames, {obs.sum()} with observations)\n")
-    print("| P | workers | tracker | mapper | workers (sum) | router | serial fraction |")
-    print("|---:" * 7 + "|")
-    for p, w, cpu in cpu_rows:
+    print("| P | workers | links | tracker | mapper | workers (sum) | router | serial fraction |")
+    print("|---:|---:|---" + "|---:" * 5 + "|")
+    for p, w, links, cpu in cpu_rows:
         per = {k: v / frames * 1e3 for k, v in cpu.items()}
         work = sum(v for k, v in per.items() if k.startswith("worker"))
         serial = per["tracker"] + per["mapper"]
         print(
-            f"| {p:,} | {w} | {per['tracker']:.2f} | {per['mapper']:.2f} | {work:.2f} | "
+            f"| {p:,} | {w} | {links} | {per['tracker']:.2f} | {per['mapper']:.2f} | {work:.2f} | "
             f"{per['router']:.2f} | {serial / (serial + work):.2f} |"
         )
 

@@ -9,8 +9,9 @@ The parts, measured in this run:
   of the result, the worker's decode of the job, and its compute (which ends with the result's
   encode), on a real job: the filter's state after 30 s of example_webmap (seed 1) and its next
   observation frame, sharded as the tracker shards it;
-- the transport: a Zenoh `get` between two processes through a router on loopback, timed
-  over request and reply sizes, fitted as t0 + bytes / bandwidth;
+- the transport: a Zenoh `get` between two service sessions on loopback (peers linked
+  directly, as the tracker and the workers are), timed over request and reply sizes,
+  fitted as t0 + bytes / bandwidth;
 - the rest of an observation step (robot to tracker and back, the prediction, the mapper's
   slices, the conclusion, the pose): a whole cloud (`fastslam demo`) with one worker, its
   observation steps' latency p50 minus the model's job round trip for one shard.
@@ -28,6 +29,7 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -92,9 +94,9 @@ def shard_parts(particles: int, order: str, shards: list[int]) -> dict[int, dict
 
 def echo(connect: str) -> None:
     """A queryable answering each query with as many bytes as its payload's first 8 say."""
-    from fastslam.net.transport import open_client
+    from fastslam.net.transport import open_service
 
-    session = open_client(connect)
+    session = open_service(connect)
 
     def answer(query):
         size = int.from_bytes(query.payload.to_bytes()[:8], "little")
@@ -109,12 +111,18 @@ def echo(connect: str) -> None:
 
 def transport_fit(sizes: list[int]) -> tuple[float, float]:
     """(t0 seconds, bytes per second) of a get with request and reply of the given total
-    size, split evenly, between two processes through a router on loopback."""
+    size, split evenly, between two service sessions on loopback (peers linked directly, as
+    the tracker and the workers are)."""
     from benchmarks.loopback import peer, router
-    from fastslam.net.transport import open_client
+    from fastslam.net.transport import open_service
 
     with router() as endpoint, peer("benchmarks.scaling", "--echo", endpoint):
-        session = open_client(endpoint)
+        session = open_service(endpoint)
+        warm = (8).to_bytes(8, "little")
+        deadline = time.monotonic() + 10.0
+        while not any(r.ok is not None for r in session.get(ECHO_KEY, payload=warm, timeout=1.0)):
+            if time.monotonic() > deadline:  # the echo's queryable never became reachable
+                raise TimeoutError("no echo")
         times = []
         for size in sizes:
             payload = (size // 2).to_bytes(8, "little") + bytes(max(size // 2 - 8, 0))

@@ -1,14 +1,17 @@
-"""The floor under a frame without observations: a put / subscribe ping-pong between two
-Python processes through a Zenoh router on loopback, the way the robot and the tracker talk
-(issue 12's target for such frames is 0.6 ms or less at the robot).
+"""The floor under a message round trip: a put / subscribe ping-pong between two Python
+processes on loopback, the way the robot and the tracker talk (issue 12's target for a frame
+without observations is 0.6 ms or less at the robot), and the way two services talk.
 
     python -m benchmarks.transport_floor [--pings 2000] [--bytes 200]
 
-The echo process answers each ping by a put on the reply key, either straight from Zenoh's
-callback, or (as our services do: callbacks must not block or call Zenoh) from a thread that
-takes the ping from a queue. The pinging process puts, and waits on an event that its
-subscriber's callback sets. Both publishers use congestion control BLOCK and express, as the
-robot's frames and the tracker's poses do. p50 and p95 of the round trip, in ms.
+Three paths: both processes clients of a router (everything through it); a client (the
+robot) and a service's peer session (`fastslam.net.transport.service_config`), through the
+router as a robot and the tracker; two peer sessions, linked directly as the cloud's services
+are. The echo process answers each ping by a put on the reply key, either straight from
+Zenoh's callback, or (as our services do: callbacks must not block or call Zenoh) from a
+thread that takes the ping from a queue. The pinging process puts, and waits on an event that
+its subscriber's callback sets. Both publishers use congestion control BLOCK and express, as
+the robot's frames and the tracker's poses do. p50 and p95 of the round trip, in ms.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ import numpy as np
 import zenoh
 
 from benchmarks.loopback import peer, router
-from fastslam.net.transport import open_client
+from fastslam.net.transport import open_client, open_service
 
 PING, PONG = "bench/floor/ping", "bench/floor/pong"
 
@@ -34,8 +37,12 @@ def publisher(session: zenoh.Session, key: str):
     )
 
 
-def echo(connect: str, handoff: bool) -> None:
-    session = open_client(connect)
+def session_for(connect: str, peer: bool) -> zenoh.Session:
+    return open_service(connect) if peer else open_client(connect)
+
+
+def echo(connect: str, handoff: bool, peer: bool) -> None:
+    session = session_for(connect, peer)
     pong = publisher(session, PONG)
     inbox: queue.Queue = queue.Queue()
 
@@ -59,22 +66,30 @@ def echo(connect: str, handoff: bool) -> None:
     session.close()
 
 
-def ping_pong(connect: str, handoff: bool, pings: int, size: int) -> np.ndarray:
-    echo_args = ["--handoff"] if handoff else []
+WARM_UP = 50  # pings that set up the routes (and the direct link), not timed
+
+
+def ping_pong(
+    connect: str, handoff: bool, pings: int, size: int, peers: tuple[bool, bool]
+) -> np.ndarray:
+    """Round trips, seconds; `peers`: whether the pinging and the echoing process are peers."""
+    echo_args = ["--handoff"] * handoff + ["--peer"] * peers[1]
     with peer("benchmarks.transport_floor", "--echo", connect, *echo_args):
-        session = open_client(connect)
+        session = session_for(connect, peers[0])
         got = threading.Event()
         sub = session.declare_subscriber(PONG, lambda sample: got.set())
         ping = publisher(session, PING)
         payload = bytes(size)
         times = []
-        for i in range(pings + 50):
+        for i in range(pings + WARM_UP):
             got.clear()
             start = time.perf_counter()
             ping.put(payload)
-            if not got.wait(5.0):
-                raise TimeoutError("no pong")
-            if i >= 50:  # the first ones set up the routes
+            if not got.wait(5.0 if i >= WARM_UP else 0.5):
+                if i >= WARM_UP:
+                    raise TimeoutError("no pong")
+                continue  # a ping lost while the routes are set up
+            if i >= WARM_UP:
                 times.append(time.perf_counter() - start)
         sub.undeclare()
         session.close()
@@ -87,18 +102,26 @@ def main() -> None:
     parser.add_argument("--bytes", type=int, default=200)
     parser.add_argument("--echo", metavar="ENDPOINT", help=argparse.SUPPRESS)
     parser.add_argument("--handoff", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--peer", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.echo:
-        echo(args.echo, args.handoff)
+        echo(args.echo, args.handoff, args.peer)
         return
+    paths = {
+        "client - router - client": (False, False),
+        "robot (client) - router - service (peer)": (False, True),
+        "service - service (peers, direct)": (True, True),
+    }
     with router() as endpoint:
-        print(f"{args.pings} pings of {args.bytes} bytes through a router on loopback, ms\n")
-        print("| echo answers | p50 | p95 |")
-        print("|---|---:|---:|")
-        for handoff in (False, True):
-            t = ping_pong(endpoint, handoff, args.pings, args.bytes) * 1e3
-            how = "from a thread, through a queue" if handoff else "from Zenoh's callback"
-            print(f"| {how} | {np.percentile(t, 50):.3f} | {np.percentile(t, 95):.3f} |")
+        print(f"{args.pings} pings of {args.bytes} bytes on loopback, ms\n")
+        print("| path | echo answers | p50 | p95 |")
+        print("|---|---|---:|---:|")
+        for path, peers in paths.items():
+            for handoff in (False, True):
+                t = ping_pong(endpoint, handoff, args.pings, args.bytes, peers) * 1e3
+                how = "from a thread, through a queue" if handoff else "from Zenoh's callback"
+                p50, p95 = np.percentile(t, 50), np.percentile(t, 95)
+                print(f"| {path} | {how} | {p50:.3f} | {p95:.3f} |")
 
 
 if __name__ == "__main__":

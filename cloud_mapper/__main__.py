@@ -7,8 +7,8 @@ import threading
 from pathlib import Path
 
 from fastslam.apps.service_args import (
-    add_connection_arguments,
     add_rerun_arguments,
+    add_service_arguments,
     open_rerun,
     setup_logging,
 )
@@ -16,7 +16,7 @@ from fastslam.net.transport import stop_on_signals
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_connection_arguments(parser)
+    add_service_arguments(parser)
     add_rerun_arguments(parser)
     parser.add_argument(
         "--apply-delay-s",
@@ -53,6 +53,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             viz=viz,
             maps_dir=args.maps_dir,
             service_id=args.id,
+            direct=not args.via_router,
         )
     if viz is not None:
         viz.close()

@@ -31,7 +31,7 @@ from fastslam.core.warmup import warm_up
 from fastslam.net import keys, wire
 from fastslam.net.membership import Membership
 from fastslam.net.messages import record_from, slices_fields
-from fastslam.net.transport import Counters, Inbox, answer_queries, open_client, payload_bytes
+from fastslam.net.transport import Counters, Inbox, answer_queries, open_service, payload_bytes
 
 log = logging.getLogger("cloud_mapper")
 
@@ -342,13 +342,14 @@ def run(
     apply_delay_s: float = 0.0,
     viz=None,
     maps_dir: Path | None = None,
+    direct: bool = True,
 ) -> MapperStats:
     """Serve every robot's maps until `stop` is set. `apply_delay_s` delays each record's
     application, standing for a slower mapper (the staleness study); `maps_dir` holds the
     prior maps that robots may name."""
     stop = stop or threading.Event()
     warm_up()  # compiled kernels ready before this service says it is
-    session = open_client(connect, config_file)
+    session = open_service(connect, config_file, direct)
     service_id = service_id or f"m{uuid.uuid4().hex[:8]}"
     members = Membership(session, "mapper", service_id)
     mapper = Mapper(session, stop, apply_delay_s, viz, maps_dir, members)

@@ -8,9 +8,9 @@ import threading
 from pathlib import Path
 
 from fastslam.apps.service_args import (
-    add_connection_arguments,
     add_gate_arguments,
     add_rerun_arguments,
+    add_service_arguments,
     gate_overrides,
     open_rerun,
     setup_logging,
@@ -19,7 +19,7 @@ from fastslam.net.transport import stop_on_signals
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_connection_arguments(parser)
+    add_service_arguments(parser)
     add_rerun_arguments(parser)
     parser.add_argument("--particles", type=int, default=100, help="number of particles")
     parser.add_argument("--seed", type=int, default=0, help="filter random seed")
@@ -110,6 +110,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             fsync=args.fsync,
             max_load=args.max_load,
             max_burst_s=args.max_burst_ms / 1e3,
+            direct=not args.via_router,
         )
     if viz is not None:
         viz.close()

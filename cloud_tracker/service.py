@@ -43,7 +43,7 @@ from fastslam.net.transport import (
     Counters,
     Inbox,
     Refused,
-    open_client,
+    open_service,
     payload_bytes,
     reject,
     reply,
@@ -641,6 +641,7 @@ def run(
     fsync: bool = False,
     max_load: float = 0.7,
     max_burst_s: float = 0.04,
+    direct: bool = True,
 ) -> TrackerStats:
     """Track every robot that says hello, until `stop` is set. `viz`: a
     fastslam.apps.viz.BackgroundLog to show the particles in Rerun. `state_dir`: journal every
@@ -654,7 +655,7 @@ def run(
     cfg = cfg or FilterConfig()
     stop = stop or threading.Event()
     warm_up()  # compiled kernels ready before this service says it is
-    session = open_client(connect, config_file)
+    session = open_service(connect, config_file, direct)
     service_id = service_id or f"t{uuid.uuid4().hex[:8]}"
     members = Membership(session, "tracker", service_id)
     tracker = Tracker(

@@ -5,12 +5,12 @@ from __future__ import annotations
 import argparse
 import threading
 
-from fastslam.apps.service_args import add_connection_arguments, setup_logging
+from fastslam.apps.service_args import add_service_arguments, setup_logging
 from fastslam.net.transport import stop_on_signals
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_connection_arguments(parser)
+    add_service_arguments(parser)
     parser.add_argument("--id", default=None, help="worker id (default: random)")
 
 
@@ -19,7 +19,7 @@ def handle(args: argparse.Namespace) -> int:
 
     setup_logging(args.verbose)
     with stop_on_signals(threading.Event()) as stop:
-        run(args.connect, args.id, stop, args.config)
+        run(args.connect, args.id, stop, args.config, direct=not args.via_router)
     return 0
 
 

@@ -23,7 +23,7 @@ from fastslam.core.tracking import sample_particles, track_particles
 from fastslam.core.warmup import warm_up
 from fastslam.net import keys, wire
 from fastslam.net.messages import check_rows, result_fields, slices_from
-from fastslam.net.transport import Counters, Inbox, answer_queries, open_client, payload_bytes
+from fastslam.net.transport import Counters, Inbox, answer_queries, open_service, payload_bytes
 
 log = logging.getLogger("particle_workers")
 
@@ -69,6 +69,7 @@ def run(
     worker_id: str | None = None,
     stop: threading.Event | None = None,
     config_file=None,
+    direct: bool = True,
 ) -> WorkerStats:
     """Serve jobs on `fastslam/workers/<id>/job` and hold the liveliness token
     `fastslam/workers/<id>` until `stop` is set."""
@@ -77,7 +78,7 @@ def run(
     counters = Counters()
     inbox = Inbox()
     warm_up()  # compiled kernels ready before this service says it is
-    session = open_client(connect, config_file)
+    session = open_service(connect, config_file, direct)
     jobs = [0]
 
     def serve(query, key: str) -> bytes:

@@ -49,13 +49,18 @@ def table_rows(text: str, first: str) -> list[list[str]]:
 def test_cloud_latency_reports_latency_and_cpu_per_process():
     out = run_benchmark(
         "benchmarks.cloud_latency", "--particles", "30", "--workers", "1", "--max-time-s", "4",
-        "--order", "draw_first",
+        "--order", "draw_first", "--links", "direct", "router",
     )  # fmt: skip
-    latency, cpu = table_rows(out, "30")
-    assert len(latency) == 12 and float(latency[2]) > float(latency[4]) > 0  # cloud > onboard
-    tracker, mapper, workers, router, serial = map(float, cpu[2:])
-    assert min(tracker, mapper, workers, router) > 0  # every service worked during the run
-    assert 0 < serial < 1 and abs(serial - (tracker + mapper) / (tracker + mapper + workers)) < 0.01
+    rows = table_rows(out, "30")
+    latency, cpu = rows[:2], rows[2:]
+    assert [r[2] for r in latency] == [r[2] for r in cpu] == ["direct", "router"]
+    for row in latency:
+        assert len(row) == 15 and float(row[3]) > float(row[5]) > 0  # cloud > onboard
+    for row in cpu:
+        tracker, mapper, workers, router, serial = map(float, row[3:])
+        assert min(tracker, mapper, workers, router) > 0  # every service worked in the run
+        assert 0 < serial < 1
+        assert abs(serial - (tracker + mapper) / (tracker + mapper + workers)) < 0.01
 
 
 def test_the_scaling_model_matches_its_one_worker_run():

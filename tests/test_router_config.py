@@ -22,7 +22,7 @@ import pytest
 import zenoh
 
 from fastslam.apps.demo import free_port
-from fastslam.net.transport import client_config, router_config
+from fastslam.net.transport import client_config, direct_listen, router_config, service_config
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "router_config"
@@ -137,7 +137,9 @@ def test_every_config_file_parses(name):
     assert mode == ("client" if name.startswith("client") else "router")
     scouting = json.loads(cfg.get_json("scouting"))
     assert scouting["multicast"]["enabled"] is False
-    assert scouting["gossip"]["enabled"] is False
+    # The open routers tell the services where the others are (they link up directly); the
+    # secured ones do not: their clients exchange everything through them, under their rules.
+    assert scouting["gossip"]["enabled"] is (name in ("loopback.json5", "multi_machine.json5"))
     if mode == "client":
         assert json.loads(cfg.get_json("connect/timeout_ms")) == -1
         assert len(json.loads(cfg.get_json("connect/endpoints"))) == 1
@@ -289,3 +291,48 @@ def test_router_command_serves_clients_and_stops_on_sigint(config):
         host, port = listen.removeprefix("tcp/").rsplit(":", 1)
         with socket.socket() as s:
             assert s.connect_ex((host, int(port))) != 0
+
+
+def wait_for_peer(session: zenoh.Session, other: zenoh.Session) -> None:
+    deadline = time.monotonic() + WAIT_S
+    while str(other.info.zid()) not in {str(z) for z in session.info.peers_zid()}:
+        assert time.monotonic() < deadline, "the services did not link up directly"
+        time.sleep(0.02)
+
+
+def test_services_link_up_directly_and_robots_stay_clients():
+    """Two service sessions learn of each other from the router and link up: they still
+    exchange samples and queries after the router is gone, which only a direct link can do;
+    a robot's session is the router's client and reaches them through it."""
+    ep = endpoint()
+    router = zenoh.open(router_config(ep))
+    with opened(service_config(ep)) as tracker, opened(service_config(ep)) as mapper:
+        wait_for_peer(tracker, mapper)
+        wait_for_peer(mapper, tracker)
+        with opened(bounded(client_config(ep))) as robot:
+            assert json.loads(client_config(ep).get_json("mode")) == "client"
+            inbox: queue.Queue = queue.Queue()
+            held = [samples_into(tracker, "fastslam/*/frame", inbox)]
+            assert put_until_received(robot, "fastslam/r1/frame", inbox)[-1] == "fastslam/r1/frame"
+            held.clear()
+        router.close()
+        inbox = queue.Queue()
+        held = [
+            samples_into(mapper, "fastslam/*/frame", inbox),
+            echo_queryable(mapper, "fastslam/*/map"),
+        ]
+        assert put_until_received(tracker, "fastslam/r1/frame", inbox)[-1] == "fastslam/r1/frame"
+        assert get_until_answered(tracker, "fastslam/r1/map") == b"echo:fastslam/r1/map"
+        held.clear()
+
+
+def test_service_sessions_via_the_router_or_a_file_are_what_they_say():
+    ep = endpoint()
+    assert json.loads(service_config(ep).get_json("mode")) == "peer"
+    assert json.loads(service_config(ep).get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]
+    assert json.loads(service_config(ep, direct=False).get_json("mode")) == "client"
+    secured = service_config(ep, CONFIGS / "client_secured.json5")
+    assert json.loads(secured.get_json("mode")) == "client"
+    assert direct_listen("tcp/localhost:7447") == "tcp/127.0.0.1:0"
+    assert direct_listen("tcp/[::1]:7447") == "tcp/127.0.0.1:0"
+    assert direct_listen("tcp/192.168.1.10:7447") == "tcp/0.0.0.0:0"

@@ -268,6 +268,7 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 rerun=demo_rerun_target(args, parser),
                 prior_map=args.prior_map,
                 ros2=args.ros2,
+                via_router=args.via_router,
             )
     except (RuntimeError, TimeoutError) as exc:
         print(f"demo failed: {exc}", file=sys.stderr)
@@ -413,6 +414,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_filter_arguments(demo)
     demo.add_argument("--workers", type=int, default=2, help="particle workers (default 2)")
     demo.add_argument("--staleness", type=int, default=0, help="tracker staleness K")
+    demo.add_argument(
+        "--via-router",
+        action="store_true",
+        help="the services send everything through the router (default: they link up directly)",
+    )
     demo.add_argument(
         "--realtime-factor",
         type=float,

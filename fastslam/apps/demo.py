@@ -81,12 +81,14 @@ class Cloud:
         rerun_args=lambda name: [],
         maps_dir: Path | None = None,
         tracker_args: list[str] | None = None,
+        via_router: bool = False,
     ) -> None:
         """A router on loopback `port`, then the mapper (with the prior maps in `maps_dir`),
-        the tracker and `workers` particle workers connected to it. `rerun_args(name)`: extra
-        options for the mapper and the tracker (fastslam demo's Rerun recording)."""
+        the tracker and `workers` particle workers connected to it (linked directly, or
+        `via_router`). `rerun_args(name)`: extra options for the mapper and the tracker
+        (fastslam demo's Rerun recording)."""
         endpoint = f"tcp/127.0.0.1:{port}"
-        conn = ["--connect", endpoint]
+        conn = ["--connect", endpoint, *(["--via-router"] if via_router else [])]
         router = self.start("router", ["fastslam", "router", "--listen", endpoint], log_dir)
         wait_for_port(port, 15.0, router)
         self.start(
@@ -175,6 +177,7 @@ def run(
     prior_map: Path | None = None,
     ros2: bool = False,
     measure_cpu: bool = False,
+    via_router: bool = False,
 ) -> dict:
     """Run the demo; returns the robot's metrics (also in `out/metrics.json`). `rerun`: a
     fastslam.apps.viz.RerunTarget (save: a directory), or None. `prior_map`: the robot's
@@ -182,7 +185,8 @@ def run(
     `ros2`: the robot is the replaying ROS 2 robot (ros2_adapter.robot), served by the
     adapter (ros2_adapter), which are the cloud's robot side for it. `measure_cpu`: the robot
     starts once the services are ready, and `out/cpu.json` gets the CPU seconds each service
-    used from then until the robot's run ended (`{"cpu_s": {name: seconds}}`)."""
+    used from then until the robot's run ended (`{"cpu_s": {name: seconds}}`). `via_router`:
+    the services exchange everything through the router instead of linking up directly."""
     out = Path(out)
     log_dir = out / "logs"
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -219,6 +223,7 @@ def run(
             rerun_args,
             None if prior_map is None else Path(prior_map).resolve().parent,
             tracker_args,
+            via_router,
         )
         if mrclam is not None:
             source = ["--mrclam", str(mrclam), "--robot", str(robot)]

@@ -22,6 +22,18 @@ def add_connection_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
 
+def add_service_arguments(parser: argparse.ArgumentParser) -> None:
+    """A cloud service's connection: `add_connection_arguments` and whether it links up
+    directly with the other services (fastslam.net.transport.service_config)."""
+    add_connection_arguments(parser)
+    parser.add_argument(
+        "--via-router",
+        action="store_true",
+        help="send everything through the router, no direct links to the other services (for "
+        "hosts that cannot reach one another's ports)",
+    )
+
+
 def setup_logging(verbose: bool) -> None:
     logging.basicConfig(
         level=logging.DEBUG if verbose else logging.INFO,

@@ -27,8 +27,23 @@ from fastslam.net.keys import DEFAULT_ENDPOINT
 
 log = logging.getLogger("fastslam.net.transport")
 
-# Scouting off: the services always name their router (fast open, no stray peers in tests).
+# No multicast: every session names its router (fast open, no stray peers in tests).
 _NO_SCOUTING = {"delay": 0, "multicast": {"enabled": False}, "gossip": {"enabled": False}}
+# The cloud's services are peers that learn of one another from the router (gossip, one hop)
+# and link up directly: their messages then skip the router's hop and its copies.
+_GOSSIP = {
+    "delay": 0,
+    "multicast": {"enabled": False},
+    "gossip": {
+        "enabled": True,
+        "multihop": False,
+        "autoconnect": {"peer": ["router", "peer"]},
+        # One of two peers dials the other: when both do at once, each pair gets two links
+        # and the services' messages were measured no faster than through the router.
+        "autoconnect_strategy": {"peer": {"to_router": "always", "to_peer": "greater-zid"}},
+    },
+}
+_ROUTER_GOSSIP = {"delay": 0, "multicast": {"enabled": False}, "gossip": {"enabled": True}}
 
 
 def client_config(connect: str = DEFAULT_ENDPOINT, config_file: Path | None = None) -> zenoh.Config:
@@ -44,6 +59,34 @@ def client_config(connect: str = DEFAULT_ENDPOINT, config_file: Path | None = No
     return zenoh.Config.from_json5(json.dumps(cfg))
 
 
+def direct_listen(connect: str) -> str:
+    """Where a service takes the other services' direct links: a free port on loopback when
+    its router is on loopback (one machine), else on every interface."""
+    host = connect.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
+    loopback = host in ("localhost", "::1") or host.startswith("127.")
+    return "tcp/127.0.0.1:0" if loopback else "tcp/0.0.0.0:0"
+
+
+def service_config(
+    connect: str = DEFAULT_ENDPOINT, config_file: Path | None = None, direct: bool = True
+) -> zenoh.Config:
+    """A cloud service's session (tracker, mapper, worker). `direct`: a peer that connects to
+    the router at `connect`, waits for it however long it takes, and links up directly with the
+    other services the router tells it of (`direct_listen`); the robots stay clients of the
+    router, under its access rules. Not `direct`, or with `config_file`: `client_config`."""
+    if config_file is not None or not direct:
+        return client_config(connect, config_file)
+    cfg = {
+        "mode": "peer",
+        # A peer's open returns at once unless a failed connect is fatal; with no timeout
+        # it then waits for the router as a client does.
+        "connect": {"endpoints": [connect], "timeout_ms": -1, "exit_on_failure": True},
+        "listen": {"endpoints": [direct_listen(connect)]},
+        "scouting": _GOSSIP,
+    }
+    return zenoh.Config.from_json5(json.dumps(cfg))
+
+
 def router_config(listen: str | None = None, config_file: Path | None = None) -> zenoh.Config:
     """A router's configuration: `config_file` (its `mode` should say router), with `listen`
     replacing its endpoints if given."""
@@ -55,7 +98,7 @@ def router_config(listen: str | None = None, config_file: Path | None = None) ->
     cfg = {
         "mode": "router",
         "listen": {"endpoints": [listen or DEFAULT_ENDPOINT]},
-        "scouting": _NO_SCOUTING,
+        "scouting": _ROUTER_GOSSIP,  # tells the services where to reach one another
     }
     return zenoh.Config.from_json5(json.dumps(cfg))
 
@@ -63,6 +106,15 @@ def router_config(listen: str | None = None, config_file: Path | None = None) ->
 def open_client(connect: str = DEFAULT_ENDPOINT, config_file: Path | None = None) -> zenoh.Session:
     log.info("connecting to %s", config_file or connect)
     return zenoh.open(client_config(connect, config_file))
+
+
+def open_service(
+    connect: str = DEFAULT_ENDPOINT, config_file: Path | None = None, direct: bool = True
+) -> zenoh.Session:
+    """A cloud service's session (`service_config`)."""
+    how = "" if config_file is not None or not direct else ", direct links to the other services"
+    log.info("connecting to %s%s", config_file or connect, how)
+    return zenoh.open(service_config(connect, config_file, direct))
 
 
 @dataclass
