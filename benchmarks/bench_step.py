@@ -2,7 +2,7 @@
 plainly written per-particle reference (tests/reference_fastslam2.py) in the same run.
 
     python -m benchmarks.bench_step [--particles 100 1000 10000 100000] [--reference-max 1000]
-                                    [--order resample_first|draw_first]
+                                    [--order resample_first|draw_first] [--leaf 4]
 
 The filter first runs onboard over the first `--warmup-s` seconds (to build a map), then the
 next observation frames with at least one observation are timed, each from the same starting
@@ -21,6 +21,7 @@ import numpy as np
 from fastslam.core.config import FilterConfig
 from fastslam.core.filter import step
 from fastslam.core.state import initial_state
+from fastslam.core.store import StoreLayout
 from fastslam.sources.scenario import load_scenario
 from fastslam.sources.simulator import simulate
 from tests.reference_fastslam2 import RefParticle, reference_step
@@ -59,7 +60,11 @@ def main() -> None:
     parser.add_argument(
         "--order", choices=("resample_first", "draw_first"), default="resample_first"
     )
+    parser.add_argument(
+        "--leaf", type=int, default=StoreLayout().leaf, help="landmarks per leaf of the store"
+    )
     args = parser.parse_args()
+    layout = StoreLayout(leaf=args.leaf)
 
     scenario = load_scenario(SCENARIO)
     recording = simulate(scenario, seed=1)
@@ -68,13 +73,14 @@ def main() -> None:
     timed = [f for f in recording.frames[len(warm) :] if len(f.z)][: args.frames]
     print(
         f"# {len(timed)} observation frames, {np.mean([len(f.z) for f in timed]):.2f} "
-        f"observations each, after {args.warmup_s:.0f} s of warm-up; order {args.order}"
+        f"observations each, after {args.warmup_s:.0f} s of warm-up; order {args.order}; "
+        f"leaves of {args.leaf}"
     )
     print("| particles | core ms/step | reference ms/step | ratio | predict-only ms/step |")
     print("|---:|---:|---:|---:|---:|")
     for p in args.particles:
         cfg = FilterConfig(particles=p, seed=1, order=args.order)
-        state = initial_state(robot, cfg)
+        state = initial_state(robot, cfg, layout=layout)
         for f in warm:
             state, _ = step(state, f, robot, cfg)
         # Time each observation frame from the state just before it (predict-only frames in

@@ -1,7 +1,7 @@
 """Maps that scale (issue 11): the observation step, the mapper's record application, the
 candidate search and the store's memory against the number of landmarks M and particles P.
 
-    python -m benchmarks.large_map [--quick]
+    python -m benchmarks.large_map [--quick] [--leaves 4 16]
 
 Worlds are made by `fastslam scenario`'s generator (fastslam.sources.worldgen): the paper's
 5.6 km² with 100,000 landmarks, Bailey's vehicle and 30 m half-disc sensor (about 25
@@ -36,6 +36,7 @@ from fastslam.core.filter import step
 from fastslam.core.mapping import apply_record, candidates, known_slices
 from fastslam.core.motion import predict
 from fastslam.core.state import PriorMap, initial_state
+from fastslam.core.store import StoreLayout
 from fastslam.core.tracking import conclude, track_particles
 from fastslam.core.warmup import warm_up
 from fastslam.evaluation.outputs import write_json, write_map_json
@@ -72,11 +73,11 @@ def padded(prior: PriorMap, m: int) -> PriorMap:
     return PriorMap(ids, means, covs)
 
 
-def run_steps(recording, cfg: FilterConfig, prior: PriorMap, skip_s: float = 1.0):
+def run_steps(recording, cfg: FilterConfig, prior: PriorMap, skip_s: float = 1.0, layout=None):
     """Median ms of the observation steps and of the mapper's record application, and the
-    state at the end."""
+    state at the end (its store of `layout`, default StoreLayout())."""
     robot = recording.robot
-    state = initial_state(robot, cfg, prior)
+    state = initial_state(robot, cfg, prior, layout)
     steps, applies = [], []
     for frame in recording.frames:
         if frame.z.shape[0] and frame.t_s > skip_s:
@@ -141,6 +142,13 @@ def main() -> None:
     parser.add_argument(
         "--repeats", type=int, default=3, help="runs of each size, interleaved (medians)"
     )
+    parser.add_argument(
+        "--leaves",
+        type=int,
+        nargs="+",
+        default=[StoreLayout().leaf],
+        help="landmarks per leaf of the store: the known-association table for each",
+    )
     args = parser.parse_args()
     seconds = args.seconds or (6.0 if args.quick else 20.0)
     big_p = 1000 if args.quick else 10_000
@@ -160,28 +168,31 @@ def main() -> None:
         f"Median over {args.repeats} interleaved runs of each run's median (and the runs' range).\n"
     )
     print(
-        "| P | M | tree depth | step ms | (range) | mapper apply ms | (range) "
+        "| P | leaf | M | tree depth | step ms | (range) | mapper apply ms | (range) "
         "| private bytes / particle |"
     )
-    print("|---:|---:|---:|---:|---|---:|---|---:|")
+    print("|---:|---:|---:|---:|---:|---|---:|---|---:|")
     sizes = (1_000, 10_000, 100_000, 1_000_000)
     for p in (1000, big_p) if big_p != 1000 else (1000,):
-        got: dict[int, list] = {m: [] for m in sizes}
+        got: dict[tuple[int, int], list] = {(b, m): [] for b in args.leaves for m in sizes}
         for _ in range(args.repeats):
-            for m in sizes:  # interleaved: a slow spell of the machine hits every size
-                cfg = FilterConfig(particles=p, seed=0)
-                got[m].append(run_steps(recording, cfg, padded(local_prior, m)))
-        for m in sizes:
-            steps = [g[0] for g in got[m]]
-            applies = [g[1] for g in got[m]]
-            end = got[m][-1][2].landmarks
-            per = end.stats().private_bytes_per_particle
-            print(
-                f"| {p:,} | {m:,} | {end.depth} | {statistics.median(steps):.1f} | "
-                f"{min(steps):.1f}-{max(steps):.1f} | {statistics.median(applies):.1f} | "
-                f"{min(applies):.1f}-{max(applies):.1f} | {per:,.0f} |",
-                flush=True,
-            )
+            for b in args.leaves:
+                for m in sizes:  # interleaved: a slow spell of the machine hits every size
+                    cfg = FilterConfig(particles=p, seed=0)
+                    layout = StoreLayout(leaf=b)
+                    got[b, m].append(run_steps(recording, cfg, padded(local_prior, m), 1.0, layout))
+        for b in args.leaves:
+            for m in sizes:
+                steps = [g[0] for g in got[b, m]]
+                applies = [g[1] for g in got[b, m]]
+                end = got[b, m][-1][2].landmarks
+                per = end.stats().private_bytes_per_particle
+                print(
+                    f"| {p:,} | {b} | {m:,} | {end.depth} | {statistics.median(steps):.1f} | "
+                    f"{min(steps):.1f}-{max(steps):.1f} | {statistics.median(applies):.1f} | "
+                    f"{min(applies):.1f}-{max(applies):.1f} | {per:,.0f} |",
+                    flush=True,
+                )
 
     print("\n## Unknown association: candidate search and step against M (P = 1,000)\n")
     print("| M | candidate search ms | (range) | step ms | (range) |")

@@ -154,7 +154,8 @@ def test_every_particle_shares_the_prior_stored_once():
     prior = true_prior(recording)
     state = initial_state(recording.robot, FilterConfig(particles=1000), prior)
     stats = state.landmarks.stats()
-    assert stats.leaves == 3  # 35 landmarks in blocks of 16, not 35 x 1000
+    leaf = state.landmarks.layout.leaf
+    assert stats.leaves == -(-35 // leaf)  # 35 landmarks in blocks, once, not 35 x 1000
     assert stats.bytes_per_particle < 100
 
 

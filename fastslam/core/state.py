@@ -100,12 +100,15 @@ def prior_maps(
 
 
 def initial_state(
-    robot: RobotModel, cfg: FilterConfig, prior: PriorMap | None = None
+    robot: RobotModel,
+    cfg: FilterConfig,
+    prior: PriorMap | None = None,
+    layout: StoreLayout | None = None,
 ) -> ParticleState:
     """Every particle at the known initial pose, zero covariance, equal weight, and the same
-    map: none, or `prior`."""
+    map: none, or `prior` (in a store of `layout`, default `StoreLayout()`)."""
     p = cfg.particles
-    landmarks, ids = prior_maps(prior, cfg)
+    landmarks, ids = prior_maps(prior, cfg, layout)
     return ParticleState(
         poses=np.tile(np.asarray(robot.initial_pose, dtype=np.float64), (p, 1)),
         pose_cov=np.zeros((p, 3, 3)),

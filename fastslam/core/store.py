@@ -45,7 +45,7 @@ class StoreLayout:
     """`leaf`: landmarks per leaf block (B); `fanout`: children per node (F). Powers of two,
     so that a slot's path is bit fields of it."""
 
-    leaf: int = 16
+    leaf: int = 4  # a write copies whole leaves: small ones cost less (docs/ARCHITECTURE.md)
     fanout: int = 64
 
     def __post_init__(self) -> None:
