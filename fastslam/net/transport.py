@@ -27,7 +27,7 @@ from fastslam.net.keys import DEFAULT_ENDPOINT
 
 log = logging.getLogger("fastslam.net.transport")
 
-# No multicast: every session names its router (fast open, no stray peers in tests).
+# Clients discover nothing: they name their router (fast open, no stray peers in tests).
 _NO_SCOUTING = {"delay": 0, "multicast": {"enabled": False}, "gossip": {"enabled": False}}
 # The cloud's services are peers that learn of one another from the router (gossip, one hop)
 # and link up directly: their messages then skip the router's hop and its copies.
@@ -112,9 +112,9 @@ def open_service(
     connect: str = DEFAULT_ENDPOINT, config_file: Path | None = None, direct: bool = True
 ) -> zenoh.Session:
     """A cloud service's session (`service_config`)."""
-    how = "" if config_file is not None or not direct else ", direct links to the other services"
-    log.info("connecting to %s%s", config_file or connect, how)
-    return zenoh.open(service_config(connect, config_file, direct))
+    cfg = service_config(connect, config_file, direct)
+    log.info("connecting to %s as a %s", config_file or connect, json.loads(cfg.get_json("mode")))
+    return zenoh.open(cfg)
 
 
 @dataclass
