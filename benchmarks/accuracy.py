@@ -8,9 +8,11 @@ Each webmap run simulates the world with seed s and filters it with seed s (two 
 streams); one line per run, then the mean, median and standard deviation of the ATE. Victoria
 Park runs unknown association (the data has no identities) with its gates (VICTORIA_FILTER)
 and is scored against GPS: a table row per particle count.
-`--gate-accept`, `--gate-new` and `--existence-miss` override the filter's defaults;
-`--range-std-m`, `--range-std-per-m` and `--bearing-std-rad` the datasets' sensor noise (the
-range std at range r is range_std_m + range_std_per_m * r); `--order` the step order.
+`--gate-accept`, `--gate-new`, `--existence-miss`, `--unmatched-nis` and
+`--resample-threshold` override the filter's defaults; `--first-seed` starts the filter seeds
+elsewhere (a held-out set); `--range-std-m`, `--range-std-per-m` and `--bearing-std-rad` the
+datasets' sensor noise (the range std at range r is range_std_m + range_std_per_m * r);
+`--order` the step order.
 """
 
 from __future__ import annotations
@@ -40,6 +42,9 @@ def main() -> None:
     parser.add_argument("--max-time-s", type=float, default=None)
     parser.add_argument("--association", choices=("known", "unknown"), default="known")
     parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument(
+        "--first-seed", type=int, default=0, help="filter seeds first..first+seeds-1"
+    )
     parser.add_argument(
         "--order", choices=("resample_first", "draw_first"), default="resample_first"
     )
@@ -87,7 +92,7 @@ def one(args: argparse.Namespace, particles: int) -> None:
             args.dataset or shared / "victoria_park", args.max_time_s, model(VICTORIA_ROBOT_MODEL)
         )
         errors, counts, walls = [], [], []
-        for seed in range(args.seeds):
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
             m = evaluate(run_filter(recording, config(seed), progress=False))
             errors.append(m["fix_rmse_m"])
             counts.append(m["landmarks_mapped"])
@@ -102,7 +107,7 @@ def one(args: argparse.Namespace, particles: int) -> None:
     if args.source == "webmap":
         scenario = load_scenario(ROOT / "tests" / "data" / "example_webmap.json")
         ates = []
-        for seed in range(args.seeds):
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
             m = evaluate(run_filter(simulate(scenario, seed), config(seed), progress=False))
             ates.append(m["ate_rmse_m"])
             print(
@@ -128,7 +133,7 @@ def one(args: argparse.Namespace, particles: int) -> None:
         if args.max_time_s is not None:
             recording = truncate(recording, args.max_time_s)
         ate, aligned, counts = [], [], []
-        for seed in range(args.seeds):
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
             m = evaluate(run_filter(recording, config(seed), progress=False))
             ate.append(m["ate_rmse_m"])
             aligned.append(m["ate_rmse_aligned_m"])

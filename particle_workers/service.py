@@ -51,6 +51,7 @@ def compute(job: wire.Message) -> bytes:
         candidate_margin_m=job["candidate_margin_m"],
         order=job["order"],
         seed=job["seed"],
+        unmatched_nis=wire.filter_arg("unmatched_nis", job["unmatched_nis"]),
     )
     if cfg.order == "draw_first":
         rows = np.arange(job["lo"], job["hi"])

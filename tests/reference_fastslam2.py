@@ -34,7 +34,8 @@ Reading of the specification where it leaves room (see also the notes in the fun
   candidate is accepted but already taken in this frame is then ignored. Ties of
   `nis + log det S` go to the candidate created first. "below gate_accept" is `nis <
   gate_accept`, "exceeds gate_new" is `nis > gate_new`. "new or ignored" in the p0 term
-  includes ambiguous observations (they are ignored).
+  includes ambiguous observations (they are ignored); p0 is the density at NIS
+  `cfg.unmatched_weight_nis` (gate_new unless FilterConfig.unmatched_nis is set).
 - The draw uses np.linalg.cholesky(Pm) literally, so it needs a positive definite Pm. NOTE:
   after a draw Pv = 0, and one prediction gives Pv = Gu Q Gu^T, which has rank <= 2; on two
   consecutive frames with observations Pm is singular and this reference raises LinAlgError
@@ -356,7 +357,7 @@ def proposal(
 
 def log_p0(robot: RobotModel, cfg: FilterConfig, z: np.ndarray) -> float:
     R = obs_cov(robot, z)
-    return -cfg.gate_new / 2.0 - math.log(TWO_PI) - math.log(np.linalg.det(R)) / 2.0
+    return -cfg.unmatched_weight_nis / 2.0 - math.log(TWO_PI) - math.log(np.linalg.det(R)) / 2.0
 
 
 def propose_particle(

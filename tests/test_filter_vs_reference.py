@@ -14,7 +14,10 @@ import pytest
 from fastslam.core.config import FilterConfig
 from fastslam.core.estimate import state_map
 from fastslam.core.filter import step
+from fastslam.core.mapping import map_slices
+from fastslam.core.motion import predict
 from fastslam.core.state import initial_state
+from fastslam.core.tracking import sample_particles, track_particles
 from fastslam.sources.scenario import load_scenario
 from fastslam.sources.simulator import simulate
 from tests.reference_fastslam2 import initial_particles, reference_step
@@ -54,18 +57,20 @@ def assert_same_map(state, ref, association):
 
 
 @pytest.mark.parametrize(
-    ("association", "particles", "threshold", "range_std_per_m", "order"),
+    ("association", "particles", "threshold", "range_std_per_m", "order", "unmatched_nis"),
     [
-        ("known", 16, 0.75, 0.0, "resample_first"),
-        ("known", 9, 0.95, 0.01, "resample_first"),
-        ("unknown", 12, 0.9, 0.0, "resample_first"),
-        ("unknown", 12, 0.9, 0.02, "resample_first"),
-        ("known", 16, 0.75, 0.0, "draw_first"),
-        ("unknown", 12, 0.9, 0.02, "draw_first"),
+        ("known", 16, 0.75, 0.0, "resample_first", None),
+        ("known", 9, 0.95, 0.01, "resample_first", None),
+        ("unknown", 12, 0.9, 0.0, "resample_first", None),
+        ("unknown", 12, 0.9, 0.02, "resample_first", None),
+        ("unknown", 12, 0.9, 0.0, "resample_first", 9.0),
+        ("known", 16, 0.75, 0.0, "draw_first", None),
+        ("unknown", 12, 0.9, 0.02, "draw_first", None),
+        ("unknown", 12, 0.9, 0.02, "draw_first", 9.0),
     ],
 )
 def test_vectorised_step_equals_reference(
-    association, particles, threshold, range_std_per_m, order
+    association, particles, threshold, range_std_per_m, order, unmatched_nis
 ):
     scenario = load_scenario(SCENARIO)
     recording = simulate(scenario, seed=5, max_steps=8 * 45)
@@ -79,6 +84,7 @@ def test_vectorised_step_equals_reference(
         association=association,
         resample_threshold=threshold,
         order=order,
+        unmatched_nis=unmatched_nis,
     )
     state = initial_state(robot, cfg)
     refs = initial_particles(robot, cfg)
@@ -105,3 +111,45 @@ def test_vectorised_step_equals_reference(
     # The comparison covered what it is meant to cover.
     assert resampled >= 3
     assert new_landmarks >= particles
+
+
+@pytest.mark.parametrize("order", ["resample_first", "draw_first"])
+def test_unmatched_weight_moves_each_particle_by_its_unmatched_observations(order):
+    """FilterConfig.unmatched_nis: a particle's frame log-weight rises by (gate_new - N) / 2
+    for each observation it does not associate, and by nothing else (the association, the
+    proposal and the draws are the same)."""
+    recording = simulate(load_scenario(SCENARIO), seed=5, max_steps=8 * 45)
+    robot, frames = recording.robot, recording.frames
+    base = FilterConfig(particles=12, seed=11, association="unknown", order=order)
+    state = initial_state(robot, base)
+    seen = 0
+    for frame in frames:
+        before = state
+        state, _ = step(before, frame, robot, base)
+        if frame.z.shape[0] == 0 or before.lm_count.min() == 0:
+            continue
+        poses, pose_cov = predict(
+            before.poses, before.pose_cov, frame.control, frame.dt_s, robot.motion
+        )
+        slices = map_slices(before, poses, frame.z_ids, robot.sensor, "unknown", 5.0)
+        rows = np.arange(base.particles)
+        out = {}
+        for nis in (None, 9.0):
+            cfg = replace(base, unmatched_nis=nis)
+            if order == "draw_first":
+                out[nis] = sample_particles(
+                    poses, pose_cov, frame.z, slices, robot.sensor, cfg, rows, frame.seq
+                )
+            else:
+                out[nis] = track_particles(poses, pose_cov, frame.z, slices, robot.sensor, cfg)
+        (tracked, assoc), (moved, assoc9) = out[None], out[9.0]
+        np.testing.assert_array_equal(assoc.associated, assoc9.associated)
+        unmatched = (~assoc.associated).sum(axis=1)
+        np.testing.assert_allclose(
+            moved.log_weight - tracked.log_weight,
+            unmatched * (base.gate_new - 9.0) / 2.0,
+            rtol=0,
+            atol=1e-9,
+        )
+        seen += int((unmatched > 0).any() and (unmatched < frame.z.shape[0]).any())
+    assert seen >= 5  # frames where some observations associate and some do not

@@ -27,6 +27,7 @@ from fastslam.net.messages import (
     check_rows,
     frame_fields,
     frame_from,
+    job_fields,
     record_fields,
     record_from,
     result_fields,
@@ -200,6 +201,7 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "candidate_margin_m": 2.5,
             "order": "resample_first",
             "seed": 7,
+            "unmatched_nis": 0.0,
             "poses": rng.normal(size=(P, 3)),
             "pose_cov": _spd(rng, (P,), 3),
             "z": np.array([[2.0, 0.1], [4.5, -0.7], [0.3, 1.2]]),
@@ -392,7 +394,7 @@ def test_wire_layout(kind, nested):
     """The documented layout: v, type, and arrays as {dtype, shape, data} little-endian C order."""
     fields = valid_fields(kind, nested)
     raw = unpacked(kind, nested)
-    assert raw["v"] == WIRE_VERSION == 6
+    assert raw["v"] == WIRE_VERSION == 7
     assert raw["type"] == kind
     for name, spec in SCHEMAS[kind].fields.items():
         if isinstance(spec, Arr):
@@ -512,6 +514,28 @@ def test_candidates_conversion_round_trip():
         got, want = getattr(back, name), getattr(slices, name)
         assert got.dtype == want.dtype and got.shape == want.shape, name
         np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("unmatched_nis", [None, 12.5])
+def test_filter_config_round_trips_with_and_without_its_unmatched_weight(unmatched_nis):
+    """None (the new-landmark gate's p0) travels as 0, in a welcome and in a worker's job."""
+    cfg = FilterConfig(association="unknown", gate_new=30.0, unmatched_nis=unmatched_nis)
+    fields = valid_fields("welcome") | wire.filter_fields(cfg)
+    assert wire.filter_from(decode(encode("welcome", fields), "welcome")) == cfg
+    job = job_fields("robot_1", 3, 0, P, ROBOT.sensor, cfg, *_job_arrays(), _cands(), 2)
+    assert job["unmatched_nis"] == (unmatched_nis or 0.0)
+    back = decode(encode("track_job", job), "track_job")
+    assert wire.filter_arg("unmatched_nis", back["unmatched_nis"]) == unmatched_nis
+
+
+def _job_arrays() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(5)
+    return rng.normal(size=(P, 3)), _spd(rng, (P,), 3), np.array([[2.0, 0.1], [4.5, -0.7]])
+
+
+def _cands() -> Candidates:
+    f = _candidates(np.random.default_rng(3))
+    return Candidates(f["slots"], f["mean"], f["cov"], f["count"])
 
 
 def test_track_job_with_sliced_rows_round_trip():
@@ -636,11 +660,11 @@ def test_not_a_map(raw):
     rejects(raw, ALL_KINDS, "not a map")
 
 
-@pytest.mark.parametrize("version", [0, 1, 5, 7, -1, 2**64 - 1, True, 6.0, "6", None, b"\x06", [6]])
+@pytest.mark.parametrize("version", [0, 1, 6, 8, -1, 2**64 - 1, True, 7.0, "7", None, b"\x07", [7]])
 def test_wrong_version(version):
     raw = unpacked("frame")
     raw["v"] = version
-    rejects(raw, "frame", r"wire version .*speaks 6")
+    rejects(raw, "frame", r"wire version .*speaks 7")
 
 
 def test_missing_version():

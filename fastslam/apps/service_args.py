@@ -171,12 +171,15 @@ def open_rerun(args: argparse.Namespace, parser: argparse.ArgumentParser):
     return BackgroundLog(target, args.recording_id)
 
 
-GATE_OPTIONS = ("gate_accept", "gate_new", "existence_miss")
+GATE_OPTIONS = (
+    "gate_accept", "gate_new", "existence_miss", "unmatched_nis", "resample_threshold",
+)  # fmt: skip
 
 
 def add_gate_arguments(parser: argparse.ArgumentParser) -> None:
-    """The data association's gates and landmark existence (fastslam.core.config.FilterConfig);
-    unset, the filter's defaults, or with --victoria that source's (VICTORIA_FILTER)."""
+    """The data association's gates and weights, landmark existence and the resampling
+    threshold (fastslam.core.config.FilterConfig); unset, the filter's defaults, or with
+    --victoria that source's (VICTORIA_FILTER)."""
     parser.add_argument(
         "--gate-accept", type=float, default=None, help="NIS below which observations associate"
     )
@@ -189,11 +192,23 @@ def add_gate_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="log-odds a landmark in view loses when not seen (0: no pruning)",
     )
+    parser.add_argument(
+        "--unmatched-nis",
+        type=float,
+        default=None,
+        help="NIS at which an observation not associated is weighed (default: --gate-new's)",
+    )
+    parser.add_argument(
+        "--resample-threshold",
+        type=float,
+        default=None,
+        help="resample when the effective sample size falls below this fraction of the particles",
+    )
 
 
 def gate_overrides(args: argparse.Namespace) -> dict[str, float]:
-    """The FilterConfig fields that --gate-accept, --gate-new and --existence-miss set, over the
-    source's defaults (Victoria Park's with --victoria)."""
+    """The FilterConfig fields that the options of `add_gate_arguments` set, over the source's
+    defaults (Victoria Park's with --victoria)."""
     out: dict[str, float] = {}
     if getattr(args, "victoria", None) is not None:
         from fastslam.sources.victoria import VICTORIA_FILTER

@@ -129,6 +129,13 @@ class FilterConfig:
     in between it is ambiguous and ignored. Candidates for unknown association are the
     landmarks predicted within `max_range_m + candidate_margin_m`.
 
+    An observation a particle does not associate (new or ignored) weighs in with the density
+    of a Gaussian innovation at NIS `unmatched_nis` (Montemerlo's p0; None: `gate_new`, p0 both
+    the new-landmark threshold and this weight, as in the FastSLAM 2.0 paper). Below
+    `gate_new`, an observation that fits none of a particle's landmarks costs that particle
+    less against the particles that associate it, so fewer of the hypotheses that have not
+    yet seen a landmark die at once (docs/accuracy.md, Victoria Park).
+
     Landmark existence (unknown association, when `existence_miss` > 0; Montemerlo et al.,
     IJCAI 2003, and Thrun et al., Probabilistic Robotics 13.7): each landmark of a particle
     keeps a log-odds score of its existence, `existence_hit` when it is created and
@@ -157,6 +164,7 @@ class FilterConfig:
     existence_hit: float = 1.0
     existence_miss: float = 0.0
     order: StepOrder = "resample_first"
+    unmatched_nis: float | None = None
 
     def __post_init__(self) -> None:
         if self.particles < 1:
@@ -181,3 +189,12 @@ class FilterConfig:
             raise ValueError(f"existence_hit must be finite and > 0, got {self.existence_hit}")
         if not (np.isfinite(self.existence_miss) and self.existence_miss >= 0):
             raise ValueError(f"existence_miss must be finite and >= 0, got {self.existence_miss}")
+        if self.unmatched_nis is not None and not (
+            np.isfinite(self.unmatched_nis) and self.unmatched_nis > 0
+        ):
+            raise ValueError(f"unmatched_nis must be finite and > 0, got {self.unmatched_nis}")
+
+    @property
+    def unmatched_weight_nis(self) -> float:
+        """The NIS at which an unassociated observation is weighed (`unmatched_nis`)."""
+        return self.gate_new if self.unmatched_nis is None else self.unmatched_nis

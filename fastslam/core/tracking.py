@@ -24,10 +24,11 @@ from fastslam.core.rng import Stream, normals
 
 
 def log_new_landmark_density(sensor: SensorConfig, cfg: FilterConfig, z: np.ndarray) -> np.ndarray:
-    """log p0 `(Z,)`: the density of each observation `z (Z, 2)` on the new-landmark gate
-    (unknown association), with its own noise R."""
+    """log p0 `(Z,)`: the density of each observation `z (Z, 2)` at NIS
+    `cfg.unmatched_weight_nis` (unknown association; the new-landmark gate unless set), with its
+    own noise R."""
     _, logdet = np.linalg.slogdet(sensor.obs_covs(z))
-    return -0.5 * cfg.gate_new - np.log(2.0 * np.pi) - 0.5 * logdet
+    return -0.5 * cfg.unmatched_weight_nis - np.log(2.0 * np.pi) - 0.5 * logdet
 
 
 def normalise_log_weights(log_w: np.ndarray) -> np.ndarray:

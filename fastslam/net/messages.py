@@ -10,7 +10,13 @@ from fastslam.core.config import FilterConfig, SensorConfig
 from fastslam.core.frames import Frame
 from fastslam.core.mapping import Candidates, KnownSlices, MapSlices, StepRecord
 from fastslam.core.proposal import Proposal, Sample
-from fastslam.net.wire import JOB_FILTER_FIELDS, Message, WireError, sensor_fields
+from fastslam.net.wire import (
+    JOB_FILTER_FIELDS,
+    Message,
+    WireError,
+    filter_value,
+    sensor_fields,
+)
 
 
 def frame_fields(frame: Frame, sent_s: float) -> dict:
@@ -88,7 +94,7 @@ def job_fields(
         "lo": lo,
         "hi": hi,
         **sensor_fields(sensor),
-        **{k: getattr(cfg, k) for k in JOB_FILTER_FIELDS},
+        **{k: filter_value(cfg, k) for k in JOB_FILTER_FIELDS},
         "poses": poses[lo:hi],
         "pose_cov": pose_cov[lo:hi],
         "z": z,

@@ -32,7 +32,7 @@ from fastslam.net.keys import check_name
 
 # 2: known association per particle, no new_ids; 3: sessions resume; 4: the ackermann motion
 # model and its offsets, landmark existence; 5: range noise growing with range
-WIRE_VERSION = 6
+WIRE_VERSION = 7
 MIB = 1 << 20
 
 
@@ -107,7 +107,10 @@ _FILTER_FIELDS = {
     "existence_hit": Num(float, lo=0.0),
     "existence_miss": Num(float, lo=0.0),
     "order": Str(choices=("resample_first", "draw_first")),
+    "unmatched_nis": Num(float, lo=0.0),  # 0: gate_new's (FilterConfig None)
 }
+# FilterConfig fields that may be None, sent as 0 (their own checks keep 0 out of use).
+_NONE_AS_ZERO = frozenset({"unmatched_nis"})
 # A session's prior map, by name in the mapper's maps directory and the SHA-256 of the file the
 # robot means ("" and "": none).
 _PRIOR_FIELDS = {"prior_map": Str(max_len=128), "prior_map_sha256": Str(max_len=64)}
@@ -118,6 +121,7 @@ _SENSOR_FIELDS = {
 # The filter settings a worker's job needs (FilterConfig fields of the same names).
 JOB_FILTER_FIELDS = (
     "association", "gate_accept", "gate_new", "candidate_margin_m", "order", "seed",
+    "unmatched_nis",
 )  # fmt: skip
 # Resampling first: the proposals (Q = P) and their marginal weights, no draw (S = 0). Drawing
 # first: no proposals (Q = 0), the draws (S = P) and their weights at the draw.
@@ -559,14 +563,25 @@ def robot_from(msg: Message) -> RobotModel:
     return RobotModel(motion, sensor_from(msg), pose)
 
 
+def filter_value(cfg: FilterConfig, name: str) -> Any:
+    """FilterConfig field `name` as a message carries it (None as 0)."""
+    value = getattr(cfg, name)
+    return 0.0 if value is None and name in _NONE_AS_ZERO else value
+
+
+def filter_arg(name: str, value: Any) -> Any:
+    """A message's value of FilterConfig field `name` as the config takes it (0 as None)."""
+    return None if name in _NONE_AS_ZERO and value == 0 else value
+
+
 def filter_fields(cfg: FilterConfig) -> dict[str, Any]:
-    return {name: getattr(cfg, name) for name in _FILTER_FIELDS}
+    return {name: filter_value(cfg, name) for name in _FILTER_FIELDS}
 
 
 def filter_from(msg: Message) -> FilterConfig:
     """The FilterConfig in a welcome or start message (its own checks apply)."""
     try:
-        return FilterConfig(**{name: msg[name] for name in _FILTER_FIELDS})
+        return FilterConfig(**{name: filter_arg(name, msg[name]) for name in _FILTER_FIELDS})
     except ValueError as exc:
         raise WireError(f"{msg.kind}: {exc}") from None
 

@@ -67,12 +67,22 @@ VICTORIA_ROBOT_MODEL = RobotModel(
 )
 
 
-# The association's gates for this data (FilterConfig): accept below the 99 % point of the
-# chi-square distribution with 2 degrees of freedom (9.21, the default 4 is 86 %), and a new
-# tree only beyond NIS 50 (25 duplicates trees: 510-650 mapped instead of about 390); a tree
-# in view and not seen loses 0.15 of log-odds (a tree seen once goes after 7 such scans: the
-# laser misses trees behind others, and the detector reports things that are not trees).
-VICTORIA_FILTER = {"gate_accept": 9.21, "gate_new": 50.0, "existence_miss": 0.15}
+# The association's gates for this data (FilterConfig, docs/accuracy.md "Victoria Park"):
+# accept below the 99.9 % point of the chi-square distribution with 2 degrees of freedom
+# (13.8; the default 4 is 86 %), a new tree only beyond NIS 50 (25 duplicates trees: 510-650
+# mapped instead of about 390); an observation a particle does not associate weighs in at NIS
+# 20, not at the new-landmark gate (exp(-25) against the particles that associate it kills
+# all but one hypothesis within a few scans); resample below half the particles' effective
+# size (0.75 resamples the survivors away). A tree in view and not seen loses 0.15 of log-odds
+# (a tree seen once goes after 7 such scans: the laser misses trees behind others, and the
+# detector reports things that are not trees).
+VICTORIA_FILTER = {
+    "gate_accept": 13.8,
+    "gate_new": 50.0,
+    "existence_miss": 0.15,
+    "unmatched_nis": 20.0,
+    "resample_threshold": 0.5,
+}
 
 
 class VictoriaError(ValueError):
