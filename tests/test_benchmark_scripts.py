@@ -4,6 +4,8 @@ not when its numbers are next needed."""
 import subprocess
 import sys
 
+import numpy as np
+
 
 def test_map_size_runs_in_both_association_modes():
     proc = subprocess.run(
@@ -72,3 +74,21 @@ def test_the_scaling_model_matches_its_one_worker_run():
     (four,) = table_rows(out, "4")
     assert one[7] == one[8]  # the rest is taken from the one-worker run: model = measured
     assert four[8] == "-" and int(four[1]) == 10  # 40 particles in 4 shards
+
+
+def test_clusters_join_landmarks_transitively():
+    from benchmarks.mrclam_clusters import clusters
+
+    points = np.array([[0.0, 0.0], [0.4, 0.0], [0.8, 0.0], [5.0, 5.0], [5.0, 5.45]])
+    assert clusters(points, 0.5).tolist() == [0, 0, 0, 3, 3]
+    assert clusters(points, 0.3).tolist() == [0, 1, 2, 3, 4]
+
+
+def test_mrclam_clusters_runs_on_the_excerpt():
+    out = run_benchmark(
+        "benchmarks.mrclam_clusters", "--seeds", "1", "--robots", "1",
+        "--dataset", "tests/data/mrclam6_excerpt",
+    )  # fmt: skip
+    (row,) = table_rows(out, "1")
+    assert 0.0 <= float(row[5]) <= float(row[6]) <= 1.0  # same identity <= same cluster
+    assert "6 clusters of 15 landmarks" in out
