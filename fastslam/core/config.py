@@ -132,9 +132,9 @@ class FilterConfig:
     An observation a particle does not associate (new or ignored) weighs in with the density
     of a Gaussian innovation at NIS `unmatched_nis` (Montemerlo's p0; None: `gate_new`, p0 both
     the new-landmark threshold and this weight, as in the FastSLAM 2.0 paper). Below
-    `gate_new`, an observation that fits none of a particle's landmarks costs that particle
-    less against the particles that associate it, so fewer of the hypotheses that have not
-    yet seen a landmark die at once (docs/accuracy.md, Victoria Park).
+    `gate_new`, a particle that leaves an observation unassociated loses less against the
+    particles that force it onto a landmark near the accept gate (docs/accuracy.md, Victoria
+    Park).
 
     Landmark existence (unknown association, when `existence_miss` > 0; Montemerlo et al.,
     IJCAI 2003, and Thrun et al., Probabilistic Robotics 13.7): each landmark of a particle

@@ -31,7 +31,9 @@ from fastslam.core.config import (
 from fastslam.net.keys import check_name
 
 # 2: known association per particle, no new_ids; 3: sessions resume; 4: the ackermann motion
-# model and its offsets, landmark existence; 5: range noise growing with range
+# model and its offsets, landmark existence; 5: range noise growing with range; 6: the step
+# order and the draws from the workers; 7: the weight of an unassociated observation
+# (FilterConfig.unmatched_nis)
 WIRE_VERSION = 7
 MIB = 1 << 20
 

@@ -71,15 +71,15 @@ VICTORIA_ROBOT_MODEL = RobotModel(
 # accept below the 99.9 % point of the chi-square distribution with 2 degrees of freedom
 # (13.8; the default 4 is 86 %), a new tree only beyond NIS 50 (25 duplicates trees: 510-650
 # mapped instead of about 390); an observation a particle does not associate weighs in at NIS
-# 20, not at the new-landmark gate (exp(-25) against the particles that associate it kills
-# all but one hypothesis within a few scans); resample below half the particles' effective
-# size (0.75 resamples the survivors away). A tree in view and not seen loses 0.15 of log-odds
-# (a tree seen once goes after 7 such scans: the laser misses trees behind others, and the
-# detector reports things that are not trees).
+# 20, not at the new-landmark gate (there, e^-25 against e^-7 for an association at the
+# accept gate, the particles that force marginal associations win); resample below half the
+# particles' effective size. A tree in view and not seen loses 0.1 of log-odds
+# (a tree seen once goes after 10 or 11 such scans: the laser misses trees behind others, and
+# the detector reports things that are not trees).
 VICTORIA_FILTER = {
     "gate_accept": 13.8,
     "gate_new": 50.0,
-    "existence_miss": 0.15,
+    "existence_miss": 0.1,
     "unmatched_nis": 20.0,
     "resample_threshold": 0.5,
 }
