@@ -14,6 +14,7 @@ from fastslam.apps.service_args import (
     add_connection_arguments,
     add_link_arguments,
     add_rerun_arguments,
+    gate_overrides,
     link_config,
     open_rerun,
     setup_logging,
@@ -80,8 +81,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     policy.add_argument(
         "--association",
         choices=("known", "unknown"),
-        default="known",
-        help="the onboard filter's data association",
+        default=None,
+        help="the onboard filter's data association (default: known; unknown with --victoria, "
+        "which has no ids)",
     )
     policy.add_argument(
         "--filter-seed", type=int, default=None, help="the onboard filter's seed (default: --seed)"
@@ -130,6 +132,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             particles=args.onboard_particles,
             seed=args.seed if args.filter_seed is None else args.filter_seed,
             association=association_of(args),
+            **gate_overrides(args),  # the source's own gates (VICTORIA_FILTER), if any
         )
     except ValueError as exc:
         parser.error(str(exc))

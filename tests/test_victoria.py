@@ -30,7 +30,7 @@ from fastslam.sources.victoria import (
     VictoriaError,
     load_victoria,
 )
-from tests.cloud_harness import assert_same_run
+from tests.cloud_harness import assert_same_run, free_port
 
 EXCERPT = Path(__file__).parent / "data" / "victoria_park_excerpt"
 
@@ -279,3 +279,19 @@ def test_the_cloud_equals_onboard_on_victoria_park(tmp_path, excerpt):
     assert cfg.existence_miss > 0
     assert_same_run(out, run_filter(truncate(excerpt, 15.0), cfg, progress=False))
     assert json.loads((out / "metrics.json").read_text())["fixes_matched"] > 50
+
+
+def test_the_robots_onboard_filter_uses_the_sources_gates(tmp_path, excerpt):
+    """`python -m robot_agent --victoria --policy onboard` (and the deadline policy's fallback)
+    filters with VICTORIA_FILTER, as `fastslam run --victoria` does."""
+    out = tmp_path / "robot"
+    done = subprocess.run(
+        [sys.executable, "-m", "robot_agent", "--policy", "onboard",
+         "--connect", f"tcp/127.0.0.1:{free_port()}", "--victoria", str(EXCERPT),
+         "--max-time-s", "15", "--onboard-particles", "20", "--seed", "3",
+         "--realtime-factor", "0", "--out", str(out)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    cfg = FilterConfig(particles=20, seed=3, association="unknown", **VICTORIA_FILTER)
+    assert_same_run(out, run_filter(truncate(excerpt, 15.0), cfg, progress=False))
