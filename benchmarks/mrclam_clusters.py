@@ -58,9 +58,10 @@ def with_cluster_ids(recording: Recording, cluster_of: dict[int, int]) -> Record
 
 
 def association_check(recording: Recording, cfg: FilterConfig, cluster_of: dict[int, int]):
-    """Unknown association over `recording`: the ATE, the landmarks mapped, the shares of the
-    heaviest particle's associations that agree with the identity and with the cluster, and
-    the medians of pose error and particle spread where it created landmarks after SETTLE_S."""
+    """Unknown association over `recording` (the run that `run_filter` scores, stepped again
+    here to see each frame's association): the shares of the heaviest particle's associations
+    that agree with the identity and with the cluster, and the pose errors and particle
+    spreads `(lists, m)` at the frames where it created landmarks after SETTLE_S."""
     state = initial_state(recording.robot, cfg)
     t0 = recording.frames[0].t_s
     pairs: list[tuple[int, int]] = []

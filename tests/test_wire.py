@@ -504,8 +504,7 @@ def test_known_slices_conversion_round_trip(p):
 
 
 def test_candidates_conversion_round_trip():
-    f = _candidates(np.random.default_rng(3))
-    slices = Candidates(f["slots"], f["mean"], f["cov"], f["count"])
+    slices = _cands()
     kind, fields = slices_fields(slices, map_seq=8)
     assert kind == "candidates"
     back = slices_from(decode(encode(kind, fields), ("known_slices", "candidates")))
