@@ -3,7 +3,7 @@
     python -m benchmarks.cloud_latency [--particles 100 500 1000 10000] [--workers 1 2 4]
                                        [--max-time-s 20] [--staleness 0]
                                        [--order resample_first|draw_first]
-                                       [--links direct router] [--repeats 1]
+                                       [--links direct router hosts] [--repeats 1]
 
 For each particle count the onboard filter (`fastslam.core.filter.step`) is timed frame by frame
 over the first `--max-time-s` seconds of example_webmap; then for each worker count a whole
@@ -22,8 +22,10 @@ A second table gives the CPU each process used per frame (from /proc, from the m
 service was ready to the end of the robot's run: `fastslam.apps.demo.run(measure_cpu=True)`),
 and the serial fraction: the tracker's and the mapper's share of the CPU of the tracker,
 mapper and workers (the router's is shown apart).
-`--links`: the services linked directly (the default) and/or through the router
-(`--via-router`), each cloud run `--repeats` times, alternately.
+`--links`: the services linked directly (the default), through the router (`--via-router`),
+and/or linked directly with each worker on a host of its own (`--worker-hosts`: a network
+namespace on a bridge, real TCP through the kernel's stack; needs root), each cloud run
+`--repeats` times, alternately.
 """
 
 from __future__ import annotations
@@ -80,7 +82,9 @@ def main() -> None:
     parser.add_argument(
         "--order", choices=("resample_first", "draw_first"), default="resample_first"
     )
-    parser.add_argument("--links", choices=("direct", "router"), nargs="+", default=["direct"])
+    parser.add_argument(
+        "--links", choices=("direct", "router", "hosts"), nargs="+", default=["direct"]
+    )
     parser.add_argument("--repeats", type=int, default=1)
     args = parser.parse_args()
 
@@ -114,6 +118,7 @@ def main() -> None:
                     tracker_args=["--order", args.order],
                     measure_cpu=True,
                     via_router=links == "router",
+                    worker_hosts=links == "hosts",
                 )
                 cpu = json.loads((out / "cpu.json").read_text())["cpu_s"]
                 cpu_rows.append((p, w, links, cpu))

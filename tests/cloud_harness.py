@@ -30,9 +30,9 @@ DATA = Path(__file__).parent / "data"
 SCENARIO = DATA / "example_webmap.json"
 
 
-def free_port() -> int:
+def free_port(host: str = "127.0.0.1") -> int:
     with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
+        s.bind((host, 0))
         return s.getsockname()[1]
 
 
@@ -47,21 +47,28 @@ def wait_until(predicate, timeout_s: float, what: str, interval_s: float = 0.02)
 
 @dataclass
 class Cloud:
-    """Processes started by one test, all stopped at the end (SIGINT, then SIGKILL)."""
+    """Processes started by one test, all stopped at the end (SIGINT, then SIGKILL). The
+    router listens on `host` (loopback unless the test made other hosts: fastslam.apps.hosts)."""
 
     log_dir: Path
-    port: int = field(default_factory=free_port)
+    host: str = "127.0.0.1"
+    port: int = 0  # 0: a free one
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.port = self.port or free_port(self.host)
 
     @property
     def endpoint(self) -> str:
-        return f"tcp/127.0.0.1:{self.port}"
+        return f"tcp/{self.host}:{self.port}"
 
-    def start(self, name: str, *args) -> subprocess.Popen:
+    def start(self, name: str, *args, wrap=None) -> subprocess.Popen:
+        """`python -m args...`, or `wrap` of that command line (e.g. in another host)."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
         out = open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 (closed by the process end)
+        argv = [sys.executable, "-m", *map(str, args)]
         proc = subprocess.Popen(
-            [sys.executable, "-m", *map(str, args)],
+            argv if wrap is None else wrap(argv),
             stdout=out,
             stderr=subprocess.STDOUT,
             env=os.environ | {"PYTHONUNBUFFERED": "1"},
@@ -76,13 +83,13 @@ class Cloud:
         def listening() -> bool:
             assert proc.poll() is None, self.log("router")
             with socket.socket() as s:
-                return s.connect_ex(("127.0.0.1", self.port)) == 0
+                return s.connect_ex((self.host, self.port)) == 0
 
         wait_until(listening, 20.0, "the router to listen")
         return proc
 
-    def service(self, name: str, module: str, *args) -> subprocess.Popen:
-        return self.start(name, module, "--connect", self.endpoint, *args)
+    def service(self, name: str, module: str, *args, wrap=None) -> subprocess.Popen:
+        return self.start(name, module, "--connect", self.endpoint, *args, wrap=wrap)
 
     def robot(self, out: Path, max_time_s: float, seed: int, *args, name: str = "robot"):
         """A robot driving the first `max_time_s` of the example world (lock-step unless
@@ -101,8 +108,8 @@ class Cloud:
             *(args or ("--realtime-factor", 0)),
         )
 
-    def worker(self, name: str) -> subprocess.Popen:
-        return self.service(name, "particle_workers", "--id", name)
+    def worker(self, name: str, wrap=None) -> subprocess.Popen:
+        return self.service(name, "particle_workers", "--id", name, wrap=wrap)
 
     def log(self, name: str) -> str:
         path = self.log_dir / f"{name}.log"

@@ -335,4 +335,11 @@ def test_service_sessions_via_the_router_or_a_file_are_what_they_say():
     assert json.loads(secured.get_json("mode")) == "client"
     assert direct_listen("tcp/localhost:7447") == "tcp/127.0.0.1:0"
     assert direct_listen("tcp/[::1]:7447") == "tcp/127.0.0.1:0"
-    assert direct_listen("tcp/192.168.1.10:7447") == "tcp/0.0.0.0:0"
+    # Elsewhere: the address this host reaches the router from (one of its own: it binds),
+    # or every interface where there is no route to it.
+    listen = direct_listen("tcp/192.0.2.77:7447")
+    if listen != "tcp/0.0.0.0:0":
+        local = listen.removeprefix("tcp/").rsplit(":", 1)[0]
+        with socket.socket() as s:
+            s.bind((local, 0))
+        assert not local.startswith("127.") and local != "0.0.0.0"

@@ -269,8 +269,9 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 prior_map=args.prior_map,
                 ros2=args.ros2,
                 via_router=args.via_router,
+                worker_hosts=args.worker_hosts,
             )
-    except (RuntimeError, TimeoutError) as exc:
+    except (RuntimeError, TimeoutError, OSError) as exc:
         print(f"demo failed: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt as exc:
@@ -418,6 +419,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--via-router",
         action="store_true",
         help="the services send everything through the router (default: they link up directly)",
+    )
+    demo.add_argument(
+        "--worker-hosts",
+        action="store_true",
+        help="each worker on a host of its own: a network namespace on a bridge, real TCP "
+        "between hosts (needs root and iproute2)",
     )
     demo.add_argument(
         "--realtime-factor",

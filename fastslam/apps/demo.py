@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from fastslam.apps.hosts import Hosts
 from fastslam.apps.procstat import cpu_s
 from fastslam.core.warmup import warm_up
 
@@ -32,20 +33,22 @@ def default_scenario() -> Path:
     return Path(str(resources.files("fastslam") / "data" / "example_webmap.json"))
 
 
-def free_port() -> int:
+def free_port(host: str = "127.0.0.1") -> int:
     with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
+        s.bind((host, 0))
         return s.getsockname()[1]
 
 
-def wait_for_port(port: int, timeout_s: float, proc: subprocess.Popen) -> None:
+def wait_for_port(
+    port: int, timeout_s: float, proc: subprocess.Popen, host: str = "127.0.0.1"
+) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             raise RuntimeError(f"router exited with {proc.returncode}")
         with socket.socket() as s:
             s.settimeout(0.2)
-            if s.connect_ex(("127.0.0.1", port)) == 0:
+            if s.connect_ex((host, port)) == 0:
                 return
         time.sleep(0.02)
     raise TimeoutError(f"router not listening on port {port} after {timeout_s} s")
@@ -57,10 +60,14 @@ class Cloud:
 
     procs: list[tuple[str, subprocess.Popen]]
 
-    def start(self, name: str, args: list[str], log_dir: Path | None) -> subprocess.Popen:
+    def start(
+        self, name: str, args: list[str], log_dir: Path | None, wrap=None
+    ) -> subprocess.Popen:
+        """`python -m args...` (or `wrap` of that command line: in another host)."""
         out = open(log_dir / f"{name}.log", "w") if log_dir else subprocess.DEVNULL  # noqa: SIM115
+        argv = [sys.executable, "-m", *args]
         proc = subprocess.Popen(
-            [sys.executable, "-m", *args],
+            argv if wrap is None else wrap(argv),
             stdout=out,
             stderr=subprocess.STDOUT,
             env=os.environ | {"PYTHONUNBUFFERED": "1"},
@@ -82,15 +89,18 @@ class Cloud:
         maps_dir: Path | None = None,
         tracker_args: list[str] | None = None,
         via_router: bool = False,
+        hosts: Hosts | None = None,
     ) -> None:
         """A router on loopback `port`, then the mapper (with the prior maps in `maps_dir`),
         the tracker and `workers` particle workers connected to it (linked directly, or
         `via_router`). `rerun_args(name)`: extra options for the mapper and the tracker
-        (fastslam demo's Rerun recording)."""
-        endpoint = f"tcp/127.0.0.1:{port}"
+        (fastslam demo's Rerun recording). `hosts`: worker i runs in host i, and the router
+        listens on their bridge's address instead of loopback."""
+        address = "127.0.0.1" if hosts is None else hosts.lan_ip
+        endpoint = f"tcp/{address}:{port}"
         conn = ["--connect", endpoint, *(["--via-router"] if via_router else [])]
         router = self.start("router", ["fastslam", "router", "--listen", endpoint], log_dir)
-        wait_for_port(port, 15.0, router)
+        wait_for_port(port, 15.0, router, address)
         self.start(
             "mapper",
             [
@@ -122,7 +132,8 @@ class Cloud:
             log_dir,
         )
         for i in range(workers):
-            self.start(f"worker{i}", ["particle_workers", *conn, "--id", f"w{i}"], log_dir)
+            wrap = None if hosts is None else (lambda argv, i=i: hosts.command(i, argv))
+            self.start(f"worker{i}", ["particle_workers", *conn, "--id", f"w{i}"], log_dir, wrap)
 
     def wait_ready(self, log_dir: Path, timeout_s: float = 60.0) -> None:
         """Until the mapper, the tracker and every worker have logged that they serve (their
@@ -178,6 +189,7 @@ def run(
     ros2: bool = False,
     measure_cpu: bool = False,
     via_router: bool = False,
+    worker_hosts: bool = False,
 ) -> dict:
     """Run the demo; returns the robot's metrics (also in `out/metrics.json`). `rerun`: a
     fastslam.apps.viz.RerunTarget (save: a directory), or None. `prior_map`: the robot's
@@ -186,13 +198,17 @@ def run(
     adapter (ros2_adapter), which are the cloud's robot side for it. `measure_cpu`: the robot
     starts once the services are ready, and `out/cpu.json` gets the CPU seconds each service
     used from then until the robot's run ended (`{"cpu_s": {name: seconds}}`). `via_router`:
-    the services exchange everything through the router instead of linking up directly."""
+    the services exchange everything through the router instead of linking up directly.
+    `worker_hosts`: each worker runs on a host of its own (fastslam.apps.hosts: a network
+    namespace on a bridge, needs root), so their traffic is real TCP between hosts."""
     out = Path(out)
     log_dir = out / "logs"
     log_dir.mkdir(parents=True, exist_ok=True)
     warm_up()  # compiled once here; the processes below load the kernels from the cache
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+    net = Hosts(workers) if worker_hosts else None
+    address = "127.0.0.1" if net is None else net.lan_ip
+    port = free_port(address)
+    endpoint = f"tcp/{address}:{port}"
     conn = ["--connect", endpoint]
 
     def rerun_args(name: str) -> list[str]:
@@ -224,6 +240,7 @@ def run(
             None if prior_map is None else Path(prior_map).resolve().parent,
             tracker_args,
             via_router,
+            net,
         )
         if mrclam is not None:
             source = ["--mrclam", str(mrclam), "--robot", str(robot)]
@@ -280,4 +297,6 @@ def run(
             )
     finally:
         cloud.stop()
+        if net is not None:
+            net.close()
     return json.loads((out / "metrics.json").read_text())

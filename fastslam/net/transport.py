@@ -12,6 +12,7 @@ import json
 import logging
 import queue
 import signal
+import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -60,11 +61,21 @@ def client_config(connect: str = DEFAULT_ENDPOINT, config_file: Path | None = No
 
 
 def direct_listen(connect: str) -> str:
-    """Where a service takes the other services' direct links: a free port on loopback when
-    its router is on loopback (one machine), else on every interface."""
+    """Where a service takes the other services' direct links: a free port on the address its
+    router is reached from (loopback when the router is on loopback; on another network, the
+    interface that routes to the router: the cloud's network, not every interface), or on
+    every interface if the router's address does not resolve yet."""
     host = connect.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
-    loopback = host in ("localhost", "::1") or host.startswith("127.")
-    return "tcp/127.0.0.1:0" if loopback else "tcp/0.0.0.0:0"
+    if host in ("localhost", "::1") or host.startswith("127."):
+        return "tcp/127.0.0.1:0"
+    try:
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        with socket.socket(family, socket.SOCK_DGRAM) as probe:
+            probe.connect((host, 9))  # UDP: picks the route, sends nothing
+            local = probe.getsockname()[0]
+    except OSError:
+        return "tcp/0.0.0.0:0"
+    return f"tcp/[{local}]:0" if ":" in local else f"tcp/{local}:0"
 
 
 def service_config(
