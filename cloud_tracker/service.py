@@ -94,7 +94,7 @@ class Tracker:
         self.pose_queries = Inbox()
         # To the mapper, in order: (robot, seq, record bytes), or (robot, -1, None): open the
         # robot's maps again and send the records the mapper lacks (from the journal).
-        self.records: queue.Queue[tuple[str, int, bytes | None]] = queue.Queue()
+        self.records: queue.SimpleQueue[tuple[str, int, bytes | None]] = queue.SimpleQueue()
         self.pool = WorkerPool(session)
         self._poses_lock = threading.Lock()
         self._latest: dict[str, bytes] = {}

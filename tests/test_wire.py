@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fastslam.core.association import Association
-from fastslam.core.config import FilterConfig, MotionConfig, RobotModel, SensorConfig
+from fastslam.core.config import ID_LIMIT, FilterConfig, MotionConfig, RobotModel, SensorConfig
 from fastslam.core.frames import Frame
 from fastslam.core.mapping import Candidates, KnownSlices, StepRecord
 from fastslam.core.proposal import Proposal, Sample
@@ -900,6 +900,50 @@ def test_nan_payload_bits_rejected():
         raw = unpacked("frame")
         raw["control"]["data"] = struct.pack("<Q", bits) + struct.pack("<d", 1.0)
         rejects(raw, "frame", r"frame\.control: NaN")
+
+
+# Arrays of up to wire._SMALL values are checked in Python, larger ones by numpy: the same
+# checks either way.
+@pytest.mark.parametrize("rows", [3, wire._SMALL])  # z (rows, 2): 6 and 128 values
+def test_value_checks_hold_for_small_and_large_arrays(rows):
+    ids = np.arange(rows)
+    big = valid_fields("frame") | {"z": np.full((rows, 2), 1e308), "z_ids": ids}
+    # Finite values whose sum overflows are finite.
+    np.testing.assert_array_equal(decode(encode("frame", big), "frame")["z"], big["z"])
+    for bad in (math.nan, math.inf, -math.inf):
+        for at in (0, -1):
+            z = big["z"].copy()
+            z.ravel()[at] = bad
+            raw = msgpack.unpackb(encode("frame", big), raw=False)
+            raw["z"]["data"] = z.tobytes()
+            rejects(raw, "frame", r"frame\.z: NaN or infinite")
+    for at in (0, -1):
+        raw = msgpack.unpackb(encode("frame", big), raw=False)
+        spoilt = ids.copy()
+        spoilt[at] = ID_LIMIT
+        raw["z_ids"]["data"] = spoilt.astype("<i8").tobytes()
+        rejects(raw, "frame", r"frame\.z_ids: values must be below")
+    record = valid_fields("record")
+    p = record["poses"].shape[0]
+    z = rows // p + 1  # associated (P, Z): small, or more than _SMALL values
+    record |= {
+        "z": np.zeros((z, 2)),
+        "z_ids": np.arange(z),
+        "slots": np.full((p, z), -1),
+        "associated": np.zeros((p, z), bool),
+        "new": np.zeros((p, z), bool),
+    }
+    for at in (0, -1):
+        raw = msgpack.unpackb(encode("record", record), raw=False)
+        flags = bytearray(raw["associated"]["data"])
+        flags[at] = 2
+        raw["associated"]["data"] = bytes(flags)
+        rejects(raw, "record", r"record\.associated: booleans must be 0 or 1")
+        raw = msgpack.unpackb(encode("record", record), raw=False)
+        slots = np.full((p, z), -1)
+        slots.ravel()[at] = -2
+        raw["slots"]["data"] = slots.astype("<i8").tobytes()
+        rejects(raw, "record", r"record\.slots: values below -1")
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])

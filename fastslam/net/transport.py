@@ -160,7 +160,9 @@ class Inbox:
     its own step times do not show)."""
 
     def __init__(self, max_queued: int = 10_000) -> None:
-        self._queue: queue.Queue[tuple[str, Any, float]] = queue.Queue()
+        # SimpleQueue (C, one lock) rather than Queue (Python, a Condition): measured 25-35 us
+        # less per hand-off from Zenoh's callback thread (benchmarks.transport_floor).
+        self._queue: queue.SimpleQueue[tuple[str, Any, float]] = queue.SimpleQueue()
         self.max_queued = max_queued
         self.dropped = 0
         self.waited_s = 0.0

@@ -320,80 +320,161 @@ def _pack_array(spec: Arr, value: Any) -> dict:
     return {"dtype": spec.dtype, "shape": list(arr.shape), "data": arr.astype(spec.dtype).tobytes()}
 
 
-def _bind(name: str, dim: int | str, size: int, dims: dict[str, int]) -> None:
-    if isinstance(dim, int):
-        if size != dim:
-            raise WireError(f"{name}: dimension is {size}, expected {dim}")
-    elif dims.setdefault(dim, size) != size:
-        raise WireError(f"{name}: dimension {dim} is {size}, but {dims[dim]} elsewhere")
+# Decoding is compiled once per schema: each field gets a checker specialised on its spec
+# (dtype, fixed and named dimensions, bounds), and each message type the set of fields it
+# allows. The checks and their messages are those of the schema; what is saved is the
+# per-message work of reading the specs (a pose decoded in 29 us before, against the 2.4 us
+# msgpack itself takes).
+
+_ARRAY_KEYS = frozenset({"dtype", "shape", "data"})
+_SMALL = 64  # elements up to which an array's values are checked in Python
 
 
-def _decode_array(name: str, spec: Arr, raw: Any, dims: dict[str, int]) -> np.ndarray:
-    if not isinstance(raw, dict) or set(raw) != {"dtype", "shape", "data"}:
-        raise WireError(f"{name}: expected an array {{dtype, shape, data}}")
-    if raw["dtype"] != spec.dtype:
-        raise WireError(f"{name}: dtype {raw['dtype']!r}, expected {spec.dtype!r}")
-    shape = raw["shape"]
-    if (
-        not isinstance(shape, list)
-        or len(shape) != len(spec.shape)
-        or not all(type(s) is int and 0 <= s <= _MAX_DIM for s in shape)
-    ):
-        raise WireError(f"{name}: shape {shape!r}, expected {len(spec.shape)} dimensions")
-    data = raw["data"]
-    if not isinstance(data, bytes):
-        raise WireError(f"{name}: data must be bytes")
-    itemsize = np.dtype(spec.dtype).itemsize
-    if len(data) != math.prod(shape) * itemsize:
-        raise WireError(f"{name}: {len(data)} bytes do not fill shape {shape}")
-    for dim, size in zip(spec.shape, shape, strict=True):
-        _bind(name, dim, size, dims)
-    if spec.dtype == B1:
-        as_bytes = np.frombuffer(data, dtype=np.uint8)
-        if as_bytes.size and as_bytes.max() > 1:
+def _all_finite(arr: np.ndarray, values: list | None) -> bool:
+    """Whether every value of `arr` is finite; `values`: its values as a list, or None."""
+    if values is not None and math.isfinite(sum(values)):
+        return True  # a finite sum proves every value finite (one that overflowed, nothing)
+    return bool(np.isfinite(arr).all())
+
+
+def _array_checker(name: str, spec: Arr):
+    """`check(raw, dims)`: the array `raw` holds, validated against `spec`; binds the named
+    dimensions in `dims` (they must agree across a message)."""
+    dtype, out_dtype = spec.dtype, _DTYPES[spec.dtype]
+    itemsize = np.dtype(dtype).itemsize
+    ndim = len(spec.shape)
+    named = tuple((k, d) for k, d in enumerate(spec.shape) if not isinstance(d, int))
+    fixed = tuple((k, d) for k, d in enumerate(spec.shape) if isinstance(d, int))
+    lo, hi = spec.lo, spec.hi
+    hi_fixed = hi if isinstance(hi, int) else None
+    finite, boolean = dtype == F8, dtype == B1
+
+    def check(raw: Any, dims: dict[str, int]) -> np.ndarray:
+        if not isinstance(raw, dict) or raw.keys() != _ARRAY_KEYS:
+            raise WireError(f"{name}: expected an array {{dtype, shape, data}}")
+        if raw["dtype"] != dtype:
+            raise WireError(f"{name}: dtype {raw['dtype']!r}, expected {dtype!r}")
+        shape = raw["shape"]
+        if not isinstance(shape, list) or len(shape) != ndim:
+            raise WireError(f"{name}: shape {shape!r}, expected {ndim} dimensions")
+        count = 1
+        for size in shape:
+            if type(size) is not int or not 0 <= size <= _MAX_DIM:
+                raise WireError(f"{name}: shape {shape!r}, expected {ndim} dimensions")
+            count *= size
+        data = raw["data"]
+        if not isinstance(data, bytes):
+            raise WireError(f"{name}: data must be bytes")
+        if len(data) != count * itemsize:
+            raise WireError(f"{name}: {len(data)} bytes do not fill shape {shape}")
+        for k, dim in fixed:
+            if shape[k] != dim:
+                raise WireError(f"{name}: dimension is {shape[k]}, expected {dim}")
+        for k, dim in named:
+            if dims.setdefault(dim, shape[k]) != shape[k]:
+                raise WireError(f"{name}: dimension {dim} is {shape[k]}, but {dims[dim]} elsewhere")
+        if (
+            boolean
+            and count
+            and (max(data) if count <= _SMALL else np.frombuffer(data, dtype=np.uint8).max()) > 1
+        ):
             raise WireError(f"{name}: booleans must be 0 or 1")
-    arr = np.frombuffer(data, dtype=spec.dtype).reshape(shape).astype(_DTYPES[spec.dtype])
-    if spec.dtype == F8 and not np.isfinite(arr).all():
-        raise WireError(f"{name}: NaN or infinite values")
-    if spec.lo is not None and arr.size and arr.min() < spec.lo:
-        raise WireError(f"{name}: values below {spec.lo}")
-    if spec.hi is not None and arr.size:
-        hi = spec.hi if isinstance(spec.hi, int) else dims.get(spec.hi)
-        if hi is not None and arr.max() >= hi:
-            raise WireError(f"{name}: values must be below {hi}")
-    return arr
+        arr = np.frombuffer(data, dtype=dtype).reshape(shape).astype(out_dtype)
+        # Small arrays are checked in Python: a numpy reduction costs more than the values.
+        values = arr.ravel().tolist() if count <= _SMALL else None
+        if finite and not _all_finite(arr, values):
+            raise WireError(f"{name}: NaN or infinite values")
+        if lo is not None and count and (min(values) if values else arr.min()) < lo:
+            raise WireError(f"{name}: values below {lo}")
+        if hi is not None and count:
+            bound = hi_fixed if hi_fixed is not None else dims.get(hi)
+            if bound is not None and (max(values) if values else arr.max()) >= bound:
+                raise WireError(f"{name}: values must be below {bound}")
+        return arr
+
+    return check
 
 
-def _check_scalar(name: str, spec: Num | Str, value: Any) -> Any:
+def _scalar_checker(name: str, spec: Num | Str):
+    """`check(value, dims)`: `value` validated against `spec` (floats as float)."""
     if isinstance(spec, Str):
-        if not isinstance(value, str) or len(value) > spec.max_len:
-            raise WireError(f"{name}: expected a string of at most {spec.max_len} characters")
-        if spec.choices is not None and value not in spec.choices:
-            raise WireError(f"{name}: {value!r} is not one of {', '.join(spec.choices)}")
-        if spec.name:
-            try:
-                check_name(value)
-            except ValueError as exc:
-                raise WireError(f"{name}: {exc}") from None
+        max_len, choices, is_name = spec.max_len, spec.choices, spec.name
+
+        def check_str(value: Any, dims: dict[str, int]) -> str:
+            if not isinstance(value, str) or len(value) > max_len:
+                raise WireError(f"{name}: expected a string of at most {max_len} characters")
+            if choices is not None and value not in choices:
+                raise WireError(f"{name}: {value!r} is not one of {', '.join(choices)}")
+            if is_name:
+                try:
+                    check_name(value)
+                except ValueError as exc:
+                    raise WireError(f"{name}: {exc}") from None
+            return value
+
+        return check_str
+    lo, hi = spec.lo, spec.hi
+
+    def bounded(value):
+        if lo is not None and value < lo:
+            raise WireError(f"{name}: {value} is below {lo}")
+        if hi is not None and value > hi:
+            raise WireError(f"{name}: {value} is above {hi}")
         return value
+
     if spec.kind is bool:
-        if type(value) is not bool:
-            raise WireError(f"{name}: expected a boolean")
-        return value
+
+        def check_bool(value: Any, dims: dict[str, int]) -> bool:
+            if type(value) is not bool:
+                raise WireError(f"{name}: expected a boolean")
+            return value
+
+        return check_bool
     if spec.kind is int:
-        if type(value) is not int:
-            raise WireError(f"{name}: expected an integer, got {type(value).__name__}")
-    else:
+
+        def check_int(value: Any, dims: dict[str, int]) -> int:
+            if type(value) is not int:
+                raise WireError(f"{name}: expected an integer, got {type(value).__name__}")
+            return bounded(value)
+
+        return check_int
+
+    def check_float(value: Any, dims: dict[str, int]) -> float:
         if type(value) not in (int, float):
             raise WireError(f"{name}: expected a number, got {type(value).__name__}")
         value = float(value)
         if not math.isfinite(value):
             raise WireError(f"{name}: must be finite")
-    if spec.lo is not None and value < spec.lo:
-        raise WireError(f"{name}: {value} is below {spec.lo}")
-    if spec.hi is not None and value > spec.hi:
-        raise WireError(f"{name}: {value} is above {spec.hi}")
-    return value
+        return bounded(value)
+
+    return check_float
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """A message type's decoder: the fields it allows, each field's checker in schema order
+    (name, checker, optional), and its nested message, if any."""
+
+    allowed: frozenset[str]
+    fields: tuple[tuple[str, Any, bool], ...]
+    nested: tuple[str, tuple[str, ...]] | None
+
+
+def _plan(kind: str) -> _Plan:
+    schema, nested = SCHEMAS[kind], NESTED.get(kind)
+    checks = tuple(
+        (
+            name,
+            (_array_checker if isinstance(spec, Arr) else _scalar_checker)(f"{kind}.{name}", spec),
+            name in schema.optional,
+        )
+        for name, spec in schema.fields.items()
+    )
+    allowed = frozenset({"v", "type", *schema.fields, *([nested[0]] if nested else [])})
+    return _Plan(allowed, checks, nested)
+
+
+_PLANS = {kind: _plan(kind) for kind in SCHEMAS}
 
 
 def _encode_fields(kind: str, fields: Mapping[str, Any]) -> dict:
@@ -448,23 +529,17 @@ def _decode_fields(raw: Any, expected: tuple[str, ...], dims: dict[str, int]) ->
     kind = raw.get("type")
     if kind not in expected:
         raise WireError(f"message type {kind!r}, expected {' or '.join(expected)}")
-    schema = SCHEMAS[kind]
-    nested = NESTED.get(kind)
-    allowed = {"v", "type", *schema.fields, *([nested[0]] if nested else [])}
-    unknown = set(raw) - allowed
+    plan = _PLANS[kind]
+    unknown = raw.keys() - plan.allowed
     if unknown:
         raise WireError(f"{kind}: unknown fields {sorted(map(str, unknown))}")
     out: dict[str, Any] = {}
-    for name, spec in schema.fields.items():
-        if name not in raw:
-            if name in schema.optional:
-                continue
+    for name, check, optional in plan.fields:
+        if name in raw:
+            out[name] = check(raw[name], dims)
+        elif not optional:
             raise WireError(f"{kind}.{name}: missing")
-        label = f"{kind}.{name}"
-        if isinstance(spec, Arr):
-            out[name] = _decode_array(label, spec, raw[name], dims)
-        else:
-            out[name] = _check_scalar(label, spec, raw[name])
+    nested = plan.nested
     if nested is not None:
         if nested[0] not in raw:
             raise WireError(f"{kind}.{nested[0]}: missing")
@@ -489,10 +564,17 @@ class Message:
 def decode(data: bytes, expected: str | tuple[str, ...]) -> Message:
     """Decode and validate wire bytes as one of the `expected` message types."""
     expected = (expected,) if isinstance(expected, str) else tuple(expected)
-    if not isinstance(data, bytes | bytearray | memoryview):
+    if type(data) is bytes:
+        size = len(data)
+    elif isinstance(data, bytes | bytearray | memoryview):
+        size = memoryview(data).nbytes  # len() of a memoryview counts items, not bytes
+    else:
         raise WireError("payload is not bytes")
-    limit = max(SCHEMAS[k].max_bytes for k in expected)
-    size = memoryview(data).nbytes  # len() of a memoryview counts items, not bytes
+    limit = (
+        SCHEMAS[expected[0]].max_bytes
+        if len(expected) == 1
+        else max(SCHEMAS[k].max_bytes for k in expected)
+    )
     if size > limit:
         raise WireError(f"payload of {size} bytes exceeds the limit of {limit}")
     try:
