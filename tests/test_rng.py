@@ -121,8 +121,9 @@ def test_normals_are_standard_normal_and_independent():
 def test_bad_seed_or_step_is_rejected():
     with pytest.raises(ValueError, match="seed"):
         uniforms(-1, Stream.PROPOSAL, 0, np.arange(2), 1)
-    with pytest.raises(ValueError, match="step"):
-        uniforms(0, Stream.PROPOSAL, 2**32, np.arange(2), 1)
+    for step in (2**32, -1, np.int64(-1), np.uint64(2**32), np.array([3, 2**32]), np.array([-1])):
+        with pytest.raises(ValueError, match="step"):
+            uniforms(0, Stream.PROPOSAL, step, np.arange(2 if np.ndim(step) == 0 else 1), 1)
 
 
 def test_per_row_steps_equal_one_step_calls():
@@ -134,3 +135,7 @@ def test_per_row_steps_equal_one_step_calls():
             for i in range(len(steps)):
                 want = normals(seed, Stream.SIM_CONTROL, int(steps[i]), [int(idx[i])], n)[0]
                 assert got[i].tobytes() == want.tobytes()
+                # A numpy integer step is one step too, and an array of one a step per row.
+                for step in (steps[i], np.array([steps[i]])):
+                    again = normals(seed, Stream.SIM_CONTROL, step, [int(idx[i])], n)[0]
+                    assert again.tobytes() == want.tobytes()

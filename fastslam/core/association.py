@@ -34,9 +34,19 @@ class Association:
         return Association(self.slots[lo:hi], self.associated[lo:hi], self.new[lo:hi])
 
 
+_FEW = 32  # identities up to which first_uses works in Python (numpy's calls cost more)
+
+
 def first_uses(z_ids: np.ndarray) -> np.ndarray:
     """`(Z,)`: observations whose identity is >= 0 and not used earlier in the frame (ALGORITHM.md
     2: an identity seen twice in one frame, or below 0, is ignored after its first use)."""
+    if z_ids.shape[0] <= _FEW:  # a frame's few identities: a set, not a sort
+        seen: set[int] = set()
+        flags = []
+        for i in z_ids.tolist():
+            flags.append(i >= 0 and i not in seen)
+            seen.add(i)
+        return np.array(flags, dtype=bool).reshape(z_ids.shape[0])
     first = np.zeros(z_ids.shape[0], dtype=bool)
     _, index = np.unique(z_ids, return_index=True)
     first[index] = True

@@ -81,10 +81,9 @@ def known_slices(state: ParticleState, z_ids: np.ndarray) -> KnownSlices:
     """The known association of `z_ids (Z,)` on the map, and its landmarks' slices."""
     slots, _ = known_slots(state.ids, z_ids)
     mean, cov, has = _has(state.landmarks, slots)
-    assoc = associate_known(slots, has)
-    mean = np.where(assoc.associated[..., None], mean, 0.0)
-    cov = np.where(assoc.associated[..., None, None], cov, 0.0)
-    return KnownSlices(assoc, mean, cov)
+    # Zeros where not associated already: the store gives zeros where a particle has no
+    # landmark (has False) and for slot -1 (an ignored observation).
+    return KnownSlices(associate_known(slots, has), mean, cov)
 
 
 def candidates(

@@ -78,12 +78,17 @@ def normals(
 
 def _draw(kernel, seed, stream, step, index, n) -> np.ndarray:
     index = np.asarray(index, dtype=np.uint64).reshape(-1)
-    step_arr = np.asarray(step, dtype=np.int64)
-    if step_arr.size and not (step_arr.min() >= 0 and step_arr.max() < 2**32):
-        raise ValueError(f"step must be in [0, 2**32), got {step}")
-    rows = np.ascontiguousarray(
-        np.broadcast_to(step_arr.astype(np.uint64).reshape(-1), index.shape)
-    )
+    if isinstance(step, int | np.integer):  # one step for every row: the filter's case
+        if not 0 <= step < 2**32:
+            raise ValueError(f"step must be in [0, 2**32), got {step}")
+        rows = np.full(index.shape, step, dtype=np.uint64)
+    else:
+        step_arr = np.asarray(step, dtype=np.int64)
+        if step_arr.size and not (step_arr.min() >= 0 and step_arr.max() < 2**32):
+            raise ValueError(f"step must be in [0, 2**32), got {step}")
+        rows = np.ascontiguousarray(
+            np.broadcast_to(step_arr.astype(np.uint64).reshape(-1), index.shape)
+        )
     key = _key(seed)
     out = np.empty((index.size, n))
     # Counter (index, step, stream, block); block b gives columns 2b, 2b + 1.
