@@ -10,7 +10,7 @@ import pytest
 
 from fastslam.apps import hosts
 from fastslam.net.transport import direct_listen
-from tests.cloud_harness import Cloud, assert_same_run, onboard
+from tests.cloud_harness import Cloud, assert_same_run, onboard, run_demo
 
 WHY_NOT = hosts.unavailable()
 pytestmark = pytest.mark.skipif(WHY_NOT is not None, reason=f"no separate hosts: {WHY_NOT}")
@@ -54,3 +54,12 @@ def test_a_service_takes_direct_links_on_the_address_it_reaches_its_router_from(
     with hosts.Hosts(1) as net:
         # In the machine's own namespace the bridge's address is local: that one.
         assert direct_listen(f"tcp/{net.lan_ip}:7447") == f"tcp/{net.lan_ip}:0"
+
+
+def test_demo_with_its_workers_on_hosts_of_their_own_equals_onboard(tmp_path):
+    out = tmp_path / "demo"
+    run_demo(out, 10.0, PARTICLES, SEED, "--workers", 2, "--worker-hosts")
+    assert_same_run(out, onboard(10.0, PARTICLES, SEED, "known"))
+    for i in range(2):
+        log = (out / "logs" / f"worker{i}.log").read_text()
+        assert "stopped after 0 jobs" not in log and "stopped after" in log, log
