@@ -7,7 +7,8 @@
 Each webmap run simulates the world with seed s and filters it with seed s (two independent
 streams); one line per run, then the mean, median and standard deviation of the ATE. Victoria
 Park runs unknown association (the data has no identities) with its gates (VICTORIA_FILTER)
-and is scored against GPS: a table row per particle count.
+and is scored against GPS: a table row per particle count (particles | RMS at every fix,
+per seed | mean | RMS at the scans, PHD-SLAM 3.0's rule, per seed | mean | landmarks | wall s).
 `--gate-accept`, `--gate-new`, `--existence-miss`, `--unmatched-nis` and
 `--resample-threshold` override the filter's defaults; `--first-seed` starts the filter seeds
 elsewhere (a held-out set); `--range-std-m`, `--range-std-per-m` and `--bearing-std-rad` the
@@ -91,15 +92,17 @@ def one(args: argparse.Namespace, particles: int) -> None:
         recording = load_victoria(
             args.dataset or shared / "victoria_park", args.max_time_s, model(VICTORIA_ROBOT_MODEL)
         )
-        errors, counts, walls = [], [], []
+        errors, at_scans, counts, walls = [], [], [], []
         for seed in range(args.first_seed, args.first_seed + args.seeds):
             m = evaluate(run_filter(recording, config(seed), progress=False))
             errors.append(m["fix_rmse_m"])
+            at_scans.append(m["scan_fix_rmse_m"])
             counts.append(m["landmarks_mapped"])
             walls.append(m["wall_s"])
         print(
             f"| {particles} | {', '.join(f'{e:.2f}' for e in errors)} | "
-            f"{statistics.mean(errors):.2f} | {', '.join(map(str, counts))} | "
+            f"{statistics.mean(errors):.2f} | {', '.join(f'{e:.2f}' for e in at_scans)} | "
+            f"{statistics.mean(at_scans):.2f} | {', '.join(map(str, counts))} | "
             f"{statistics.mean(walls):.1f} |",
             flush=True,
         )

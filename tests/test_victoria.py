@@ -19,7 +19,7 @@ import scipy.io as sio
 from fastslam.core.config import FilterConfig
 from fastslam.core.frames import FIX_MATCH_S, truncate
 from fastslam.core.motion import predict
-from fastslam.evaluation.metrics import fix_errors_m
+from fastslam.evaluation.metrics import fix_errors_m, scan_fix_errors_m
 from fastslam.evaluation.runner import run_filter, write_outputs
 from fastslam.sources.victoria import (
     GPS_FILE,
@@ -150,6 +150,28 @@ def test_fix_errors_match_a_nearest_frame_search_by_hand():
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
 
 
+def test_scan_fix_errors_match_a_nearest_fix_search_by_hand():
+    """PHD-SLAM 3.0's rule: at each scan, the fix nearest in time if within 25 ms."""
+    rng = np.random.default_rng(4)
+    t_s = np.cumsum(rng.uniform(0.005, 0.05, 400))
+    poses = rng.normal(size=(400, 3))
+    fixes = np.stack(
+        [np.sort(rng.uniform(t_s[0] - 0.2, t_s[-1] + 0.2, 90)), *rng.normal(size=(2, 90))], 1
+    )
+    scans = np.sort(rng.choice(400, 120, replace=False))
+    expected = []
+    for i in scans:
+        g = int(np.argmin(np.abs(fixes[:, 0] - t_s[i])))
+        if abs(fixes[g, 0] - t_s[i]) <= 0.025:
+            expected.append(math.hypot(poses[i, 0] - fixes[g, 1], poses[i, 1] - fixes[g, 2]))
+    got = scan_fix_errors_m(t_s, poses, fixes, 0.025, scans)
+    assert 0 < len(expected) < 120
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
+    assert scan_fix_errors_m(t_s, poses, fixes, 0.025, np.zeros(0, int)).shape == (0,)
+    with pytest.raises(ValueError, match="rows"):
+        scan_fix_errors_m(t_s, poses, fixes, 0.025, np.array([400]))
+
+
 def test_max_time_and_truncate_keep_the_fixes_of_the_span(excerpt):
     short = load_victoria(EXCERPT, max_time_s=10.0)
     assert short.frames[-1].t_s <= short.frames[0].t_s + 10.0
@@ -165,6 +187,9 @@ def test_a_short_run_is_scored_against_gps(tmp_path, excerpt):
     metrics = write_outputs(tmp_path, result)
     assert metrics["fixes_matched"] > 50
     assert 0 < metrics["fix_rmse_m"] < 10.0
+    # At the scans: fewer pairs (scans and fixes are both at about 5 Hz), the same scale.
+    assert 10 < metrics["scans_matched"] < metrics["fixes_matched"]
+    assert 0 < metrics["scan_fix_rmse_m"] < 10.0
     assert metrics["landmarks_mapped"] > 5
     assert math.isnan(metrics["ate_rmse_m"])
     lines = [

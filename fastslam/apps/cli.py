@@ -198,6 +198,11 @@ def accuracy_text(m: dict) -> str:
 
     if m.get("fixes_matched"):
         error = f"RMS against {m['fixes_matched']} GPS fixes {num('fix_rmse_m')} m"
+        if m.get("scans_matched"):
+            error += (
+                f" (at the {m['scans_matched']} scans with a fix, as PHD-SLAM 3.0 scores: "
+                f"{num('scan_fix_rmse_m')} m)"
+            )
     else:
         error = f"ATE {num('ate_rmse_m')} m"
     lm = f"landmarks {m['landmarks_mapped']}"

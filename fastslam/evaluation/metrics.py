@@ -292,3 +292,33 @@ def fix_errors_m(
     )
     ok = np.abs(t_s[nearest] - fixes[:, 0]) <= match_s
     return np.linalg.norm(est[nearest[ok], :2] - fixes[ok, 1:], axis=1)
+
+
+def scan_fix_errors_m(
+    t_s: np.ndarray, est_poses: np.ndarray, fixes: np.ndarray, match_s: float, rows: np.ndarray
+) -> np.ndarray:
+    """The position error at each of the estimates `rows (K,)` (indices into `t_s (T,)`,
+    `est_poses (T, 3)`) that has a fix within `match_s` of its time: the distance to the fix
+    nearest in time -> `(K',)`, K' <= K. `fixes (G, 3)` rows (t_s, x_m, y_m), G >= 1, in time
+    order.
+
+    This is Victoria Park's scoring as PHD-SLAM 3.0's code computes it (Kaltiokallio's
+    performance_summary.m): over the filter's laser scans, not over the fixes. With scans and
+    fixes both at about 5 Hz a quarter of the fixes take part (`fix_errors_m` takes them all).
+    """
+    t_s = np.asarray(t_s, dtype=np.float64)
+    est = np.asarray(est_poses, dtype=np.float64)
+    fixes = np.asarray(fixes, dtype=np.float64).reshape(-1, 3)
+    rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+    if est.shape != (t_s.shape[0], 3):
+        raise ValueError(f"expected {t_s.shape[0]} estimates (T, 3), got {est.shape}")
+    if rows.size and (rows.min() < 0 or rows.max() >= t_s.shape[0]):
+        raise ValueError("rows must index the estimates")
+    if rows.size == 0 or fixes.shape[0] == 0:
+        return np.zeros(0)
+    at = t_s[rows]
+    right = np.clip(np.searchsorted(fixes[:, 0], at), 0, fixes.shape[0] - 1)
+    left = np.maximum(right - 1, 0)
+    nearest = np.where(np.abs(fixes[right, 0] - at) < np.abs(at - fixes[left, 0]), right, left)
+    ok = np.abs(fixes[nearest, 0] - at) <= match_s
+    return np.linalg.norm(est[rows[ok], :2] - fixes[nearest[ok], 1:], axis=1)

@@ -127,6 +127,15 @@ def evaluate(result: RunResult) -> dict:
         errors = metrics.fix_errors_m(result.t_s, result.poses, rec.truth_fixes, FIX_MATCH_S)
         trajectory["fix_rmse_m"] = float(np.sqrt(np.mean(errors**2))) if errors.size else nan
         trajectory["fixes_matched"] = int(errors.size)
+        # PHD-SLAM 3.0's code scores at the scans (the frames with observations) instead.
+        scans = np.array([i for i, f in enumerate(rec.frames) if len(f.z)], dtype=np.int64)
+        at_scans = metrics.scan_fix_errors_m(
+            result.t_s, result.poses, rec.truth_fixes, FIX_MATCH_S, scans
+        )
+        trajectory["scan_fix_rmse_m"] = (
+            float(np.sqrt(np.mean(at_scans**2))) if at_scans.size else nan
+        )
+        trajectory["scans_matched"] = int(at_scans.size)
     return {
         "source": rec.name,
         **trajectory,
