@@ -39,16 +39,28 @@ def unavailable() -> str | None:
         return "no iproute2 `ip`"
     if os.geteuid() != 0:
         return "not root (network namespaces need CAP_NET_ADMIN)"
-    name = f"fsprobe{secrets.token_hex(3)}"
     try:
-        _ip("netns", "add", name)
+        Hosts(1).close()  # namespaces, a veth pair and a bridge, all of it
     except OSError as exc:
-        return f"cannot make a network namespace: {exc}"
-    try:
-        _ip("netns", "del", name)
-    except OSError as exc:
-        log.warning("probe namespace %s left behind: %s", name, exc)
+        return f"cannot make a host: {exc}"
     return None
+
+
+def _free_subnet() -> str:
+    """A random 10.a.b (a /24) that no interface of this machine has an address in."""
+    done = subprocess.run(
+        ["ip", "-4", "-o", "addr", "show"], capture_output=True, text=True, timeout=10
+    )
+    used = {
+        word.split("/")[0].rsplit(".", 1)[0]
+        for line in done.stdout.splitlines()
+        for word in line.split()
+        if word.count(".") == 3 and "/" in word
+    }
+    while True:
+        subnet = f"10.{secrets.randbelow(254) + 1}.{secrets.randbelow(256)}"
+        if subnet not in used:
+            return subnet
 
 
 class Hosts:
@@ -58,7 +70,7 @@ class Hosts:
 
     def __init__(self, count: int) -> None:
         tag = secrets.token_hex(3)  # interface names are at most 15 characters
-        self._subnet = f"10.{secrets.randbelow(254) + 1}.{secrets.randbelow(256)}"
+        self._subnet = _free_subnet()
         self.bridge = f"fsbr{tag}"
         self.names = [f"fsh{tag}{i}" for i in range(count)]
         self._made: list[tuple[str, ...]] = []  # what close() removes, newest first
