@@ -5,7 +5,8 @@ are ports of a bridge in the machine's own namespace, which holds the bridge's a
 "cloud's LAN"). A process started in a host (`Hosts.command`) has no other interface, so
 every byte it sends to another host crosses the kernel's TCP/IP stack and a veth pair, as
 between machines, never the loopback's shortcut. Used to run particle workers as if on other
-hosts (tests/test_cloud_hosts.py, benchmarks/cloud_latency.py --worker-hosts).
+hosts (tests/test_cloud_hosts.py, `fastslam demo --worker-hosts`, `benchmarks.cloud_latency
+--links hosts`).
 
 Needs root (CAP_NET_ADMIN and CAP_SYS_ADMIN) and iproute2: `unavailable()` says why not.
 Names carry a random tag and addresses a random /24 of 10.0.0.0/8, so parallel runs do not
@@ -94,9 +95,10 @@ class Hosts:
         _ip("link", "set", self.bridge, "up")
         for i, ns in enumerate(self.names):
             _ip("netns", "add", ns)
-            self._made.append(("netns", "del", ns))  # takes its end of the veth pair along
+            self._made.append(("netns", "del", ns))
             port, inside = f"fsv{tag}{i}a", f"fsv{tag}{i}b"
             _ip("link", "add", port, "type", "veth", "peer", "name", inside)
+            self._made.append(("link", "del", port))  # removes both ends, wherever they are
             _ip("link", "set", inside, "netns", ns)
             _ip("link", "set", port, "master", self.bridge)
             _ip("link", "set", port, "up")
