@@ -20,6 +20,7 @@ from __future__ import annotations
 import csv
 import heapq
 import logging
+import math
 import queue
 import threading
 import time
@@ -241,6 +242,11 @@ class CloudLink:
         # sent once (Karn: a resent frame's round trip is ambiguous).
         self.srtt_s: float | None = None
         self.rttvar_s = 0.0
+        # When a frame last went again. A frame sent before it may have waited at the tracker
+        # behind the lost one (frames after a gap wait for it there), so its round trip is
+        # not the link's: sampling it would grow the timeout, which delays the next resend,
+        # whose waiters grow it more (at 100 ms each way and 5 % loss, to minutes).
+        self.last_resend_s = -math.inf
         self.prober: Prober | None = None
 
     def now(self) -> float:
@@ -250,6 +256,7 @@ class CloudLink:
         if frame.seq in self.sent:
             self.resends[frame.seq] = self.resends.get(frame.seq, 0) + 1
             self.counters.add("resent_frames")
+            self.last_resend_s = self.now()
         else:
             self.sent[frame.seq] = self.now()
             self.outstanding[frame.seq] = frame
@@ -318,8 +325,8 @@ class CloudLink:
             self.outstanding.pop(seq, None)
             return
         received = self.now()
-        if not self.resends.get(seq):
-            self._sample_round_trip(received - self.sent[seq])
+        if not self.resends.get(seq) and self.sent[seq] > self.last_resend_s:
+            self._sample_round_trip(received - self.sent[seq])  # Karn, and no resend since
         if self.view is not None:  # the latency latency.csv gives this pose
             self.view.arrived(seq, msg["t_s"], msg["mean"], received - self.sent[seq])
         self.outstanding.pop(seq, None)

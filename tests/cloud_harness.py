@@ -194,9 +194,12 @@ class PoseWatch:
         self.session.close()
 
 
-def run_demo(out: Path, max_time_s: float, particles: int, seed: int, *args) -> None:
-    """`fastslam demo` on the first `max_time_s` of the example world, as a real process."""
-    proc = subprocess.run(
+def run_demo(
+    out: Path, max_time_s: float, particles: int, seed: int, *args, timeout_s: float = 300.0
+) -> None:
+    """`fastslam demo` on the first `max_time_s` of the example world, as a real process. One
+    still running after `timeout_s` is interrupted (it then stops its services) and fails."""
+    proc = subprocess.Popen(
         [
             sys.executable,
             "-m",
@@ -214,11 +217,23 @@ def run_demo(out: Path, max_time_s: float, particles: int, seed: int, *args) -> 
             str(out),
             *map(str, args),
         ],
-        capture_output=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
         text=True,
-        timeout=300,
     )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    try:
+        output, _ = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGINT)
+        try:
+            output, _ = proc.communicate(timeout=15.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            output, _ = proc.communicate()
+        raise AssertionError(
+            f"fastslam demo still running after {timeout_s} s:\n{output}"
+        ) from None
+    assert proc.returncode == 0, output
 
 
 def onboard(

@@ -52,3 +52,24 @@ def test_delay_and_loss_on_the_robot_link(tmp_path):
     assert resent >= lost_up + lost_down
     assert 0.005 < lost_up / (len(rows) + resent) < 0.05
     assert resends.sum() == resent
+
+
+def test_a_real_time_robot_recovers_from_loss_behind_a_long_delay(tmp_path):
+    """At 100 ms each way and 5 % loss, frames after a lost one wait at the tracker for it;
+    their round trips must not feed the resend timeout (it grew to minutes, and the run
+    with it: the study's trade-off run at this delay never finished)."""
+    out = tmp_path / "demo"
+    # fmt: off
+    run_demo(
+        out, 8.0, PARTICLES, SEED, "--workers", 1, "--realtime-factor", 1,
+        "--delay-ms", 100, "--jitter-ms", 20, "--loss", 0.05, "--link-seed", 1,
+        timeout_s=90.0,
+    )
+    # fmt: on
+    with open(out / "latency.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 320
+    assert sum(int(r["resends"]) for r in rows) > 0
+    # Every frame resent was answered within a few resend rounds, not after minutes.
+    latency_s = np.array([float(r["latency_s"]) for r in rows])
+    assert np.percentile(latency_s, 99) < 5.0, np.sort(latency_s)[-10:]
