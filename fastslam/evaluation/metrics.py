@@ -285,13 +285,17 @@ def fix_errors_m(
         raise ValueError(f"expected {t_s.shape[0]} estimates (T, 3), got {est.shape}")
     if t_s.size == 0 or fixes.shape[0] == 0:
         return np.zeros(0)
-    right = np.clip(np.searchsorted(t_s, fixes[:, 0]), 1, t_s.size - 1) if t_s.size > 1 else 0
-    left = np.maximum(right - 1, 0)
-    nearest = np.where(
-        np.abs(t_s[right] - fixes[:, 0]) < np.abs(fixes[:, 0] - t_s[left]), right, left
-    )
+    nearest = _nearest_in_time(t_s, fixes[:, 0])
     ok = np.abs(t_s[nearest] - fixes[:, 0]) <= match_s
     return np.linalg.norm(est[nearest[ok], :2] - fixes[ok, 1:], axis=1)
+
+
+def _nearest_in_time(times: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """`(N,)`: the index into `times (T,)` (increasing, T >= 1) nearest to each of `at (N,)`;
+    a tie goes to the earlier."""
+    right = np.clip(np.searchsorted(times, at), 1, times.size - 1) if times.size > 1 else 0
+    left = np.maximum(right - 1, 0)
+    return np.where(np.abs(times[right] - at) < np.abs(at - times[left]), right, left)
 
 
 def scan_fix_errors_m(
@@ -317,8 +321,6 @@ def scan_fix_errors_m(
     if rows.size == 0 or fixes.shape[0] == 0:
         return np.zeros(0)
     at = t_s[rows]
-    right = np.clip(np.searchsorted(fixes[:, 0], at), 0, fixes.shape[0] - 1)
-    left = np.maximum(right - 1, 0)
-    nearest = np.where(np.abs(fixes[right, 0] - at) < np.abs(at - fixes[left, 0]), right, left)
+    nearest = _nearest_in_time(fixes[:, 0], at)
     ok = np.abs(fixes[nearest, 0] - at) <= match_s
     return np.linalg.norm(est[rows[ok], :2] - fixes[nearest[ok], 1:], axis=1)
