@@ -9,6 +9,8 @@ streams); one line per run, then the mean, median and standard deviation of the 
 Park runs unknown association (the data has no identities) with its gates (VICTORIA_FILTER)
 and is scored against GPS: a table row per particle count (particles | RMS at every fix,
 per seed | mean | RMS at the scans, PHD-SLAM 3.0's rule, per seed | mean | landmarks | wall s).
+webmap's unknown association uses the gates of its landmark spacing
+(fastslam.sources.spacing), as `fastslam run --scenario` does.
 `--gate-accept`, `--gate-new`, `--existence-miss`, `--unmatched-nis` and
 `--resample-threshold` override the filter's defaults; `--first-seed` starts the filter seeds
 elsewhere (a held-out set); `--range-std-m`, `--range-std-per-m` and `--bearing-std-rad` the
@@ -30,6 +32,7 @@ from fastslam.evaluation.runner import evaluate, run_filter
 from fastslam.sources.mrclam import MRCLAM_ROBOT_MODEL, load_mrclam
 from fastslam.sources.scenario import load_scenario
 from fastslam.sources.simulator import simulate
+from fastslam.sources.spacing import spacing_gates
 from fastslam.sources.victoria import VICTORIA_FILTER, VICTORIA_ROBOT_MODEL, load_victoria
 
 ROOT = Path(__file__).parents[1]
@@ -71,7 +74,10 @@ def one(args: argparse.Namespace, particles: int) -> None:
     shared = ROOT.parent / "shared" / "datasets"
     # Victoria Park has no identities and its own gates; the options override either.
     association = "unknown" if args.source == "victoria" else args.association
+    scenario = load_scenario(ROOT / "tests" / "data" / "example_webmap.json")
     base = VICTORIA_FILTER if args.source == "victoria" else {}
+    if args.source == "webmap" and association == "unknown":
+        base = spacing_gates(scenario)
     gates = base | gate_overrides(args)
 
     def config(seed: int) -> FilterConfig:
@@ -108,7 +114,6 @@ def one(args: argparse.Namespace, particles: int) -> None:
         )
         return
     if args.source == "webmap":
-        scenario = load_scenario(ROOT / "tests" / "data" / "example_webmap.json")
         ates = []
         for seed in range(args.first_seed, args.first_seed + args.seeds):
             m = evaluate(run_filter(simulate(scenario, seed), config(seed), progress=False))

@@ -25,6 +25,7 @@ from fastslam.evaluation.outputs import read_map_json, read_tum
 from fastslam.evaluation.runner import run_filter
 from fastslam.sources.scenario import load_scenario
 from fastslam.sources.simulator import simulate
+from fastslam.sources.spacing import spacing_gates
 
 DATA = Path(__file__).parent / "data"
 SCENARIO = DATA / "example_webmap.json"
@@ -236,6 +237,12 @@ def run_demo(
     assert proc.returncode == 0, output
 
 
+def cli_gates(association: str) -> dict[str, float]:
+    """The gates `fastslam run --scenario SCENARIO` and the demo take: the world's spacing
+    gates with unknown association (fastslam.sources.spacing), else the defaults."""
+    return spacing_gates(load_scenario(SCENARIO)) if association == "unknown" else {}
+
+
 def onboard(
     max_time_s: float,
     particles: int,
@@ -245,10 +252,17 @@ def onboard(
     order: str = "resample_first",
 ):
     """The onboard run the cloud must reproduce (same scenario, seed and particles); the
-    simulation uses `seed`, the filter `filter_seed` (default the same)."""
+    simulation uses `seed`, the filter `filter_seed` (default the same). With unknown
+    association the gates are the world's, as `fastslam run --scenario` and the demo take."""
     recording = simulate(load_scenario(SCENARIO), seed, max_time_s=max_time_s)
     filter_seed = seed if filter_seed is None else filter_seed
-    cfg = FilterConfig(particles=particles, seed=filter_seed, association=association, order=order)
+    cfg = FilterConfig(
+        particles=particles,
+        seed=filter_seed,
+        association=association,
+        order=order,
+        **cli_gates(association),
+    )
     return run_filter(recording, cfg, progress=False)
 
 

@@ -16,7 +16,7 @@ from fastslam.sources.prior import load_prior_map
 from fastslam.sources.scenario import load_scenario
 from fastslam.sources.simulator import simulate
 from robot_agent.service import map_pages
-from tests.cloud_harness import SCENARIO, Cloud, assert_same_run, run_demo
+from tests.cloud_harness import SCENARIO, Cloud, assert_same_run, cli_gates, run_demo
 
 MAX_TIME_S = 20.0
 PARTICLES = 30
@@ -43,7 +43,8 @@ def test_demo_from_a_prior_map_equals_the_onboard_run(tmp_path, workers, associa
         "--prior-map", prior_file,
     )  # fmt: skip
     recording = simulate(load_scenario(SCENARIO), SEED, max_time_s=MAX_TIME_S)
-    cfg = FilterConfig(particles=PARTICLES, seed=SEED, association=association)
+    gates = cli_gates(association)
+    cfg = FilterConfig(particles=PARTICLES, seed=SEED, association=association, **gates)
     result = run_filter(recording, cfg, progress=False, prior=load_prior_map(prior_file))
     assert result.resamples > 0
     assert len(result.landmarks.ids) > 20  # the prior's, and new ones

@@ -244,6 +244,8 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.workers < 1:
         parser.error("--workers must be >= 1")
     load_prior(args, parser)  # a bad map is an error here, not in the demo's robot
+    if args.scenario is None and args.mrclam is None and args.victoria is None:
+        args.scenario = demo.default_scenario()  # its gates, with unknown association
     robot_args = link_argv(args) + policy_argv(args)
     if args.ros2:
         defaults = build_parser().parse_args(["demo"])

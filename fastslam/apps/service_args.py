@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 from pathlib import Path
 
@@ -208,12 +209,23 @@ def add_gate_arguments(parser: argparse.ArgumentParser) -> None:
 
 def gate_overrides(args: argparse.Namespace) -> dict[str, float]:
     """The FilterConfig fields that the options of `add_gate_arguments` set, over the source's
-    defaults (Victoria Park's with --victoria)."""
+    defaults: Victoria Park's with --victoria (VICTORIA_FILTER); with --scenario and
+    `--association unknown`, the gates of the world's landmark spacing
+    (fastslam.sources.spacing)."""
     out: dict[str, float] = {}
     if getattr(args, "victoria", None) is not None:
         from fastslam.sources.victoria import VICTORIA_FILTER
 
         out.update(VICTORIA_FILTER)
+    elif getattr(args, "scenario", None) is not None and getattr(args, "association", None) == (
+        "unknown"
+    ):
+        from fastslam.sources.scenario import ScenarioError, load_scenario
+        from fastslam.sources.spacing import spacing_gates
+
+        # A file that cannot be read gets no gates here: its source's reader says why.
+        with contextlib.suppress(ScenarioError):
+            out.update(spacing_gates(load_scenario(args.scenario)))
     for name in GATE_OPTIONS:
         if getattr(args, name, None) is not None:
             out[name] = getattr(args, name)
