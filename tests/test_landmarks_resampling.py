@@ -111,3 +111,25 @@ def test_resampling_only_below_the_threshold_and_deterministic():
 def test_effective_sample_size_extremes():
     assert effective_sample_size(np.full(10, 0.1)) == pytest.approx(10)
     assert effective_sample_size(np.eye(10)[3]) == pytest.approx(1)
+
+
+def test_the_compiled_resamplers_are_numpys_cumsum_and_searchsorted():
+    """The kernel walks the cumulative weights instead of calling numpy: the same ancestors,
+    including round-off at the top (the last cumulative weight a hair below 1)."""
+    for p in (1, 2, 9, 100, 1000):
+        for trial in range(20):
+            w = RNG.dirichlet(np.full(p, 0.1 if trial % 2 else 3.0))
+            cumulative = np.cumsum(w)
+            u = RNG.random()
+            expected = np.minimum(
+                np.searchsorted(cumulative, (np.arange(p) + u) / p, "right"), p - 1
+            )
+            np.testing.assert_array_equal(systematic_ancestors(w, u), expected)
+            us = RNG.random(p)
+            expected = np.minimum(
+                np.searchsorted(cumulative, (np.arange(p) + us) / p, "right"), p - 1
+            )
+            np.testing.assert_array_equal(stratified_ancestors(w, us), expected)
+    # Weights that sum to a hair below 1: the last position still lands on the last particle.
+    w = np.full(10, 0.1 - 1e-12)
+    assert systematic_ancestors(w, 1.0 - 1e-15)[-1] == 9

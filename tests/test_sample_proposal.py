@@ -15,6 +15,7 @@ import numpy as np
 
 from fastslam.core.angles import wrap_angle
 from fastslam.core.proposal import draw, proposal, sample_proposal
+from fastslam.core.rng import Stream, normals
 
 R = np.diag([0.1**2, np.deg2rad(2.0) ** 2])
 
@@ -63,6 +64,34 @@ def log_likelihood(poses, z, lm_mean, lm_cov):
     return total
 
 
+def from_normals(mean, chol, n):
+    """Poses from N(mean, chol chol^T) with standard normals n, heading wrapped."""
+    samples = mean + np.einsum("pij,pj->pi", chol, n)
+    samples[:, 2] = wrap_angle(samples[:, 2])
+    return samples
+
+
+def test_the_tracker_draw_gathers_and_uses_each_rows_normals():
+    """`draw` (resampling first, the tracker's): row i from its ancestor's proposal with the
+    PROPOSAL normals of row i; compiled in one loop, and equal to the numpy formula to the
+    bit (so the filter's runs did not change when it was compiled)."""
+    rng = np.random.default_rng(5)
+    p = 300
+    mean = rng.normal(0.0, 40.0, (p, 3))
+    mean[:, 2] = rng.uniform(-4.0, 4.0, p)  # headings beyond pi, to be wrapped
+    chol = np.tril(rng.normal(0.0, 0.3, (p, 3, 3)))
+    ancestors = rng.integers(0, p, p)
+    for seed, step in ((0, 0), (7, 12345), (2**40 + 3, 2**32 - 1)):
+        n = normals(seed, Stream.PROPOSAL, step, np.arange(p), 3)
+        expected = from_normals(mean[ancestors], chol[ancestors], n)
+        np.testing.assert_array_equal(draw(mean, chol, ancestors, seed, step), expected)
+    assert np.all(np.abs(expected[:, 2]) <= np.pi)
+    identity = draw(mean, chol, np.arange(p), 7, 3)
+    np.testing.assert_array_equal(
+        identity, from_normals(mean, chol, normals(7, Stream.PROPOSAL, 3, np.arange(p), 3))
+    )
+
+
 def test_the_draw_is_the_proposals_and_the_proposal_does_not_change():
     args = one_particle(50, PV)
     normals = np.random.default_rng(1).standard_normal((50, 3))
@@ -70,7 +99,9 @@ def test_the_draw_is_the_proposals_and_the_proposal_does_not_change():
     prop, sample = sample_proposal(*args, R, normals)
     for name in ("mean", "chol", "log_weight"):
         np.testing.assert_array_equal(getattr(prop, name), getattr(alone, name))
-    np.testing.assert_allclose(sample.poses, draw(prop.mean, prop.chol, normals), atol=1e-12)
+    np.testing.assert_allclose(
+        sample.poses, from_normals(prop.mean, prop.chol, normals), atol=1e-12
+    )
     # Unlike the marginal, the weight depends on the draw.
     assert np.all(np.isfinite(sample.log_weight)) and np.ptp(sample.log_weight) > 0.01
 

@@ -708,3 +708,60 @@ def pose_estimate_kernel(poses, pose_cov, weights, within, mean, cov):
         for k in range(i, 3):
             cov[i, k] = cov[k, i] = spread[i, k] + 0.5 * (inner[i, k] + inner[k, i])
     return best
+
+
+@njit(cache=True)
+def ancestors_kernel(weights, u, out):
+    """Resampling ancestors `out (P,)` of normalised `weights (P,)`
+    (fastslam.core.resampling): positions (i + u) / P with one uniform (`u (1,)`, systematic)
+    or one per position (`u (P,)`, stratified); the ancestor of a position is the number of
+    cumulative weights at or below it (numpy's `searchsorted(..., side="right")`), at most
+    P - 1 against round-off. The cumulative sum is taken in order, as numpy's `cumsum`, so
+    the result is numpy's to the bit."""
+    p = weights.shape[0]
+    cumulative = np.empty(p)
+    total = 0.0
+    for i in range(p):
+        total += weights[i]
+        cumulative[i] = total
+    one = u.shape[0] == 1
+    j = 0
+    for i in range(p):
+        position = (i + u[0 if one else i]) / p
+        if one:  # the positions increase: walk on from the last
+            while j < p and cumulative[j] <= position:
+                j += 1
+            out[i] = min(j, p - 1)
+        else:  # stratified positions need not increase: search from the start
+            lo, hi = 0, p
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if cumulative[mid] <= position:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            out[i] = min(lo, p - 1)
+
+
+@njit(cache=True)
+def draw_kernel(mean, chol, rows, k0, k1, stream, step, out):
+    """Poses `out (P, 3)`: row i drawn from N(mean[rows[i]], L L^T), L = chol[rows[i]] (lower),
+    with the standard normals of `normals_kernel` for index i (`step`, `stream`); the heading
+    wrapped as `fastslam.core.angles.wrap_angle` wraps it: the numbers of `normals`, a gather
+    and `mean + einsum("pij,pj->pi", L, n)`, to the bit."""
+    two_pi = 2.0 * math.pi
+    n = np.empty(4)
+    for i in range(out.shape[0]):
+        for b in range(2):
+            w0, w1, w2, w3 = _philox(np.uint64(i), step, stream, np.uint64(b), k0, k1, 10)
+            radius = math.sqrt(-2.0 * math.log(_res53(w0, w1)))
+            angle = 2.0 * math.pi * _res53(w2, w3)
+            n[2 * b] = radius * math.cos(angle)
+            n[2 * b + 1] = radius * math.sin(angle)
+        r = rows[i]
+        for k in range(3):
+            # The order numpy's einsum summed L n in before this kernel (its pairs first), so
+            # that the draws, and every run since, stay the same to the bit.
+            acc = (chol[r, k, 0] * n[0] + chol[r, k, 2] * n[2]) + chol[r, k, 1] * n[1]
+            out[i, k] = mean[r, k] + acc
+        out[i, 2] = (out[i, 2] + math.pi) % two_pi - math.pi

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fastslam.core.angles import wrap_angle
-from fastslam.core.kernels import proposal_kernel
+from fastslam.core.kernels import draw_kernel, proposal_kernel
+from fastslam.core.rng import Stream, counter_words
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,8 +120,17 @@ def _run(poses, pose_cov, z, associated, lm_mean, lm_cov, obs_cov, normals):
     return Proposal(mean, chol, log_weight), Sample(sampled, sample_log_weight)
 
 
-def draw(mean: np.ndarray, chol: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """Poses `(P, 3)` drawn from N(mean, chol chol^T) with standard normals `(P, 3)`."""
-    samples = mean + np.einsum("pij,pj->pi", chol, normals)
-    samples[:, 2] = wrap_angle(samples[:, 2])
-    return samples
+def draw(mean: np.ndarray, chol: np.ndarray, rows: np.ndarray, seed: int, step: int) -> np.ndarray:
+    """Poses `(P, 3)`: row i drawn from N(mean[rows[i]], L L^T), L = chol[rows[i]], with the
+    standard normals of `Stream.PROPOSAL` for (seed, step, index i), its heading wrapped:
+    `mean[rows] + L n_i` (`rows (P,)`: the resampling's ancestors, or every row in order).
+    Compiled: `fastslam.core.kernels.draw_kernel`, gather, normals and draw in one loop."""
+    out = np.empty((rows.shape[0], 3))
+    draw_kernel(
+        np.ascontiguousarray(mean, dtype=np.float64),
+        np.ascontiguousarray(chol, dtype=np.float64),
+        np.ascontiguousarray(rows, dtype=np.int64),
+        *counter_words(seed, Stream.PROPOSAL, step),
+        out,
+    )
+    return out

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from fastslam.core.config import FilterConfig
+from fastslam.core.kernels import ancestors_kernel
 from fastslam.core.rng import Stream, uniforms
 
 
@@ -13,26 +14,30 @@ def effective_sample_size(weights: np.ndarray) -> float:
     return float(1.0 / np.sum(weights * weights))
 
 
-def _ancestors(weights: np.ndarray, positions: np.ndarray) -> np.ndarray:
-    cumulative = np.cumsum(weights)
-    idx = np.searchsorted(cumulative, positions, side="right")
-    # Round-off can leave cumsum[-1] a hair below 1.
-    return np.minimum(idx, weights.shape[0] - 1)
+def _ancestors(weights: np.ndarray, u: np.ndarray) -> np.ndarray:
+    out = np.empty(weights.shape[0], dtype=np.int64)
+    ancestors_kernel(
+        np.ascontiguousarray(weights, dtype=np.float64),
+        np.ascontiguousarray(u, dtype=np.float64).reshape(-1),
+        out,
+    )
+    return out
 
 
 def systematic_ancestors(weights: np.ndarray, u: float) -> np.ndarray:
     """Systematic resampling: positions (i + u) / P with one uniform u; `(P,)` ancestors.
 
-    Each particle gets floor(P w) or ceil(P w) copies.
+    Each particle gets floor(P w) or ceil(P w) copies. Compiled:
+    `fastslam.core.kernels.ancestors_kernel` (numpy's cumsum and searchsorted, to the bit).
     """
-    p = weights.shape[0]
-    return _ancestors(weights, (np.arange(p) + u) / p)
+    return _ancestors(weights, np.array([u], dtype=np.float64))
 
 
 def stratified_ancestors(weights: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Stratified resampling (Bailey's `stratified_resample`): positions (i + u_i) / P."""
-    p = weights.shape[0]
-    return _ancestors(weights, (np.arange(p) + u) / p)
+    if np.shape(u) != weights.shape:
+        raise ValueError("stratified resampling takes one uniform per particle")
+    return _ancestors(weights, u)
 
 
 def draw_ancestors(weights: np.ndarray, step: int, cfg: FilterConfig) -> np.ndarray | None:
@@ -41,7 +46,5 @@ def draw_ancestors(weights: np.ndarray, step: int, cfg: FilterConfig) -> np.ndar
     if effective_sample_size(weights) >= cfg.resample_threshold * p:
         return None
     if cfg.resampler == "systematic":
-        u = uniforms(cfg.seed, Stream.RESAMPLE, step, np.zeros(1), 1)[0, 0]
-        return systematic_ancestors(weights, u)
-    u = uniforms(cfg.seed, Stream.RESAMPLE, step, np.arange(p), 1)[:, 0]
-    return stratified_ancestors(weights, u)
+        return _ancestors(weights, uniforms(cfg.seed, Stream.RESAMPLE, step, np.zeros(1), 1))
+    return _ancestors(weights, uniforms(cfg.seed, Stream.RESAMPLE, step, np.arange(p), 1))

@@ -57,6 +57,16 @@ def _key(seed: int) -> np.ndarray:
     return np.array([seed & 0xFFFFFFFF, seed >> 32], dtype=np.uint64)
 
 
+def counter_words(seed: int, stream: Stream, step: int) -> tuple[np.uint64, ...]:
+    """The key words of `seed` and the stream and step words of a counter, for kernels that
+    draw their numbers inline (`fastslam.core.kernels.ancestors_kernel`, `draw_kernel`): the
+    numbers are those of `uniforms` and `normals` for the same (seed, stream, step, index)."""
+    if not 0 <= step < 2**32:
+        raise ValueError(f"step must be in [0, 2**32), got {step}")
+    key = _key(seed)
+    return key[0], key[1], np.uint64(int(stream)), np.uint64(step)
+
+
 def uniforms(
     seed: int, stream: Stream, step: int | np.ndarray, index: np.ndarray, n: int
 ) -> np.ndarray:

@@ -180,13 +180,13 @@ def conclude(
     # particle then draw different poses (Bailey's fastslam2_sim: "resampling *before*
     # computing proposal permits better particle diversity").
     ancestors = draw_ancestors(weights, seq, cfg)
-    mean, chol = prop.mean, prop.chol
+    rows = np.arange(p)
     if ancestors is not None:
         assoc = assoc.select(ancestors)
-        mean, chol = mean[ancestors], chol[ancestors]
+        rows = ancestors
         log_w = np.full(p, -np.log(p))
-    draws = normals(cfg.seed, Stream.PROPOSAL, seq, np.arange(p), 3)
-    sampled = draw(mean, chol, draws)
+    # Row i's pose from its ancestor's proposal, with row i's normals.
+    sampled = draw(prop.mean, prop.chol, rows, cfg.seed, seq)
     record = StepRecord(
         seq, z, z_ids, ancestors, sampled, log_w, assoc.slots, assoc.associated, assoc.new
     )
