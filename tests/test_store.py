@@ -67,7 +67,15 @@ def test_every_live_version_reads_as_the_model(seed, particles, fanout, steps):
         if op == 0:  # write (update or add) some landmarks
             n = int(rng.integers(1, 8))
             pairs = {(int(rng.integers(particles)), int(rng.integers(0, 40))) for _ in range(n)}
-            p_idx, slots = (np.array(v) for v in zip(*sorted(pairs), strict=True))
+            entries = sorted(pairs)
+            # Sorted, grouped by particle but unsorted within (as a step writes them), or in
+            # any order: the store orders them itself.
+            how = rng.integers(3)
+            if how == 1:
+                entries.sort(key=lambda e: (e[0], rng.random()))
+            elif how == 2:
+                entries = [entries[i] for i in rng.permutation(len(entries))]
+            p_idx, slots = (np.array(v) for v in zip(*entries, strict=True))
             mean, cov = random_landmarks(rng, len(pairs))
             version = version.write(p_idx, slots, mean, cov)
             model = [dict(lms) for lms in model]
@@ -116,6 +124,10 @@ def test_bad_writes_are_refused_and_change_nothing():
     mean, cov = random_landmarks(np.random.default_rng(1), 2)
     with pytest.raises(ValueError, match="twice"):
         v.write([1, 1], [3, 3], mean, cov)
+    three = random_landmarks(np.random.default_rng(2), 3)
+    for p_idx, slots in (([1, 1, 1], [5, 3, 5]), ([1, 0, 1], [3, 0, 3])):  # grouped; not
+        with pytest.raises(ValueError, match="twice"):
+            v.write(p_idx, slots, *three)
     with pytest.raises(ValueError, match="particle indices"):
         v.write([2, 0], [0, 1], mean, cov)
     with pytest.raises(ValueError, match="slots"):

@@ -17,6 +17,8 @@ import math
 
 import numpy as np
 
+from fastslam.core.kernels import known_slots_kernel
+
 _MIN_TAIL = 1024
 
 
@@ -54,6 +56,20 @@ class IdTable:
                 hit = keys[at] == ids
                 out[hit] = slots[at[hit]]
         return out
+
+    def assign(self, ids: np.ndarray, take: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The slot of each of `ids (N,)` where `take (N,)`, -1 elsewhere; an identity the
+        table lacks gets the next free slot in order (the slot `extend` gives it). Also `(K,)`
+        those new identities. One compiled pass (`known_slots_kernel`): a frame's few
+        identities cost less there than in numpy's calls."""
+        ids = np.ascontiguousarray(ids, dtype=np.int64).reshape(-1)
+        out = np.empty(ids.shape[0], dtype=np.int64)
+        (base_keys, base_slots), (tail_keys, tail_slots) = self._base, self._tail
+        known_slots_kernel(
+            base_keys, base_slots, tail_keys, tail_slots, self.size, ids,
+            np.ascontiguousarray(take, dtype=np.bool_), out,
+        )  # fmt: skip
+        return out, ids[out >= self.size]
 
     def extend(self, new_ids: np.ndarray) -> IdTable:
         """The table with `new_ids (K,)` (unique, absent, >= 0) in slots size .. size+K-1."""

@@ -765,3 +765,36 @@ def draw_kernel(mean, chol, rows, k0, k1, stream, step, out):
             acc = (chol[r, k, 0] * n[0] + chol[r, k, 2] * n[2]) + chol[r, k, 1] * n[1]
             out[i, k] = mean[r, k] + acc
         out[i, 2] = (out[i, 2] + math.pi) % two_pi - math.pi
+
+
+@njit(cache=True, inline="always")
+def _find(keys, slots, key):
+    """The slot of `key` in sorted `keys` (with its `slots`), -1 if absent."""
+    lo, hi = 0, keys.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if keys[mid] < key:
+            lo = mid + 1
+        else:
+            hi = mid
+    return slots[lo] if lo < keys.shape[0] and keys[lo] == key else -1
+
+
+@njit(cache=True)
+def known_slots_kernel(base_keys, base_slots, tail_keys, tail_slots, size, ids, take, out):
+    """The slot of each identity `ids (Z,)` taken (`take (Z,)`; -1 where not) in an identity
+    table (fastslam.core.identities: a sorted base and a sorted tail), identities it lacks
+    numbered size, size + 1, ... in frame order; returns how many were new."""
+    new = 0
+    for j in range(ids.shape[0]):
+        if not take[j]:
+            out[j] = -1
+            continue
+        slot = _find(base_keys, base_slots, ids[j])
+        if slot < 0:
+            slot = _find(tail_keys, tail_slots, ids[j])
+        if slot < 0:
+            slot = size + new
+            new += 1
+        out[j] = slot
+    return new

@@ -62,11 +62,7 @@ def known_slots(ids: IdTable, z_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray
     """The slot of each observation's identity `z_ids (Z,)`: `(Z,)`, -1 for an observation
     that is ignored (`first_uses`); an identity the table lacks gets the next free slot, in
     frame order (the slot `IdTable.extend` gives it). Also `(K,)` those new identities."""
-    take = first_uses(z_ids)
-    slots = np.where(take, ids.lookup(z_ids), -1)
-    absent = take & (slots < 0)
-    slots[absent] = ids.size + np.arange(int(absent.sum()))
-    return slots, z_ids[absent]
+    return ids.assign(z_ids, first_uses(z_ids))
 
 
 def _has(landmarks: Landmarks, slots: np.ndarray):

@@ -133,6 +133,48 @@ def _copy_leaf(leaf, leaf_box, old, new):
             leaf_box[new, a, b] = leaf_box[old, a, b]
 
 
+# What `_order_kernel` finds in a write's entries.
+_SORTED, _UNGROUPED, _BAD_PARTICLE, _BAD_SLOT, _TWICE = 0, 1, 2, 3, 4
+
+
+@njit(cache=True)
+def _order_kernel(p_idx, slots, particles, order):
+    """Check a write's entries and order them by (particle, slot): returns (code, top slot).
+    `_SORTED`: `order` holds the order (entries grouped by particle, as a step writes them,
+    are sorted within each particle's run); `_UNGROUPED`: particles out of order, the caller
+    sorts; else the first fault found: a particle out of [0, particles), a slot below 0, or a
+    (particle, slot) pair given twice."""
+    n = p_idx.shape[0]
+    top = -1
+    grouped = True
+    for i in range(n):
+        if p_idx[i] < 0 or p_idx[i] >= particles:
+            return _BAD_PARTICLE, top
+        if slots[i] < 0:
+            return _BAD_SLOT, top
+        top = max(top, slots[i])
+        if i and p_idx[i] < p_idx[i - 1]:
+            grouped = False
+    if not grouped:
+        return _UNGROUPED, top
+    start = 0
+    for i in range(n):
+        # Insertion sort within the particle's run: a step's few entries per particle.
+        if i and p_idx[i] != p_idx[i - 1]:
+            start = i
+        order[i] = i
+        k = i
+        while k > start and slots[order[k - 1]] > slots[i]:
+            order[k] = order[k - 1]
+            k -= 1
+        order[k] = i
+        if k > start and slots[order[k - 1]] == slots[i]:
+            return _TWICE, top
+        if k < i and slots[order[k + 1]] == slots[i]:
+            return _TWICE, top
+    return _SORTED, top
+
+
 @njit(cache=True)
 def _count_copies(p_idx, slots, leaf_bits, fanout_bits, depth):
     """Nodes and leaves that a write of entries sorted by (particle, slot) copies: per particle
@@ -516,19 +558,23 @@ class Landmarks:
             raise ValueError("p_idx and slots must have the same length")
         if n == 0:
             return self
-        if p_idx.min() < 0 or p_idx.max() >= self.particles:
+        order = np.empty(n, dtype=np.int64)
+        code, top = _order_kernel(p_idx, slots, self.particles, order)
+        if code == _BAD_PARTICLE:
             raise ValueError(f"particle indices must be in [0, {self.particles})")
-        if slots.min() < 0:
+        if code == _BAD_SLOT:
             raise ValueError("slots must be >= 0")
-        version = self
-        while int(slots.max()) >= version.capacity:
-            version = version._deepen()
-        # One sort on the (particle, slot) key; the entries of a step come nearly in order.
-        order = np.argsort(p_idx * version.capacity + slots, kind="stable")
-        p_idx, slots = p_idx[order], slots[order]
-        if np.any((p_idx[1:] == p_idx[:-1]) & (slots[1:] == slots[:-1])):
+        if code == _TWICE:
             raise ValueError("a (particle, slot) pair is written twice in one call")
-        return version._write(p_idx, slots, order, mean, cov, used, score)
+        version = self
+        while top >= version.capacity:
+            version = version._deepen()
+        if code == _UNGROUPED:  # one sort on the (particle, slot) key
+            keys = p_idx * version.capacity + slots
+            order = np.argsort(keys, kind="stable")
+            if np.any(keys[order[1:]] == keys[order[:-1]]):
+                raise ValueError("a (particle, slot) pair is written twice in one call")
+        return version._write(p_idx[order], slots[order], order, mean, cov, used, score)
 
     def _write(self, p_idx, slots, order, mean, cov, used, score) -> Landmarks:
         layout, depth, pool = self.layout, self.depth, self._pool
