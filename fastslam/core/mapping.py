@@ -163,35 +163,36 @@ def apply_record(
     is, and the map is not read again.
     Raises ValueError (and changes nothing) if the record does not fit the map.
     """
+    landmarks = state.landmarks
     if record.ancestors is not None and not record.resample_after:
-        state = state.select(record.ancestors)
-    if record.poses.shape[0] != state.particles or record.slots.shape != record.associated.shape:
+        # The maps follow the ancestry; the poses and weights become the record's.
+        landmarks = landmarks.select(record.ancestors)
+    p = landmarks.particles
+    if record.poses.shape[0] != p or record.slots.shape != record.associated.shape:
         raise ValueError("record does not match the map's particles")
     ids = None
     if cfg.association == "known":
         slots, new_ids = known_slots(state.ids, record.z_ids)
         ids = state.ids.extend(new_ids)
         if seen is None:
-            mean, cov, has = _has(state.landmarks, slots)
+            mean, cov, has = _has(landmarks, slots)
             assoc = associate_known(slots, has)
         else:
             assoc = Association(record.slots, record.associated, record.new)
     else:
         new = record.new
-        new_slots = state.lm_count[:, None] + np.cumsum(new, axis=1) - 1
+        new_slots = landmarks.count[:, None] + np.cumsum(new, axis=1) - 1
         slots = np.where(record.associated, record.slots, np.where(new, new_slots, -1))
         assoc = Association(slots, record.associated, new)
         if seen is None:
-            mean, cov, has = _has_each(state.landmarks, np.where(assoc.associated, slots, -1))
+            mean, cov, has = _has_each(landmarks, np.where(assoc.associated, slots, -1))
             if (assoc.associated & ~has).any():
                 raise ValueError("record associates an observation with a landmark the map lacks")
     if seen is not None:
         mean, cov = seen
     existence = cfg if cfg.association == "unknown" and cfg.existence_miss > 0 else None
-    landmarks = update_map(
-        state.landmarks, record.poses, record.z, assoc, mean, cov, sensor, existence
-    )
-    state = ParticleState(record.poses, np.zeros_like(state.pose_cov), record.log_w, landmarks, ids)
+    landmarks = update_map(landmarks, record.poses, record.z, assoc, mean, cov, sensor, existence)
+    state = ParticleState(record.poses, np.zeros((p, 3, 3)), record.log_w, landmarks, ids)
     if record.ancestors is not None and record.resample_after:
         state = state.select(record.ancestors)
     return state
