@@ -1,6 +1,7 @@
 """Several robots share one cloud without mixing: each gets exactly its own onboard run."""
 
-from tests.cloud_harness import Cloud, assert_same_run, onboard
+from fastslam.apps.service_args import gate_argv
+from tests.cloud_harness import Cloud, assert_same_run, cli_gates, onboard
 
 MAX_TIME_S = 30.0
 PARTICLES = 30
@@ -21,6 +22,7 @@ def test_two_robots_share_one_cloud(tmp_path):
             FILTER_SEED,
             "--association",
             "unknown",
+            *gate_argv(cli_gates("unknown")),  # the world's gates, as onboard takes them
         )
         cloud.worker("w0")
         cloud.worker("w1")
