@@ -8,6 +8,8 @@ it starts its processes, so that they find the cache written.
 
 from __future__ import annotations
 
+from itertools import product
+
 import numpy as np
 
 from fastslam.core.config import FilterConfig, RobotModel
@@ -16,8 +18,11 @@ from fastslam.core.state import PriorMap, initial_state
 
 
 def warm_up() -> None:
-    """Run every compiled path once on tiny inputs: the step in both association modes and
-    both motion models, from an empty map and from a prior map, and a sweep of the store."""
+    """Run every compiled path once on tiny inputs: the step in both association modes, both
+    step orders and both motion models, from an empty map and from a prior map, and with
+    frames whose arrays are read-only (numba compiles a kernel apart for read-only arrays:
+    2.5 s for the proposal's, which would otherwise fall on a robot's first onboard frame of
+    a simulated or replayed run); and a sweep of the store."""
     from fastslam.core.config import MotionConfig
     from fastslam.core.filter import step  # after the config: filter imports the kernels
 
@@ -29,12 +34,17 @@ def warm_up() -> None:
     z = [[10.0, 0.1], [12.0, -0.3], [5.0, 0.4]]
     for kind in ("bicycle", "unicycle"):
         robot = RobotModel(motion=MotionConfig(kind=kind))
-        for association in ("known", "unknown"):
-            cfg = FilterConfig(particles=3, association=association, resample_threshold=1.0)
-            for start in (None, prior):
+        for association, order in product(("known", "unknown"), ("resample_first", "draw_first")):
+            cfg = FilterConfig(
+                particles=3, association=association, order=order, resample_threshold=1.0
+            )
+            for start, frozen in ((None, False), (prior, False), (None, True)):
                 state = initial_state(robot, cfg, start)
                 for seq in range(3):
                     frame = Frame.make(seq, 0.025 * (seq + 1), 0.025, [3.0, 0.1], z, [1, 2, 3])
+                    if frozen:  # as the simulator and the dataset readers give them
+                        for array in (frame.control, frame.z, frame.z_ids):
+                            array.setflags(write=False)
                     state, _ = step(state, frame, robot, cfg)
                 state.landmarks._pool._sweep()
 
