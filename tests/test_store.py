@@ -269,3 +269,26 @@ def test_a_version_read_in_one_thread_survives_writes_and_sweeps_in_another():
         worker.join()
     assert not errors
     assert base._pool.sweeps > 0  # the churn did reclaim storage while base was read
+
+
+def test_grid_is_get_over_every_particle_and_column():
+    """`grid` reads a (P, Z) table of slots, shared or per particle, as `get` reads them one
+    by one: the same values, zeros and False where a particle has no landmark, a slot is -1
+    or beyond the tree."""
+    rng = np.random.default_rng(3)
+    v = Landmarks.empty(5, StoreLayout(leaf=2, fanout=4))
+    p_idx = rng.integers(0, 5, 60)
+    slots = rng.integers(0, 50, 60)
+    keep = np.unique(p_idx * 1000 + slots, return_index=True)[1]
+    v = v.write(p_idx[keep], slots[keep], *random_landmarks(rng, keep.size))
+    for table in (np.array([3, -1, 7, 49, 10_000, 3]), rng.integers(-1, 60, (5, 9))):
+        mean, cov, used = v.grid(table)
+        rows = np.broadcast_to(table, (5, table.shape[-1]))
+        p = np.repeat(np.arange(5), rows.shape[1])
+        want_mean, want_cov, want_used = v.get(p, rows.reshape(-1))
+        np.testing.assert_array_equal(mean.reshape(-1, 2), want_mean)
+        np.testing.assert_array_equal(cov.reshape(-1, 2, 2), want_cov)
+        np.testing.assert_array_equal(used.reshape(-1), want_used)
+        assert used.any() and not used.all()
+    with pytest.raises(ValueError, match="slots must be"):
+        v.grid(np.zeros((2, 3), dtype=np.int64))

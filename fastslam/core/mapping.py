@@ -65,18 +65,10 @@ def known_slots(ids: IdTable, z_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return ids.assign(z_ids, first_uses(z_ids))
 
 
-def _has(landmarks: Landmarks, slots: np.ndarray):
-    """Each particle's landmark in `slots (Z,)`: mean `(P, Z, 2)`, cov `(P, Z, 2, 2)`, has
-    `(P, Z)` (O(P Z log_F M) lookups, however large the map)."""
-    p, z = landmarks.particles, slots.shape[0]
-    mean, cov, has = landmarks.get(np.repeat(np.arange(p), z), np.tile(slots, p))
-    return mean.reshape(p, z, 2), cov.reshape(p, z, 2, 2), has.reshape(p, z)
-
-
 def known_slices(state: ParticleState, z_ids: np.ndarray) -> KnownSlices:
     """The known association of `z_ids (Z,)` on the map, and its landmarks' slices."""
     slots, _ = known_slots(state.ids, z_ids)
-    mean, cov, has = _has(state.landmarks, slots)
+    mean, cov, has = state.landmarks.grid(slots)  # O(P Z log_F M), whatever the map
     # Zeros where not associated already: the store gives zeros where a particle has no
     # landmark (has False) and for slot -1 (an ignored observation).
     return KnownSlices(associate_known(slots, has), mean, cov)
@@ -175,7 +167,7 @@ def apply_record(
         slots, new_ids = known_slots(state.ids, record.z_ids)
         ids = state.ids.extend(new_ids)
         if seen is None:
-            mean, cov, has = _has(landmarks, slots)
+            mean, cov, has = landmarks.grid(slots)
             assoc = associate_known(slots, has)
         else:
             assoc = Association(record.slots, record.associated, record.new)
@@ -185,7 +177,7 @@ def apply_record(
         slots = np.where(record.associated, record.slots, np.where(new, new_slots, -1))
         assoc = Association(slots, record.associated, new)
         if seen is None:
-            mean, cov, has = _has_each(landmarks, np.where(assoc.associated, slots, -1))
+            mean, cov, has = landmarks.grid(np.where(assoc.associated, slots, -1))
             if (assoc.associated & ~has).any():
                 raise ValueError("record associates an observation with a landmark the map lacks")
     if seen is not None:
@@ -215,14 +207,6 @@ def missed_in_view(
     seen = seen_p * width + assoc.slots[seen_p, seen_j]
     missed = in_view & ~np.isin(p_idx * width + slots, seen)
     return p_idx[missed], slots[missed], mean[missed], cov[missed], score[missed]
-
-
-def _has_each(landmarks: Landmarks, slots: np.ndarray):
-    """Particle p's landmark in `slots[p, j]` (`(P, Z)`, -1: none): mean `(P, Z, 2)`, cov
-    `(P, Z, 2, 2)`, has `(P, Z)`."""
-    p, z = slots.shape
-    mean, cov, has = landmarks.get(np.repeat(np.arange(p), z), slots.reshape(-1))
-    return mean.reshape(p, z, 2), cov.reshape(p, z, 2, 2), has.reshape(p, z)
 
 
 def update_map(

@@ -114,6 +114,42 @@ def _gather_kernel(root, depth, nodes, leaf, p_idx, slots, leaf_bits, fanout_bit
             out[i, k] = leaf[node, e, k]
 
 
+@njit(cache=True)
+def _grid_kernel(root, depth, nodes, leaf, slots, leaf_bits, fanout_bits, mean, cov, used):
+    """For every particle p and column j: the landmark in slot `slots[r, j]` (r = p, or 0 for
+    `slots (1, Z)` shared by all) into `mean (P, Z, 2)`, `cov (P, Z, 2, 2)`, `used (P, Z)`
+    (zeros and False outside the tree or where the slot is empty). The descent of
+    `_gather_kernel`, written straight into the arrays tracking reads."""
+    capacity = 1 << (leaf_bits + depth * fanout_bits)
+    child_mask = (1 << fanout_bits) - 1
+    entry_mask = (1 << leaf_bits) - 1
+    shared = slots.shape[0] == 1
+    path = np.zeros(depth + 1, dtype=np.int64)
+    keys = np.full(depth + 1, -1, dtype=np.int64)
+    for p in range(mean.shape[0]):
+        path[depth] = root[p]
+        keys[:depth] = -1
+        for j in range(mean.shape[1]):
+            s = slots[0 if shared else p, j]
+            if s < 0 or s >= capacity:
+                mean[p, j, 0] = mean[p, j, 1] = 0.0
+                cov[p, j, 0, 0] = cov[p, j, 0, 1] = cov[p, j, 1, 0] = cov[p, j, 1, 1] = 0.0
+                used[p, j] = False
+                continue
+            for lvl in range(depth - 1, -1, -1):
+                key = s >> (leaf_bits + lvl * fanout_bits)
+                if key != keys[lvl]:
+                    keys[lvl] = key
+                    path[lvl] = nodes[path[lvl + 1], key & child_mask]
+                    for below in range(lvl):
+                        keys[below] = -1
+            rec = leaf[path[0], s & entry_mask]
+            mean[p, j, 0], mean[p, j, 1] = rec[0], rec[1]
+            cov[p, j, 0, 0], cov[p, j, 0, 1] = rec[2], rec[3]
+            cov[p, j, 1, 0], cov[p, j, 1, 1] = rec[4], rec[5]
+            used[p, j] = rec[6] > 0.0
+
+
 @njit(cache=True, inline="always")
 def _copy_node(nodes, node_box, old, new):
     for c in range(nodes.shape[1]):
@@ -473,6 +509,23 @@ class Landmarks:
         """Landmarks at `slots (N,)` of particles `p_idx (N,)`: mean `(N, 2)`, cov `(N, 2, 2)`,
         used `(N,)` (False, with zeros, where the particle has no landmark in that slot)."""
         return self.get_scored(p_idx, slots)[:3]
+
+    def grid(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each particle's landmark in each column of `slots`, `(Z,)` shared by every particle
+        or `(P, Z)` per particle (-1: none): mean `(P, Z, 2)`, cov `(P, Z, 2, 2)`, used
+        `(P, Z)`, as `get` gives them (zeros and False where there is none), in one pass."""
+        slots = np.ascontiguousarray(slots, dtype=np.int64)
+        rows = slots.reshape(1, -1) if slots.ndim == 1 else slots
+        if rows.shape[0] not in (1, self.particles):
+            raise ValueError(f"slots must be (Z,) or ({self.particles}, Z)")
+        p, z = self.particles, rows.shape[1]
+        mean, cov, used = np.empty((p, z, 2)), np.empty((p, z, 2, 2)), np.empty((p, z), bool)
+        pool, layout = self._pool, self.layout
+        _grid_kernel(
+            self.root, self.depth, pool.nodes, pool.leaf, rows,
+            layout.leaf_bits, layout.fanout_bits, mean, cov, used,
+        )  # fmt: skip
+        return mean, cov, used
 
     def get_scored(
         self, p_idx: np.ndarray, slots: np.ndarray
