@@ -316,8 +316,10 @@ NESTED = {"track_job": ("slices", ("known_slices", "candidates"))}
 
 
 def _pack_array(spec: Arr, value: Any) -> dict:
-    arr = np.ascontiguousarray(value, dtype=_DTYPES[spec.dtype])
-    return {"dtype": spec.dtype, "shape": list(arr.shape), "data": arr.astype(spec.dtype).tobytes()}
+    # Straight to the wire's dtype (little-endian): no copy where the array already is, one
+    # for the bytes.
+    arr = np.ascontiguousarray(value, dtype=spec.dtype)
+    return {"dtype": spec.dtype, "shape": list(arr.shape), "data": arr.tobytes()}
 
 
 # Decoding is compiled once per schema: each field gets a checker specialised on its spec
