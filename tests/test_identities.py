@@ -29,6 +29,20 @@ def test_lookups_and_extensions_agree_with_a_dict(first, batches):
         np.testing.assert_array_equal(t.lookup(probe), [m.get(int(i), -1) for i in probe])
         ids = t.ids_of_slots()
         assert [int(ids[s]) for s in m.values()] == list(m)
+        # assign: the slot of each identity taken, new ones numbered on in order.
+        take = np.arange(probe.size) % 3 != 1
+        want, fresh = [], []
+        for ident, taken in zip(probe.tolist(), take.tolist(), strict=True):
+            if not taken:
+                want.append(-1)
+            elif ident in m:
+                want.append(m[ident])
+            else:
+                want.append(t.size + len(fresh))
+                fresh.append(ident)
+        slots, new_ids = t.assign(probe, take)
+        assert slots.tolist() == want
+        assert new_ids.tolist() == fresh
 
 
 def test_many_extensions_merge_the_tail_and_stay_right():

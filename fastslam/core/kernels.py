@@ -784,7 +784,7 @@ def _find(keys, slots, key):
 def known_slots_kernel(base_keys, base_slots, tail_keys, tail_slots, size, ids, take, out):
     """The slot of each identity `ids (Z,)` taken (`take (Z,)`; -1 where not) in an identity
     table (fastslam.core.identities: a sorted base and a sorted tail), identities it lacks
-    numbered size, size + 1, ... in frame order; returns how many were new."""
+    numbered size, size + 1, ... in frame order."""
     new = 0
     for j in range(ids.shape[0]):
         if not take[j]:
@@ -797,4 +797,3 @@ def known_slots_kernel(base_keys, base_slots, tail_keys, tail_slots, size, ids, 
             slot = size + new
             new += 1
         out[j] = slot
-    return new

@@ -59,8 +59,8 @@ def _key(seed: int) -> np.ndarray:
 
 def counter_words(seed: int, stream: Stream, step: int) -> tuple[np.uint64, ...]:
     """The key words of `seed` and the stream and step words of a counter, for kernels that
-    draw their numbers inline (`fastslam.core.kernels.ancestors_kernel`, `draw_kernel`): the
-    numbers are those of `uniforms` and `normals` for the same (seed, stream, step, index)."""
+    draw their numbers inline (`fastslam.core.kernels.draw_kernel`): the numbers are those of
+    `normals` for the same (seed, stream, step, index)."""
     if not 0 <= step < 2**32:
         raise ValueError(f"step must be in [0, 2**32), got {step}")
     key = _key(seed)

@@ -78,6 +78,21 @@ def _segments(sorted_keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.flatnonzero(change), np.cumsum(change) - 1
 
 
+@njit(cache=True, inline="always")
+def _descend(nodes, path, keys, s, depth, leaf_bits, fanout_bits):
+    """Walk `path` (path[depth]: the root ... path[0]: the leaf) down to slot `s`, descending
+    only the levels whose key (the slot's bits above them) differs from the previous walk's
+    in `keys`: entries of one particle that share upper nodes descend little."""
+    child_mask = (1 << fanout_bits) - 1
+    for lvl in range(depth - 1, -1, -1):
+        key = s >> (leaf_bits + lvl * fanout_bits)
+        if key != keys[lvl]:
+            keys[lvl] = key
+            path[lvl] = nodes[path[lvl + 1], key & child_mask]
+            for below in range(lvl):
+                keys[below] = -1
+
+
 @njit(cache=True)
 def _gather_kernel(root, depth, nodes, leaf, p_idx, slots, leaf_bits, fanout_bits, out):
     """out[i] = the leaf record of slot `slots[i]` of particle `p_idx[i]` (zeros outside the
@@ -85,7 +100,6 @@ def _gather_kernel(root, depth, nodes, leaf, p_idx, slots, leaf_bits, fanout_bit
     slot. The path of the previous entry is kept: entries of one particle that share upper
     nodes (landmarks in view lie in a few blocks) descend only the levels that differ."""
     capacity = 1 << (leaf_bits + depth * fanout_bits)
-    child_mask = (1 << fanout_bits) - 1
     entry_mask = (1 << leaf_bits) - 1
     path = np.zeros(depth + 1, dtype=np.int64)  # path[depth]: the root ... path[0]: the leaf
     keys = np.full(depth + 1, -1, dtype=np.int64)  # the slot's bits above each level
@@ -101,13 +115,7 @@ def _gather_kernel(root, depth, nodes, leaf, p_idx, slots, leaf_bits, fanout_bit
             prev = p
             path[depth] = root[p]
             keys[:depth] = -1
-        for lvl in range(depth - 1, -1, -1):
-            key = s >> (leaf_bits + lvl * fanout_bits)
-            if key != keys[lvl]:
-                keys[lvl] = key
-                path[lvl] = nodes[path[lvl + 1], key & child_mask]
-                for below in range(lvl):
-                    keys[below] = -1
+        _descend(nodes, path, keys, s, depth, leaf_bits, fanout_bits)
         e = s & entry_mask
         node = path[0]
         for k in range(_FIELDS):
@@ -118,10 +126,9 @@ def _gather_kernel(root, depth, nodes, leaf, p_idx, slots, leaf_bits, fanout_bit
 def _grid_kernel(root, depth, nodes, leaf, slots, leaf_bits, fanout_bits, mean, cov, used):
     """For every particle p and column j: the landmark in slot `slots[r, j]` (r = p, or 0 for
     `slots (1, Z)` shared by all) into `mean (P, Z, 2)`, `cov (P, Z, 2, 2)`, `used (P, Z)`
-    (zeros and False outside the tree or where the slot is empty). The descent of
-    `_gather_kernel`, written straight into the arrays tracking reads."""
+    (zeros and False outside the tree or where the slot is empty): `_gather_kernel`'s walk,
+    written straight into the arrays tracking reads."""
     capacity = 1 << (leaf_bits + depth * fanout_bits)
-    child_mask = (1 << fanout_bits) - 1
     entry_mask = (1 << leaf_bits) - 1
     shared = slots.shape[0] == 1
     path = np.zeros(depth + 1, dtype=np.int64)
@@ -136,13 +143,7 @@ def _grid_kernel(root, depth, nodes, leaf, slots, leaf_bits, fanout_bits, mean, 
                 cov[p, j, 0, 0] = cov[p, j, 0, 1] = cov[p, j, 1, 0] = cov[p, j, 1, 1] = 0.0
                 used[p, j] = False
                 continue
-            for lvl in range(depth - 1, -1, -1):
-                key = s >> (leaf_bits + lvl * fanout_bits)
-                if key != keys[lvl]:
-                    keys[lvl] = key
-                    path[lvl] = nodes[path[lvl + 1], key & child_mask]
-                    for below in range(lvl):
-                        keys[below] = -1
+            _descend(nodes, path, keys, s, depth, leaf_bits, fanout_bits)
             rec = leaf[path[0], s & entry_mask]
             mean[p, j, 0], mean[p, j, 1] = rec[0], rec[1]
             cov[p, j, 0, 0], cov[p, j, 0, 1] = rec[2], rec[3]
@@ -204,9 +205,8 @@ def _order_kernel(p_idx, slots, particles, order):
             order[k] = order[k - 1]
             k -= 1
         order[k] = i
+        # Those after it in the run are greater: only the one before can be the same.
         if k > start and slots[order[k - 1]] == slots[i]:
-            return _TWICE, top
-        if k < i and slots[order[k + 1]] == slots[i]:
             return _TWICE, top
     return _SORTED, top
 
