@@ -258,7 +258,13 @@ def test_a_ros_publisher_written_from_the_note_alone(cloud):
         session.declare_subscriber(
             key_pose, lambda s: got.append((s.payload.to_bytes(), s.attachment.to_bytes()))
         )
-        pubs = {key: session.declare_publisher(key) for key in (key_odom, key_lm)}
+        # BLOCK: with Zenoh's default (DROP) a loaded machine may drop some of this burst of
+        # 240 puts (seen: 73 of 121 odometry messages arrived), and then not every frame gets
+        # its pose. The test is of the keys, attachments and CDR, not of a lossy link.
+        pubs = {
+            key: session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+            for key in (key_odom, key_lm)
+        }
         seqs = {key_odom: 0, key_lm: 0}
         gid = bytes(range(16))
 
