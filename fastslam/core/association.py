@@ -30,6 +30,9 @@ class Association:
         """The rows of `ancestors (P,)`: a resampled particle keeps its ancestor's association."""
         return Association(self.slots[ancestors], self.associated[ancestors], self.new[ancestors])
 
+    def rows(self, lo: int, hi: int) -> Association:
+        return Association(self.slots[lo:hi], self.associated[lo:hi], self.new[lo:hi])
+
 
 _FEW = 32  # identities up to which first_uses works in Python (numpy's calls cost more)
 

@@ -36,6 +36,9 @@ class KnownSlices:
     mean: np.ndarray
     cov: np.ndarray
 
+    def rows(self, lo: int, hi: int) -> KnownSlices:
+        return KnownSlices(self.association.rows(lo, hi), self.mean[lo:hi], self.cov[lo:hi])
+
 
 @dataclass(frozen=True, eq=False)
 class Candidates:
@@ -47,6 +50,9 @@ class Candidates:
     mean: np.ndarray
     cov: np.ndarray
     count: np.ndarray
+
+    def rows(self, lo: int, hi: int) -> Candidates:
+        return Candidates(self.slots[lo:hi], self.mean[lo:hi], self.cov[lo:hi], self.count[lo:hi])
 
 
 MapSlices = KnownSlices | Candidates
