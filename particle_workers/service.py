@@ -89,32 +89,22 @@ def compute(job: wire.Message, slices_msg: wire.Message, map_wait_s: float) -> b
 SLICES_TIMEOUT_S = MAP_READY_TIMEOUT_S + 5.0
 
 
-def serve_job(session, job: wire.Message, counters: Counters, stop: threading.Event) -> bytes:
+def serve_job(session, job: wire.Message, counters: Counters) -> bytes:
     """The reply to a decoded track_job: its rows' slices from the mapper, then `compute`; a
-    refusal (wire.MAPPER_REFUSED, wire.MAPPER_SILENT) if the mapper refuses, or has not
-    answered within SLICES_TIMEOUT_S (a mapper that is down, or restarting, is asked again
-    meanwhile, as the tracker would)."""
-    request = wire.encode("slice_request", check_job(job).fields)
+    refusal (wire.MAPPER_REFUSED, wire.MAPPER_SILENT) if the mapper refuses or is silent."""
+    request = check_job(job)
     asked = time.perf_counter()
-    deadline = asked + SLICES_TIMEOUT_S
-    slices = None
-    while slices is None and not stop.is_set():
-        left = deadline - time.perf_counter()
-        if left <= 0:
-            break
-        try:
-            slices = transport.request(
-                session,
-                keys.mapper_slices(job["robot"]),
-                request,
-                ("known_slices", "candidates"),
-                left,
-            )
-        except transport.Refused as exc:
-            counters.add("mapper_refusals")
-            return wire.ack(False, wire.MAPPER_REFUSED + exc.detail)
-        if slices is None:
-            stop.wait(0.05)
+    try:
+        slices = transport.request(
+            session,
+            keys.mapper_slices(job["robot"]),
+            wire.encode("slice_request", request.fields),
+            ("known_slices", "candidates"),
+            SLICES_TIMEOUT_S,
+        )
+    except transport.Refused as exc:
+        counters.add("mapper_refusals")
+        return wire.ack(False, wire.MAPPER_REFUSED + exc.detail)
     if slices is None:
         counters.add("mapper_silent")
         log.warning("frame %d of %s: the mapper sent no slices", job["seq"], job["robot"])
@@ -140,8 +130,7 @@ def run(
     jobs = [0]
 
     def serve(query, key: str) -> bytes:
-        job = wire.decode(payload_bytes(query), "track_job")
-        answer = serve_job(session, job, counters, stop)
+        answer = serve_job(session, wire.decode(payload_bytes(query), "track_job"), counters)
         jobs[0] += 1
         return answer
 
