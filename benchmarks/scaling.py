@@ -6,23 +6,19 @@ against whole cloud runs (issue 12).
 
 The parts, measured in this run:
 - per shard of s = P / n particles, in this process: the tracker's encode of the job and decode
-  of the result, the worker's decode of the job and encode of its slice request, the mapper's
-  answer to it (decode, slices, encode), the worker's decode of the slices and its compute
-  (which ends with the result's encode), on a real job: the filter's state after 30 s of
-  example_webmap (seed 1) and its next observation frame, sharded as the tracker shards it;
+  of the result, the worker's decode of the job, and its compute (which ends with the result's
+  encode), on a real job: the filter's state after 30 s of example_webmap (seed 1) and its next
+  observation frame, sharded as the tracker shards it;
 - the transport: a Zenoh `get` between two service sessions on loopback (peers linked
   directly, as the tracker and the workers are), timed over request and reply sizes,
   fitted as t0 + bytes / bandwidth;
-- the rest of an observation step (robot to tracker and back, the prediction, the conclusion,
-  the pose): a whole cloud (`fastslam demo`) with one worker, its observation steps' latency
-  p50 minus the model's job round trip for one shard.
+- the rest of an observation step (robot to tracker and back, the prediction, the mapper's
+  slices, the conclusion, the pose): a whole cloud (`fastslam demo`) with one worker, its
+  observation steps' latency p50 minus the model's job round trip for one shard.
 
 The job round trip with n shards, each on its own host: the tracker encodes the n jobs and
-decodes the n results one after another; the shards travel at once, each worker asks the
-mapper for its slices, and the mapper answers the n requests one after another:
-    RT(n) = n (encode(s) + decode_result(s)) + t0 + bytes(s) / bandwidth + decode(s)
-            + request(s) + t0 + slice_bytes(s) / bandwidth + n mapper(s) + decode_slices(s)
-            + compute(s)
+decodes the n results one after another, and the shards travel and compute at once:
+    RT(n) = n (encode(s) + decode_result(s)) + t0 + bytes(s) / bandwidth + decode(s) + compute(s)
 and an observation step takes rest + RT(n). The model's n = 2 (and any other measured n) is
 checked against a whole cloud with that many workers; on this 2-core machine two workers
 have the cores to themselves while the tracker waits for them.
@@ -40,10 +36,10 @@ import numpy as np
 
 from benchmarks.bench_step import time_calls
 from benchmarks.cloud_latency import read_latency
-from cloud_mapper.service import slices_reply
 from fastslam.apps import demo
 from fastslam.core.config import FilterConfig
 from fastslam.core.filter import step
+from fastslam.core.mapping import map_slices
 from fastslam.core.motion import predict
 from fastslam.core.state import initial_state
 from fastslam.net import wire
@@ -63,9 +59,8 @@ def median_s(fn, repeats: int = 15) -> float:
 
 
 def shard_parts(particles: int, order: str, shards: list[int]) -> dict[int, dict[str, float]]:
-    """Per shard count n, for shard 0 of n (rows 0 .. P / n): seconds to encode the job,
-    decode it, encode its slice request, answer that in the mapper, decode the slices,
-    compute and decode the result; the job's and result's bytes and the slices' bytes."""
+    """Per shard count n: seconds to encode the job, decode it, compute, decode the result,
+    and the job's and result's bytes, for shard 0 of n (rows 0 .. P / n)."""
     rec = simulate(load_scenario(SCENARIO), 1, max_time_s=40.0)
     cfg = FilterConfig(particles=particles, seed=1, order=order)
     state = initial_state(rec.robot, cfg)
@@ -75,37 +70,23 @@ def shard_parts(particles: int, order: str, shards: list[int]) -> dict[int, dict
     poses, pose_cov = predict(
         state.poses, state.pose_cov, frame.control, frame.dt_s, rec.robot.motion
     )
-    sensor, rows = rec.robot.sensor, np.arange(particles)
+    sensor = rec.robot.sensor
+    slices = map_slices(state, poses, frame.z_ids, sensor, cfg.association, cfg.candidate_margin_m)
     out = {}
     for n in shards:
         hi = max(1, particles // n)
         fields = job_fields(
-            "robot1", frame.seq, 0, hi, sensor, cfg, poses, pose_cov, frame.z, frame.z_ids, 0, 0
+            "robot1", frame.seq, 0, hi, sensor, cfg, poses, pose_cov, frame.z, slices, 0
         )  # the tracker's job for shard 0
         job = wire.encode("track_job", fields)
         decoded = wire.decode(job, "track_job")
-        request_fields = decoded["slice_request"].fields
-        request = wire.encode("slice_request", request_fields)
-
-        def mapper(r=request):  # the mapper's answer (cloud_mapper.service.Mapper._slices)
-            msg = wire.decode(r, "slice_request")
-            return slices_reply(state, cfg, rec.robot, msg, 0, rows)
-
-        reply = mapper()
-        slices = wire.decode(reply, ("known_slices", "candidates"))
-        result = compute(decoded, slices, 0.0)
+        result = compute(decoded)
         out[n] = {
             "encode": median_s(lambda f=fields: wire.encode("track_job", f)),
             "decode": median_s(lambda j=job: wire.decode(j, "track_job")),
-            "request": median_s(lambda f=request_fields: wire.encode("slice_request", f)),
-            "mapper": median_s(mapper),
-            "decode_slices": median_s(
-                lambda r=reply: wire.decode(r, ("known_slices", "candidates"))
-            ),
-            "compute": median_s(lambda d=decoded, sl=slices: compute(d, sl, 0.0)),
+            "compute": median_s(lambda d=decoded: compute(d)),
             "decode_result": median_s(lambda r=result: wire.decode(r, "track_result")),
             "bytes": len(job) + len(result),
-            "slice_bytes": len(request) + len(reply),
             "rows": hi,
         }
     return out
@@ -158,7 +139,7 @@ def transport_fit(sizes: list[int]) -> tuple[float, float]:
 
 def cloud_p50(particles: int, workers: int, order: str, max_time_s: float) -> dict[str, float]:
     """A whole cloud with `workers` workers, p50 over its observation steps (s): latency,
-    transport (robot to tracker and back), the workers' wait for the mapper's slices."""
+    transport (robot to tracker and back), the wait for the mapper's slices."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "demo"
         demo.run(
@@ -193,13 +174,6 @@ def main() -> None:
     t0, bandwidth = transport_fit([1_000, 100_000, 500_000, 1_000_000, 2_000_000])
     measured = {n: cloud_p50(args.particles, n, args.order, args.max_time_s) for n in args.workers}
 
-    def slices(n: int) -> float:
-        """A worker's wait for its slices, with n workers asking the mapper at once."""
-        s = parts[n]
-        return (
-            s["request"] + t0 + s["slice_bytes"] / bandwidth + n * s["mapper"] + s["decode_slices"]
-        )
-
     def round_trip(n: int) -> float:
         s = parts[n]
         return (
@@ -207,7 +181,6 @@ def main() -> None:
             + t0
             + s["bytes"] / bandwidth
             + s["decode"]
-            + slices(n)
             + s["compute"]
         )
 
@@ -217,15 +190,14 @@ def main() -> None:
         f"P = {args.particles:,}, order {args.order}; transport t0 {t0 * 1e3:.2f} ms, "
         f"{bandwidth / 1e6:.0f} MB/s; the rest of a step (one worker's run minus the model's "
         f"round trip) {rest * 1e3:.2f} ms: robot-tracker transport "
-        f"{one['transport'] * 1e3:.2f}, the tracker's own {(rest - one['transport']) * 1e3:.2f}; "
-        f"a worker's wait for its slices {one['map_wait'] * 1e3:.2f} measured, "
-        f"{slices(1) * 1e3:.2f} modelled; times in ms\n"
+        f"{one['transport'] * 1e3:.2f}, the mapper's slices {one['map_wait'] * 1e3:.2f}, the "
+        f"tracker's own {(rest - one['transport'] - one['map_wait']) * 1e3:.2f}; times in ms\n"
     )
     print(
         "| workers | rows per shard | encode + decode result x n | transport | worker decode "
-        "| slices | compute | round trip | step, model | step, measured | speedup, model |"
+        "| compute | round trip | step, model | step, measured | speedup, model |"
     )
-    print("|---:" * 11 + "|")
+    print("|---:" * 10 + "|")
     for n in shards:
         s = parts[n]
         model = rest + round_trip(n)
@@ -233,8 +205,8 @@ def main() -> None:
         print(
             f"| {n} | {s['rows']:,} | {n * (s['encode'] + s['decode_result']) * 1e3:.2f} | "
             f"{(t0 + s['bytes'] / bandwidth) * 1e3:.2f} | {s['decode'] * 1e3:.2f} | "
-            f"{slices(n) * 1e3:.2f} | {s['compute'] * 1e3:.2f} | {round_trip(n) * 1e3:.2f} | "
-            f"{model * 1e3:.2f} | {got} | {(rest + round_trip(1)) / model:.2f} |",
+            f"{s['compute'] * 1e3:.2f} | {round_trip(n) * 1e3:.2f} | {model * 1e3:.2f} | {got} | "
+            f"{(rest + round_trip(1)) / model:.2f} |",
             flush=True,
         )
 

@@ -1,13 +1,12 @@
 """The mapper: owns each robot's per-particle maps, applies step records strictly in order,
-serves map slices to the workers and the assembled map to anyone.
+serves map slices to the tracker and the assembled map to anyone.
 
 Three threads share one lock: the *receiver* validates, orders and acknowledges records (so the
 tracker never waits for a landmark update), the *applier* applies them in sequence, and the
-*server* answers slice and map queries from the newest applied map. A slice request (from a
-worker, for its shard's rows) waits for the map after record `min_seq` (staleness 0: the
-record just before it) and maps the tracker's particles onto this map through the ancestry of
-the records received but not yet applied, so tracking may run on a map a few steps old (the
-paper's "previous sub-optimal map").
+*server* answers slice and map queries from the newest applied map. A slice request waits for
+the map after record `min_seq` (staleness 0: the record just before it) and maps the tracker's
+particles onto this map through the ancestry of the records received but not yet applied, so
+tracking may run on a map a few steps old (the paper's "previous sub-optimal map").
 """
 
 from __future__ import annotations
@@ -32,18 +31,12 @@ from fastslam.core.warmup import warm_up
 from fastslam.net import keys, wire
 from fastslam.net.membership import Membership
 from fastslam.net.messages import record_from, slices_fields
-from fastslam.net.transport import (
-    MAP_READY_TIMEOUT_S,
-    Counters,
-    Inbox,
-    answer_queries,
-    open_service,
-    payload_bytes,
-)
+from fastslam.net.transport import Counters, Inbox, answer_queries, open_service, payload_bytes
 
 log = logging.getLogger("cloud_mapper")
 
 MAP_PAGE = 10_000  # landmarks per map reply unless the query asks for fewer
+READY_TIMEOUT_S = 10.0
 MAX_FUTURE_RECORDS = 10_000
 
 
@@ -100,14 +93,8 @@ def _log_state_map(log, robot: str, seq: int, state: ParticleState, association)
 def slices_reply(
     state: ParticleState, cfg: FilterConfig, model: RobotModel, request, map_seq, rows: np.ndarray
 ) -> bytes:
-    """The reply to a slice request: the slices of the particles of `state` at `rows`, which
-    the request's rows lo .. lo + P descend from."""
-    lo, n = request["lo"], request["poses"].shape[0]
-    if lo + n > rows.shape[0]:
-        raise wire.WireError(
-            f"slice_request: rows {lo}..{lo + n} of a robot with {rows.shape[0]} particles"
-        )
-    rows = rows[lo : lo + n]
+    if rows.shape[0] != request["poses"].shape[0]:
+        raise wire.WireError("slice_request: particle count does not match the robot's")
     view = state if np.array_equal(rows, np.arange(state.particles)) else state.select(rows)
     if cfg.association == "known":
         slices = known_slices(view, request["z_ids"])
@@ -268,7 +255,7 @@ class Mapper:
             return rm is None or (rm.seq >= min_seq and rm.last_seq >= received)
 
         with self.cond:
-            waited = self.cond.wait_for(ready, timeout=MAP_READY_TIMEOUT_S)
+            waited = self.cond.wait_for(ready, timeout=READY_TIMEOUT_S)
             rm = self.robots.get(robot)
             if rm is None:  # never started here, or started before this mapper restarted
                 raise wire.WireError(f"{wire.NO_SESSION} {robot!r}")

@@ -1,12 +1,11 @@
 """The tracker: owns each robot's step sequence (poses, log-weights, resampling ancestry).
 
-Per frame it predicts every particle (cheap, closed form); on frames with observations it sends
-shards of particles to the workers (each asks the mapper for its rows' map slices of the
-landmarks in view), gathers their weighted proposals, normalises and resamples over the whole
-set, draws the poses, publishes the pose, and hands the mapper a step record. With staleness K
-its jobs ask for the map after the K-th most recent record instead of the newest, so they need
-not wait while the mapper applies the last K records (K = 0 is exact FastSLAM 2.0, identical
-to onboard).
+Per frame it predicts every particle (cheap, closed form); on frames with observations it asks
+the mapper for the map slices of the landmarks in view, sends shards of particles to the
+workers, gathers their weighted proposals, normalises and resamples over the whole set, draws
+the poses, publishes the pose, and hands the mapper a step record. With staleness K it asks for
+the map after the K-th most recent record instead of the newest, so it need not wait while the
+mapper applies the last K records (K = 0 is exact FastSLAM 2.0, identical to onboard).
 """
 
 from __future__ import annotations
@@ -39,7 +38,7 @@ from fastslam.core.tracking import conclude, conclude_drawn
 from fastslam.core.warmup import warm_up
 from fastslam.net import keys, wire
 from fastslam.net.membership import Membership
-from fastslam.net.messages import frame_from, job_fields, record_fields
+from fastslam.net.messages import frame_from, job_fields, record_fields, slices_from
 from fastslam.net.transport import (
     Counters,
     Inbox,
@@ -359,16 +358,16 @@ class Tracker:
             return
         k = self.staleness
         min_seq = tr.record_seqs[-1 - k] if len(tr.record_seqs) > k else -1
-        while True:
-            try:
-                results = self._track(tr, frame, poses, pose_cov, min_seq)
-                break
-            except Refused as exc:
-                if not self._map_refused(tr, frame, exc):
-                    return
+        asked = time.perf_counter()
+        got = self._slices(tr, frame, poses, min_seq)
+        if got is None:
+            return
+        map_wait_s = time.perf_counter() - asked
+        slices_msg, slices = got
+        results = self._track(tr, frame, poses, pose_cov, slices_msg, slices)
         if results is None:
             return
-        tracked, assoc, shard_s, map_seq, map_wait_s = results
+        tracked, assoc, shard_s = results
         workers_s = max(t for _, t in shard_s)
         if isinstance(tracked, Sample):
             done = conclude_drawn(tr.log_w, tracked, assoc, frame.seq, frame.z, frame.z_ids, tr.cfg)
@@ -390,7 +389,7 @@ class Tracker:
             frame,
             done.estimate.mean,
             done.estimate.cov,
-            map_seq,
+            slices_msg["map_seq"],
             record.ancestors is not None,
             start,
             workers_s,
@@ -466,31 +465,54 @@ class Tracker:
             sent += 1
         log.info("robot %s: mapper had records up to %d; sent it %d more", robot, last, sent)
 
-    def _map_refused(self, tr: Track, frame: Frame, exc: Refused) -> bool:
-        """A worker says the mapper refused its slices: whether to try the frame again (after
-        sending the mapper the records it lacks, from the journal); False: the session is
-        dropped or the tracker stops."""
-        log.warning("robot %s, frame %d: %s", tr.robot, frame.seq, exc)
-        if exc.detail.startswith((wire.NO_SESSION, wire.RECORDS_MISSING)):
-            if tr.robot not in self.journals:
-                # Its maps are gone and nothing here can restore them: the session ends, the
-                # robot finds out (frames refused) and starts it again.
-                log.error("robot %s: the mapper lost its maps; session dropped", tr.robot)
-                self.tracks.pop(tr.robot, None)
-                return False
-            self.records.put((tr.robot, -1, None))
-        return not self.stop.wait(0.1)
+    def _slices(self, tr: Track, frame: Frame, poses: np.ndarray, min_seq: int):
+        request = wire.encode(
+            "slice_request",
+            {
+                "seq": frame.seq,
+                "min_seq": min_seq,
+                "last_record": tr.last_record,
+                "poses": poses,
+                "z_ids": frame.z_ids,
+            },
+        )
+        expected = "known_slices" if tr.cfg.association == "known" else "candidates"
+        while not self.stop.is_set():
+            try:
+                msg = request_until(
+                    self.session,
+                    keys.mapper_slices(tr.robot),
+                    request,
+                    expected,
+                    self.stop,
+                    what="the mapper's slices",
+                )
+            except Refused as exc:
+                log.warning("robot %s, frame %d: %s", tr.robot, frame.seq, exc)
+                if exc.detail.startswith((wire.NO_SESSION, wire.RECORDS_MISSING)):
+                    if tr.robot not in self.journals:
+                        # Its maps are gone and nothing here can restore them: the session
+                        # ends, the robot finds out (frames refused) and starts it again.
+                        log.error("robot %s: the mapper lost its maps; session dropped", tr.robot)
+                        self.tracks.pop(tr.robot, None)
+                        return None
+                    self.records.put((tr.robot, -1, None))
+                self.stop.wait(0.1)
+                continue
+            if msg is None:
+                return None
+            if msg["mean"].shape[0] != tr.cfg.particles:
+                log.error("mapper sent slices for %d particles", msg["mean"].shape[0])
+                continue
+            return msg, slices_from(msg)
+        return None
 
-    def _track(self, tr, frame, poses, pose_cov, min_seq):
-        """The frame's shards through the workers, each of which asks the mapper for its
-        rows' slices (the map after record `min_seq` or later): the tracked particles, their
-        association, the shards' compute times, the oldest map a shard used and the longest
-        wait for slices; None if stopped. Raises Refused if the mapper refused the slices."""
+    def _track(self, tr, frame, poses, pose_cov, slices_msg, slices):
         shards = []
         for lo, hi in shard_bounds(tr.cfg.particles, max(1, len(self.pool.live()))):
             fields = job_fields(
                 tr.robot, frame.seq, lo, hi, tr.model.sensor, tr.cfg, poses, pose_cov, frame.z,
-                frame.z_ids, min_seq, tr.last_record,
+                slices, slices_msg["map_seq"],
             )  # fmt: skip
             shards.append(Shard(lo, hi, wire.encode("track_job", fields)))
         done = run_shards(
@@ -513,11 +535,7 @@ class Tracker:
         else:
             tracked = Proposal(cat("mean"), cat("chol"), cat("log_weight"))
         assoc = Association(cat("slots"), cat("associated"), cat("new"))
-        # With staleness 0 every shard has the same map (the mapper applied every record);
-        # with K > 0 the mapper may apply one between two shards' requests.
-        map_seq = min(m["map_seq"] for m in parts)
-        map_wait_s = max(m["map_wait_s"] for m in parts)
-        return tracked, assoc, [(m["lo"], m["compute_s"]) for m in parts], map_seq, map_wait_s
+        return tracked, assoc, [(m["lo"], m["compute_s"]) for m in parts]
 
     def _pose(self, tr, frame, mean, cov, map_seq, resampled, start, workers_s, map_wait_s):
         return wire.encode(

@@ -1,7 +1,6 @@
 """The tracker's view of the particle workers: who is alive (Zenoh liveliness), and running
 one frame's shards on them with retries, so a worker that dies mid-job costs a retry on
-another worker, never a particle. A worker that says the mapper refused its slices ends the
-round (`Refused`, for the tracker to mend); one that says the mapper was silent is retried."""
+another worker, never a particle."""
 
 from __future__ import annotations
 
@@ -15,7 +14,7 @@ import zenoh
 
 from fastslam.net import keys, wire
 from fastslam.net.messages import check_rows, tracked_from
-from fastslam.net.transport import Counters, Refused, payload_bytes
+from fastslam.net.transport import Counters, payload_bytes
 
 log = logging.getLogger("cloud_tracker.workers")
 
@@ -89,8 +88,7 @@ def run_shards(
     order: str,
 ) -> dict[int, wire.Message] | None:
     """Every shard's track_result, keyed by `lo`, each checked to carry what the step `order`
-    needs (`tracked_from`); None if stopped first. Raises Refused with the mapper's reason
-    when a worker reports that the mapper refused its slices."""
+    needs (`tracked_from`); None if stopped first."""
     done: dict[int, wire.Message] = {}
     todo = list(shards)
     rounds = 0
@@ -138,14 +136,7 @@ def _first_valid(
         try:
             msg = wire.decode(answer.ok.payload.to_bytes(), ("track_result", "ack"))
             if msg.kind == "ack":
-                detail = msg["detail"]
-                if detail.startswith(wire.MAPPER_REFUSED):
-                    raise Refused(f"the slices of {robot}", detail[len(wire.MAPPER_REFUSED) :])
-                if detail.startswith(wire.MAPPER_SILENT):
-                    counters.add("mapper_silent")
-                    log.info("worker %s, frame %d: waiting for the mapper's slices", worker, seq)
-                    return None
-                raise wire.WireError(f"worker refused the job: {detail}")
+                raise wire.WireError(f"worker refused the job: {msg['detail']}")
             check_rows(msg, msg["log_weight"].shape[0])
             tracked_from(msg, order)
             if (msg["robot"], msg["seq"], msg["lo"], msg["hi"]) != (robot, seq, shard.lo, shard.hi):

@@ -1,10 +1,8 @@
 """A stateless particle worker: serves tracking jobs on its own key until stopped.
 
-A job carries everything it needs (the shard's predicted poses, the frame's observations, the
-sensor model, the gates, the step order, and the request for its rows' map slices, which the
-worker sends the mapper itself: the slices, the biggest part of a job, then take one hop
-instead of two through the tracker) and the reply carries the shard's proposals (resampling
-first) or draws (drawing first), weights and association, and which map they came from.
+A job carries everything it needs (the shard's predicted poses, their map slices, the frame's
+observations, the sensor model, the gates and the step order) and the reply carries the
+shard's proposals (resampling first) or draws (drawing first), weights and association.
 Random numbers come from counter-based streams keyed by global particle index: drawing first
 the worker draws them for its rows, resampling first the tracker draws after resampling; so
 which worker served which rows never matters.
@@ -23,16 +21,9 @@ import numpy as np
 from fastslam.core.config import FilterConfig
 from fastslam.core.tracking import sample_particles, track_particles
 from fastslam.core.warmup import warm_up
-from fastslam.net import keys, transport, wire
-from fastslam.net.messages import check_job, result_fields, slices_from
-from fastslam.net.transport import (
-    MAP_READY_TIMEOUT_S,
-    Counters,
-    Inbox,
-    answer_queries,
-    open_service,
-    payload_bytes,
-)
+from fastslam.net import keys, wire
+from fastslam.net.messages import check_rows, result_fields, slices_from
+from fastslam.net.transport import Counters, Inbox, answer_queries, open_service, payload_bytes
 
 log = logging.getLogger("particle_workers")
 
@@ -44,22 +35,14 @@ class WorkerStats:
     counters: dict[str, int]
 
 
-def compute(job: wire.Message, slices_msg: wire.Message, map_wait_s: float) -> bytes:
-    """The reply to one decoded track_job, given the mapper's reply to its slice request
-    (raises WireError on inconsistent content)."""
+def compute(job: wire.Message) -> bytes:
+    """The reply to one decoded track_job (raises WireError on inconsistent content)."""
     start = time.perf_counter()
-    request = check_job(job)
-    poses = request["poses"]
-    if (job["association"] == "known") != (slices_msg.kind == "known_slices"):
+    poses = job["poses"]
+    check_rows(job, poses.shape[0])
+    slices = slices_from(job["slices"])
+    if (job["association"] == "known") != (job["slices"].kind == "known_slices"):
         raise wire.WireError("track_job: slices do not match the association mode")
-    if slices_msg["mean"].shape[0] != poses.shape[0]:
-        raise wire.WireError(
-            f"{slices_msg.kind}: slices of {slices_msg['mean'].shape[0]} particles for a shard "
-            f"of {poses.shape[0]}"
-        )
-    if slices_msg.kind == "known_slices" and slices_msg["slots"].shape[1] != job["z"].shape[0]:
-        raise wire.WireError("known_slices: not one column per observation of the job")
-    slices = slices_from(slices_msg)
     sensor = wire.sensor_from(job)
     cfg = FilterConfig(
         association=job["association"],
@@ -77,39 +60,9 @@ def compute(job: wire.Message, slices_msg: wire.Message, map_wait_s: float) -> b
         )
     else:
         tracked, assoc = track_particles(poses, job["pose_cov"], job["z"], slices, sensor, cfg)
-    fields = result_fields(
-        job["robot"], job["seq"], job["lo"], tracked, assoc, slices_msg["map_seq"], map_wait_s
-    )
+    fields = result_fields(job["robot"], job["seq"], job["lo"], tracked, assoc)
     fields["compute_s"] = time.perf_counter() - start
     return wire.encode("track_result", fields)
-
-
-# Longer than the mapper waits for a map before it refuses (MAP_READY_TIMEOUT_S): a mapper that
-# is up answers within it, one that is not gets the job refused and the tracker tries again.
-SLICES_TIMEOUT_S = MAP_READY_TIMEOUT_S + 5.0
-
-
-def serve_job(session, job: wire.Message, counters: Counters) -> bytes:
-    """The reply to a decoded track_job: its rows' slices from the mapper, then `compute`; a
-    refusal (wire.MAPPER_REFUSED, wire.MAPPER_SILENT) if the mapper refuses or is silent."""
-    request = check_job(job)
-    asked = time.perf_counter()
-    try:
-        slices = transport.request(
-            session,
-            keys.mapper_slices(job["robot"]),
-            wire.encode("slice_request", request.fields),
-            ("known_slices", "candidates"),
-            SLICES_TIMEOUT_S,
-        )
-    except transport.Refused as exc:
-        counters.add("mapper_refusals")
-        return wire.ack(False, wire.MAPPER_REFUSED + exc.detail)
-    if slices is None:
-        counters.add("mapper_silent")
-        log.warning("frame %d of %s: the mapper sent no slices", job["seq"], job["robot"])
-        return wire.ack(False, wire.MAPPER_SILENT)
-    return compute(job, slices, time.perf_counter() - asked)
 
 
 def run(
@@ -130,7 +83,7 @@ def run(
     jobs = [0]
 
     def serve(query, key: str) -> bytes:
-        answer = serve_job(session, wire.decode(payload_bytes(query), "track_job"), counters)
+        answer = compute(wire.decode(payload_bytes(query), "track_job"))
         jobs[0] += 1
         return answer
 

@@ -72,8 +72,8 @@ def test_the_scaling_model_matches_its_one_worker_run():
     )  # fmt: skip
     (one,) = table_rows(out, "1")
     (four,) = table_rows(out, "4")
-    assert one[8] == one[9]  # the rest is taken from the one-worker run: model = measured
-    assert four[9] == "-" and int(four[1]) == 10  # 40 particles in 4 shards
+    assert one[7] == one[8]  # the rest is taken from the one-worker run: model = measured
+    assert four[8] == "-" and int(four[1]) == 10  # 40 particles in 4 shards
 
 
 def test_clusters_join_landmarks_transitively():

@@ -24,7 +24,6 @@ from fastslam.core.mapping import Candidates, KnownSlices, StepRecord
 from fastslam.core.proposal import Proposal, Sample
 from fastslam.net import wire
 from fastslam.net.messages import (
-    check_job,
     check_rows,
     frame_fields,
     frame_from,
@@ -123,7 +122,7 @@ def _record(rng: np.random.Generator) -> dict:
     }
 
 
-def valid_fields(kind: str, nested: str = "slice_request", seed: int = 0) -> dict:
+def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict:
     """Realistic, valid fields of message `kind` (P=5 particles, Z=3 observations, C=4
     candidates, M=6 landmarks); a track_job nests `nested`."""
     rng = np.random.default_rng(seed)
@@ -179,7 +178,6 @@ def valid_fields(kind: str, nested: str = "slice_request", seed: int = 0) -> dic
     if kind == "slice_request":
         return {
             "seq": 12,
-            "lo": 5,
             "min_seq": -1,
             "last_record": 8,
             "poses": rng.normal(size=(P, 3)),
@@ -190,22 +188,24 @@ def valid_fields(kind: str, nested: str = "slice_request", seed: int = 0) -> dic
     if kind == "candidates":
         return _candidates(rng)
     if kind == "track_job":
+        slices = _known_slices(rng) if nested == "known_slices" else _candidates(rng)
         return {
             "robot": "robot_1",
             "seq": 12,
             "lo": 5,
             "hi": 10,
             **wire.sensor_fields(ROBOT.sensor),
-            "association": "known",
+            "association": "known" if nested == "known_slices" else "unknown",
             "gate_accept": 5.0,
             "gate_new": 20.0,
             "candidate_margin_m": 2.5,
             "order": "resample_first",
             "seed": 7,
             "unmatched_nis": 0.0,
+            "poses": rng.normal(size=(P, 3)),
             "pose_cov": _spd(rng, (P,), 3),
             "z": np.array([[2.0, 0.1], [4.5, -0.7], [0.3, 1.2]]),
-            "slice_request": (nested, valid_fields(nested, seed=seed)),
+            "slices": (nested, slices),
         }
     if kind == "track_result":
         return {
@@ -214,8 +214,6 @@ def valid_fields(kind: str, nested: str = "slice_request", seed: int = 0) -> dic
             "lo": 5,
             "hi": 10,
             "compute_s": 0.0125,
-            "map_seq": 11,
-            "map_wait_s": 0.0008,
             "mean": rng.normal(size=(P, 3)),
             "chol": np.linalg.cholesky(_spd(rng, (P,), 3)),
             "sampled": np.zeros((0, 3)),
@@ -242,13 +240,13 @@ def valid_fields(kind: str, nested: str = "slice_request", seed: int = 0) -> dic
     raise AssertionError(f"no valid fields for {kind!r}: add them")
 
 
-# One valid message per (kind, nesting).
-CASES = [(k, "slice_request") for k in ALL_KINDS]
-CASE_IDS = [k for k, _ in CASES]
+# One valid message per (kind, nesting); track_job twice.
+CASES = [(k, "known_slices") for k in ALL_KINDS] + [("track_job", "candidates")]
+CASE_IDS = [k if k != "track_job" else f"track_job-{n}" for k, n in CASES]
 ENCODED = {(k, n): encode(k, valid_fields(k, n)) for k, n in CASES}
 
 
-def unpacked(kind: str = "frame", nested: str = "slice_request") -> dict:
+def unpacked(kind: str = "frame", nested: str = "known_slices") -> dict:
     """A valid message as its msgpack map, to spoil."""
     return msgpack.unpackb(ENCODED[(kind, nested)], raw=False)
 
@@ -396,7 +394,7 @@ def test_wire_layout(kind, nested):
     """The documented layout: v, type, and arrays as {dtype, shape, data} little-endian C order."""
     fields = valid_fields(kind, nested)
     raw = unpacked(kind, nested)
-    assert raw["v"] == WIRE_VERSION == 8
+    assert raw["v"] == WIRE_VERSION == 7
     assert raw["type"] == kind
     for name, spec in SCHEMAS[kind].fields.items():
         if isinstance(spec, Arr):
@@ -407,8 +405,7 @@ def test_wire_layout(kind, nested):
                 "data": arr.astype(spec.dtype).tobytes(order="C"),
             }
     if kind in NESTED:
-        name = NESTED[kind][0]
-        assert raw[name]["type"] == nested and raw[name]["v"] == WIRE_VERSION
+        assert raw["slices"]["type"] == nested and raw["slices"]["v"] == WIRE_VERSION
 
 
 def test_encode_normalises_layout_and_byte_order():
@@ -524,7 +521,7 @@ def test_filter_config_round_trips_with_and_without_its_unmatched_weight(unmatch
     cfg = FilterConfig(association="unknown", gate_new=30.0, unmatched_nis=unmatched_nis)
     fields = valid_fields("welcome") | wire.filter_fields(cfg)
     assert wire.filter_from(decode(encode("welcome", fields), "welcome")) == cfg
-    job = job_fields("robot_1", 3, 0, P, ROBOT.sensor, cfg, *_job_arrays(), np.array([4, 9]), 2, 2)
+    job = job_fields("robot_1", 3, 0, P, ROBOT.sensor, cfg, *_job_arrays(), _cands(), 2)
     assert job["unmatched_nis"] == (unmatched_nis or 0.0)
     back = decode(encode("track_job", job), "track_job")
     assert wire.filter_arg("unmatched_nis", back["unmatched_nis"]) == unmatched_nis
@@ -540,41 +537,24 @@ def _cands() -> Candidates:
     return Candidates(f["slots"], f["mean"], f["cov"], f["count"])
 
 
-def test_a_job_nests_the_slice_request_of_its_own_rows():
-    poses, pose_cov, z = _job_arrays()
-    fields = job_fields(
-        "robot_1", 3, 1, 3, ROBOT.sensor, FILTER, poses, pose_cov, z, np.array([4, 9]), 1, 2
-    )
+def test_track_job_with_sliced_rows_round_trip():
+    slices = _known(P).rows(1, 3)
+    kind, sub = slices_fields(slices, map_seq=2)
+    fields = valid_fields("track_job") | {"lo": 1, "hi": 3, "slices": (kind, sub)}
+    fields["poses"] = fields["poses"][1:3]
+    fields["pose_cov"] = fields["pose_cov"][1:3]
     msg = decode(encode("track_job", fields), "track_job")
-    request = check_job(msg)
-    assert (request["seq"], request["lo"], request["min_seq"], request["last_record"]) == (
-        3,
-        1,
-        1,
-        2,
-    )
-    np.testing.assert_array_equal(request["poses"], poses[1:3])
-    np.testing.assert_array_equal(msg["pose_cov"], pose_cov[1:3])
-    np.testing.assert_array_equal(request["z_ids"], [4, 9])
-    # A request for other rows, or another frame, is not the job's.
-    for spoil in ({"lo": 0}, {"seq": 4}):
-        bad = dict(fields)
-        bad["slice_request"] = ("slice_request", fields["slice_request"][1] | spoil)
-        with pytest.raises(WireError, match="slice request is for another frame or rows"):
-            check_job(decode(encode("track_job", bad), "track_job"))
-    # Its poses must be the job's rows: the shared dimension P is checked on decode.
-    bad = dict(fields)
-    bad["slice_request"] = ("slice_request", fields["slice_request"][1] | {"poses": poses})
-    with pytest.raises(WireError, match="P"):
-        decode(encode("track_job", bad), "track_job")
+    check_rows(msg, msg["poses"].shape[0])
+    assert msg["slices"].kind == "known_slices"
+    assert slices_from(msg["slices"]).mean.shape == (2, Z, 2)
 
 
 def test_result_conversion_round_trip():
     f = valid_fields("track_result")
     prop = Proposal(f["mean"], f["chol"], f["log_weight"])
     assoc = Association(f["slots"], f["associated"], f["new"])
-    fields = result_fields("robot_1", 12, 5, prop, assoc, 11, 0.002)
-    assert fields["hi"] == 5 + P and (fields["map_seq"], fields["map_wait_s"]) == (11, 0.002)
+    fields = result_fields("robot_1", 12, 5, prop, assoc)
+    assert fields["hi"] == 5 + P
     fields["compute_s"] = 0.01
     msg = decode(encode("track_result", fields), "track_result")
     assert_matches(msg, "track_result", fields)
@@ -588,7 +568,7 @@ def test_a_draw_first_result_carries_the_draws_and_no_proposals():
     f = valid_fields("track_result")
     sample = Sample(f["mean"], f["log_weight"])
     assoc = Association(f["slots"], f["associated"], f["new"])
-    fields = result_fields("robot_1", 12, 5, sample, assoc, 11, 0.0) | {"compute_s": 0.01}
+    fields = result_fields("robot_1", 12, 5, sample, assoc) | {"compute_s": 0.01}
     msg = decode(encode("track_result", fields), "track_result")
     assert msg["mean"].shape == (0, 3) and msg["chol"].shape == (0, 3, 3)
     got = tracked_from(msg, "draw_first")
@@ -679,11 +659,11 @@ def test_not_a_map(raw):
     rejects(raw, ALL_KINDS, "not a map")
 
 
-@pytest.mark.parametrize("version", [0, 1, 7, 9, -1, 2**64 - 1, True, 8.0, "8", None, b"\x08", [8]])
+@pytest.mark.parametrize("version", [0, 1, 6, 8, -1, 2**64 - 1, True, 7.0, "7", None, b"\x07", [7]])
 def test_wrong_version(version):
     raw = unpacked("frame")
     raw["v"] = version
-    rejects(raw, "frame", r"wire version .*speaks 8")
+    rejects(raw, "frame", r"wire version .*speaks 7")
 
 
 def test_missing_version():
@@ -694,8 +674,8 @@ def test_missing_version():
 
 def test_nested_version_checked():
     raw = unpacked("track_job")
-    raw["slice_request"]["v"] = 1
-    rejects(raw, "track_job", r"track_job\.slice_request: wire version 1")
+    raw["slices"]["v"] = 1
+    rejects(raw, "track_job", r"track_job\.slices: wire version 1")
 
 
 @pytest.mark.parametrize("kind", ["nope", "", None, 3, "Frame", ["frame"]])
@@ -712,16 +692,16 @@ def test_missing_type():
 
 
 def test_type_not_expected():
-    data = ENCODED[("ack", "slice_request")]
+    data = ENCODED[("ack", "known_slices")]
     rejects(data, "frame", r"message type 'ack', expected frame")
     rejects(data, ("frame", "pose"), r"expected frame or pose")
     assert decode(data, ("frame", "ack")).kind == "ack"
     # The nested message must be one of the nestable types.
     raw = unpacked("track_job")
-    raw["slice_request"] = unpacked("record")
-    rejects(raw, "track_job", r"track_job\.slice_request: message type 'record'")
-    raw["slice_request"] = [1, 2]
-    rejects(raw, "track_job", r"track_job\.slice_request: message is not a map")
+    raw["slices"] = unpacked("record")
+    rejects(raw, "track_job", r"track_job\.slices: message type 'record'")
+    raw["slices"] = [1, 2]
+    rejects(raw, "track_job", r"track_job\.slices: message is not a map")
 
 
 @pytest.mark.parametrize(
@@ -738,10 +718,11 @@ def test_missing_field(kind, nested, name):
     rejects(raw, kind, rf"^{kind}\.{name}: missing$")
 
 
-def test_missing_nested_field():
-    raw = unpacked("track_job")
-    del raw["slice_request"]["poses"]
-    rejects(raw, "track_job", r"track_job\.slice_request: slice_request\.poses: missing")
+@pytest.mark.parametrize("nested", ["known_slices", "candidates"])
+def test_missing_nested_field(nested):
+    raw = unpacked("track_job", nested)
+    del raw["slices"]["mean"]
+    rejects(raw, "track_job", rf"track_job\.slices: {nested}\.mean: missing")
 
 
 @pytest.mark.parametrize(("kind", "nested"), CASES, ids=CASE_IDS)
@@ -756,10 +737,8 @@ def test_unknown_field(kind, nested):
 
 def test_unknown_nested_field():
     raw = unpacked("track_job")
-    raw["slice_request"]["robot"] = "r"
-    rejects(
-        raw, "track_job", r"track_job\.slice_request: slice_request: unknown fields \['robot'\]"
-    )
+    raw["slices"]["robot"] = "r"
+    rejects(raw, "track_job", r"track_job\.slices: known_slices: unknown fields \['robot'\]")
 
 
 def test_non_string_map_keys():
@@ -863,16 +842,20 @@ def test_inconsistent_named_dimensions():
 
 
 def test_inconsistent_dimensions_across_nesting():
-    raw = unpacked("track_job")  # P of the nested request's poses and of the job's pose_cov
-    raw["slice_request"]["poses"] = {
-        "dtype": "<f8",
-        "shape": [P - 1, 3],
-        "data": bytes(24 * (P - 1)),
-    }
-    rejects(raw, "track_job", r"track_job\.slice_request: slice_request\.poses: dimension P is 4")
-    raw = unpacked("track_job")  # Z of the nested request's z_ids and of the job's z
-    raw["slice_request"]["z_ids"] = {"dtype": "<i8", "shape": [Z + 1], "data": bytes(8 * (Z + 1))}
-    rejects(raw, "track_job", r"slice_request\.z_ids: dimension Z is 4, but 3 elsewhere")
+    for nested, field in (("known_slices", "mean"), ("candidates", "count")):
+        raw = unpacked("track_job", nested)
+        sub = raw["slices"]
+        shape = [P - 1, *sub[field]["shape"][1:]]
+        itemsize = 8
+        sub[field] = {
+            "dtype": sub[field]["dtype"],
+            "shape": shape,
+            "data": bytes(math.prod(shape) * itemsize),
+        }
+        rejects(raw, "track_job", rf"track_job\.slices: {nested}\.{field}: dimension P is 4")
+    raw = unpacked("track_job")  # Z of the nested known_slices and of the job's z
+    raw["slices"]["slots"] = {"dtype": "<i8", "shape": [P, Z + 1], "data": bytes(8 * P * (Z + 1))}
+    rejects(raw, "track_job", r"known_slices\.slots: dimension Z is 4, but 3 elsewhere")
 
 
 @pytest.mark.parametrize("delta", [-1, 1, -8, 8, -48])
@@ -904,11 +887,11 @@ def test_non_finite_array(bad, kind, field):
 
 
 def test_non_finite_nested_array():
-    raw = unpacked("track_job")
-    arr = np.frombuffer(raw["slice_request"]["poses"]["data"], dtype="<f8").copy()
+    raw = unpacked("track_job", "candidates")
+    arr = np.frombuffer(raw["slices"]["mean"]["data"], dtype="<f8").copy()
     arr[3] = math.nan
-    raw["slice_request"]["poses"]["data"] = arr.tobytes()
-    rejects(raw, "track_job", r"track_job\.slice_request: slice_request\.poses: NaN")
+    raw["slices"]["mean"]["data"] = arr.tobytes()
+    rejects(raw, "track_job", r"track_job\.slices: candidates\.mean: NaN")
 
 
 def test_nan_payload_bits_rejected():
@@ -1115,11 +1098,11 @@ def test_booleans_not_zero_or_one(value):
     data[4] = value
     raw["associated"]["data"] = bytes(data)
     rejects(raw, "record", r"record\.associated: booleans must be 0 or 1")
-    raw = unpacked("known_slices")
-    data = bytearray(raw["new"]["data"])
+    raw = unpacked("track_job")
+    data = bytearray(raw["slices"]["new"]["data"])
     data[0] = value
-    raw["new"]["data"] = bytes(data)
-    rejects(raw, "known_slices", r"known_slices\.new: booleans must be 0 or 1")
+    raw["slices"]["new"]["data"] = bytes(data)
+    rejects(raw, "track_job", r"known_slices\.new: booleans must be 0 or 1")
 
 
 def _set_ints(raw: dict, field: str, index: int, value: int) -> None:
@@ -1228,10 +1211,10 @@ def test_encode_refuses_invalid_fields():
     with pytest.raises(WireError, match=r"pose\.robot"):
         encode("pose", valid_fields("pose") | {"robot": "a/b"})
     job = valid_fields("track_job")
-    with pytest.raises(WireError, match=r"track_job\.slice_request: cannot nest 'record'"):
-        encode("track_job", job | {"slice_request": ("record", valid_fields("record"))})
-    with pytest.raises(WireError, match=r"track_job\.slice_request: missing"):
-        encode("track_job", {k: v for k, v in job.items() if k != "slice_request"})
+    with pytest.raises(WireError, match=r"track_job\.slices: cannot nest 'record'"):
+        encode("track_job", job | {"slices": ("record", valid_fields("record"))})
+    with pytest.raises(WireError, match=r"track_job\.slices: missing"):
+        encode("track_job", {k: v for k, v in job.items() if k != "slices"})
 
 
 # --- cross-field checks (fastslam.net.messages) --------------------------------------------------
@@ -1664,7 +1647,7 @@ def test_bitflipped_messages_property():
 
 def test_check_decoder_catches_invalid_messages():
     """The property's oracle is not vacuous: it fails on a message that breaks the schema."""
-    good = decode(ENCODED[("record", "slice_request")], "record")
+    good = decode(ENCODED[("record", "known_slices")], "record")
     fields = dict(good.fields)
     fields["ancestors"] = np.array([0, 1, 2, 3, P])
     with pytest.raises(AssertionError):
@@ -1676,7 +1659,7 @@ def test_check_decoder_catches_invalid_messages():
         assert_conforms(Message("record", dict(good.fields) | {"extra": 1}), ("record",))
     with pytest.raises(AssertionError):
         assert_conforms(good, ("frame",))
-    pose = decode(ENCODED[("pose", "slice_request")], "pose")
+    pose = decode(ENCODED[("pose", "known_slices")], "pose")
     with pytest.raises(AssertionError):
         assert_conforms(Message("pose", dict(pose.fields) | {"robot": "workers"}), ("pose",))
     with pytest.raises(AssertionError):

@@ -66,7 +66,7 @@ def mapper_record(robot: str) -> str:
 
 
 def mapper_slices(robot: str) -> str:
-    """Queryable (mapper): a worker asks for the map slices of its rows of one frame."""
+    """Queryable (mapper): the tracker asks for the map slices of one frame."""
     return f"{ROOT}/{check_name(robot)}/mapper/slices"
 
 

@@ -82,22 +82,12 @@ def job_fields(
     poses: np.ndarray,
     pose_cov: np.ndarray,
     z: np.ndarray,
-    z_ids: np.ndarray,
-    min_seq: int,
-    last_record: int,
+    slices: MapSlices,
+    map_seq: int,
 ) -> dict:
     """The track_job for rows lo..hi of the predicted set `poses (P, 3)`, `pose_cov (P, 3, 3)`
-    and the frame's `z (Z, 2)`, `z_ids (Z,)`. It nests the slice request that the worker
-    sends the mapper: the map after record `min_seq` or later, once every record up to
-    `last_record` has arrived."""
-    request = {
-        "seq": seq,
-        "lo": lo,
-        "min_seq": min_seq,
-        "last_record": last_record,
-        "poses": poses[lo:hi],
-        "z_ids": z_ids,
-    }
+    with its map `slices` (of the map after record `map_seq`) and the frame's `z (Z, 2)`."""
+    kind, fields = slices_fields(slices.rows(lo, hi), map_seq)
     return {
         "robot": robot,
         "seq": seq,
@@ -105,33 +95,17 @@ def job_fields(
         "hi": hi,
         **sensor_fields(sensor),
         **{k: filter_value(cfg, k) for k in JOB_FILTER_FIELDS},
+        "poses": poses[lo:hi],
         "pose_cov": pose_cov[lo:hi],
         "z": z,
-        "slice_request": ("slice_request", request),
+        "slices": (kind, fields),
     }
 
 
-def check_job(job: Message) -> Message:
-    """A track_job whose nested slice request is for the job's own frame and rows; the
-    request."""
-    request = job["slice_request"]
-    if (request["seq"], request["lo"]) != (job["seq"], job["lo"]):
-        raise WireError("track_job: its slice request is for another frame or rows")
-    check_rows(job, request["poses"].shape[0])
-    return request
-
-
 def result_fields(
-    robot: str,
-    seq: int,
-    lo: int,
-    tracked: Proposal | Sample,
-    assoc: Association,
-    map_seq: int,
-    map_wait_s: float,
+    robot: str, seq: int, lo: int, tracked: Proposal | Sample, assoc: Association
 ) -> dict:
-    """A shard's result: its proposals (resampling first) or its draws (drawing first),
-    tracked on the map after record `map_seq`, whose slices took `map_wait_s` to come."""
+    """A shard's result: its proposals (resampling first) or its draws (drawing first)."""
     rows = assoc.slots.shape[0]
     if isinstance(tracked, Proposal):
         mean, chol, sampled = tracked.mean, tracked.chol, np.zeros((0, 3))
@@ -142,8 +116,6 @@ def result_fields(
         "seq": seq,
         "lo": lo,
         "hi": lo + rows,
-        "map_seq": map_seq,
-        "map_wait_s": map_wait_s,
         "mean": mean,
         "chol": chol,
         "sampled": sampled,

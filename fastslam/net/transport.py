@@ -28,9 +28,6 @@ from fastslam.net.keys import DEFAULT_ENDPOINT
 
 log = logging.getLogger("fastslam.net.transport")
 
-# How long the mapper holds a slice request for the map it asks for before refusing it.
-MAP_READY_TIMEOUT_S = 10.0
-
 # Clients discover nothing: they name their router (fast open, no stray peers in tests).
 _NO_SCOUTING = {"delay": 0, "multicast": {"enabled": False}, "gossip": {"enabled": False}}
 # The cloud's services are peers that learn of one another from the router (gossip, one hop)

@@ -33,9 +33,8 @@ from fastslam.net.keys import check_name
 # 2: known association per particle, no new_ids; 3: sessions resume; 4: the ackermann motion
 # model and its offsets, landmark existence; 5: range noise growing with range; 6: the step
 # order and the draws from the workers; 7: the weight of an unassociated observation
-# (FilterConfig.unmatched_nis); 8: the workers ask the mapper for their shard's slices (a job
-# nests the slice request, a result says which map it used)
-WIRE_VERSION = 8
+# (FilterConfig.unmatched_nis)
+WIRE_VERSION = 7
 MIB = 1 << 20
 
 
@@ -219,21 +218,20 @@ SCHEMAS: dict[str, Schema] = {
     # mapper -> tracker: the reply to start; the newest record in order the mapper holds (-1:
     # none), so a tracker sends the records after it.
     "started": Schema({"robot": Str(name=True), "last_seq": Num(int, lo=-1)}, max_bytes=1024),
-    # worker -> mapper (fastslam/<robot>/mapper/slices): the slices for rows lo .. lo + P of
-    # frame `seq`'s particles, of the map after record `min_seq` or later, once every record
-    # up to `last_record` (the tracker's newest) has arrived, for the predicted poses (unknown
-    # association's range test). The tracker writes it, nested in the job.
+    # tracker -> mapper (fastslam/<robot>/mapper/slices): the slices for frame `seq`, of the
+    # map after record `min_seq` or later, once every record up to `last_record` (the
+    # tracker's newest) has arrived, for the predicted poses (unknown association's range
+    # test).
     "slice_request": Schema(
         {
             "seq": Num(int, lo=0),
-            "lo": Num(int, lo=0),
             "min_seq": Num(int, lo=-1),
             "last_record": Num(int, lo=-1),
             "poses": Arr(F8, ("P", 3)),
             "z_ids": Arr(I8, ("Z",), hi=ID_LIMIT),
         }
     ),
-    # mapper -> worker: known association per particle (the slot is the identity) and the
+    # mapper -> tracker: known association per particle (the slot is the identity) and the
     # slices of the associated landmarks.
     "known_slices": Schema(
         {
@@ -245,7 +243,7 @@ SCHEMAS: dict[str, Schema] = {
             "cov": Arr(F8, ("P", "Z", 2, 2)),
         }
     ),
-    # mapper -> worker: unknown association's candidates, columns in slot order.
+    # mapper -> tracker: unknown association's candidates, columns in slot order.
     "candidates": Schema(
         {
             "map_seq": Num(int, lo=-1),
@@ -256,8 +254,7 @@ SCHEMAS: dict[str, Schema] = {
         }
     ),
     # tracker -> worker (fastslam/workers/<id>/job): rows lo..hi of robot's frame `seq`.
-    # The predicted poses ride in the nested slice_request, which the worker sends the mapper
-    # for its rows' map slices.
+    # The slices ride along as a nested known_slices or candidates message.
     "track_job": Schema(
         {
             "robot": Str(name=True),
@@ -266,12 +263,12 @@ SCHEMAS: dict[str, Schema] = {
             "hi": Num(int, lo=1),
             **_SENSOR_FIELDS,
             **{k: _FILTER_FIELDS[k] for k in JOB_FILTER_FIELDS},
+            "poses": Arr(F8, ("P", 3)),
             "pose_cov": Arr(F8, ("P", 3, 3)),
             "z": Arr(F8, ("Z", 2)),
         }
     ),
-    # worker -> tracker: the shard's proposals, weights and association; the map it tracked
-    # on (the map after record `map_seq`) and how long the mapper took to send its slices.
+    # worker -> tracker: the shard's proposals, weights and association.
     "track_result": Schema(
         {
             "robot": Str(name=True),
@@ -279,8 +276,6 @@ SCHEMAS: dict[str, Schema] = {
             "lo": Num(int, lo=0),
             "hi": Num(int, lo=1),
             "compute_s": Num(float, lo=0.0),
-            "map_seq": Num(int, lo=-1),
-            "map_wait_s": Num(float, lo=0.0),
             **_TRACK_RESULT,
         }
     ),
@@ -317,7 +312,7 @@ SCHEMAS: dict[str, Schema] = {
     # any reply: acknowledged (`ok`) or refused with a reason.
     "ack": Schema({"ok": Num(bool), "detail": Str(max_len=4096)}, max_bytes=64 * 1024),
 }
-NESTED = {"track_job": ("slice_request", ("slice_request",))}
+NESTED = {"track_job": ("slices", ("known_slices", "candidates"))}
 
 
 def _pack_array(spec: Arr, value: Any) -> dict:
@@ -686,10 +681,6 @@ def prior_fields(name: str = "", sha256: str = "") -> dict[str, Any]:
 NO_SESSION = "no session for robot"
 # Likewise when records the tracker sent never arrived (another mapper instance took them).
 RECORDS_MISSING = "records missing for robot"
-# The start of a worker's refusal of a job when the mapper refused the job's slice request
-# (the mapper's reason follows), or did not answer it in time.
-MAPPER_REFUSED = "the mapper refused the slices: "
-MAPPER_SILENT = "the mapper sent no slices"
 
 
 def ack(ok: bool = True, detail: str = "") -> bytes:
