@@ -4,6 +4,7 @@
                                        [--max-time-s 20] [--staleness 0]
                                        [--order resample_first|draw_first]
                                        [--links direct router hosts] [--repeats 1]
+                                       [--association known|unknown]
 
 For each particle count the onboard filter (`fastslam.core.filter.step`) is timed frame by frame
 over the first `--max-time-s` seconds of example_webmap; then for each worker count a whole
@@ -25,7 +26,8 @@ mapper and workers (the router's is shown apart).
 `--links`: the services linked directly (the default), through the router (`--via-router`),
 and/or linked directly with each worker on a host of its own (`--worker-hosts`: a network
 namespace on a bridge, real TCP through the kernel's stack; needs root), each cloud run
-`--repeats` times, alternately.
+`--repeats` times, alternately. `--association unknown` takes the world's gates
+(fastslam.sources.spacing), onboard and in the cloud, as `fastslam demo` does.
 """
 
 from __future__ import annotations
@@ -40,18 +42,24 @@ from pathlib import Path
 import numpy as np
 
 from fastslam.apps import demo
+from fastslam.apps.service_args import gate_argv
 from fastslam.core.config import FilterConfig
 from fastslam.core.filter import step
 from fastslam.core.state import initial_state
 from fastslam.sources.scenario import load_scenario
 from fastslam.sources.simulator import simulate
+from fastslam.sources.spacing import spacing_gates
 
 SCENARIO = Path(__file__).parents[1] / "tests" / "data" / "example_webmap.json"
 
 
-def onboard_times(recording, particles: int, seed: int, order: str) -> np.ndarray:
+def onboard_times(
+    recording, particles: int, seed: int, order: str, association: str, gates: dict
+) -> np.ndarray:
     """Seconds per frame of the onboard filter, `(T,)`."""
-    cfg = FilterConfig(particles=particles, seed=seed, order=order)
+    cfg = FilterConfig(
+        particles=particles, seed=seed, order=order, association=association, **gates
+    )
     state = initial_state(recording.robot, cfg)
     times = np.empty(len(recording.frames))
     for i, frame in enumerate(recording.frames):
@@ -86,13 +94,17 @@ def main() -> None:
         "--links", choices=("direct", "router", "hosts"), nargs="+", default=["direct"]
     )
     parser.add_argument("--repeats", type=int, default=1)
+    parser.add_argument("--association", choices=("known", "unknown"), default="known")
     args = parser.parse_args()
 
-    recording = simulate(load_scenario(SCENARIO), args.seed, max_time_s=args.max_time_s)
+    scenario = load_scenario(SCENARIO)
+    gates = spacing_gates(scenario) if args.association == "unknown" else {}
+    recording = simulate(scenario, args.seed, max_time_s=args.max_time_s)
     obs = np.array([f.z.shape[0] > 0 for f in recording.frames])
     print(
         f"example_webmap, first {args.max_time_s:g} s: {len(obs)} frames, {obs.sum()} with "
-        f"observations; staleness {args.staleness}; order {args.order}; times in ms\n"
+        f"observations; staleness {args.staleness}; order {args.order}; "
+        f"{args.association} association; times in ms\n"
     )
     print(
         "| P | workers | links | obs p50 | obs p95 | onboard obs p50 | onboard obs p95 "
@@ -103,7 +115,7 @@ def main() -> None:
     cpu_rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for p in args.particles:
-            onboard = onboard_times(recording, p, args.seed, args.order)
+            onboard = onboard_times(recording, p, args.seed, args.order, args.association, gates)
             runs = [(w, k) for w in args.workers for _ in range(args.repeats) for k in args.links]
             for i, (w, links) in enumerate(runs):
                 out = Path(tmp) / f"p{p}_w{w}_{i}"
@@ -115,7 +127,8 @@ def main() -> None:
                     out=out,
                     staleness=args.staleness,
                     max_time_s=args.max_time_s,
-                    tracker_args=["--order", args.order],
+                    association=args.association,
+                    tracker_args=[*gate_argv(gates), "--order", args.order],
                     measure_cpu=True,
                     via_router=links == "router",
                     worker_hosts=links == "hosts",

@@ -163,27 +163,67 @@ def test_resampling_shares_everything_and_a_write_copies_one_path():
     np.testing.assert_array_equal(resampled.get(p_idx, slots)[0], mean[slots])  # untouched
 
 
-def test_near_equals_a_brute_force_range_search():
-    rng = np.random.default_rng(3)
-    layout = StoreLayout(leaf=4, fanout=4)
-    v = Landmarks.empty(7, layout)
+def _near_world(rng, slots_up_to: int = 300):
+    """A version of 7 particles' maps after writes and resamplings, and centres for them."""
+    v = Landmarks.empty(7, StoreLayout(leaf=4, fanout=4))
     for _ in range(6):
         n = 40
         p_idx = rng.integers(7, size=n)
-        slots = rng.integers(0, 300, size=n)
-        key = np.unique(p_idx * 1000 + slots)
+        slots = rng.integers(0, slots_up_to, size=n)
+        key = np.unique(p_idx * 10000 + slots)
         mean, cov = random_landmarks(rng, key.size)
-        v = v.write(key // 1000, key % 1000, mean, cov)
+        v = v.write(key // 10000, key % 10000, mean, cov, score=rng.uniform(0.1, 2.0, key.size))
         v = v.select(rng.integers(7, size=7))
-    centres = rng.uniform(-40, 40, (7, 2))
+    return v, rng.uniform(-40, 40, (7, 2))
+
+
+@pytest.mark.parametrize("room_per_particle", [64, 0])  # 0: the first descent lacks room
+def test_near_equals_a_brute_force_range_search(monkeypatch, room_per_particle):
+    from fastslam.core import store
+
+    monkeypatch.setattr(store, "_NEAR_ROOM_PER_PARTICLE", room_per_particle)
+    rng = np.random.default_rng(3)
+    v, centres = _near_world(rng, 300 if room_per_particle else 3000)
+    if not room_per_particle:
+        for _ in range(8):  # more than the 1,024 the first descent then has room for
+            key = np.unique(rng.integers(7, size=200) * 10000 + rng.integers(0, 3000, size=200))
+            mean, cov = random_landmarks(rng, key.size)
+            v = v.write(key // 10000, key % 10000, 0.01 * mean + centres[key // 10000], cov)
     reach = 25.0
     p_got, s_got = v.near(centres, reach)
-    mean, _, used = v.dense()
+    mean, cov, used = v.dense()
     d2 = np.sum((mean - centres[:, None]) ** 2, axis=-1)
     p_exp, s_exp = np.nonzero(used & (d2 <= reach * reach))
-    assert p_got.size > 0
+    assert p_got.size > (0 if room_per_particle else 1024)
     np.testing.assert_array_equal(p_got, p_exp)
     np.testing.assert_array_equal(s_got, s_exp)
+    # The records read in the descent are the store's own.
+    p_sc, s_sc, m_sc, c_sc, score = v.near_scored(centres, reach)
+    np.testing.assert_array_equal(p_sc, p_exp)
+    np.testing.assert_array_equal(s_sc, s_exp)
+    np.testing.assert_array_equal(m_sc, mean[p_exp, s_exp])
+    np.testing.assert_array_equal(c_sc, cov[p_exp, s_exp])
+    np.testing.assert_array_equal(score, v.scores(p_exp, s_exp))
+    # As columns: each particle's in slot order, the rest empty.
+    col_slots, col_mean, col_cov = v.near_columns(centres, reach)
+    per = np.bincount(p_exp, minlength=7)
+    assert col_slots.shape == (7, per.max())
+    for p in range(7):
+        k = per[p]
+        np.testing.assert_array_equal(col_slots[p, :k], s_exp[p_exp == p])
+        assert (col_slots[p, k:] == -1).all()
+        np.testing.assert_array_equal(col_mean[p, :k], mean[p, s_exp[p_exp == p]])
+        np.testing.assert_array_equal(col_cov[p, :k], cov[p, s_exp[p_exp == p]])
+        assert not col_mean[p, k:].any() and not col_cov[p, k:].any()
+
+
+def test_near_on_an_empty_map():
+    v = Landmarks.empty(3)
+    p_idx, slots = v.near(np.zeros((3, 2)), 10.0)
+    assert p_idx.size == slots.size == 0
+    col_slots, col_mean, col_cov = v.near_columns(np.zeros((3, 2)), 10.0)
+    assert col_slots.shape == (3, 0) and col_mean.shape == (3, 0, 2)
+    assert col_cov.shape == (3, 0, 2, 2)
 
 
 def test_mixture_is_the_weighted_mixture_over_the_particles_that_hold_a_slot():

@@ -538,13 +538,17 @@ def near_kernel(
     fanout_bits,
     out_p,
     out_slot,
+    out_rec,
 ):
     """Every used landmark within `reach` of its particle's centre, by a depth-first descent of
     each particle's tree that enters only subtrees whose box can reach the centre; children
-    in order, so each particle's slots come out ascending. With `out_p` empty only counts."""
+    in order, so each particle's slots come out ascending. Returns how many there are, and
+    writes the first `out_p.shape[0]` of them: particle, slot and leaf record (`out_rec (K, F)`,
+    read while the leaf is at hand, so that no second walk fetches it)."""
     fanout = nodes.shape[1]
     n_entries = leaf.shape[1]
-    counting = out_p.shape[0] == 0
+    n_fields = leaf.shape[2]
+    room = out_p.shape[0]
     r2 = reach * reach
     k = 0
     stack = np.empty((depth * fanout + 1, 3), dtype=np.int64)  # (node, level, position)
@@ -561,9 +565,11 @@ def near_kernel(
                         dx = leaf[node, e, 0] - cx
                         dy = leaf[node, e, 1] - cy
                         if dx * dx + dy * dy <= r2:
-                            if not counting:
+                            if k < room:
                                 out_p[k] = p
                                 out_slot[k] = (pos << leaf_bits) + e
+                                for f in range(n_fields):
+                                    out_rec[k, f] = leaf[node, e, f]
                             k += 1
                 continue
             # Push the children that can reach, last first, so they pop in order.

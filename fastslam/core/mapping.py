@@ -80,18 +80,8 @@ def candidates(
     """Each particle's landmarks within `max_range_m + margin_m` (plus a slack) of its
     predicted position `poses (P, 3)`: a range search in the store, whose work grows with the
     landmarks in range, not with the map."""
-    p = state.particles
     reach = sensor.max_range_m + margin_m + CANDIDATE_SLACK_M
-    p_idx, slots = state.landmarks.near(poses[:, :2], reach)  # by particle, then slot
-    per = np.bincount(p_idx, minlength=p)
-    width = int(per.max()) if p_idx.size else 0
-    out_slots = np.full((p, width), -1, dtype=np.int64)
-    mean = np.zeros((p, width, 2))
-    cov = np.zeros((p, width, 2, 2))
-    if width:
-        col = np.arange(p_idx.shape[0]) - np.repeat(np.cumsum(per) - per, per)
-        out_slots[p_idx, col] = slots
-        mean[p_idx, col], cov[p_idx, col], _ = state.landmarks.get(p_idx, slots)
+    out_slots, mean, cov = state.landmarks.near_columns(poses[:, :2], reach)
     return Candidates(out_slots, mean, cov, state.lm_count.copy())
 
 
@@ -197,8 +187,7 @@ def missed_in_view(
     max_range_m, bearing within fov_rad / 2) that no observation of the frame was associated
     with (`assoc`): particle indices `(K,)` and slots `(K,)`, by particle, then slot, and
     those landmarks' mean `(K, 2)`, cov `(K, 2, 2)` and existence score `(K,)`."""
-    p_idx, slots = landmarks.near(poses[:, :2], sensor.max_range_m)
-    mean, cov, _, score = landmarks.get_scored(p_idx, slots)
+    p_idx, slots, mean, cov, score = landmarks.near_scored(poses[:, :2], sensor.max_range_m)
     d = mean - poses[p_idx, :2]
     bearing = wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - poses[p_idx, 2])
     in_view = np.abs(bearing) <= 0.5 * sensor.fov_rad

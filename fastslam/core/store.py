@@ -38,6 +38,8 @@ from fastslam.core.kernels import near_kernel
 _MAX_KEY = 1 << 62  # (particle, slot) keys are int64
 _FIELDS = 8  # per landmark: mean (2), cov (4), used (1), existence score (1)
 _INITIAL_ROWS = 64
+# `Landmarks.near`'s first descent has room for this many landmarks in range per particle.
+_NEAR_ROOM_PER_PARTICLE = 64
 
 
 @dataclass(frozen=True)
@@ -149,6 +151,21 @@ def _grid_kernel(root, depth, nodes, leaf, slots, leaf_bits, fanout_bits, mean, 
             cov[p, j, 0, 0], cov[p, j, 0, 1] = rec[2], rec[3]
             cov[p, j, 1, 0], cov[p, j, 1, 1] = rec[4], rec[5]
             used[p, j] = rec[6] > 0.0
+
+
+@njit(cache=True)
+def _columns_kernel(p_idx, slots, rec, out_slots, mean, cov):
+    """Entries grouped by particle (`p_idx (K,)`, `slots (K,)`, leaf records `rec (K, F)`)
+    into columns, in their order within each particle: `out_slots (P, C)`, `mean (P, C, 2)`,
+    `cov (P, C, 2, 2)`."""
+    col = 0
+    for i in range(p_idx.shape[0]):
+        p = p_idx[i]
+        col = col + 1 if i and p == p_idx[i - 1] else 0
+        out_slots[p, col] = slots[i]
+        mean[p, col, 0], mean[p, col, 1] = rec[i, 0], rec[i, 1]
+        cov[p, col, 0, 0], cov[p, col, 0, 1] = rec[i, 2], rec[i, 3]
+        cov[p, col, 1, 0], cov[p, col, 1, 1] = rec[i, 4], rec[i, 5]
 
 
 @njit(cache=True, inline="always")
@@ -652,17 +669,51 @@ class Landmarks:
         A depth-first descent of each particle's tree that enters only the subtrees whose box
         can reach the centre, so the work grows with the landmarks in range, not with the map
         (Montemerlo's tree search; compiled: `fastslam.core.kernels.near_kernel`)."""
+        p_idx, slots, _ = self._near(centres, reach_m)
+        return p_idx, slots
+
+    def near_scored(
+        self, centres: np.ndarray, reach_m: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """`near`, and those landmarks' mean `(K, 2)`, cov `(K, 2, 2)` and existence score
+        `(K,)`, read in the same descent."""
+        p_idx, slots, rec = self._near(centres, reach_m)
+        return p_idx, slots, rec[:, :2], rec[:, 2:6].reshape(-1, 2, 2), rec[:, 7]
+
+    def near_columns(
+        self, centres: np.ndarray, reach_m: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`near` as columns: each particle's landmarks in range in slot order, slots `(P, C)`
+        (-1: an empty column), mean `(P, C, 2)`, cov `(P, C, 2, 2)` (zeros where empty), C the
+        most any particle has."""
+        p_idx, slots, rec = self._near(centres, reach_m)
+        p = self.particles
+        width = int(np.bincount(p_idx, minlength=p).max()) if p_idx.size else 0
+        out_slots = np.full((p, width), -1, dtype=np.int64)
+        mean, cov = np.zeros((p, width, 2)), np.zeros((p, width, 2, 2))
+        _columns_kernel(p_idx, slots, rec, out_slots, mean, cov)
+        return out_slots, mean, cov
+
+    def _near(self, centres: np.ndarray, reach_m: float):
+        """`near`'s particles `(K,)` and slots `(K,)`, and their leaf records `(K, 8)`."""
         pool, layout = self._pool, self.layout
         centres = np.ascontiguousarray(centres, dtype=np.float64)
         args = (
             self.root, self.depth, pool.nodes, pool.node_box, pool.leaf, pool.leaf_box,
             centres, float(reach_m), layout.leaf_bits, layout.fanout_bits,
         )  # fmt: skip
-        empty = np.zeros(0, dtype=np.int64)
-        n = near_kernel(*args, empty, empty)
-        p_out, slots = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
-        near_kernel(*args, p_out, slots)
-        return p_out, slots
+        # One descent into room for every landmark there is, up to a bound (a page that is
+        # never written costs nothing); a query that finds more goes again with the room it
+        # needs. Each descent is bound by memory: at P = 10,000 a second one cost 2.9 ms.
+        room = min(int(self.count.sum()), _NEAR_ROOM_PER_PARTICLE * self.particles + 1024)
+        for _ in range(2):
+            p_out, slots = np.empty(room, dtype=np.int64), np.empty(room, dtype=np.int64)
+            rec = np.empty((room, _FIELDS))
+            n = near_kernel(*args, p_out, slots, rec)
+            if n <= room:
+                return p_out[:n].copy(), slots[:n].copy(), rec[:n].copy()
+            room = n
+        raise AssertionError("near: the tree changed between two descents")  # versions never do
 
     def _reachable(self, weights: np.ndarray | None = None):
         """The distinct non-empty leaves under the roots: ids, positions, the summed weight of
