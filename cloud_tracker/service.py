@@ -29,9 +29,8 @@ from cloud_tracker.workers import Shard, WorkerPool, run_shards, shard_bounds
 from fastslam.apps.viz import Series, send_series
 from fastslam.core.association import Association
 from fastslam.core.config import FilterConfig
-from fastslam.core.estimate import pose_estimate
 from fastslam.core.frames import Frame
-from fastslam.core.motion import predict
+from fastslam.core.motion import predict, predict_with_estimate
 from fastslam.core.proposal import Proposal, Sample
 from fastslam.core.state import weights_from_log
 from fastslam.core.tracking import conclude, conclude_drawn
@@ -346,16 +345,19 @@ class Tracker:
 
     def _process(self, tr: Track, frame: Frame, frame_data: bytes) -> None:
         start = time.perf_counter()
-        poses, pose_cov = predict(tr.poses, tr.pose_cov, frame.control, frame.dt_s, tr.model.motion)
+        motion = tr.model.motion
         if frame.z.shape[0] == 0:
-            tr.poses, tr.pose_cov = poses, pose_cov
             weights = weights_from_log(tr.log_w)
-            est = pose_estimate(poses, pose_cov, weights)
+            poses, pose_cov, est = predict_with_estimate(
+                tr.poses, tr.pose_cov, weights, frame.control, frame.dt_s, motion
+            )
+            tr.poses, tr.pose_cov = poses, pose_cov
             if self.viz is not None:
                 self._view(tr, frame, poses, weights, est.mean, [])
             pose = self._pose(tr, frame, est.mean, est.cov, tr.last_record, False, start, 0, 0)
             self._conclude(tr, frame, frame_data, pose, None)
             return
+        poses, pose_cov = predict(tr.poses, tr.pose_cov, frame.control, frame.dt_s, motion)
         k = self.staleness
         min_seq = tr.record_seqs[-1 - k] if len(tr.record_seqs) > k else -1
         asked = time.perf_counter()

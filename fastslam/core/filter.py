@@ -15,10 +15,10 @@ import numpy as np
 
 from fastslam.core.association import Association
 from fastslam.core.config import FilterConfig, RobotModel
-from fastslam.core.estimate import PoseEstimate, pose_estimate
+from fastslam.core.estimate import PoseEstimate
 from fastslam.core.frames import Frame
 from fastslam.core.mapping import apply_record, map_slices
-from fastslam.core.motion import predict
+from fastslam.core.motion import predict, predict_with_estimate
 from fastslam.core.rng import Stream, normals
 from fastslam.core.state import ParticleState
 from fastslam.core.tracking import associate, conclude, conclude_drawn, sample_and_weigh, weigh
@@ -39,11 +39,15 @@ def step(
     state: ParticleState, frame: Frame, robot: RobotModel, cfg: FilterConfig
 ) -> tuple[ParticleState, StepInfo]:
     """Advance the particle set by one frame; a pure function of its inputs and `cfg.seed`."""
-    poses, pose_cov = predict(state.poses, state.pose_cov, frame.control, frame.dt_s, robot.motion)
     if frame.z.shape[0] == 0:
-        state = replace(state, poses=poses, pose_cov=pose_cov)
         weights = state.weights()
-        return state, StepInfo(pose_estimate(poses, pose_cov, weights), weights, None, None)
+        poses, pose_cov, estimate = predict_with_estimate(
+            state.poses, state.pose_cov, weights, frame.control, frame.dt_s, robot.motion
+        )
+        return replace(state, poses=poses, pose_cov=pose_cov), StepInfo(
+            estimate, weights, None, None
+        )
+    poses, pose_cov = predict(state.poses, state.pose_cov, frame.control, frame.dt_s, robot.motion)
 
     sensor = robot.sensor
     slices = map_slices(state, poses, frame.z_ids, sensor, cfg.association, cfg.candidate_margin_m)
