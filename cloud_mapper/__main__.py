@@ -6,6 +6,7 @@ import argparse
 import threading
 from pathlib import Path
 
+from fastslam.apps.memory import keep_freed_memory
 from fastslam.apps.service_args import (
     add_rerun_arguments,
     add_service_arguments,
@@ -41,6 +42,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from cloud_mapper.service import run
 
     setup_logging(args.verbose)
+    keep_freed_memory()  # MB-sized buffers every frame (fastslam.apps.memory)
     if args.maps_dir is not None and not args.maps_dir.is_dir():
         parser.error(f"--maps-dir {args.maps_dir}: not a directory")
     viz = open_rerun(args, parser)

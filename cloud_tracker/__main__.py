@@ -7,6 +7,7 @@ import argparse
 import threading
 from pathlib import Path
 
+from fastslam.apps.memory import keep_freed_memory
 from fastslam.apps.service_args import (
     add_gate_arguments,
     add_rerun_arguments,
@@ -82,6 +83,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from fastslam.core.config import FilterConfig
 
     setup_logging(args.verbose)
+    keep_freed_memory()  # MB-sized buffers every frame (fastslam.apps.memory)
     if args.staleness < 0:
         parser.error("--staleness must be >= 0")
     if not args.max_load > 0 or not args.max_burst_ms > 0:

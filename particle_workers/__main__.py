@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import threading
 
+from fastslam.apps.memory import keep_freed_memory
 from fastslam.apps.service_args import add_service_arguments, setup_logging
 from fastslam.net.transport import stop_on_signals
 
@@ -18,6 +19,7 @@ def handle(args: argparse.Namespace) -> int:
     from particle_workers.service import run
 
     setup_logging(args.verbose)
+    keep_freed_memory()  # MB-sized buffers every frame (fastslam.apps.memory)
     with stop_on_signals(threading.Event()) as stop:
         run(args.connect, args.id, stop, args.config, direct=not args.via_router)
     return 0

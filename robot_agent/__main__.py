@@ -10,6 +10,7 @@ import sys
 import threading
 from pathlib import Path
 
+from fastslam.apps.memory import keep_freed_memory
 from fastslam.apps.service_args import (
     add_connection_arguments,
     add_link_arguments,
@@ -108,6 +109,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from robot_agent.service import SessionRefused, run, run_onboard
 
     setup_logging(args.verbose)
+    keep_freed_memory()  # MB-sized buffers every frame (fastslam.apps.memory)
     if args.realtime_factor < 0:
         parser.error("--realtime-factor must be >= 0")
     if not args.robot_cpu_factor >= 1:

@@ -79,11 +79,13 @@ def robot_model(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Ro
 
 
 def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from fastslam.apps.memory import keep_freed_memory
     from fastslam.apps.service_args import setup_logging
     from robot_agent.service import SessionRefused
     from ros2_adapter.service import run
 
     setup_logging(args.verbose)
+    keep_freed_memory()  # MB-sized buffers every frame (fastslam.apps.memory)
     robot = robot_model(args, parser)
     name = NodeName(args.domain, args.namespace or f"/{args.robot_id}", "fastslam_cloud")
     with stop_on_signals(threading.Event()) as stop:

@@ -14,6 +14,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from fastslam.apps.memory import keep_freed_memory
 from fastslam.apps.service_args import (
     add_gate_arguments,
     add_link_arguments,
@@ -556,6 +557,7 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
+    keep_freed_memory()  # an onboard run's frames allocate as the services' do
     return args.handler(args, parser)
 
 
