@@ -190,7 +190,7 @@ def test_near_equals_a_brute_force_range_search(monkeypatch, room_per_particle):
             mean, cov = random_landmarks(rng, key.size)
             v = v.write(key // 10000, key % 10000, 0.01 * mean + centres[key // 10000], cov)
     reach = 25.0
-    p_got, s_got = v.near(centres, reach)
+    p_got, s_got, m_got, c_got, score = v.near_scored(centres, reach)
     mean, cov, used = v.dense()
     d2 = np.sum((mean - centres[:, None]) ** 2, axis=-1)
     p_exp, s_exp = np.nonzero(used & (d2 <= reach * reach))
@@ -198,11 +198,8 @@ def test_near_equals_a_brute_force_range_search(monkeypatch, room_per_particle):
     np.testing.assert_array_equal(p_got, p_exp)
     np.testing.assert_array_equal(s_got, s_exp)
     # The records read in the descent are the store's own.
-    p_sc, s_sc, m_sc, c_sc, score = v.near_scored(centres, reach)
-    np.testing.assert_array_equal(p_sc, p_exp)
-    np.testing.assert_array_equal(s_sc, s_exp)
-    np.testing.assert_array_equal(m_sc, mean[p_exp, s_exp])
-    np.testing.assert_array_equal(c_sc, cov[p_exp, s_exp])
+    np.testing.assert_array_equal(m_got, mean[p_exp, s_exp])
+    np.testing.assert_array_equal(c_got, cov[p_exp, s_exp])
     np.testing.assert_array_equal(score, v.scores(p_exp, s_exp))
     # As columns: each particle's in slot order, the rest empty.
     col_slots, col_mean, col_cov = v.near_columns(centres, reach)
@@ -219,7 +216,7 @@ def test_near_equals_a_brute_force_range_search(monkeypatch, room_per_particle):
 
 def test_near_on_an_empty_map():
     v = Landmarks.empty(3)
-    p_idx, slots = v.near(np.zeros((3, 2)), 10.0)
+    p_idx, slots, *_ = v.near_scored(np.zeros((3, 2)), 10.0)
     assert p_idx.size == slots.size == 0
     col_slots, col_mean, col_cov = v.near_columns(np.zeros((3, 2)), 10.0)
     assert col_slots.shape == (3, 0) and col_mean.shape == (3, 0, 2)

@@ -3,8 +3,8 @@
 Left to itself, glibc hands a freed block of a few MB back to the kernel (`munmap`, or a trim
 of the heap's top), and the next block of that size faults each of its pages in again. The
 services allocate and free such blocks on every frame with observations: at P = 10,000 a
-2.5 MB job, 1.8 MB of slices, the results, the records. The tracker took about 30,000 minor
-page faults a second, and a fifth to a quarter of its CPU time was the kernel's
+2.5 MB job, 1.8 MB of slices, the results, the records. The tracker took 15,000-30,000
+minor page faults a second, and a fifth to a quarter of its CPU time was the kernel's
 (docs/benchmarks.md, "Page faults"). Blocks below `MMAP_THRESHOLD_B` now come from glibc's
 heaps, and up to `TRIM_THRESHOLD_B` free at a heap's top stays there: a process keeps its
 high-water mark of such buffers (tens of MB at P = 10,000) instead of refaulting it.

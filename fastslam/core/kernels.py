@@ -342,7 +342,7 @@ def predict_kernel(
     about the mean needs a second pass, over the poses alone. Every particle turns by the same
     angle, so the sine and cosine of its new heading come from those of the old one by the
     angle-addition formulas instead of two more calls: equal to the estimate of the moved set
-    to rounding (1e-15), and two fifths of this kernel's time at P = 10,000."""
+    to rounding (1e-13), and two fifths of this kernel's time at P = 10,000."""
     moments = weights.shape[0] > 0
     sx = sy = ss = sc = 0.0
     best = 0

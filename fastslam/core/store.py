@@ -38,7 +38,7 @@ from fastslam.core.kernels import near_kernel
 _MAX_KEY = 1 << 62  # (particle, slot) keys are int64
 _FIELDS = 8  # per landmark: mean (2), cov (4), used (1), existence score (1)
 _INITIAL_ROWS = 64
-# `Landmarks.near`'s first descent has room for this many landmarks in range per particle.
+# A range query's first descent (`Landmarks._near`) has room for this many landmarks a particle.
 _NEAR_ROOM_PER_PARTICLE = 64
 
 
@@ -662,28 +662,24 @@ class Landmarks:
 
     # queries over the whole set
 
-    def near(self, centres: np.ndarray, reach_m: float) -> tuple[np.ndarray, np.ndarray]:
-        """Every used landmark within `reach_m` of its particle's centre `centres (P, 2)`:
-        particle indices `(K,)` and slots `(K,)`, ordered by particle, then slot.
-
-        A depth-first descent of each particle's tree that enters only the subtrees whose box
-        can reach the centre, so the work grows with the landmarks in range, not with the map
-        (Montemerlo's tree search; compiled: `fastslam.core.kernels.near_kernel`)."""
-        p_idx, slots, _ = self._near(centres, reach_m)
-        return p_idx, slots
-
     def near_scored(
         self, centres: np.ndarray, reach_m: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """`near`, and those landmarks' mean `(K, 2)`, cov `(K, 2, 2)` and existence score
-        `(K,)`, read in the same descent."""
+        """Every used landmark within `reach_m` of its particle's centre `centres (P, 2)`:
+        particle indices `(K,)` and slots `(K,)`, ordered by particle, then slot, and those
+        landmarks' mean `(K, 2)`, cov `(K, 2, 2)` and existence score `(K,)`.
+
+        A depth-first descent of each particle's tree that enters only the subtrees whose box
+        can reach the centre, so the work grows with the landmarks in range, not with the map
+        (Montemerlo's tree search; compiled: `fastslam.core.kernels.near_kernel`). The records
+        are read in the same descent."""
         p_idx, slots, rec = self._near(centres, reach_m)
         return p_idx, slots, rec[:, :2], rec[:, 2:6].reshape(-1, 2, 2), rec[:, 7]
 
     def near_columns(
         self, centres: np.ndarray, reach_m: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """`near` as columns: each particle's landmarks in range in slot order, slots `(P, C)`
+        """`near_scored`'s landmarks as columns: each particle's in slot order, slots `(P, C)`
         (-1: an empty column), mean `(P, C, 2)`, cov `(P, C, 2, 2)` (zeros where empty), C the
         most any particle has."""
         p_idx, slots, rec = self._near(centres, reach_m)
@@ -695,7 +691,7 @@ class Landmarks:
         return out_slots, mean, cov
 
     def _near(self, centres: np.ndarray, reach_m: float):
-        """`near`'s particles `(K,)` and slots `(K,)`, and their leaf records `(K, 8)`."""
+        """`near_scored`'s particles `(K,)` and slots `(K,)`, and their leaf records `(K, 8)`."""
         pool, layout = self._pool, self.layout
         centres = np.ascontiguousarray(centres, dtype=np.float64)
         args = (
