@@ -42,6 +42,7 @@ from fastslam.net.transport import (
     Counters,
     Inbox,
     Refused,
+    get_with_timeout,
     open_service,
     payload_bytes,
     reject,
@@ -428,7 +429,7 @@ class Tracker:
         that lost the robot's maps (it restarted) gets them again from the journal."""
         while not self.stop.is_set():
             try:
-                robot, seq, data = self.records.get(timeout=0.2)
+                robot, seq, data = get_with_timeout(self.records, 0.2)
             except queue.Empty:
                 continue
             if data is None:

@@ -72,7 +72,9 @@ class Cloud:
             argv if wrap is None else wrap(argv),
             stdout=out,
             stderr=subprocess.STDOUT,
-            env=os.environ | {"PYTHONUNBUFFERED": "1"},
+            # Tracebacks of every thread on SIGABRT: `stop` sends it to a process that does not
+            # end, so the log says where it hung.
+            env=os.environ | {"PYTHONUNBUFFERED": "1", "PYTHONFAULTHANDLER": "1"},
         )
         out.close()
         self.procs[name] = proc
@@ -140,10 +142,19 @@ class Cloud:
         proc.wait(timeout=10)
 
     def stop(self, name: str, timeout_s: float = 10.0) -> int:
+        """Interrupt `name` and wait for it to end; one still running after `timeout_s` is
+        aborted, which dumps its threads' tracebacks into its log, and the test fails."""
         proc = self.procs[name]
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)
-        return proc.wait(timeout=timeout_s)
+        try:
+            return proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)
+            proc.wait(timeout=10)
+            raise AssertionError(
+                f"{name} still running {timeout_s} s after SIGINT:\n" + self.tails(60)
+            ) from None
 
     def wait(self, name: str, timeout_s: float) -> int:
         try:

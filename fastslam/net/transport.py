@@ -28,6 +28,9 @@ from fastslam.net.keys import DEFAULT_ENDPOINT
 
 log = logging.getLogger("fastslam.net.transport")
 
+# The signals a service stops on (stop_on_signals), held off while a thread waits on a queue.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
 # Clients discover nothing: they name their router (fast open, no stray peers in tests).
 _NO_SCOUTING = {"delay": 0, "multicast": {"enabled": False}, "gossip": {"enabled": False}}
 # The cloud's services are peers that learn of one another from the router (gossip, one hop)
@@ -182,11 +185,32 @@ class Inbox:
 
     def get(self, timeout_s: float) -> tuple[str, Any] | None:
         try:
-            tag, item, arrived = self._queue.get(timeout=timeout_s)
+            tag, item, arrived = get_with_timeout(self._queue, timeout_s)
         except queue.Empty:
             return None
         self.waited_s = time.monotonic() - arrived
         return tag, item
+
+
+def get_with_timeout(q: queue.SimpleQueue, timeout_s: float) -> Any:
+    """`q.get(timeout=timeout_s)` (queue.Empty when nothing came), with the stop signals held
+    off while it waits. CPython's SimpleQueue.get, interrupted by a signal, works out the time
+    left and, when the deadline has passed meanwhile, waits with a negative timeout, which
+    means forever (Modules/_queuemodule.c, unlike threading.Lock.acquire, which checks): a
+    service idle in 1 ms waits missed its SIGINT about one time in ten and hung until a
+    message came (tests/test_signals.py). Held off, the signal goes to another thread, or
+    waits for the mask to come back, and its handler runs as soon as `get` returns."""
+    if timeout_s <= 0:
+        return q.get_nowait()
+    try:
+        return q.get_nowait()  # what is there already costs no mask
+    except queue.Empty:
+        pass
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        return q.get(timeout=timeout_s)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def answer_queries(
@@ -314,7 +338,7 @@ def request_until(
 def stop_on_signals(stop: threading.Event) -> Iterator[threading.Event]:
     """Set `stop` on SIGINT or SIGTERM while inside (main thread only)."""
     handler = lambda signum, frame: stop.set()  # noqa: E731
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
     try:
         yield stop
     finally:
