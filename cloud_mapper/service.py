@@ -93,8 +93,10 @@ def _log_state_map(log, robot: str, seq: int, state: ParticleState, association)
 def slices_reply(
     state: ParticleState, cfg: FilterConfig, model: RobotModel, request, map_seq, rows: np.ndarray
 ) -> bytes:
-    if rows.shape[0] != request["poses"].shape[0]:
+    if request["particles"] != rows.shape[0]:
         raise wire.WireError("slice_request: particle count does not match the robot's")
+    if cfg.association == "unknown" and request["poses"].shape[0] != rows.shape[0]:
+        raise wire.WireError("slice_request: unknown association needs a pose per particle")
     view = state if np.array_equal(rows, np.arange(state.particles)) else state.select(rows)
     if cfg.association == "known":
         slices = known_slices(view, request["z_ids"])

@@ -32,7 +32,6 @@ from fastslam.core.config import FilterConfig
 from fastslam.core.frames import Frame
 from fastslam.core.motion import predict, predict_with_estimate
 from fastslam.core.proposal import Proposal, Sample
-from fastslam.core.state import weights_from_log
 from fastslam.core.tracking import conclude, conclude_drawn
 from fastslam.core.warmup import warm_up
 from fastslam.net import keys, wire
@@ -348,7 +347,7 @@ class Tracker:
         start = time.perf_counter()
         motion = tr.model.motion
         if frame.z.shape[0] == 0:
-            weights = weights_from_log(tr.log_w)
+            weights = tr.weights()
             poses, pose_cov, est = predict_with_estimate(
                 tr.poses, tr.pose_cov, weights, frame.control, frame.dt_s, motion
             )
@@ -475,7 +474,9 @@ class Tracker:
                 "seq": frame.seq,
                 "min_seq": min_seq,
                 "last_record": tr.last_record,
-                "poses": poses,
+                "particles": poses.shape[0],
+                # Known association looks landmarks up by identity: no range test, no poses.
+                "poses": poses if tr.cfg.association == "unknown" else poses[:0],
                 "z_ids": frame.z_ids,
             },
         )

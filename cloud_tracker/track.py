@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fastslam.core.config import FilterConfig, RobotModel
+from fastslam.core.state import weights_from_log
 
 # Poses kept to answer a frame sent again (its pose was lost); frames further back than this
 # are not resent by a robot that waits `resend_s` for each.
@@ -34,6 +35,9 @@ class Track:
     record_seqs: deque[int] = field(default_factory=deque)
     recent_poses: OrderedDict[int, bytes] = field(default_factory=OrderedDict)
     early: dict[int, tuple] = field(default_factory=dict)  # seq: (Frame, its bytes)
+    # The normalised weights of `log_w`, and the array they were computed from: the frames
+    # between two records (7 in 8 in the example world) share them.
+    _weights: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
 
     @staticmethod
     def start(robot: str, model: RobotModel, cfg: FilterConfig, prior: tuple[str, str]) -> Track:
@@ -47,6 +51,13 @@ class Track:
             np.zeros((p, 3, 3)),
             np.full(p, -np.log(p)),
         )
+
+    def weights(self) -> np.ndarray:
+        """`weights_from_log(log_w)`, computed once for each new `log_w` (which is replaced,
+        never written in place)."""
+        if self._weights is None or self._weights[0] is not self.log_w:
+            self._weights = (self.log_w, weights_from_log(self.log_w))
+        return self._weights[1]
 
     @property
     def last_record(self) -> int:

@@ -131,6 +131,22 @@ def attacked_run(tmp_path_factory):
             "fastslam/workers/w0/job": b"\xc1",
         }.items():
             details[key] = refused(query(session, key, payload))
+        # Well formed, but for another particle count than the robot's (known association
+        # sends no poses, so the count is a field of its own).
+        wrong_count = wire.encode(
+            "slice_request",
+            {
+                "seq": 0,
+                "min_seq": -1,
+                "last_record": -1,
+                "particles": PARTICLES + 1,
+                "poses": np.zeros((0, 3)),
+                "z_ids": np.array([1]),
+            },
+        )
+        details["slices for another particle count"] = refused(
+            query(session, f"fastslam/{ROBOT}/mapper/slices", wrong_count)
+        )
         assert cloud.wait("robot", 120.0) == 0, cloud.tails()
         plain = {
             "pose": query(session, f"fastslam/{ROBOT}/pose"),
@@ -173,6 +189,7 @@ def test_bad_input_is_rejected_and_changes_nothing(attacked_run):
     assert "'rejected:session': 1" in counts, counts
     for key, detail in details.items():
         assert detail, key
+    assert "particle count does not match" in details["slices for another particle count"]
     mapper = cloud.log("mapper")
     for key in ("mapper/start", "mapper/record", "mapper/slices", "map"):
         assert f"rejected message on fastslam/robot1/{key}" in mapper, key
@@ -189,7 +206,7 @@ def test_plain_client_gets_pose_and_map(attacked_run):
     _, out, _, plain = attacked_run
     (pose_bytes,) = plain["pose"]
     pose = msgpack.unpackb(pose_bytes)
-    assert pose["v"] == 7 and pose["type"] == "pose" and pose["robot"] == ROBOT
+    assert pose["v"] == 8 and pose["type"] == "pose" and pose["robot"] == ROBOT
     t_s, poses = read_tum(out / "estimate.tum")
     assert pose["seq"] == len(t_s) - 1 and pose["t_s"] == t_s[-1]
     np.testing.assert_allclose(decode_array(pose["mean"])[:2], poses[-1, :2], atol=1e-12)

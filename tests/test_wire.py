@@ -180,6 +180,7 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "seq": 12,
             "min_seq": -1,
             "last_record": 8,
+            "particles": P,
             "poses": rng.normal(size=(P, 3)),
             "z_ids": [4, -1, 9],
         }
@@ -394,7 +395,7 @@ def test_wire_layout(kind, nested):
     """The documented layout: v, type, and arrays as {dtype, shape, data} little-endian C order."""
     fields = valid_fields(kind, nested)
     raw = unpacked(kind, nested)
-    assert raw["v"] == WIRE_VERSION == 7
+    assert raw["v"] == WIRE_VERSION == 8
     assert raw["type"] == kind
     for name, spec in SCHEMAS[kind].fields.items():
         if isinstance(spec, Arr):
@@ -659,11 +660,11 @@ def test_not_a_map(raw):
     rejects(raw, ALL_KINDS, "not a map")
 
 
-@pytest.mark.parametrize("version", [0, 1, 6, 8, -1, 2**64 - 1, True, 7.0, "7", None, b"\x07", [7]])
+@pytest.mark.parametrize("version", [0, 1, 7, 9, -1, 2**64 - 1, True, 8.0, "8", None, b"\x08", [8]])
 def test_wrong_version(version):
     raw = unpacked("frame")
     raw["v"] = version
-    rejects(raw, "frame", r"wire version .*speaks 7")
+    rejects(raw, "frame", r"wire version .*speaks 8")
 
 
 def test_missing_version():

@@ -33,8 +33,8 @@ from fastslam.net.keys import check_name
 # 2: known association per particle, no new_ids; 3: sessions resume; 4: the ackermann motion
 # model and its offsets, landmark existence; 5: range noise growing with range; 6: the step
 # order and the draws from the workers; 7: the weight of an unassociated observation
-# (FilterConfig.unmatched_nis)
-WIRE_VERSION = 7
+# (FilterConfig.unmatched_nis); 8: known association's slice request without the poses
+WIRE_VERSION = 8
 MIB = 1 << 20
 
 
@@ -220,14 +220,16 @@ SCHEMAS: dict[str, Schema] = {
     "started": Schema({"robot": Str(name=True), "last_seq": Num(int, lo=-1)}, max_bytes=1024),
     # tracker -> mapper (fastslam/<robot>/mapper/slices): the slices for frame `seq`, of the
     # map after record `min_seq` or later, once every record up to `last_record` (the
-    # tracker's newest) has arrived, for the predicted poses (unknown association's range
-    # test).
+    # tracker's newest) has arrived, for its `particles` particles. `poses`: their predicted
+    # poses for unknown association's range test; none (0 rows) with known association,
+    # which looks landmarks up by identity (240 KB a request less at P = 10,000).
     "slice_request": Schema(
         {
             "seq": Num(int, lo=0),
             "min_seq": Num(int, lo=-1),
             "last_record": Num(int, lo=-1),
-            "poses": Arr(F8, ("P", 3)),
+            "particles": Num(int, lo=1),
+            "poses": Arr(F8, ("Q", 3)),
             "z_ids": Arr(I8, ("Z",), hi=ID_LIMIT),
         }
     ),
