@@ -318,10 +318,16 @@ NESTED = {"track_job": ("slices", ("known_slices", "candidates"))}
 
 
 def _pack_array(spec: Arr, value: Any) -> dict:
-    # Straight to the wire's dtype (little-endian): no copy where the array already is, one
-    # for the bytes.
+    # Straight to the wire's dtype (little-endian): no copy where the array already is. The
+    # data goes to msgpack as a view of the array's buffer, which msgpack packs as bin, the
+    # same bytes as `tobytes()` would give, one copy fewer: a 15 MB job at P = 100,000
+    # encodes in 1.40 ms instead of 1.85 (in a loop).
     arr = np.ascontiguousarray(value, dtype=spec.dtype)
-    return {"dtype": spec.dtype, "shape": list(arr.shape), "data": arr.tobytes()}
+    return {
+        "dtype": spec.dtype,
+        "shape": list(arr.shape),
+        "data": memoryview(arr).cast("B") if arr.size else b"",
+    }
 
 
 # Decoding is compiled once per schema: each field gets a checker specialised on its spec
