@@ -92,3 +92,14 @@ def test_mrclam_clusters_runs_on_the_excerpt():
     (row,) = table_rows(out, "1")
     assert 0.0 <= float(row[5]) <= float(row[6]) <= 1.0  # same identity <= same cluster
     assert "6 clusters of 15 landmarks" in out
+
+
+def test_step_parts_splits_the_mappers_apply():
+    out = run_benchmark("benchmarks.step_parts", "--particles", "50")
+    cells = [[c.strip() for c in line.strip("|").split("|")] for line in out.splitlines()]
+    parts = {row[0]: float(row[1].replace(",", "")) for row in cells[4:] if len(row) == 2}
+    assert cells[2] == ["part", "P = 50"], cells[:4]
+    assert parts["landmark updates"] > 0 and parts["job MB"] > 0
+    # The EKF updates and the writes are parts of update_map, itself a part of apply_record.
+    assert parts["update_map: EKF updates"] < parts["apply_record: update_map"]
+    assert parts["apply_record: update_map"] < parts["apply_record"]

@@ -1682,3 +1682,11 @@ def test_the_suite_checks_every_encoded_message():
         check=True,
     )
     assert off.stdout.strip() == "False"
+
+
+@pytest.mark.parametrize(("kind", "nested"), CASES, ids=CASE_IDS)
+def test_the_packers_buffer_is_sized_for_the_whole_message(kind, nested):
+    # Sized at the start, msgpack's buffer never grows (growing, a large one crosses glibc's
+    # mmap threshold on every call): the bound holds for every message type.
+    raw = wire._encode_fields(kind, valid_fields(kind, nested))
+    assert len(msgpack.packb(raw, use_bin_type=True)) <= wire._packed_bound(raw)

@@ -520,11 +520,31 @@ def _encode_fields(kind: str, fields: Mapping[str, Any]) -> dict:
 CHECK_ENCODED = os.environ.get("FASTSLAM_WIRE_CHECK") == "1"
 
 
+def _packed_bound(raw: dict) -> int:
+    """More than the packed size of `raw` (its arrays' bytes, plus room for the rest)."""
+    size = 64
+    for key, value in raw.items():
+        size += 64 + len(key)
+        if isinstance(value, dict):
+            data = value.get("data")
+            size += _packed_bound(value) if data is None else 256 + len(data)
+        elif isinstance(value, str):
+            size += 4 * len(value)  # UTF-8
+    return size
+
+
 def encode(kind: str, fields: Mapping[str, Any]) -> bytes:
     """The wire bytes of message `kind` (with CHECK_ENCODED, checked by `decode` too)."""
     if kind not in SCHEMAS:
         raise WireError(f"unknown message type {kind!r}")
-    data = msgpack.packb(_encode_fields(kind, fields), use_bin_type=True)
+    raw = _encode_fields(kind, fields)
+    # msgpack's buffer sized for the whole message at the start: grown by doubling, a buffer
+    # for 16-32 MB crosses glibc's mmap threshold (32 MiB at most) and is mapped afresh, with
+    # its page faults, on every call (a 21 MB job at P = 100,000 packed in 10 ms, 1.5 ms
+    # sized; benchmarks.step_parts).
+    packer = msgpack.Packer(use_bin_type=True, autoreset=False, buf_size=_packed_bound(raw))
+    packer.pack(raw)
+    data = packer.bytes()
     if CHECK_ENCODED:
         decode(data, kind)
     return data
