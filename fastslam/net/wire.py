@@ -538,10 +538,11 @@ def encode(kind: str, fields: Mapping[str, Any]) -> bytes:
     if kind not in SCHEMAS:
         raise WireError(f"unknown message type {kind!r}")
     raw = _encode_fields(kind, fields)
-    # msgpack's buffer sized for the whole message at the start: grown by doubling, a buffer
-    # for 16-32 MB crosses glibc's mmap threshold (32 MiB at most) and is mapped afresh, with
-    # its page faults, on every call (a 21 MB job at P = 100,000 packed in 10 ms, 1.5 ms
-    # sized; benchmarks.step_parts).
+    # msgpack's buffer sized for the whole message at the start. Too small, it is reallocated
+    # to twice the length needed (msgpack's pack.h), which for an array of 16 MB or more is
+    # past glibc's mmap threshold (32 MiB at most), so it was mapped afresh, with its page
+    # faults, on every call: a 21 MB job at P = 100,000 packed in 10 ms, 1.5 ms sized
+    # (benchmarks.step_parts).
     packer = msgpack.Packer(use_bin_type=True, autoreset=False, buf_size=_packed_bound(raw))
     packer.pack(raw)
     data = packer.bytes()
