@@ -4,10 +4,10 @@ CPython's SimpleQueue.get, when a signal interrupts its wait and the deadline pa
 meanwhile, waits again with a negative timeout, which is forever: an idle service then missed
 its stop until a message came (CI, 2026-12-19: the ROS 2 adapter still running 10 s after
 SIGINT). `transport.get_with_timeout` holds the stop signals off while it waits. Each round
-here is a service's loop: 1 ms waits on an empty inbox until the SIGINT handler sets `stop`,
-with the signal sent by another thread at a random moment; a watchdog frees a round still
-waiting after 0.2 s and counts it as hung. The same rounds with the plain SimpleQueue.get
-show the hang, so the rounds can tell the two apart."""
+here is a service's loop: waits of 0.1 or 1 ms on an empty inbox until the SIGINT handler
+sets `stop`, with the signal sent by another thread at a random moment; a watchdog frees a
+round still waiting after 0.2 s and counts it as hung. The same rounds with the plain
+SimpleQueue.get show the hang, so the rounds can tell the two apart."""
 
 import subprocess
 import sys

@@ -197,9 +197,10 @@ def get_with_timeout(q: queue.SimpleQueue, timeout_s: float) -> Any:
     off while it waits. CPython's SimpleQueue.get, interrupted by a signal, works out the time
     left and, when the deadline has passed meanwhile, waits with a negative timeout, which
     means forever (Modules/_queuemodule.c, unlike threading.Lock.acquire, which checks): a
-    service idle in 1 ms waits missed its SIGINT about one time in ten and hung until a
-    message came (tests/test_signals.py). Held off, the signal goes to another thread, or
-    waits for the mask to come back, and its handler runs as soon as `get` returns."""
+    service idle in 1 ms waits missed its SIGINT about one time in fifty (3-8 in 300) and
+    hung until a message came (tests/test_signals.py). Held off, the signal goes to another
+    thread, or waits for the mask to come back, and its handler runs as soon as `get`
+    returns."""
     if timeout_s <= 0:
         return q.get_nowait()
     try:
