@@ -4,6 +4,7 @@ tracker's journal (`--state-dir`) carries the sessions over; the robot finds the
 itself."""
 
 import csv
+import json
 import re
 
 import pytest
@@ -52,7 +53,12 @@ def test_tracker_killed_and_started_again(cloud, tmp_path):
         watch.close()
     assert at_kill < FRAMES - 200, "the kill came too late to test anything"
     assert "session recovered at frame" in cloud.log("tracker2")
-    assert "the tracker takes frame" in cloud.log("robot")
+    # The frame in flight at the kill went again, by itself: on the resend timer, which a
+    # tracker back within its first rounds answers (CI, 2026-12-20: back in 0.6 s, one
+    # frame resent), or after the robot asked where the session stands ("the tracker takes
+    # frame N next"; test_tracker_without_journal_starts_the_session_again needs that path).
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert metrics["count_resent_frames"] >= 1
     assert_same_run(tmp_path / "out", onboard(MAX_TIME_S, PARTICLES, SEED, "known"))
 
 
