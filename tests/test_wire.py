@@ -1690,3 +1690,18 @@ def test_the_packers_buffer_is_sized_for_the_whole_message(kind, nested):
     # mmap threshold on every call): the bound holds for every message type.
     raw = wire._encode_fields(kind, valid_fields(kind, nested))
     assert len(msgpack.packb(raw, use_bin_type=True)) <= wire._packed_bound(raw)
+
+
+def test_the_packers_bound_follows_the_arrays_on_a_large_message():
+    # 100,000 landmarks (4.8 MB of arrays): the bound covers the bytes and is not far above
+    # them, so the buffer is neither regrown nor much larger than the message.
+    m = 100_000
+    rng = np.random.default_rng(5)
+    fields = {
+        "robot": "robot1", "map_seq": 3, "association": "known", "total": m, "start": 0,
+        "ids": np.arange(m), "mean": rng.normal(size=(m, 2)), "cov": _spd(rng, (m,), 2),
+    }  # fmt: skip
+    raw = wire._encode_fields("map", fields)
+    packed = len(msgpack.packb(raw, use_bin_type=True))
+    assert packed <= wire._packed_bound(raw) <= packed + 4096
+    assert wire.decode(wire.encode("map", fields), "map")["ids"].shape == (m,)

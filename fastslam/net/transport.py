@@ -201,12 +201,11 @@ def get_with_timeout(q: queue.SimpleQueue, timeout_s: float) -> Any:
     hung until a message came (tests/test_signals.py). Held off, the signal goes to another
     thread, or waits for the mask to come back, and its handler runs as soon as `get`
     returns."""
-    if timeout_s <= 0:
-        return q.get_nowait()
     try:
         return q.get_nowait()  # what is there already costs no mask
     except queue.Empty:
-        pass
+        if timeout_s <= 0:
+            raise
     old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
     try:
         return q.get(timeout=timeout_s)
