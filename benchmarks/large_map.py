@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from fastslam.core.config import FilterConfig
-from fastslam.core.filter import step
+from fastslam.core.filter import caught_up, step
 from fastslam.core.mapping import apply_record, candidates, known_slices
 from fastslam.core.motion import predict
 from fastslam.core.state import PriorMap, initial_state
@@ -82,8 +82,9 @@ def run_steps(recording, cfg: FilterConfig, prior: PriorMap, skip_s: float = 1.0
     for frame in recording.frames:
         if frame.z.shape[0] and frame.t_s > skip_s:
             # The mapper's part alone: the record applied to the map as the mapper holds it.
+            now = caught_up(state, robot.motion)
             poses, pose_cov = predict(
-                state.poses, state.pose_cov, frame.control, frame.dt_s, robot.motion
+                now.poses, now.pose_cov, frame.control, frame.dt_s, robot.motion
             )
             sensor = robot.sensor
             slices = (
@@ -111,8 +112,9 @@ def time_candidates(recording, cfg: FilterConfig, prior: PriorMap, skip_s: float
     search, steps = [], []
     for frame in recording.frames:
         if frame.z.shape[0] and frame.t_s > skip_s:
+            poses = caught_up(state, robot.motion).poses
             start = time.perf_counter()
-            candidates(state, state.poses, robot.sensor, cfg.candidate_margin_m)
+            candidates(state, poses, robot.sensor, cfg.candidate_margin_m)
             search.append(time.perf_counter() - start)
             start = time.perf_counter()
             state, _ = step(state, frame, robot, cfg)

@@ -38,7 +38,7 @@ from benchmarks.bench_step import time_calls
 from benchmarks.cloud_latency import read_latency
 from fastslam.apps import demo
 from fastslam.core.config import FilterConfig
-from fastslam.core.filter import step
+from fastslam.core.filter import caught_up, step
 from fastslam.core.mapping import map_slices
 from fastslam.core.motion import predict
 from fastslam.core.state import initial_state
@@ -67,17 +67,32 @@ def shard_parts(particles: int, order: str, shards: list[int]) -> dict[int, dict
     for frame in rec.frames[:1200]:
         state, _ = step(state, frame, rec.robot, cfg)
     frame = next(f for f in rec.frames[1200:] if len(f.z))
-    poses, pose_cov = predict(
-        state.poses, state.pose_cov, frame.control, frame.dt_s, rec.robot.motion
-    )
+    motion = rec.robot.motion
+    now = caught_up(state, motion)
+    poses, _ = predict(now.poses, now.pose_cov, frame.control, frame.dt_s, motion)
+    # The job as the tracker sends it (known association): the poses as last drawn and the
+    # frames since, which the worker predicts.
+    controls, dt_s = state.coast.controls() if state.coast else (np.zeros((0, 2)), np.zeros(0))
+    moves = (np.vstack([controls, frame.control]), np.append(dt_s, frame.dt_s))
     sensor = rec.robot.sensor
     slices = map_slices(state, poses, frame.z_ids, sensor, cfg.association, cfg.candidate_margin_m)
     out = {}
     for n in shards:
         hi = max(1, particles // n)
         fields = job_fields(
-            "robot1", frame.seq, 0, hi, sensor, cfg, poses, pose_cov, frame.z, slices, 0
-        )  # the tracker's job for shard 0
+            "robot1",
+            frame.seq,
+            0,
+            hi,
+            rec.robot,
+            cfg,
+            state.poses,
+            state.pose_cov[:0],
+            moves,
+            frame.z,
+            slices,
+            0,
+        )  # the tracker's job for shard 0 (fmt: skip)
         job = wire.encode("track_job", fields)
         decoded = wire.decode(job, "track_job")
         result = compute(decoded)

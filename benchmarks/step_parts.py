@@ -20,7 +20,7 @@ from benchmarks.bench_step import SCENARIO, time_calls
 from fastslam.apps.memory import keep_freed_memory
 from fastslam.core.config import FilterConfig
 from fastslam.core.estimate import pose_estimate
-from fastslam.core.filter import step
+from fastslam.core.filter import caught_up, step
 from fastslam.core.kernels import map_update_kernel
 from fastslam.core.mapping import apply_record, known_slots, map_slices, update_map
 from fastslam.core.motion import predict
@@ -44,9 +44,17 @@ def parts(particles: int, association: str) -> dict[str, float]:
         state, _ = step(state, frame, rec.robot, cfg)
     frame = next(f for f in rec.frames[WARMUP_FRAMES:] if len(f.z))
     sensor = rec.robot.sensor
-    poses, pose_cov = predict(
-        state.poses, state.pose_cov, frame.control, frame.dt_s, rec.robot.motion
-    )
+    motion = rec.robot.motion
+    now = caught_up(state, motion)
+    poses, pose_cov = predict(now.poses, now.pose_cov, frame.control, frame.dt_s, motion)
+    # The job as the tracker sends it: known association, the poses as last drawn and the
+    # frames since (the worker predicts); unknown, the poses it predicted for the mapper.
+    if association == "known":
+        controls, dt_s = state.coast.controls() if state.coast else (np.zeros((0, 2)), np.zeros(0))
+        moves = (np.vstack([controls, frame.control]), np.append(dt_s, frame.dt_s))
+        job_rows = (state.poses, state.pose_cov[:0], moves)
+    else:
+        job_rows = (poses, pose_cov, (np.zeros((0, 2)), np.zeros(0)))
     slices = map_slices(state, poses, frame.z_ids, sensor, cfg.association, cfg.candidate_margin_m)
     assoc, seen_mean, seen_cov = associate(poses, pose_cov, frame.z, slices, sensor, cfg)
     draws = normals(cfg.seed, Stream.PROPOSAL, frame.seq, np.arange(particles), 3)
@@ -62,7 +70,7 @@ def parts(particles: int, association: str) -> dict[str, float]:
 
     def job() -> bytes:
         fields = job_fields(
-            "robot1", frame.seq, 0, particles, sensor, cfg, poses, pose_cov, frame.z, slices, 0
+            "robot1", frame.seq, 0, particles, rec.robot, cfg, *job_rows, frame.z, slices, 0
         )
         return wire.encode("track_job", fields)
 

@@ -8,8 +8,9 @@ the tracker took, written before the frame's pose is published and its step reco
 
 Every message is kept as the bytes that travelled (no second encoding). The tracker's state
 after a frame is a function of these: after an observation frame it is the record's poses and
-log-weights (the prediction covariance zero); after a frame without observations it is the
-prediction from the state before (closed form, the same code, so the same bits). A tracker
+log-weights (resampled when the record resamples after its draw; the prediction covariance
+zero); after a frame without observations it is the state before with one more frame in its
+coast (`Track.coast_frame`, the same code, so the same bits). A tracker
 started again on the same directory therefore continues every session exactly where the
 killed one stopped, and the journal's records are what the mapper may lack: a mapper that
 restarted, or missed records while the tracker was down, gets them again (`records_after`).
@@ -25,10 +26,7 @@ import logging
 from collections.abc import Iterator
 from pathlib import Path
 
-import numpy as np
-
 from cloud_tracker.track import Track
-from fastslam.core.motion import predict
 from fastslam.net import keys, wire
 from fastslam.net.journal import Journal, JournalError, read
 from fastslam.net.messages import frame_from, record_from
@@ -123,13 +121,9 @@ def _replay(entries: list[dict], robot: str, staleness: int) -> Track | None:
             raise ValueError(f"entry for frame {seq} where frame {track.next_seq} was next")
         frame = frame_from(wire.decode(entry["frame"], "frame"))
         if entry["record"] is None:
-            track.poses, track.pose_cov = predict(
-                track.poses, track.pose_cov, frame.control, frame.dt_s, track.model.motion
-            )
+            track.coast_frame(frame)
         else:
-            record = record_from(wire.decode(entry["record"], "record"))
-            track.poses, track.log_w = record.poses, record.log_w
-            track.pose_cov = np.zeros_like(track.pose_cov)
+            track.take_record(record_from(wire.decode(entry["record"], "record")))
             track.note_record(seq, staleness)
         track.remember_pose(seq, entry["pose"])
         track.next_seq = seq + 1

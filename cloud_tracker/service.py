@@ -28,9 +28,9 @@ from cloud_tracker.track import EARLY_FRAMES, RECENT_POSES, Track
 from cloud_tracker.workers import Shard, WorkerPool, run_shards, shard_bounds
 from fastslam.apps.viz import Series, send_series
 from fastslam.core.association import Association
+from fastslam.core.coast import catch_up
 from fastslam.core.config import FilterConfig
 from fastslam.core.frames import Frame
-from fastslam.core.motion import predict, predict_with_estimate
 from fastslam.core.proposal import Proposal, Sample
 from fastslam.core.tracking import conclude, conclude_drawn
 from fastslam.core.warmup import warm_up
@@ -325,11 +325,13 @@ class Tracker:
     VIEW_BATCH_FRAMES = 20
 
     def _view(self, tr: Track, frame: Frame, poses, weights, mean, shard_s) -> None:
-        """Keep a frame's particles, mean pose and shard timings for Rerun; send them every
+        """Keep a frame's particles (None: a frame without observations, where the tracker
+        does not move them), mean pose and shard timings for Rerun; send them every
         VIEW_BATCH_FRAMES frames as columns (fastslam.apps.viz.Series), off this thread."""
         series = self._series.setdefault(tr.robot, Series())
         at, p = (frame.seq, frame.t_s), f"robots/{tr.robot}"
-        series.add(f"{p}/particles", "cloud", *at, (poses[:, :2].copy(), weights.copy()))
+        if poses is not None:
+            series.add(f"{p}/particles", "cloud", *at, (poses[:, :2].copy(), weights.copy()))
         series.add(f"{p}/estimate/pose", "point", *at, mean[:2].copy(), [230, 60, 60])
         for lo, seconds in shard_s:
             series.add(f"{p}/timing/shard_{lo}_ms", "scalar", *at, 1e3 * seconds)
@@ -345,19 +347,22 @@ class Tracker:
 
     def _process(self, tr: Track, frame: Frame, frame_data: bytes) -> None:
         start = time.perf_counter()
-        motion = tr.model.motion
         if frame.z.shape[0] == 0:
-            weights = tr.weights()
-            poses, pose_cov, est = predict_with_estimate(
-                tr.poses, tr.pose_cov, weights, frame.control, frame.dt_s, motion
-            )
-            tr.poses, tr.pose_cov = poses, pose_cov
+            # O(1): the estimate from the moments of the set as last drawn; the particles
+            # move at the next frame with observations (fastslam.core.coast).
+            est = tr.coast_frame(frame)
             if self.viz is not None:
-                self._view(tr, frame, poses, weights, est.mean, [])
+                self._view(tr, frame, None, None, est.mean, [])
             pose = self._pose(tr, frame, est.mean, est.cov, tr.last_record, False, start, 0, 0)
             self._conclude(tr, frame, frame_data, pose, None)
             return
-        poses, pose_cov = predict(tr.poses, tr.pose_cov, frame.control, frame.dt_s, motion)
+        controls, dt_s = tr.frames_to_predict(frame)
+        if tr.cfg.association == "unknown":
+            # The mapper's range search needs the predicted poses: predicted here.
+            poses, pose_cov = catch_up(tr.poses, tr.pose_cov, controls, dt_s, tr.model.motion)
+            controls, dt_s = controls[:0], dt_s[:0]
+        else:  # the workers predict their own rows
+            poses, pose_cov = tr.poses, tr.pose_cov[:0] if tr.drawn else tr.pose_cov
         k = self.staleness
         min_seq = tr.record_seqs[-1 - k] if len(tr.record_seqs) > k else -1
         asked = time.perf_counter()
@@ -366,7 +371,7 @@ class Tracker:
             return
         map_wait_s = time.perf_counter() - asked
         slices_msg, slices = got
-        results = self._track(tr, frame, poses, pose_cov, slices_msg, slices)
+        results = self._track(tr, frame, poses, pose_cov, (controls, dt_s), slices_msg, slices)
         if results is None:
             return
         tracked, assoc, shard_s = results
@@ -381,10 +386,7 @@ class Tracker:
             self._view(tr, frame, shown, done.weights, done.estimate.mean, shard_s)
         record = done.record
         prev = tr.last_record
-        tr.poses, tr.pose_cov, tr.log_w = record.poses, np.zeros_like(pose_cov), record.log_w
-        if record.resample_after and record.ancestors is not None:  # the copies, as the mapper
-            p = record.ancestors.shape[0]
-            tr.poses, tr.log_w = record.poses[record.ancestors], np.full(p, -np.log(p))
+        tr.take_record(record)
         tr.note_record(frame.seq, k)
         pose = self._pose(
             tr,
@@ -511,11 +513,11 @@ class Tracker:
             return msg, slices_from(msg)
         return None
 
-    def _track(self, tr, frame, poses, pose_cov, slices_msg, slices):
+    def _track(self, tr, frame, poses, pose_cov, moves, slices_msg, slices):
         shards = []
         for lo, hi in shard_bounds(tr.cfg.particles, max(1, len(self.pool.live()))):
             fields = job_fields(
-                tr.robot, frame.seq, lo, hi, tr.model.sensor, tr.cfg, poses, pose_cov, frame.z,
+                tr.robot, frame.seq, lo, hi, tr.model, tr.cfg, poses, pose_cov, moves, frame.z,
                 slices, slices_msg["map_seq"],
             )  # fmt: skip
             shards.append(Shard(lo, hi, wire.encode("track_job", fields)))

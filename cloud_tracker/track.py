@@ -7,7 +7,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fastslam.core.coast import (
+    COAST_FRAMES,
+    Coast,
+    anchor_moments,
+    catch_up,
+    coast_estimate,
+    coast_step,
+    start_coast,
+)
 from fastslam.core.config import FilterConfig, RobotModel
+from fastslam.core.estimate import PoseEstimate
+from fastslam.core.frames import Frame
+from fastslam.core.mapping import StepRecord
 from fastslam.core.state import weights_from_log
 
 # Poses kept to answer a frame sent again (its pose was lost); frames further back than this
@@ -20,8 +32,10 @@ EARLY_FRAMES = 4096
 
 @dataclass
 class Track:
-    """poses `(P, 3)`, the prediction covariance since the last draw `(P, 3, 3)`, normalised
-    log-weights `(P,)`; `prior`: the session's prior map (file name, SHA-256; "" for none);
+    """poses `(P, 3)`, the prediction covariance since the last draw `(P, 3, 3)` (`drawn`:
+    all zero), normalised log-weights `(P,)`, and the frames without observations since
+    (`coast`, as `fastslam.core.filter.step` keeps them: the poses have not moved through
+    them); `prior`: the session's prior map (file name, SHA-256; "" for none);
     `record_seqs`: the newest K + 1 records (staleness K)."""
 
     robot: str
@@ -31,6 +45,8 @@ class Track:
     poses: np.ndarray
     pose_cov: np.ndarray
     log_w: np.ndarray
+    drawn: bool = True
+    coast: Coast | None = None
     next_seq: int = 0
     record_seqs: deque[int] = field(default_factory=deque)
     recent_poses: OrderedDict[int, bytes] = field(default_factory=OrderedDict)
@@ -58,6 +74,38 @@ class Track:
         if self._weights is None or self._weights[0] is not self.log_w:
             self._weights = (self.log_w, weights_from_log(self.log_w))
         return self._weights[1]
+
+    def coast_frame(self, frame: Frame) -> PoseEstimate:
+        """Take a frame without observations; its estimate (`fastslam.core.filter.step`'s)."""
+        motion = self.model.motion
+        if self.coast is not None and self.coast.count >= COAST_FRAMES:
+            self.poses, self.pose_cov = catch_up(
+                self.poses, self.pose_cov, *self.coast.controls(), motion
+            )
+            self.coast, self.drawn = None, False
+        if self.coast is None:
+            self.coast = start_coast(anchor_moments(self.poses, self.pose_cov, self.weights()))
+        self.coast = coast_step(self.coast, frame.control, frame.dt_s, motion)
+        return coast_estimate(self.coast)
+
+    def frames_to_predict(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+        """The controls `(K, 2)` and dt_s `(K,)` that move the poses to `frame`'s: the coast's
+        frames, then the frame's own."""
+        controls, dt_s = (
+            (np.zeros((0, 2)), np.zeros(0)) if self.coast is None else (self.coast.controls())
+        )
+        return np.vstack([controls, frame.control[None]]), np.append(dt_s, frame.dt_s)
+
+    def take_record(self, record: StepRecord) -> None:
+        """The particle set after a frame with observations: the record's draws (copies of
+        its ancestors when it resamples after the draw, as the mapper does)."""
+        self.poses, self.log_w = record.poses, record.log_w
+        if record.resample_after and record.ancestors is not None:
+            p = record.ancestors.shape[0]
+            self.poses, self.log_w = record.poses[record.ancestors], np.full(p, -np.log(p))
+        if not self.drawn:
+            self.pose_cov = np.zeros_like(self.pose_cov)
+        self.drawn, self.coast = True, None
 
     @property
     def last_record(self) -> int:

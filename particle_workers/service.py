@@ -1,7 +1,8 @@
 """A stateless particle worker: serves tracking jobs on its own key until stopped.
 
-A job carries everything it needs (the shard's predicted poses, their map slices, the frame's
-observations, the sensor model, the gates and the step order) and the reply carries the
+A job carries everything it needs (the shard's poses and the frames that move them to the
+job's, which the worker predicts; their map slices, the frame's observations, the motion and
+sensor models, the gates and the step order) and the reply carries the
 shard's proposals (resampling first) or draws (drawing first), weights and association.
 Random numbers come from counter-based streams keyed by global particle index: drawing first
 the worker draws them for its rows, resampling first the tracker draws after resampling; so
@@ -18,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fastslam.core.coast import COAST_FRAMES, catch_up
 from fastslam.core.config import FilterConfig
 from fastslam.core.tracking import sample_particles, track_particles
 from fastslam.core.warmup import warm_up
@@ -38,12 +40,18 @@ class WorkerStats:
 def compute(job: wire.Message) -> bytes:
     """The reply to one decoded track_job (raises WireError on inconsistent content)."""
     start = time.perf_counter()
-    poses = job["poses"]
-    check_rows(job, poses.shape[0])
+    poses, pose_cov = job["poses"], job["pose_cov"]
+    rows = poses.shape[0]
+    check_rows(job, rows)
+    if pose_cov.shape[0] not in (0, rows):
+        raise wire.WireError(f"track_job: pose_cov has {pose_cov.shape[0]} rows, poses {rows}")
+    controls, dt_s = job["controls"], job["dt_s"]
+    if controls.shape[0] > COAST_FRAMES + 1 or (dt_s < 0).any():
+        raise wire.WireError(f"track_job: {controls.shape[0]} frames to predict, or dt_s < 0")
     slices = slices_from(job["slices"])
     if (job["association"] == "known") != (job["slices"].kind == "known_slices"):
         raise wire.WireError("track_job: slices do not match the association mode")
-    sensor = wire.sensor_from(job)
+    sensor, motion = wire.sensor_from(job), wire.motion_from(job)
     cfg = FilterConfig(
         association=job["association"],
         gate_accept=job["gate_accept"],
@@ -53,13 +61,17 @@ def compute(job: wire.Message) -> bytes:
         seed=job["seed"],
         unmatched_nis=wire.filter_arg("unmatched_nis", job["unmatched_nis"]),
     )
+    # The frames without observations since the poses, and this job's (fastslam.core.coast).
+    poses, pose_cov = catch_up(
+        poses, pose_cov if pose_cov.shape[0] else np.zeros((rows, 3, 3)), controls, dt_s, motion
+    )
     if cfg.order == "draw_first":
-        rows = np.arange(job["lo"], job["hi"])
         tracked, assoc = sample_particles(
-            poses, job["pose_cov"], job["z"], slices, sensor, cfg, rows, job["seq"]
-        )
+            poses, pose_cov, job["z"], slices, sensor, cfg, np.arange(job["lo"], job["hi"]),
+            job["seq"],
+        )  # fmt: skip
     else:
-        tracked, assoc = track_particles(poses, job["pose_cov"], job["z"], slices, sensor, cfg)
+        tracked, assoc = track_particles(poses, pose_cov, job["z"], slices, sensor, cfg)
     fields = result_fields(job["robot"], job["seq"], job["lo"], tracked, assoc)
     fields["compute_s"] = time.perf_counter() - start
     return wire.encode("track_result", fields)

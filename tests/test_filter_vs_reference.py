@@ -13,7 +13,7 @@ import pytest
 
 from fastslam.core.config import FilterConfig
 from fastslam.core.estimate import state_map
-from fastslam.core.filter import step
+from fastslam.core.filter import caught_up, step
 from fastslam.core.mapping import map_slices
 from fastslam.core.motion import predict
 from fastslam.core.state import initial_state
@@ -106,7 +106,7 @@ def test_vectorised_step_equals_reference(
             resampled += 1
         if info.association is not None:
             new_landmarks += int(info.association.new.sum())
-        assert_same(state, refs)
+        assert_same(caught_up(state, robot.motion), refs)
         assert_same_map(state, ref, association)
     # The comparison covered what it is meant to cover.
     assert resampled >= 3
@@ -124,8 +124,8 @@ def test_unmatched_weight_moves_each_particle_by_its_unmatched_observations(orde
     state = initial_state(robot, base)
     seen = 0
     for frame in frames:
-        before = state
-        state, _ = step(before, frame, robot, base)
+        before = caught_up(state, robot.motion)
+        state, _ = step(state, frame, robot, base)
         if frame.z.shape[0] == 0 or before.lm_count.min() == 0:
             continue
         poses, pose_cov = predict(

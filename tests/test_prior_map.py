@@ -11,7 +11,7 @@ import pytest
 
 from fastslam.core.config import FilterConfig
 from fastslam.core.estimate import state_map
-from fastslam.core.filter import step
+from fastslam.core.filter import caught_up, step
 from fastslam.core.state import PriorMap, initial_state, spatial_order
 from fastslam.evaluation.outputs import read_map_json, write_map_json
 from fastslam.sources.prior import PriorMapError, load_prior_map, parse_prior_map
@@ -143,7 +143,7 @@ def test_a_run_from_a_prior_map_equals_the_reference_from_it(association):
         np.testing.assert_allclose(info.estimate.mean, result.mean_pose, rtol=0, atol=TOL)
         if info.association is not None:
             updated += int(info.association.associated.sum())
-        assert_same(state, refs)
+        assert_same(caught_up(state, recording.robot.motion), refs)
     assert updated > 100  # prior landmarks were re-observed and updated
     landmarks = state_map(state, association)
     assert len(landmarks.ids) > 20

@@ -195,6 +195,7 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "seq": 12,
             "lo": 5,
             "hi": 10,
+            **wire.motion_fields(ROBOT.motion),
             **wire.sensor_fields(ROBOT.sensor),
             "association": "known" if nested == "known_slices" else "unknown",
             "gate_accept": 5.0,
@@ -205,6 +206,8 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "unmatched_nis": 0.0,
             "poses": rng.normal(size=(P, 3)),
             "pose_cov": _spd(rng, (P,), 3),
+            "controls": np.array([[1.5, -0.2], [1.4, 0.1]]),
+            "dt_s": np.array([0.025, 0.03]),
             "z": np.array([[2.0, 0.1], [4.5, -0.7], [0.3, 1.2]]),
             "slices": (nested, slices),
         }
@@ -395,7 +398,7 @@ def test_wire_layout(kind, nested):
     """The documented layout: v, type, and arrays as {dtype, shape, data} little-endian C order."""
     fields = valid_fields(kind, nested)
     raw = unpacked(kind, nested)
-    assert raw["v"] == WIRE_VERSION == 8
+    assert raw["v"] == WIRE_VERSION == 9
     assert raw["type"] == kind
     for name, spec in SCHEMAS[kind].fields.items():
         if isinstance(spec, Arr):
@@ -522,7 +525,9 @@ def test_filter_config_round_trips_with_and_without_its_unmatched_weight(unmatch
     cfg = FilterConfig(association="unknown", gate_new=30.0, unmatched_nis=unmatched_nis)
     fields = valid_fields("welcome") | wire.filter_fields(cfg)
     assert wire.filter_from(decode(encode("welcome", fields), "welcome")) == cfg
-    job = job_fields("robot_1", 3, 0, P, ROBOT.sensor, cfg, *_job_arrays(), _cands(), 2)
+    poses, cov, z = _job_arrays()
+    moves = (np.array([[1.0, 0.1]]), np.array([0.025]))
+    job = job_fields("robot_1", 3, 0, P, ROBOT, cfg, poses, cov, moves, z, _cands(), 2)
     assert job["unmatched_nis"] == (unmatched_nis or 0.0)
     back = decode(encode("track_job", job), "track_job")
     assert wire.filter_arg("unmatched_nis", back["unmatched_nis"]) == unmatched_nis
@@ -660,11 +665,11 @@ def test_not_a_map(raw):
     rejects(raw, ALL_KINDS, "not a map")
 
 
-@pytest.mark.parametrize("version", [0, 1, 7, 9, -1, 2**64 - 1, True, 8.0, "8", None, b"\x08", [8]])
+@pytest.mark.parametrize("version", [0, 1, 8, 10, -1, 2**64 - 1, True, 9.0, "9", None, b"\x09", [9]])
 def test_wrong_version(version):
     raw = unpacked("frame")
     raw["v"] = version
-    rejects(raw, "frame", r"wire version .*speaks 8")
+    rejects(raw, "frame", r"wire version .*speaks 9")
 
 
 def test_missing_version():

@@ -14,11 +14,19 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from fastslam.core.association import Association
-from fastslam.core.config import FilterConfig, RobotModel
+from fastslam.core.coast import (
+    COAST_FRAMES,
+    anchor_moments,
+    catch_up,
+    coast_estimate,
+    coast_step,
+    start_coast,
+)
+from fastslam.core.config import FilterConfig, MotionConfig, RobotModel
 from fastslam.core.estimate import PoseEstimate
 from fastslam.core.frames import Frame
 from fastslam.core.mapping import apply_record, map_slices
-from fastslam.core.motion import predict, predict_with_estimate
+from fastslam.core.motion import predict
 from fastslam.core.rng import Stream, normals
 from fastslam.core.state import ParticleState
 from fastslam.core.tracking import associate, conclude, conclude_drawn, sample_and_weigh, weigh
@@ -38,15 +46,23 @@ class StepInfo:
 def step(
     state: ParticleState, frame: Frame, robot: RobotModel, cfg: FilterConfig
 ) -> tuple[ParticleState, StepInfo]:
-    """Advance the particle set by one frame; a pure function of its inputs and `cfg.seed`."""
+    """Advance the particle set by one frame; a pure function of its inputs and `cfg.seed`.
+
+    A frame without observations only extends the set's coast (`fastslam.core.coast`): its
+    estimate comes from the moments of the set as last drawn, in O(1); the particles move at
+    the next frame with observations (or when the coast reaches COAST_FRAMES), with the same
+    arithmetic as if they had moved on every frame."""
     if frame.z.shape[0] == 0:
-        weights = state.weights()
-        poses, pose_cov, estimate = predict_with_estimate(
-            state.poses, state.pose_cov, weights, frame.control, frame.dt_s, robot.motion
+        if state.coast is not None and state.coast.count >= COAST_FRAMES:
+            state = caught_up(state, robot.motion)
+        coast = state.coast or start_coast(
+            anchor_moments(state.poses, state.pose_cov, state.weights())
         )
-        return replace(state, poses=poses, pose_cov=pose_cov), StepInfo(
-            estimate, weights, None, None
+        coast = coast_step(coast, frame.control, frame.dt_s, robot.motion)
+        return replace(state, coast=coast), StepInfo(
+            coast_estimate(coast), coast.anchor.weights, None, None
         )
+    state = caught_up(state, robot.motion)
     poses, pose_cov = predict(state.poses, state.pose_cov, frame.control, frame.dt_s, robot.motion)
 
     sensor = robot.sensor
@@ -67,3 +83,11 @@ def step(
     seen = (seen_mean, seen_cov) if rows is None else (seen_mean[rows], seen_cov[rows])
     state = apply_record(state, done.record, sensor, cfg, seen)
     return state, StepInfo(done.estimate, done.weights, done.record.ancestors, assoc)
+
+
+def caught_up(state: ParticleState, motion: MotionConfig) -> ParticleState:
+    """The set as of its last frame: the particles moved through its coast's frames."""
+    if state.coast is None:
+        return state
+    poses, pose_cov = catch_up(state.poses, state.pose_cov, *state.coast.controls(), motion)
+    return replace(state, poses=poses, pose_cov=pose_cov, coast=None)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fastslam.core.coast import Coast
 from fastslam.core.config import FilterConfig, RobotModel
 from fastslam.core.identities import IdTable
 from fastslam.core.store import Landmarks, StoreLayout
@@ -30,13 +31,17 @@ class PriorMap:
 @dataclass(frozen=True, eq=False)
 class ParticleState:
     """poses `(P, 3)`, pose_cov `(P, 3, 3)`, log_w `(P,)` (normalised), the maps, and with
-    known association the slot of each identity (`ids`; None with unknown association)."""
+    known association the slot of each identity (`ids`; None with unknown association).
+    `coast`: the frames without observations since the poses were set
+    (`fastslam.core.coast.Coast`), which the poses have not moved through yet
+    (`fastslam.core.filter.caught_up`); None: the poses are current."""
 
     poses: np.ndarray
     pose_cov: np.ndarray
     log_w: np.ndarray
     landmarks: Landmarks
     ids: IdTable | None = None
+    coast: Coast | None = None
 
     @property
     def particles(self) -> int:
@@ -53,6 +58,8 @@ class ParticleState:
 
     def select(self, ancestors: np.ndarray) -> ParticleState:
         """The particle set made of copies of `ancestors (P,)`, with uniform weights."""
+        if self.coast is not None:
+            raise ValueError("select: the set has frames to catch up first")
         p = ancestors.shape[0]
         return ParticleState(
             self.poses[ancestors],

@@ -16,7 +16,7 @@ from tqdm import tqdm
 
 from fastslam.core.config import FilterConfig
 from fastslam.core.estimate import MapEstimate, state_map
-from fastslam.core.filter import step
+from fastslam.core.filter import caught_up, step
 from fastslam.core.frames import FIX_MATCH_S, Recording
 from fastslam.core.state import PriorMap, initial_state
 from fastslam.evaluation import metrics
@@ -76,7 +76,7 @@ def run_filter(
             viewer.frame(
                 frame.seq,
                 frame.t_s,
-                state.poses,
+                caught_up(state, recording.robot.motion).poses,  # moved only when viewed
                 info.weights,
                 info.estimate.mean,
                 recording.truth_poses[i],

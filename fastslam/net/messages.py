@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from fastslam.core.association import Association
-from fastslam.core.config import FilterConfig, SensorConfig
+from fastslam.core.config import FilterConfig, RobotModel
 from fastslam.core.frames import Frame
 from fastslam.core.mapping import Candidates, KnownSlices, MapSlices, StepRecord
 from fastslam.core.proposal import Proposal, Sample
@@ -15,6 +15,7 @@ from fastslam.net.wire import (
     Message,
     WireError,
     filter_value,
+    motion_fields,
     sensor_fields,
 )
 
@@ -77,26 +78,33 @@ def job_fields(
     seq: int,
     lo: int,
     hi: int,
-    sensor: SensorConfig,
+    model: RobotModel,
     cfg: FilterConfig,
     poses: np.ndarray,
     pose_cov: np.ndarray,
+    moves: tuple[np.ndarray, np.ndarray],
     z: np.ndarray,
     slices: MapSlices,
     map_seq: int,
 ) -> dict:
-    """The track_job for rows lo..hi of the predicted set `poses (P, 3)`, `pose_cov (P, 3, 3)`
-    with its map `slices` (of the map after record `map_seq`) and the frame's `z (Z, 2)`."""
+    """The track_job for rows lo..hi of the set `poses (P, 3)`, `pose_cov (P, 3, 3)` (no rows:
+    all zero) that `moves`, controls `(K, 2)` and dt_s `(K,)`, take to the frame (the worker
+    predicts), with its map `slices` (of the map after record `map_seq`) and the frame's
+    `z (Z, 2)`."""
     kind, fields = slices_fields(slices.rows(lo, hi), map_seq)
+    controls, dt_s = moves
     return {
         "robot": robot,
         "seq": seq,
         "lo": lo,
         "hi": hi,
-        **sensor_fields(sensor),
+        **motion_fields(model.motion),
+        **sensor_fields(model.sensor),
         **{k: filter_value(cfg, k) for k in JOB_FILTER_FIELDS},
         "poses": poses[lo:hi],
         "pose_cov": pose_cov[lo:hi],
+        "controls": controls,
+        "dt_s": dt_s,
         "z": z,
         "slices": (kind, fields),
     }

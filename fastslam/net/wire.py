@@ -33,8 +33,9 @@ from fastslam.net.keys import check_name
 # 2: known association per particle, no new_ids; 3: sessions resume; 4: the ackermann motion
 # model and its offsets, landmark existence; 5: range noise growing with range; 6: the step
 # order and the draws from the workers; 7: the weight of an unassociated observation
-# (FilterConfig.unmatched_nis); 8: known association's slice request without the poses
-WIRE_VERSION = 8
+# (FilterConfig.unmatched_nis); 8: known association's slice request without the poses; 9: a
+# track_job carries the frames without observations since its poses (the workers predict)
+WIRE_VERSION = 9
 MIB = 1 << 20
 
 
@@ -82,7 +83,7 @@ F8, I8, B1 = "<f8", "<i8", "|b1"
 _DTYPES = {F8: np.float64, I8: np.int64, B1: np.bool_}
 _MAX_DIM = 1 << 24
 
-_ROBOT_FIELDS = {
+_MOTION_FIELDS = {
     "motion_kind": Str(choices=MOTION_KINDS),
     "wheelbase_m": Num(float, lo=0.0),
     "encoder_offset_m": Num(float),
@@ -90,6 +91,9 @@ _ROBOT_FIELDS = {
     "sensor_left_m": Num(float),
     "control_std": Arr(F8, (2,)),
     "noise_window_s": Num(float, lo=0.0),  # 0: per-step noise (MotionConfig None)
+}
+_ROBOT_FIELDS = {
+    **_MOTION_FIELDS,
     "range_std_m": Num(float, lo=0.0),
     "range_std_per_m": Num(float, lo=0.0),
     "bearing_std_rad": Num(float, lo=0.0),
@@ -263,10 +267,15 @@ SCHEMAS: dict[str, Schema] = {
             "seq": Num(int, lo=0),
             "lo": Num(int, lo=0),
             "hi": Num(int, lo=1),
+            **_MOTION_FIELDS,
             **_SENSOR_FIELDS,
             **{k: _FILTER_FIELDS[k] for k in JOB_FILTER_FIELDS},
+            # The rows' poses and covariances (Pv = 0: all zero, as drawn) before the frames
+            # `controls`, `dt_s` (K of them, the job's own last), which the worker predicts.
             "poses": Arr(F8, ("P", 3)),
-            "pose_cov": Arr(F8, ("P", 3, 3)),
+            "pose_cov": Arr(F8, ("Pv", 3, 3)),
+            "controls": Arr(F8, ("K", 2)),
+            "dt_s": Arr(F8, ("K",)),
             "z": Arr(F8, ("Z", 2)),
         }
     ),
@@ -621,8 +630,7 @@ def decode(data: bytes, expected: str | tuple[str, ...]) -> Message:
 # Conversions between configuration dataclasses and message fields.
 
 
-def robot_fields(robot: RobotModel) -> dict[str, Any]:
-    m, s = robot.motion, robot.sensor
+def motion_fields(m: MotionConfig) -> dict[str, Any]:
     return {
         "motion_kind": m.kind,
         "wheelbase_m": m.wheelbase_m,
@@ -631,7 +639,13 @@ def robot_fields(robot: RobotModel) -> dict[str, Any]:
         "encoder_offset_m": m.encoder_offset_m,
         "sensor_ahead_m": m.sensor_ahead_m,
         "sensor_left_m": m.sensor_left_m,
-        **sensor_fields(s),
+    }
+
+
+def robot_fields(robot: RobotModel) -> dict[str, Any]:
+    return {
+        **motion_fields(robot.motion),
+        **sensor_fields(robot.sensor),
         "initial_pose": np.asarray(robot.initial_pose, dtype=float),
     }
 
@@ -659,11 +673,11 @@ def sensor_from(msg: Message) -> SensorConfig:
         raise WireError(f"{msg.kind}: {exc}") from None
 
 
-def robot_from(msg: Message) -> RobotModel:
-    """The RobotModel in a hello or start message (its own checks apply)."""
+def motion_from(msg: Message) -> MotionConfig:
+    """The MotionConfig in a hello, start or track_job message (its own checks apply)."""
     window = msg["noise_window_s"]
     try:
-        motion = MotionConfig(
+        return MotionConfig(
             msg["motion_kind"],
             msg["wheelbase_m"],
             tuple(float(v) for v in msg["control_std"]),
@@ -674,8 +688,12 @@ def robot_from(msg: Message) -> RobotModel:
         )
     except ValueError as exc:
         raise WireError(f"{msg.kind}: {exc}") from None
+
+
+def robot_from(msg: Message) -> RobotModel:
+    """The RobotModel in a hello or start message (its own checks apply)."""
     pose = tuple(float(v) for v in msg["initial_pose"])
-    return RobotModel(motion, sensor_from(msg), pose)
+    return RobotModel(motion_from(msg), sensor_from(msg), pose)
 
 
 def filter_value(cfg: FilterConfig, name: str) -> Any:

@@ -262,7 +262,7 @@ def render(tmpl):
         "deadline_miss",
     }
     assert set(LATENCY_COLUMNS) == documented, set(LATENCY_COLUMNS) ^ documented
-    assert wire.WIRE_VERSION == 8  # tools/readme/example.py checks this version
+    assert wire.WIRE_VERSION == 9  # tools/readme/example.py checks this version
 
     def sub(m):
         tag, _, arg = m.group(1).partition(":")
