@@ -7,6 +7,9 @@ plainly written per-particle reference (tests/reference_fastslam2.py) in the sam
 The filter first runs onboard over the first `--warmup-s` seconds (to build a map), then the
 next observation frames with at least one observation are timed, each from the same starting
 state, for the vectorised core and, up to `--reference-max` particles, for the reference.
+Both start from the particles moved through the frames without observations before (the
+core's coast, `fastslam.core.coast`); the core's catching up on those frames is timed apart,
+and so is a frame without observations.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from fastslam.core.config import FilterConfig
-from fastslam.core.filter import step
+from fastslam.core.filter import caught_up, step
 from fastslam.core.state import initial_state
 from fastslam.core.store import StoreLayout
 from fastslam.sources.scenario import load_scenario
@@ -76,8 +79,11 @@ def main() -> None:
         f"observations each, after {args.warmup_s:.0f} s of warm-up; order {args.order}; "
         f"leaves of {args.leaf}"
     )
-    print("| particles | core ms/step | reference ms/step | ratio | predict-only ms/step |")
-    print("|---:|---:|---:|---:|---:|")
+    print(
+        "| particles | core ms/step | reference ms/step | ratio | catching up ms/step "
+        "(frames) | predict-only ms/step |"
+    )
+    print("|---:|---:|---:|---:|---:|---:|")
     for p in args.particles:
         cfg = FilterConfig(particles=p, seed=1, order=args.order)
         state = initial_state(robot, cfg, layout=layout)
@@ -85,7 +91,7 @@ def main() -> None:
             state, _ = step(state, f, robot, cfg)
         # Time each observation frame from the state just before it (predict-only frames in
         # between are applied untimed), so both implementations see identical inputs.
-        core_s, ref_s, pred_s = [], [], []
+        core_s, ref_s, pred_s, catch_s, behind = [], [], [], [], []
         idle = next(f for f in recording.frames[len(warm) :] if not len(f.z))
         repeats = 5 if p <= 10000 else 2
         pred_s.append(time_calls(lambda s=state, f=idle, c=cfg: step(s, f, robot, c), repeats))
@@ -98,6 +104,9 @@ def main() -> None:
             if not len(f.z):
                 current, _ = step(current, f, robot, cfg)
                 continue
+            behind.append(current.coast.count if current.coast else 0)
+            catch_s.append(time_calls(lambda s=current: caught_up(s, robot.motion), repeats))
+            current = caught_up(current, robot.motion)
             core_s.append(time_calls(lambda s=current, f=f, c=cfg: step(s, f, robot, c), repeats))
             if p <= args.reference_max:
                 refs = to_reference(current)
@@ -107,11 +116,13 @@ def main() -> None:
             current, _ = step(current, f, robot, cfg)
             k += 1
         core = statistics.mean(core_s) * 1e3
+        catching = f"{statistics.mean(catch_s) * 1e3:.2f} ({statistics.mean(behind):.1f})"
+        tail = f"{catching} | {pred_s[0] * 1e3:.3f} |"
         if ref_s:
             ref = statistics.mean(ref_s) * 1e3
-            print(f"| {p:,} | {core:.2f} | {ref:.1f} | {ref / core:.0f}x | {pred_s[0] * 1e3:.3f} |")
+            print(f"| {p:,} | {core:.2f} | {ref:.1f} | {ref / core:.0f}x | {tail}")
         else:
-            print(f"| {p:,} | {core:.2f} | - | - | {pred_s[0] * 1e3:.3f} |")
+            print(f"| {p:,} | {core:.2f} | - | - | {tail}")
 
 
 if __name__ == "__main__":

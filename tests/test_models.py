@@ -6,9 +6,8 @@ import pytest
 
 from fastslam.core.angles import wrap_angle
 from fastslam.core.config import MotionConfig, SensorConfig
-from fastslam.core.estimate import pose_estimate
 from fastslam.core.kernels import _chol3
-from fastslam.core.motion import motion_jacobians, predict, predict_with_estimate
+from fastslam.core.motion import motion_jacobians, predict
 from fastslam.core.observation import landmark_from_observation, observe, visible
 
 RNG = np.random.default_rng(2024)
@@ -70,32 +69,6 @@ def test_compiled_prediction_equals_the_numpy_model(kind):
     moved, _, _ = motion_jacobians(poses, np.array([4.0, -0.4]), 0.025, motion)
     out, _ = predict(poses, np.zeros((30, 3, 3)), np.array([4.0, -0.4]), 0.025, motion)
     np.testing.assert_allclose(out, moved, atol=1e-12)
-
-
-@pytest.mark.parametrize("kind", ["bicycle", "unicycle", "ackermann"])
-def test_prediction_with_its_estimate_equals_the_two_apart_to_the_bit(kind):
-    """A frame without observations: the fused loop's poses and covariances are `predict`'s
-    bit for bit, and its estimate is `pose_estimate`'s of them to rounding (headings straddle
-    +-pi, and the heaviest particle is tied with another)."""
-    motion = motion_of(kind, wheelbase_m=2.83)
-    p = 257
-    poses = np.column_stack([RNG.normal(0, 20, (p, 2)), wrap_angle(np.pi + RNG.normal(0, 0.3, p))])
-    a = RNG.normal(size=(p, 3, 3))
-    cov = 0.01 * a @ a.transpose(0, 2, 1)
-    weights = RNG.random(p)
-    weights[200] = weights.max()  # a tie: the first of them is the heaviest
-    weights /= weights.sum()
-    control = np.array([4.0, -0.4])
-    out, out_cov = predict(poses, cov, control, 0.025, motion)
-    expected = pose_estimate(out, out_cov, weights)
-    fused_out, fused_cov, est = predict_with_estimate(poses, cov, weights, control, 0.025, motion)
-    np.testing.assert_array_equal(fused_out, out)
-    np.testing.assert_array_equal(fused_cov, out_cov)
-    np.testing.assert_allclose(est.mean, expected.mean, rtol=0, atol=1e-13)
-    np.testing.assert_allclose(est.cov, expected.cov, rtol=0, atol=1e-15)
-    assert not np.array_equal(est.cov, pose_estimate(poses, cov, weights).cov)  # it moved
-    assert est.best == expected.best == int(np.argmax(weights))
-    assert abs(est.mean[2]) > 3.0
 
 
 def test_ackermann_moves_the_sensor_as_a_rigid_point_of_a_car_on_its_arc():

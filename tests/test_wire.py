@@ -665,7 +665,9 @@ def test_not_a_map(raw):
     rejects(raw, ALL_KINDS, "not a map")
 
 
-@pytest.mark.parametrize("version", [0, 1, 8, 10, -1, 2**64 - 1, True, 9.0, "9", None, b"\x09", [9]])
+@pytest.mark.parametrize(
+    "version", [0, 1, 8, 10, -1, 2**64 - 1, True, 9.0, "9", None, b"\x09", [9]]
+)
 def test_wrong_version(version):
     raw = unpacked("frame")
     raw["v"] = version

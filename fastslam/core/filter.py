@@ -25,7 +25,7 @@ from fastslam.core.coast import (
 from fastslam.core.config import FilterConfig, MotionConfig, RobotModel
 from fastslam.core.estimate import PoseEstimate
 from fastslam.core.frames import Frame
-from fastslam.core.mapping import apply_record, map_slices
+from fastslam.core.mapping import StepRecord, apply_record, map_slices
 from fastslam.core.motion import predict
 from fastslam.core.rng import Stream, normals
 from fastslam.core.state import ParticleState
@@ -35,12 +35,15 @@ from fastslam.core.tracking import associate, conclude, conclude_drawn, sample_a
 @dataclass(frozen=True, eq=False)
 class StepInfo:
     """What one step did: the estimate and normalised weights `(P,)` before resampling, the
-    resampling ancestors `(P,)` (None if it did not resample), and the association."""
+    resampling ancestors `(P,)` (None if it did not resample), the association, and the step
+    record the mapper applies (`fastslam.core.mapping.StepRecord`; None without
+    observations)."""
 
     estimate: PoseEstimate
     weights: np.ndarray
     ancestors: np.ndarray | None
     association: Association | None
+    record: StepRecord | None = None
 
 
 def step(
@@ -75,14 +78,16 @@ def step(
         )
         done = conclude_drawn(state.log_w, sample, assoc, frame.seq, frame.z, frame.z_ids, cfg)
         state = apply_record(state, done.record, sensor, cfg, (seen_mean, seen_cov))
-        return state, StepInfo(done.estimate, done.weights, done.record.ancestors, assoc)
+        return state, StepInfo(
+            done.estimate, done.weights, done.record.ancestors, assoc, done.record
+        )
     prop = weigh(poses, pose_cov, frame.z, assoc, seen_mean, seen_cov, sensor, cfg)
     done = conclude(state.log_w, prop, assoc, frame.seq, frame.z, frame.z_ids, cfg)
     # The map is the one tracking read: the landmarks seen need not be read again.
     rows = done.record.ancestors
     seen = (seen_mean, seen_cov) if rows is None else (seen_mean[rows], seen_cov[rows])
     state = apply_record(state, done.record, sensor, cfg, seen)
-    return state, StepInfo(done.estimate, done.weights, done.record.ancestors, assoc)
+    return state, StepInfo(done.estimate, done.weights, done.record.ancestors, assoc, done.record)
 
 
 def caught_up(state: ParticleState, motion: MotionConfig) -> ParticleState:

@@ -326,27 +326,11 @@ def predict_kernel(
     var1,
     out,
     out_cov,
-    weights,
-    mean,
-    cov,
 ):
     """Every particle moved by the control (speed, then steer or yaw rate) over dt, and its
     prediction covariance Gv Pv Gv^T + Gu diag(var0, var1) Gu^T, symmetrised
     (fastslam.core.motion.predict and motion_jacobians, whose formulas these are; `kind` 0
-    unicycle, 1 bicycle, 2 ackermann; Jacobians at the pose before the motion).
-
-    With `weights (P,)` (empty: none), also the moments of the moved set into `mean (3,)`
-    and `cov (3, 3)`, and returns the heaviest particle (else -1): `pose_estimate_kernel`'s
-    with `within` 1. Its first pass and its sum of the particles' covariances run in this
-    loop, while each particle's numbers are at hand, in the same order; only the spread
-    about the mean needs a second pass, over the poses alone. Every particle turns by the same
-    angle, so the sine and cosine of its new heading come from those of the old one by the
-    angle-addition formulas instead of two more calls: equal to the estimate of the moved set
-    to rounding (1e-13), and two fifths of this kernel's time at P = 10,000."""
-    moments = weights.shape[0] > 0
-    sx = sy = ss = sc = 0.0
-    best = 0
-    inner = np.zeros((3, 3))
+    unicycle, 1 bicycle, 2 ackermann; Jacobians at the pose before the motion)."""
     dist = speed * dt
     g = np.empty((3, 2))
     # ackermann: the speed at the axle's centre and the yaw rate, and their derivatives by
@@ -360,15 +344,6 @@ def predict_kernel(
         w = v_c * tan / wheelbase
         dvc0, dvc1 = 1.0 / k, speed * (encoder_offset / wheelbase) * sec2 / (k * k)
         dw0, dw1 = dvc0 * tan / wheelbase, (dvc1 * tan + v_c * sec2) / wheelbase
-    # Every particle's turn, less the angle by which the loop's (c, s) lead its old heading
-    # (the bicycle's: the steer).
-    if kind == 2:
-        turn = dt * w
-    elif kind == 1:
-        turn = dist * math.sin(second) / wheelbase - second
-    else:
-        turn = second * dt
-    cos_turn, sin_turn = math.cos(turn), math.sin(turn)
     for p in range(poses.shape[0]):
         phi = poses[p, 2]
         if kind == 2:
@@ -420,26 +395,6 @@ def predict_kernel(
                 sym = 0.5 * (m[i, k] + m[k, i])
                 m[i, k] = sym
                 m[k, i] = sym
-        if moments:  # (`w` is the car's yaw rate here)
-            wp = weights[p]
-            sx += wp * out[p, 0]
-            sy += wp * out[p, 1]
-            ss += wp * (s * cos_turn + c * sin_turn)
-            sc += wp * (c * cos_turn - s * sin_turn)
-            if wp > weights[best]:
-                best = p
-            for i in range(3):
-                for k in range(3):
-                    inner[i, k] += wp * m[i, k]
-    if not moments:
-        return -1
-    mean[0], mean[1], mean[2] = sx, sy, math.atan2(ss, sc)
-    spread = np.zeros((3, 3))
-    d = np.empty(3)
-    for p in range(out.shape[0]):
-        _add_spread(out, weights, mean, p, d, spread)
-    _combine_moments(spread, inner, cov)
-    return best
 
 
 @njit(cache=True)

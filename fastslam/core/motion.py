@@ -6,7 +6,6 @@ import numpy as np
 
 from fastslam.core.angles import wrap_angle
 from fastslam.core.config import MotionConfig
-from fastslam.core.estimate import PoseEstimate
 from fastslam.core.kernels import predict_kernel
 
 MOTION_CODES = {"unicycle": 0, "bicycle": 1, "ackermann": 2}  # predict_kernel's `kind`
@@ -100,35 +99,10 @@ def predict(
     observations arrive). The Jacobians are `motion_jacobians`'; the loop over particles is
     compiled (`fastslam.core.kernels.predict_kernel`).
     """
-    out, out_cov, _ = _predict(poses, pose_cov, control, dt_s, motion, np.zeros(0))
-    return out, out_cov
-
-
-def predict_with_estimate(
-    poses: np.ndarray,
-    pose_cov: np.ndarray,
-    weights: np.ndarray,
-    control: np.ndarray,
-    dt_s: float,
-    motion: MotionConfig,
-) -> tuple[np.ndarray, np.ndarray, PoseEstimate]:
-    """`predict`, and the estimate of the moved set with `weights (P,)`: what a frame without
-    observations gives, `pose_estimate(*predict(...), weights)` to rounding (the moved
-    headings' sines from the old ones': `fastslam.core.kernels.predict_kernel`), in one loop
-    over the particles and a short one over the poses. At P = 10,000 the estimate apart was a
-    pass over the `(P, 3, 3)` covariances with two more sines a particle, on every such frame
-    (docs/benchmarks.md)."""
-    weights = np.ascontiguousarray(weights, dtype=np.float64)
-    out, out_cov, (mean, cov, best) = _predict(poses, pose_cov, control, dt_s, motion, weights)
-    return out, out_cov, PoseEstimate(mean, cov, best)
-
-
-def _predict(poses, pose_cov, control, dt_s, motion, weights):
     p = poses.shape[0]
     out, out_cov = np.empty((p, 3)), np.empty((p, 3, 3))
-    mean, cov = np.empty(3), np.empty((3, 3))
     var = motion.step_control_var(dt_s)
-    best = predict_kernel(
+    predict_kernel(
         np.ascontiguousarray(poses, dtype=np.float64),
         np.ascontiguousarray(pose_cov, dtype=np.float64),
         float(control[0]),
@@ -143,8 +117,5 @@ def _predict(poses, pose_cov, control, dt_s, motion, weights):
         float(var[1]),
         out,
         out_cov,
-        weights,
-        mean,
-        cov,
     )
-    return out, out_cov, (mean, cov, int(best))
+    return out, out_cov

@@ -22,7 +22,8 @@ def warm_up() -> None:
     step orders and both motion models, from an empty map and from a prior map, and with
     frames whose arrays are read-only (numba compiles a kernel apart for read-only arrays:
     2.5 s for the proposal's, which would otherwise fall on a robot's first onboard frame of
-    a simulated or replayed run); and a sweep of the store."""
+    a simulated or replayed run); frames without observations (the coast, caught up at the
+    next frame); and a sweep of the store."""
     from fastslam.core.config import MotionConfig
     from fastslam.core.filter import step  # after the config: filter imports the kernels
 
@@ -40,8 +41,9 @@ def warm_up() -> None:
             )
             for start, frozen in ((None, False), (prior, False), (None, True)):
                 state = initial_state(robot, cfg, start)
-                for seq in range(3):
-                    frame = Frame.make(seq, 0.025 * (seq + 1), 0.025, [3.0, 0.1], z, [1, 2, 3])
+                for seq in range(5):  # frame 3 without observations: a coast, caught up at 4
+                    seen = (z, [1, 2, 3]) if seq != 3 else (np.zeros((0, 2)), [])
+                    frame = Frame.make(seq, 0.025 * (seq + 1), 0.025, [3.0, 0.1], *seen)
                     if frozen:  # as the simulator and the dataset readers give them
                         for array in (frame.control, frame.z, frame.z_ids):
                             array.setflags(write=False)
