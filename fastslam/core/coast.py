@@ -31,7 +31,7 @@ from numba import njit
 from fastslam.core.config import MotionConfig
 from fastslam.core.estimate import PoseEstimate
 from fastslam.core.kernels import _wrap
-from fastslam.core.motion import MOTION_CODES, predict
+from fastslam.core.motion import MOTION_CODES, predict_frames
 
 # A coast this long is caught up before it goes on: the controls it keeps stay bounded, and
 # so does the work that the next frame with observations inherits.
@@ -155,11 +155,11 @@ def catch_up(
     motion: MotionConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
     """poses `(P, 3)` and pose_cov `(P, 3, 3)` predicted through controls `(k, 2)` over
-    dt_s `(k,)`, frame by frame: `predict`'s kernel, so the same numbers as predicting on each
-    frame as it came."""
-    for control, dt in zip(controls, dt_s, strict=True):
-        poses, pose_cov = predict(poses, pose_cov, control, float(dt), motion)
-    return poses, pose_cov
+    dt_s `(k,)`: `predict`'s kernel, each particle through every frame in one pass, so the
+    same numbers as predicting on each frame as it came."""
+    if controls.shape[0] != dt_s.shape[0]:
+        raise ValueError(f"{controls.shape[0]} controls for {dt_s.shape[0]} dt_s")
+    return predict_frames(poses, pose_cov, controls, dt_s, motion)
 
 
 @njit(cache=True)

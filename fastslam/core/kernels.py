@@ -314,87 +314,110 @@ def map_update_kernel(
 def predict_kernel(
     poses,
     pose_cov,
-    speed,
-    second,
-    dt,
+    controls,
+    dts,
     kind,
     wheelbase,
     encoder_offset,
     ahead,
     left,
-    var0,
-    var1,
+    var,
     out,
     out_cov,
 ):
-    """Every particle moved by the control (speed, then steer or yaw rate) over dt, and its
-    prediction covariance Gv Pv Gv^T + Gu diag(var0, var1) Gu^T, symmetrised
-    (fastslam.core.motion.predict and motion_jacobians, whose formulas these are; `kind` 0
-    unicycle, 1 bicycle, 2 ackermann; Jacobians at the pose before the motion)."""
-    dist = speed * dt
-    g = np.empty((3, 2))
-    # ackermann: the speed at the axle's centre and the yaw rate, and their derivatives by
-    # (speed, steer); the same for every particle.
-    v_c = w = dvc0 = dvc1 = dw0 = dw1 = 0.0
-    if kind == 2:
-        tan = math.tan(second)
-        sec2 = 1.0 / (math.cos(second) * math.cos(second))
-        k = 1.0 - tan * encoder_offset / wheelbase
-        v_c = speed / k
-        w = v_c * tan / wheelbase
-        dvc0, dvc1 = 1.0 / k, speed * (encoder_offset / wheelbase) * sec2 / (k * k)
-        dw0, dw1 = dvc0 * tan / wheelbase, (dvc1 * tan + v_c * sec2) / wheelbase
-    for p in range(poses.shape[0]):
-        phi = poses[p, 2]
+    """Every particle moved through K frames, each by its control `controls[f]` (speed, then
+    steer or yaw rate) over `dts[f]`, and its prediction covariance grown by each frame's
+    Gv Pv Gv^T + Gu diag(var[f]) Gu^T, symmetrised (fastslam.core.motion.predict and
+    motion_jacobians, whose formulas these are; `kind` 0 unicycle, 1 bicycle, 2 ackermann;
+    Jacobians at the pose before each motion). Each particle goes through all K frames
+    while its numbers are at hand: one pass over the set however many frames it catches up
+    on (fastslam.core.coast.catch_up), the same arithmetic in the same order as one frame
+    at a time."""
+    nf = controls.shape[0]
+    # Per frame, the same for every particle: the distance; ackermann's speed at the axle's
+    # centre and yaw rate and their derivatives by (speed, steer); the bicycle's turn terms.
+    cst = np.zeros((nf, 9))
+    for f in range(nf):
+        speed, second, dt = controls[f, 0], controls[f, 1], dts[f]
+        cst[f, 0] = speed * dt
         if kind == 2:
-            c, s = math.cos(phi), math.sin(phi)
-            lever_x, lever_y = ahead * s + left * c, ahead * c - left * s
-            dx = dt * (v_c * c - w * lever_x)
-            dy = dt * (v_c * s + w * lever_y)
-            out[p, 2] = _wrap(phi + dt * w)
-            g[0, 0], g[0, 1] = dt * (dvc0 * c - dw0 * lever_x), dt * (dvc1 * c - dw1 * lever_x)
-            g[1, 0], g[1, 1] = dt * (dvc0 * s + dw0 * lever_y), dt * (dvc1 * s + dw1 * lever_y)
-            g[2, 0], g[2, 1] = dt * dw0, dt * dw1
+            tan = math.tan(second)
+            sec2 = 1.0 / (math.cos(second) * math.cos(second))
+            k = 1.0 - tan * encoder_offset / wheelbase
+            v_c = speed / k
+            dvc0, dvc1 = 1.0 / k, speed * (encoder_offset / wheelbase) * sec2 / (k * k)
+            cst[f, 1], cst[f, 2] = v_c, v_c * tan / wheelbase
+            cst[f, 3], cst[f, 4] = dvc0, dvc1
+            cst[f, 5], cst[f, 6] = dvc0 * tan / wheelbase, (dvc1 * tan + v_c * sec2) / wheelbase
         elif kind == 1:
-            c, s = math.cos(second + phi), math.sin(second + phi)
-            dx, dy = dist * c, dist * s
-            out[p, 2] = _wrap(phi + dist * math.sin(second) / wheelbase)
-            g[0, 0], g[0, 1] = dt * c, -dist * s
-            g[1, 0], g[1, 1] = dt * s, dist * c
-            g[2, 0], g[2, 1] = (
-                dt * math.sin(second) / wheelbase,
-                dist * math.cos(second) / wheelbase,
-            )
-        else:
-            c, s = math.cos(phi), math.sin(phi)
-            dx, dy = dist * c, dist * s
-            out[p, 2] = _wrap(phi + second * dt)
-            g[0, 0], g[0, 1] = dt * c, 0.0
-            g[1, 0], g[1, 1] = dt * s, 0.0
-            g[2, 0], g[2, 1] = 0.0, dt
-        out[p, 0] = poses[p, 0] + dx
-        out[p, 1] = poses[p, 1] + dy
-        # Gv = I + a e0 e2^T + b e1 e2^T: two row updates, then two column updates.
-        a, b = -dy, dx
-        m = out_cov[p]
-        for k in range(3):
-            m[0, k] = pose_cov[p, 0, k] + a * pose_cov[p, 2, k]
-            m[1, k] = pose_cov[p, 1, k] + b * pose_cov[p, 2, k]
-            m[2, k] = pose_cov[p, 2, k]
-        for i in range(3):
-            m[i, 0] = m[i, 0] + a * m[i, 2]
-            m[i, 1] = m[i, 1] + b * m[i, 2]
+            cst[f, 1] = cst[f, 0] * math.sin(second) / wheelbase
+            cst[f, 2] = dt * math.sin(second) / wheelbase
+            cst[f, 3] = cst[f, 0] * math.cos(second) / wheelbase
+    g = np.empty((3, 2))
+    m = np.empty((3, 3))
+    for p in range(poses.shape[0]):
+        x, y, phi = poses[p, 0], poses[p, 1], poses[p, 2]
         for i in range(3):
             for k in range(3):
-                m[i, k] = m[i, k] + var0 * (g[i, 0] * g[k, 0])
+                m[i, k] = pose_cov[p, i, k]
+        for f in range(nf):
+            second, dt, dist = controls[f, 1], dts[f], cst[f, 0]
+            if kind == 2:
+                v_c, w, dvc0, dvc1, dw0, dw1 = (
+                    cst[f, 1],
+                    cst[f, 2],
+                    cst[f, 3],
+                    cst[f, 4],
+                    cst[f, 5],
+                    cst[f, 6],
+                )
+                c, s = math.cos(phi), math.sin(phi)
+                lever_x, lever_y = ahead * s + left * c, ahead * c - left * s
+                dx = dt * (v_c * c - w * lever_x)
+                dy = dt * (v_c * s + w * lever_y)
+                turned = _wrap(phi + dt * w)
+                g[0, 0], g[0, 1] = dt * (dvc0 * c - dw0 * lever_x), dt * (dvc1 * c - dw1 * lever_x)
+                g[1, 0], g[1, 1] = dt * (dvc0 * s + dw0 * lever_y), dt * (dvc1 * s + dw1 * lever_y)
+                g[2, 0], g[2, 1] = dt * dw0, dt * dw1
+            elif kind == 1:
+                c, s = math.cos(second + phi), math.sin(second + phi)
+                dx, dy = dist * c, dist * s
+                turned = _wrap(phi + cst[f, 1])
+                g[0, 0], g[0, 1] = dt * c, -dist * s
+                g[1, 0], g[1, 1] = dt * s, dist * c
+                g[2, 0], g[2, 1] = cst[f, 2], cst[f, 3]
+            else:
+                c, s = math.cos(phi), math.sin(phi)
+                dx, dy = dist * c, dist * s
+                turned = _wrap(phi + second * dt)
+                g[0, 0], g[0, 1] = dt * c, 0.0
+                g[1, 0], g[1, 1] = dt * s, 0.0
+                g[2, 0], g[2, 1] = 0.0, dt
+            x, y, phi = x + dx, y + dy, turned
+            # Gv = I + a e0 e2^T + b e1 e2^T: two row updates, then two column updates.
+            a, b = -dy, dx
+            for k in range(3):
+                m[0, k] = m[0, k] + a * m[2, k]
+                m[1, k] = m[1, k] + b * m[2, k]
+            for i in range(3):
+                m[i, 0] = m[i, 0] + a * m[i, 2]
+                m[i, 1] = m[i, 1] + b * m[i, 2]
+            var0, var1 = var[f, 0], var[f, 1]
+            for i in range(3):
+                for k in range(3):
+                    m[i, k] = m[i, k] + var0 * (g[i, 0] * g[k, 0])
+            for i in range(3):
+                for k in range(3):
+                    m[i, k] = m[i, k] + var1 * (g[i, 1] * g[k, 1])
+            for i in range(3):
+                for k in range(i + 1, 3):
+                    sym = 0.5 * (m[i, k] + m[k, i])
+                    m[i, k] = sym
+                    m[k, i] = sym
+        out[p, 0], out[p, 1], out[p, 2] = x, y, phi
         for i in range(3):
             for k in range(3):
-                m[i, k] = m[i, k] + var1 * (g[i, 1] * g[k, 1])
-        for i in range(3):
-            for k in range(i + 1, 3):
-                sym = 0.5 * (m[i, k] + m[k, i])
-                m[i, k] = sym
-                m[k, i] = sym
+                out_cov[p, i, k] = m[i, k]
 
 
 @njit(cache=True)

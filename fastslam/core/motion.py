@@ -99,22 +99,34 @@ def predict(
     observations arrive). The Jacobians are `motion_jacobians`'; the loop over particles is
     compiled (`fastslam.core.kernels.predict_kernel`).
     """
+    control = np.asarray(control, dtype=np.float64).reshape(1, 2)
+    return predict_frames(poses, pose_cov, control, np.array([float(dt_s)]), motion)
+
+
+def predict_frames(
+    poses: np.ndarray,
+    pose_cov: np.ndarray,
+    controls: np.ndarray,
+    dt_s: np.ndarray,
+    motion: MotionConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`predict` through K frames, controls `(K, 2)` over dt_s `(K,)`, in one pass over the
+    particles: the same numbers as K calls of `predict`, one frame after another."""
     p = poses.shape[0]
     out, out_cov = np.empty((p, 3)), np.empty((p, 3, 3))
-    var = motion.step_control_var(dt_s)
+    dt_s = np.ascontiguousarray(dt_s, dtype=np.float64)
+    var = np.array([motion.step_control_var(float(dt)) for dt in dt_s]).reshape(-1, 2)
     predict_kernel(
         np.ascontiguousarray(poses, dtype=np.float64),
         np.ascontiguousarray(pose_cov, dtype=np.float64),
-        float(control[0]),
-        float(control[1]),
-        float(dt_s),
+        np.ascontiguousarray(controls, dtype=np.float64).reshape(-1, 2),
+        dt_s,
         MOTION_CODES[motion.kind],
         float(motion.wheelbase_m),
         float(motion.encoder_offset_m),
         float(motion.sensor_ahead_m),
         float(motion.sensor_left_m),
-        float(var[0]),
-        float(var[1]),
+        var,
         out,
         out_cov,
     )
