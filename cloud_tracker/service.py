@@ -28,7 +28,7 @@ from cloud_tracker.track import EARLY_FRAMES, RECENT_POSES, Track
 from cloud_tracker.workers import Shard, WorkerPool, run_shards, shard_bounds
 from fastslam.apps.viz import Series, send_series
 from fastslam.core.association import Association
-from fastslam.core.coast import catch_up
+from fastslam.core.coast import catch_up, shown_poses
 from fastslam.core.config import FilterConfig
 from fastslam.core.frames import Frame
 from fastslam.core.proposal import Proposal, Sample
@@ -83,6 +83,9 @@ class Tracker:
         self.journal_s, self.journaled = 0.0, 0  # journal writes since the last load line
         self.viz = viz  # fastslam.apps.viz.BackgroundLog, or None
         self._series: dict[str, Series] = {}  # per robot, what is not yet sent to Rerun
+        # Per robot, the particles last shown in Rerun: on frames without observations the
+        # tracker does not move them (fastslam.core.coast), so the view moves its own copy.
+        self._shown: dict[str, np.ndarray] = {}
         self.cfg = cfg
         self.staleness = staleness
         self.stop = stop
@@ -325,13 +328,11 @@ class Tracker:
     VIEW_BATCH_FRAMES = 20
 
     def _view(self, tr: Track, frame: Frame, poses, weights, mean, shard_s) -> None:
-        """Keep a frame's particles (None: a frame without observations, where the tracker
-        does not move them), mean pose and shard timings for Rerun; send them every
+        """Keep a frame's particles, mean pose and shard timings for Rerun; send them every
         VIEW_BATCH_FRAMES frames as columns (fastslam.apps.viz.Series), off this thread."""
         series = self._series.setdefault(tr.robot, Series())
         at, p = (frame.seq, frame.t_s), f"robots/{tr.robot}"
-        if poses is not None:
-            series.add(f"{p}/particles", "cloud", *at, (poses[:, :2].copy(), weights.copy()))
+        series.add(f"{p}/particles", "cloud", *at, (poses[:, :2].copy(), weights.copy()))
         series.add(f"{p}/estimate/pose", "point", *at, mean[:2].copy(), [230, 60, 60])
         for lo, seconds in shard_s:
             series.add(f"{p}/timing/shard_{lo}_ms", "scalar", *at, 1e3 * seconds)
@@ -352,7 +353,11 @@ class Tracker:
             # move at the next frame with observations (fastslam.core.coast).
             est = tr.coast_frame(frame)
             if self.viz is not None:
-                self._view(tr, frame, None, None, est.mean, [])
+                shown = self._shown[tr.robot] = shown_poses(
+                    self._shown.get(tr.robot), tr.poses, tr.pose_cov, tr.coast, frame.control,
+                    frame.dt_s, tr.model.motion,
+                )  # fmt: skip
+                self._view(tr, frame, shown, tr.weights(), est.mean, [])
             pose = self._pose(tr, frame, est.mean, est.cov, tr.last_record, False, start, 0, 0)
             self._conclude(tr, frame, frame_data, pose, None)
             return

@@ -2,14 +2,31 @@
 moved set's own estimate frame by frame (fastslam.core.estimate.pose_estimate), for the three
 motion models, from drawn sets (no covariance) and from sets with covariances."""
 
+from dataclasses import replace
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from fastslam.core.angles import wrap_angle
-from fastslam.core.coast import anchor_moments, catch_up, coast_estimate, coast_step, start_coast
-from fastslam.core.config import MotionConfig
+from fastslam.core.coast import (
+    COAST_FRAMES,
+    anchor_moments,
+    catch_up,
+    coast_estimate,
+    coast_step,
+    shown_poses,
+    start_coast,
+)
+from fastslam.core.config import FilterConfig, MotionConfig
 from fastslam.core.estimate import pose_estimate
+from fastslam.core.filter import caught_up, step
 from fastslam.core.motion import predict
+from fastslam.core.state import initial_state
+from fastslam.sources.scenario import load_scenario
+from fastslam.sources.simulator import simulate
+
+SCENARIO = Path(__file__).parent / "data" / "example_webmap.json"
 
 ACKERMANN = {"encoder_offset_m": 0.76, "sensor_ahead_m": 3.78, "sensor_left_m": 0.5}
 
@@ -83,3 +100,21 @@ def test_a_coast_shares_its_earlier_frames():
     np.testing.assert_array_equal(first.controls()[0], [[1.0, 0.1]])
     np.testing.assert_array_equal(second.controls()[0], [[1.0, 0.1], [2.0, -0.1]])
     assert not np.array_equal(first.sums, second.sums)
+
+
+def test_the_live_view_moves_its_copy_to_where_the_set_is():
+    """`shown_poses`, frame after frame (a coast caught up at COAST_FRAMES on the way), are
+    the set's poses caught up, bit for bit."""
+    recording = simulate(load_scenario(SCENARIO), seed=2, max_steps=8 * 60)
+    cfg = FilterConfig(particles=7, seed=1)
+    motion = recording.robot.motion
+    frames = [replace(f, z=f.z[:0], z_ids=f.z_ids[:0]) if 20 < i < 300 else f
+              for i, f in enumerate(recording.frames)]  # fmt: skip
+    state, shown, coasted = initial_state(recording.robot, cfg), None, 0
+    for frame in frames:
+        state, _ = step(state, frame, recording.robot, cfg)
+        shown = shown_poses(shown, state.poses, state.pose_cov, state.coast, frame.control,
+                            frame.dt_s, motion)  # fmt: skip
+        np.testing.assert_array_equal(shown, caught_up(state, motion).poses)
+        coasted = max(coasted, state.coast.count if state.coast else 0)
+    assert coasted == COAST_FRAMES

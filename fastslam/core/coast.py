@@ -162,6 +162,24 @@ def catch_up(
     return predict_frames(poses, pose_cov, controls, dt_s, motion)
 
 
+def shown_poses(
+    previous: np.ndarray | None,
+    poses: np.ndarray,
+    pose_cov: np.ndarray,
+    coast: Coast | None,
+    control: np.ndarray,
+    dt_s: float,
+    motion: MotionConfig,
+) -> np.ndarray:
+    """For a live view, the set's poses `(P, 3)` after its coast's last frame (control, dt_s),
+    from those shown after the frame before (`previous`): one frame's prediction, O(P) a
+    frame, paid only while something watches. `poses`, `pose_cov`: the set's, as held."""
+    if coast is None:
+        return poses
+    base = poses if coast.count == 1 or previous is None else previous
+    return predict_frames(base, pose_cov, np.reshape(control, (1, 2)), np.array([dt_s]), motion)[0]
+
+
 @njit(cache=True)
 def _anchor_kernel(poses, pose_cov, weights, first, central, raw, pv, pv_c, pv_s, pv_2):
     """`anchor_moments`; `pose_cov` empty: every covariance is zero (a drawn set)."""

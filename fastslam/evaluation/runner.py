@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from fastslam.core.coast import shown_poses
 from fastslam.core.config import FilterConfig
 from fastslam.core.estimate import MapEstimate, state_map
-from fastslam.core.filter import caught_up, step
+from fastslam.core.filter import step
 from fastslam.core.frames import FIX_MATCH_S, Recording
 from fastslam.core.state import PriorMap, initial_state
 from fastslam.evaluation import metrics
@@ -60,6 +61,7 @@ def run_filter(
     state = initial_state(recording.robot, cfg, prior)
     resamples = 0
     viewing_s = 0.0
+    shown = None  # the poses the viewer last showed
     if viewer is not None:
         viewer.static(recording.truth_landmarks)
     start = time.perf_counter()
@@ -71,19 +73,23 @@ def run_filter(
         covs[i] = info.estimate.cov
         resamples += info.ancestors is not None
         if viewer is not None:
-            shown = time.perf_counter()
+            began = time.perf_counter()
+            shown = shown_poses(
+                shown, state.poses, state.pose_cov, state.coast, frame.control, frame.dt_s,
+                recording.robot.motion,
+            )  # fmt: skip
             landmarks = state_map(state, cfg.association) if frame.z.shape[0] else None
             viewer.frame(
                 frame.seq,
                 frame.t_s,
-                caught_up(state, recording.robot.motion).poses,  # moved only when viewed
+                shown,
                 info.weights,
                 info.estimate.mean,
                 recording.truth_poses[i],
                 frame.z,
                 landmarks,
             )
-            viewing_s += time.perf_counter() - shown
+            viewing_s += time.perf_counter() - began
     wall_s = time.perf_counter() - start - viewing_s
     landmarks = state_map(state, cfg.association)
     t_s = np.array([f.t_s for f in frames])
