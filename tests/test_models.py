@@ -157,3 +157,12 @@ def test_wrap_angle_range():
     assert np.all((w >= -np.pi) & (w <= np.pi))
     np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
     np.testing.assert_allclose(np.sin(w), np.sin(a), atol=1e-12)
+
+
+@pytest.mark.parametrize("window", [None, 0.1])
+def test_step_control_vars_are_each_steps_variance(window):
+    motion = MotionConfig(kind="unicycle", wheelbase_m=0.0, noise_window_s=window)
+    dt_s = np.array([0.0, 0.01, 0.025, 0.3, 1e-9])
+    each = np.array([motion.step_control_var(float(dt)) for dt in dt_s])
+    np.testing.assert_array_equal(motion.step_control_vars(dt_s), each)
+    assert window is None or len(np.unique(each[:, 0])) == 5  # the window scales them

@@ -72,6 +72,15 @@ class MotionConfig:
             return var
         return var * (self.noise_window_s / dt_s)
 
+    def step_control_vars(self, dt_s: np.ndarray) -> np.ndarray:
+        """`step_control_var` of each of steps `dt_s (K,)`, `(K, 2)`, the same numbers."""
+        var = np.square(np.asarray(self.control_std, dtype=float))
+        dt_s = np.asarray(dt_s, dtype=float).reshape(-1, 1)
+        if self.noise_window_s is None:
+            return np.broadcast_to(var, (dt_s.shape[0], 2))
+        scale = np.where(dt_s > 0, self.noise_window_s / np.where(dt_s > 0, dt_s, 1.0), 1.0)
+        return var * scale
+
 
 @dataclass(frozen=True)
 class SensorConfig:

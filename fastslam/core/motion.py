@@ -115,7 +115,7 @@ def predict_frames(
     p = poses.shape[0]
     out, out_cov = np.empty((p, 3)), np.empty((p, 3, 3))
     dt_s = np.ascontiguousarray(dt_s, dtype=np.float64)
-    var = np.array([motion.step_control_var(float(dt)) for dt in dt_s]).reshape(-1, 2)
+    var = np.ascontiguousarray(motion.step_control_vars(dt_s))
     predict_kernel(
         np.ascontiguousarray(poses, dtype=np.float64),
         np.ascontiguousarray(pose_cov, dtype=np.float64),
