@@ -13,6 +13,7 @@ from fastslam.core.coast import (
     anchor_moments,
     catch_up,
     coast_estimate,
+    coast_moves,
     coast_step,
     start_coast,
 )
@@ -91,10 +92,7 @@ class Track:
     def frames_to_predict(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
         """The controls `(K, 2)` and dt_s `(K,)` that move the poses to `frame`'s: the coast's
         frames, then the frame's own."""
-        controls, dt_s = (
-            (np.zeros((0, 2)), np.zeros(0)) if self.coast is None else (self.coast.controls())
-        )
-        return np.vstack([controls, frame.control[None]]), np.append(dt_s, frame.dt_s)
+        return coast_moves(self.coast, frame.control, frame.dt_s)
 
     def take_record(self, record: StepRecord) -> None:
         """The particle set after a frame with observations: the record's draws (copies of

@@ -72,21 +72,28 @@ def test_the_coast_estimate_is_the_moved_sets_estimate(kind, with_cov, heading):
     assert scale > np.abs(pose_estimate(poses, cov, w).cov).max()
 
 
-def test_catching_up_is_predicting_frame_by_frame_bit_for_bit():
+@pytest.mark.parametrize("kind", ["bicycle", "unicycle", "ackermann"])
+def test_catching_up_is_predicting_frame_by_frame(kind):
+    """To rounding (the kernel turns each heading's cosine and sine instead of taking them
+    again), and the same pass gives the same bits."""
     rng = np.random.default_rng(3)
-    motion = motion_of("bicycle")
+    motion = motion_of(kind)
     poses, cov, w = particle_set(rng, 500, True, 1.0)
     coast = start_coast(anchor_moments(poses, cov, w))
     moved, moved_cov = poses, cov
-    for _ in range(5):
+    for _ in range(40):
         control, dt_s = np.array([3.0, rng.normal(0.0, 0.3)]), 0.025
         moved, moved_cov = predict(moved, moved_cov, control, dt_s, motion)
         coast = coast_step(coast, control, dt_s, motion)
     controls, dts = coast.controls()
-    assert controls.shape == (5, 2) and coast.count == 5
+    assert controls.shape == (40, 2) and coast.count == 40
     got, got_cov = catch_up(poses, cov, controls, dts, motion)
-    np.testing.assert_array_equal(got, moved)
-    np.testing.assert_array_equal(got_cov, moved_cov)
+    np.testing.assert_allclose(got, moved, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got_cov, moved_cov, rtol=0, atol=1e-12 * np.abs(moved_cov).max())
+    assert np.abs(got - poses).max() > 1.0
+    again = catch_up(poses.copy(), cov.copy(), controls.copy(), dts.copy(), motion)
+    np.testing.assert_array_equal(again[0], got)
+    np.testing.assert_array_equal(again[1], got_cov)
 
 
 def test_a_coast_shares_its_earlier_frames():
@@ -104,7 +111,7 @@ def test_a_coast_shares_its_earlier_frames():
 
 def test_the_live_view_moves_its_copy_to_where_the_set_is():
     """`shown_poses`, frame after frame (a coast caught up at COAST_FRAMES on the way), are
-    the set's poses caught up, bit for bit."""
+    the set's poses caught up (to rounding: one frame at a time against one pass)."""
     recording = simulate(load_scenario(SCENARIO), seed=2, max_steps=8 * 60)
     cfg = FilterConfig(particles=7, seed=1)
     motion = recording.robot.motion
@@ -115,6 +122,6 @@ def test_the_live_view_moves_its_copy_to_where_the_set_is():
         state, _ = step(state, frame, recording.robot, cfg)
         shown = shown_poses(shown, state.poses, state.pose_cov, state.coast, frame.control,
                             frame.dt_s, motion)  # fmt: skip
-        np.testing.assert_array_equal(shown, caught_up(state, motion).poses)
+        np.testing.assert_allclose(shown, caught_up(state, motion).poses, rtol=0, atol=1e-9)
         coasted = max(coasted, state.coast.count if state.coast else 0)
     assert coasted == COAST_FRAMES

@@ -14,10 +14,11 @@ at the anchor (the set as last drawn, or last caught up):
 So the estimate after k frames (`fastslam.core.estimate.pose_estimate` of the moved set) is
 fixed linear maps of the anchor's weighted moments (`anchor_moments`, one pass over the set),
 and each frame updates the coefficients in O(1) (`coast_step`). The per-particle prediction
-over those frames runs once, at the next frame with observations (`catch_up`), with the same
-kernel in the same order as frame by frame: the particles' states are those of predicting on
-every frame, bit for bit; only the estimates of the frames between differ, by rounding
-(1e-13, tests/test_coast.py).
+over those frames runs once, at the next frame with observations (`catch_up`, one pass
+through them and that frame's own): the particles' states are those of predicting on every
+frame to rounding (1e-15), and the estimates of the frames between are those of the moved
+set to rounding (1e-13, tests/test_coast.py). Onboard and the cloud make the same passes,
+so they agree bit for bit.
 """
 
 from __future__ import annotations
@@ -147,6 +148,15 @@ def coast_estimate(coast: Coast) -> PoseEstimate:
     return PoseEstimate(mean, cov, a.best)
 
 
+def coast_moves(
+    coast: Coast | None, control: np.ndarray, dt_s: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The controls `(K, 2)` and dt_s `(K,)` that take a set with `coast` (None: none) to
+    the end of a frame with `control` over `dt_s`: the coast's frames, then the frame's."""
+    controls, dts = (np.zeros((0, 2)), np.zeros(0)) if coast is None else coast.controls()
+    return np.vstack([controls, np.reshape(control, (1, 2))]), np.append(dts, dt_s)
+
+
 def catch_up(
     poses: np.ndarray,
     pose_cov: np.ndarray,
@@ -155,8 +165,9 @@ def catch_up(
     motion: MotionConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
     """poses `(P, 3)` and pose_cov `(P, 3, 3)` predicted through controls `(k, 2)` over
-    dt_s `(k,)`: `predict`'s kernel, each particle through every frame in one pass, so the
-    same numbers as predicting on each frame as it came."""
+    dt_s `(k,)`: `predict`'s kernel, each particle through every frame in one pass; equal to
+    predicting on each frame as it came to rounding (the kernel's headings), and the same
+    bits for the same pass wherever it runs (onboard, a worker, the tracker)."""
     if controls.shape[0] != dt_s.shape[0]:
         raise ValueError(f"{controls.shape[0]} controls for {dt_s.shape[0]} dt_s")
     return predict_frames(poses, pose_cov, controls, dt_s, motion)

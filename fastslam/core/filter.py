@@ -19,6 +19,7 @@ from fastslam.core.coast import (
     anchor_moments,
     catch_up,
     coast_estimate,
+    coast_moves,
     coast_step,
     start_coast,
 )
@@ -26,7 +27,6 @@ from fastslam.core.config import FilterConfig, MotionConfig, RobotModel
 from fastslam.core.estimate import PoseEstimate
 from fastslam.core.frames import Frame
 from fastslam.core.mapping import StepRecord, apply_record, map_slices
-from fastslam.core.motion import predict
 from fastslam.core.rng import Stream, normals
 from fastslam.core.state import ParticleState
 from fastslam.core.tracking import associate, conclude, conclude_drawn, sample_and_weigh, weigh
@@ -53,8 +53,8 @@ def step(
 
     A frame without observations only extends the set's coast (`fastslam.core.coast`): its
     estimate comes from the moments of the set as last drawn, in O(1); the particles move at
-    the next frame with observations (or when the coast reaches COAST_FRAMES), with the same
-    arithmetic as if they had moved on every frame."""
+    the next frame with observations (or when the coast reaches COAST_FRAMES), through all
+    those frames in one pass."""
     if frame.z.shape[0] == 0:
         if state.coast is not None and state.coast.count >= COAST_FRAMES:
             state = caught_up(state, robot.motion)
@@ -65,8 +65,10 @@ def step(
         return replace(state, coast=coast), StepInfo(
             coast_estimate(coast), coast.anchor.weights, None, None
         )
-    state = caught_up(state, robot.motion)
-    poses, pose_cov = predict(state.poses, state.pose_cov, frame.control, frame.dt_s, robot.motion)
+    # One pass through the coast's frames and this one, as the workers and the tracker make.
+    moves = coast_moves(state.coast, frame.control, frame.dt_s)
+    poses, pose_cov = catch_up(state.poses, state.pose_cov, *moves, robot.motion)
+    state = replace(state, coast=None)
 
     sensor = robot.sensor
     slices = map_slices(state, poses, frame.z_ids, sensor, cfg.association, cfg.candidate_margin_m)
