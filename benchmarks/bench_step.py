@@ -81,7 +81,7 @@ def main() -> None:
     )
     print(
         "| particles | core ms/step | reference ms/step | ratio | catching up ms/step "
-        "(frames) | predict-only ms/step |"
+        "(frames) | predict-only ms/step: first after a record, next |"
     )
     print("|---:|---:|---:|---:|---:|---:|")
     for p in args.particles:
@@ -91,10 +91,22 @@ def main() -> None:
             state, _ = step(state, f, robot, cfg)
         # Time each observation frame from the state just before it (predict-only frames in
         # between are applied untimed), so both implementations see identical inputs.
-        core_s, ref_s, pred_s, catch_s, behind = [], [], [], [], []
-        idle = next(f for f in recording.frames[len(warm) :] if not len(f.z))
+        core_s, ref_s, catch_s, behind = [], [], [], []
+        # Frames without observations: the first after an observation frame takes the set's
+        # moments (a pass over it), the ones after it are O(1) (fastslam.core.coast).
+        after = recording.frames[len(warm) :]
+        seen = next(i for i, f in enumerate(after) if len(f.z))
+        drawn = state
+        for f in after[: seen + 1]:
+            drawn, _ = step(drawn, f, robot, cfg)
+        first, then = after[seen + 1], after[seen + 2]
+        assert not len(first.z) and not len(then.z)
+        coasting, _ = step(drawn, first, robot, cfg)
         repeats = 5 if p <= 10000 else 2
-        pred_s.append(time_calls(lambda s=state, f=idle, c=cfg: step(s, f, robot, c), repeats))
+        pred_s = [
+            time_calls(lambda s=drawn, f=first, c=cfg: step(s, f, robot, c), repeats),
+            time_calls(lambda s=coasting, f=then, c=cfg: step(s, f, robot, c), repeats),
+        ]
         current = state
         frames = recording.frames[len(warm) :]
         k = 0
@@ -117,7 +129,7 @@ def main() -> None:
             k += 1
         core = statistics.mean(core_s) * 1e3
         catching = f"{statistics.mean(catch_s) * 1e3:.2f} ({statistics.mean(behind):.1f})"
-        tail = f"{catching} | {pred_s[0] * 1e3:.3f} |"
+        tail = f"{catching} | {pred_s[0] * 1e3:.3f}, {pred_s[1] * 1e3:.3f} |"
         if ref_s:
             ref = statistics.mean(ref_s) * 1e3
             print(f"| {p:,} | {core:.2f} | {ref:.1f} | {ref / core:.0f}x | {tail}")
