@@ -1,11 +1,14 @@
 """The tracker: owns each robot's step sequence (poses, log-weights, resampling ancestry).
 
-Per frame it predicts every particle (cheap, closed form); on frames with observations it asks
-the mapper for the map slices of the landmarks in view, sends shards of particles to the
-workers, gathers their weighted proposals, normalises and resamples over the whole set, draws
-the poses, publishes the pose, and hands the mapper a step record. With staleness K it asks for
-the map after the K-th most recent record instead of the newest, so it need not wait while the
-mapper applies the last K records (K = 0 is exact FastSLAM 2.0, identical to onboard).
+A frame without observations costs it O(1): the estimate from the moments of the set as last
+drawn (fastslam.core.coast); no particle moves. On frames with observations it asks the
+mapper for the map slices of the landmarks in view, sends shards of particles to the workers
+(with the frames since the last draw, which they predict their rows through; with unknown
+association it predicts them itself, for the mapper's range search), gathers their weighted
+proposals or draws, normalises and resamples over the whole set, publishes the pose, and
+hands the mapper a step record. With staleness K it asks for the map after the K-th most
+recent record instead of the newest, so it need not wait while the mapper applies the last K
+records (K = 0 is exact FastSLAM 2.0, identical to onboard).
 """
 
 from __future__ import annotations

@@ -9,11 +9,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from fastslam.core.coast import COAST_FRAMES, catch_up
 from fastslam.core.config import FilterConfig, MotionConfig, RobotModel, SensorConfig
 from fastslam.core.filter import step
 from fastslam.core.frames import Frame
 from fastslam.core.mapping import apply_record, map_slices
-from fastslam.core.motion import predict
 from fastslam.core.rng import Stream, normals
 from fastslam.core.state import initial_state
 from fastslam.core.tracking import (
@@ -99,12 +99,22 @@ def test_the_mappers_application_equals_the_onboard_step(miss, order):
         order=order,
     )
     onboard = mapper = initial_state(robot, cfg)
+    moves = []  # the frames not yet predicted, predicted in one pass as onboard (the coast)
+
+    def caught_up(state):
+        controls, dt_s = np.array([c for c, _ in moves]), np.array([d for _, d in moves])
+        return catch_up(state.poses, state.pose_cov, controls, dt_s, robot.motion)
+
     for f in recording.frames:
         onboard, _ = step(onboard, f, robot, cfg)
-        poses, pose_cov = predict(mapper.poses, mapper.pose_cov, f.control, f.dt_s, robot.motion)
+        if not len(f.z) and len(moves) == COAST_FRAMES:  # a coast that long is caught up
+            poses, pose_cov = caught_up(mapper)
+            mapper, moves = replace(mapper, poses=poses, pose_cov=pose_cov), []
+        moves.append((f.control, f.dt_s))
         if not len(f.z):
-            mapper = replace(mapper, poses=poses, pose_cov=pose_cov)
             continue
+        poses, pose_cov = caught_up(mapper)
+        moves = []
         slices = map_slices(mapper, poses, f.z_ids, sensor, "unknown", cfg.candidate_margin_m)
         if order == "draw_first":
             assoc, seen_mean, seen_cov = associate(poses, pose_cov, f.z, slices, sensor, cfg)
@@ -117,7 +127,8 @@ def test_the_mappers_application_equals_the_onboard_step(miss, order):
             prop, assoc = track_particles(poses, pose_cov, f.z, slices, sensor, cfg)
             done = conclude(mapper.log_w, prop, assoc, f.seq, f.z, f.z_ids, cfg)
         mapper = apply_record(mapper, done.record, sensor, cfg)
-    np.testing.assert_array_equal(mapper.poses, onboard.poses)
+    assert moves == [] or onboard.coast is not None
+    np.testing.assert_array_equal(mapper.poses, onboard.poses)  # as drawn, before the coast
     for a, b in zip(mapper.landmarks.dense(), onboard.landmarks.dense(), strict=True):
         np.testing.assert_array_equal(a, b)
     p_idx = np.repeat(np.arange(20), int(mapper.lm_count.max()))
