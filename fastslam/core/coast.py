@@ -157,20 +157,11 @@ def coast_moves(
     return np.vstack([controls, np.reshape(control, (1, 2))]), np.append(dts, dt_s)
 
 
-def catch_up(
-    poses: np.ndarray,
-    pose_cov: np.ndarray,
-    controls: np.ndarray,
-    dt_s: np.ndarray,
-    motion: MotionConfig,
-) -> tuple[np.ndarray, np.ndarray]:
-    """poses `(P, 3)` and pose_cov `(P, 3, 3)` predicted through controls `(k, 2)` over
-    dt_s `(k,)`: `predict`'s kernel, each particle through every frame in one pass; equal to
-    predicting on each frame as it came to rounding (the kernel's headings), and the same
-    bits for the same pass wherever it runs (onboard, a worker, the tracker)."""
-    if controls.shape[0] != dt_s.shape[0]:
-        raise ValueError(f"{controls.shape[0]} controls for {dt_s.shape[0]} dt_s")
-    return predict_frames(poses, pose_cov, controls, dt_s, motion)
+# The set predicted through a coast's frames (and a frame's own): `predict_frames`, each
+# particle through every frame in one pass; equal to predicting on each frame as it came to
+# rounding (the kernel turns the headings' cosine and sine), and the same bits for the same
+# pass wherever it runs (onboard, a worker, the tracker).
+catch_up = predict_frames
 
 
 def shown_poses(
@@ -188,7 +179,8 @@ def shown_poses(
     if coast is None:
         return poses
     base = poses if coast.count == 1 or previous is None else previous
-    return predict_frames(base, pose_cov, np.reshape(control, (1, 2)), np.array([dt_s]), motion)[0]
+    control = np.array(control, dtype=np.float64).reshape(1, 2)  # a copy: frames are read-only
+    return predict_frames(base, pose_cov, control, np.array([dt_s]), motion)[0]
 
 
 @njit(cache=True)

@@ -99,7 +99,8 @@ def predict(
     observations arrive). The Jacobians are `motion_jacobians`'; the loop over particles is
     compiled (`fastslam.core.kernels.predict_kernel`).
     """
-    control = np.asarray(control, dtype=np.float64).reshape(1, 2)
+    # A copy: the frames' arrays are read-only, and numba compiles apart for those.
+    control = np.array(control, dtype=np.float64).reshape(1, 2)
     return predict_frames(poses, pose_cov, control, np.array([float(dt_s)]), motion)
 
 
@@ -111,15 +112,19 @@ def predict_frames(
     motion: MotionConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
     """`predict` through K frames, controls `(K, 2)` over dt_s `(K,)`, in one pass over the
-    particles: the same numbers as K calls of `predict`, one frame after another."""
+    particles: K calls of `predict`, one frame after another, to rounding (1e-15; the kernel
+    turns each heading's cosine and sine by the frames' angles instead of taking them)."""
+    controls = np.ascontiguousarray(controls, dtype=np.float64).reshape(-1, 2)
+    dt_s = np.ascontiguousarray(dt_s, dtype=np.float64).reshape(-1)
+    if controls.shape[0] != dt_s.shape[0]:
+        raise ValueError(f"{controls.shape[0]} controls for {dt_s.shape[0]} dt_s")
     p = poses.shape[0]
     out, out_cov = np.empty((p, 3)), np.empty((p, 3, 3))
-    dt_s = np.ascontiguousarray(dt_s, dtype=np.float64)
     var = np.ascontiguousarray(motion.step_control_vars(dt_s))
     predict_kernel(
         np.ascontiguousarray(poses, dtype=np.float64),
         np.ascontiguousarray(pose_cov, dtype=np.float64),
-        np.ascontiguousarray(controls, dtype=np.float64).reshape(-1, 2),
+        controls,
         dt_s,
         MOTION_CODES[motion.kind],
         float(motion.wheelbase_m),
