@@ -91,6 +91,11 @@ def parts(particles: int, association: str) -> dict[str, float]:
         slots, _ = known_slots(state.ids, record.z_ids)
         mean, cov, _ = landmarks.grid(slots)
         out["apply_record: reading (grid)"] = ms(lambda: landmarks.grid(slots))
+        # The mapper's, with the slices it served for the frame (drawing first: the record's
+        # rows are before resampling, so the slices as served).
+        out["apply_record with the served slices"] = ms(
+            lambda: apply_record(state, record, sensor, cfg, (mean, cov))
+        )
         out["apply_record: update_map"] = ms(
             lambda: update_map(landmarks, record.poses, record.z, assoc, mean, cov, sensor)
         )

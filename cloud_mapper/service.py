@@ -25,7 +25,14 @@ from cloud_mapper.priors import PriorMapRefused, PriorMaps
 from fastslam.apps.viz import log_map
 from fastslam.core.config import FilterConfig, RobotModel
 from fastslam.core.estimate import MapEstimate, state_map
-from fastslam.core.mapping import StepRecord, apply_record, candidates, known_slices
+from fastslam.core.mapping import (
+    KnownSlices,
+    MapSlices,
+    StepRecord,
+    apply_record,
+    candidates,
+    known_slices,
+)
 from fastslam.core.state import ParticleState, initial_state
 from fastslam.core.warmup import warm_up
 from fastslam.net import keys, wire
@@ -57,6 +64,11 @@ class RobotMap:
     # The assembled map of `state` (seq, MapEstimate): one computation per map, however many
     # pages are asked for.
     assembled: tuple[int, MapEstimate] | None = None
+    # Known association: the slices last served (frame seq, the map's seq, KnownSlices), read
+    # from the whole current map. The frame's record, applied to that same map, takes them
+    # instead of reading its landmarks again (`seen`, as onboard): a fifth of the record's
+    # application at P = 100,000 (docs/benchmarks.md).
+    served: tuple[int, int, KnownSlices] | None = None
 
     @property
     def last_seq(self) -> int:
@@ -86,24 +98,40 @@ def _rows_through(ancestry: list[np.ndarray], p: int) -> np.ndarray:
     return rows
 
 
+def _seen(served, record: StepRecord, map_seq: int):
+    """The landmarks that `record` updates, as the slices served for its frame read them from
+    the map it applies to (`apply_record`'s `seen`: of its rows after resampling, unless it
+    resamples after the draw); None if those slices were read from another map."""
+    if served is None or served[:2] != (record.seq, map_seq):
+        return None
+    slices = served[2]
+    if record.ancestors is None or record.resample_after:
+        return slices.mean, slices.cov
+    return slices.mean[record.ancestors], slices.cov[record.ancestors]
+
+
 def _log_state_map(log, robot: str, seq: int, state: ParticleState, association) -> None:
     log_map(log, robot, seq, None, state_map(state, association))
 
 
 def slices_reply(
     state: ParticleState, cfg: FilterConfig, model: RobotModel, request, map_seq, rows: np.ndarray
-) -> bytes:
+) -> tuple[bytes, MapSlices, bool]:
+    """The reply to a slice request on `state` (the map after record `map_seq`) for the
+    tracker's particles, which descend from its `rows`; the slices, and whether they were
+    read from the whole map as it is (no ancestry between)."""
     if request["particles"] != rows.shape[0]:
         raise wire.WireError("slice_request: particle count does not match the robot's")
     if cfg.association == "unknown" and request["poses"].shape[0] != rows.shape[0]:
         raise wire.WireError("slice_request: unknown association needs a pose per particle")
-    view = state if np.array_equal(rows, np.arange(state.particles)) else state.select(rows)
+    whole = np.array_equal(rows, np.arange(state.particles))
+    view = state if whole else state.select(rows)
     if cfg.association == "known":
         slices = known_slices(view, request["z_ids"])
     else:
         slices = candidates(view, request["poses"], model.sensor, cfg.candidate_margin_m)
     kind, fields = slices_fields(slices, map_seq)
-    return wire.encode(kind, fields)
+    return wire.encode(kind, fields), slices, whole
 
 
 class Mapper:
@@ -224,10 +252,13 @@ class Mapper:
                 record = work.received.popleft()
                 work.applying = record
                 state, cfg, model = work.state, work.cfg, work.model
+                seen = _seen(work.served, record, work.seq)
+                work.served = None
             if self.apply_delay_s:
                 self.stop.wait(self.apply_delay_s)  # stands for a slower mapper (study, tests)
             try:
-                new_state = apply_record(state, record, model.sensor, cfg)
+                new_state = apply_record(state, record, model.sensor, cfg, seen)
+                self.counters.add("records_with_served_slices" if seen else "records_read_again")
             except (ValueError, IndexError) as exc:
                 # A record that passed decoding but does not fit this map: keep the map as it
                 # is and go on (the step is lost for the map, and said so).
@@ -284,7 +315,11 @@ class Mapper:
         with self.cond:
             state, seq, ancestry = rm.state, rm.seq, rm.pending_ancestry()
         rows = _rows_through(ancestry, state.particles)
-        return slices_reply(state, rm.cfg, rm.model, msg, seq, rows)
+        reply, slices, whole = slices_reply(state, rm.cfg, rm.model, msg, seq, rows)
+        if whole and isinstance(slices, KnownSlices):
+            with self.cond:
+                rm.served = (msg["seq"], seq, slices)
+        return reply
 
     def _map(self, query, key: str) -> bytes | None:
         """A page of the assembled map; with `near=x,y&radius=r` only the landmarks within r

@@ -42,6 +42,15 @@ def test_demo_equals_onboard(tmp_path, workers, association, order):
     lines = (out / "latency.csv").read_text().splitlines()
     assert lines[0].startswith("seq,t_s,observations,sent_s,received_s,latency_s,compute_s")
     assert len(lines) == len(result.t_s) + 1
+    # With known association the mapper applied every record with the slices it had served
+    # for its frame (from the same map), not reading the landmarks again: the maps above
+    # are equal all the same.
+    mapper_log = (out / "logs" / "mapper.log").read_text()
+    if association == "known":
+        assert "'records_with_served_slices'" in mapper_log, mapper_log[-2000:]
+        assert "'records_read_again'" not in mapper_log, mapper_log[-2000:]
+    else:
+        assert "'records_with_served_slices'" not in mapper_log, mapper_log[-2000:]
     # Every worker served shards.
     for i in range(workers):
         log = (out / "logs" / f"worker{i}.log").read_text()
