@@ -260,7 +260,10 @@ SCHEMAS: dict[str, Schema] = {
         }
     ),
     # tracker -> worker (fastslam/workers/<id>/job): rows lo..hi of robot's frame `seq`.
-    # The slices ride along as a nested known_slices or candidates message.
+    # The slices ride along as a nested known_slices or candidates message. The rows' poses
+    # and covariances (Pv = 0 rows: all zero, as drawn) are those before the K frames of
+    # `controls` and `dt_s` (the job's own frame last), which the worker predicts them
+    # through first; K = 0: already predicted (unknown association).
     "track_job": Schema(
         {
             "robot": Str(name=True),
@@ -270,8 +273,6 @@ SCHEMAS: dict[str, Schema] = {
             **_MOTION_FIELDS,
             **_SENSOR_FIELDS,
             **{k: _FILTER_FIELDS[k] for k in JOB_FILTER_FIELDS},
-            # The rows' poses and covariances (Pv = 0: all zero, as drawn) before the frames
-            # `controls`, `dt_s` (K of them, the job's own last), which the worker predicts.
             "poses": Arr(F8, ("P", 3)),
             "pose_cov": Arr(F8, ("Pv", 3, 3)),
             "controls": Arr(F8, ("K", 2)),
