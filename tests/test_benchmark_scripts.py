@@ -103,3 +103,17 @@ def test_step_parts_splits_the_mappers_apply():
     # The EKF updates and the writes are parts of update_map, itself a part of apply_record.
     assert parts["update_map: EKF updates"] < parts["apply_record: update_map"]
     assert parts["apply_record: update_map"] < parts["apply_record"]
+
+
+def test_deadline_counts_choose_the_largest_count_within_each_deadline():
+    out = run_benchmark("benchmarks.deadline_counts", "--quick")
+    cells = [[c.strip() for c in line.strip("|").split("|")] for line in out.splitlines()]
+    rows = [r for r in cells if len(r) == 4 and r[0].replace(",", "").isdigit()]
+    latency = {int(r[0]): [float(v) for v in r[1:]] for r in rows if "." in r[1]}
+    choices = [r for r in rows if "." not in r[1]]
+    assert sorted(latency) == [30, 100] and len(choices) == 4, out
+    for deadline, delay, *counts in choices:
+        column = {"0": 1, "20": 2}[delay]  # onboard is column 0, then the delays
+        for chosen, col in zip(counts, (0, column), strict=True):
+            within = [p for p, v in latency.items() if v[col] <= float(deadline)]
+            assert chosen == (f"{max(within):,}" if within else "-"), (deadline, delay, out)

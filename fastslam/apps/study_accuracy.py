@@ -79,10 +79,11 @@ def ate_by_particles(cfg, particles: set[int], mrclam: tuple[Path, tuple[int, ..
         }
 
 
-def exp_accuracy(cfg, out: Path, viz=None) -> tuple[list[dict], list[dict]]:
-    """f. The latencies per particle count (onboard; cloud per delay), then per deadline and
-    delay the largest particle counts met and their ATE. Returns (latency rows, table rows)."""
-    from fastslam.apps.study import StudyCloud, drive, mrclam_path, webmap
+def deadline_counts(cfg, out: Path, viz=None) -> tuple[list[dict], list[tuple]]:
+    """f's first half: the observation steps' pose latency p95 per particle count (onboard;
+    the cloud per delay), and per deadline and delay the largest counts that meet it.
+    Returns (latency rows, [(deadline, delay, onboard count or None, cloud count or None)])."""
+    from fastslam.apps.study import StudyCloud, drive, webmap
 
     rec = webmap(cfg, cfg.accuracy_run_s)
     onboard: dict[int, float] = {}
@@ -108,6 +109,15 @@ def exp_accuracy(cfg, out: Path, viz=None) -> tuple[list[dict], list[dict]]:
         for deadline in cfg.accuracy_deadlines_ms
         for d in cfg.accuracy_delays_ms
     ]
+    return latency_rows, choices
+
+
+def exp_accuracy(cfg, out: Path, viz=None) -> tuple[list[dict], list[dict]]:
+    """f. The latencies per particle count and the counts each deadline and delay meets
+    (`deadline_counts`), then the ATE those counts give. Returns (latency rows, table rows)."""
+    from fastslam.apps.study import mrclam_path
+
+    latency_rows, choices = deadline_counts(cfg, out, viz)
     needed = {p for _, _, a, b in choices for p in (a, b) if p is not None}
     ate = ate_by_particles(cfg, needed, mrclam_path(cfg))
     table = []
