@@ -31,7 +31,7 @@ from cloud_tracker.track import EARLY_FRAMES, RECENT_POSES, Track
 from cloud_tracker.workers import Shard, WorkerPool, run_shards, shard_bounds
 from fastslam.apps.viz import Series, send_series
 from fastslam.core.association import Association
-from fastslam.core.coast import catch_up, shown_poses
+from fastslam.core.coast import catch_up, coast_moves, shown_poses
 from fastslam.core.config import FilterConfig
 from fastslam.core.frames import Frame
 from fastslam.core.proposal import Proposal, Sample
@@ -364,7 +364,7 @@ class Tracker:
             pose = self._pose(tr, frame, est.mean, est.cov, tr.last_record, False, start, 0, 0)
             self._conclude(tr, frame, frame_data, pose, None)
             return
-        controls, dt_s = tr.frames_to_predict(frame)
+        controls, dt_s = coast_moves(tr.coast, frame.control, frame.dt_s)
         if tr.cfg.association == "unknown":
             # The mapper's range search needs the predicted poses: predicted here.
             poses, pose_cov = catch_up(tr.poses, tr.pose_cov, controls, dt_s, tr.model.motion)

@@ -7,16 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fastslam.core.coast import (
-    COAST_FRAMES,
-    Coast,
-    anchor_moments,
-    catch_up,
-    coast_estimate,
-    coast_moves,
-    coast_step,
-    start_coast,
-)
+from fastslam.core.coast import Coast, coast_estimate, next_coast
 from fastslam.core.config import FilterConfig, RobotModel
 from fastslam.core.estimate import PoseEstimate
 from fastslam.core.frames import Frame
@@ -78,21 +69,13 @@ class Track:
 
     def coast_frame(self, frame: Frame) -> PoseEstimate:
         """Take a frame without observations; its estimate (`fastslam.core.filter.step`'s)."""
-        motion = self.model.motion
-        if self.coast is not None and self.coast.count >= COAST_FRAMES:
-            self.poses, self.pose_cov = catch_up(
-                self.poses, self.pose_cov, *self.coast.controls(), motion
-            )
-            self.coast, self.drawn = None, False
-        if self.coast is None:
-            self.coast = start_coast(anchor_moments(self.poses, self.pose_cov, self.weights()))
-        self.coast = coast_step(self.coast, frame.control, frame.dt_s, motion)
+        poses, pose_cov, self.coast = next_coast(
+            self.poses, self.pose_cov, self.weights, self.coast, frame.control, frame.dt_s,
+            self.model.motion,
+        )  # fmt: skip
+        self.drawn = self.drawn and poses is self.poses  # a long coast caught up: moved
+        self.poses, self.pose_cov = poses, pose_cov
         return coast_estimate(self.coast)
-
-    def frames_to_predict(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
-        """The controls `(K, 2)` and dt_s `(K,)` that move the poses to `frame`'s: the coast's
-        frames, then the frame's own."""
-        return coast_moves(self.coast, frame.control, frame.dt_s)
 
     def take_record(self, record: StepRecord) -> None:
         """The particle set after a frame with observations: the record's draws (copies of

@@ -24,6 +24,7 @@ so they agree bit for bit.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -89,16 +90,15 @@ class Coast:
         return np.array(controls, dtype=np.float64).reshape(-1, 2), np.array(dts, np.float64)
 
 
-def anchor_moments(poses: np.ndarray, pose_cov: np.ndarray | None, weights: np.ndarray) -> Anchor:
-    """The moments of poses `(P, 3)` with covariances `pose_cov (P, 3, 3)` (None: zero, a
-    drawn set) and normalised weights `(P,)`: one compiled pass for the means, one for the
-    rest."""
+def anchor_moments(poses: np.ndarray, pose_cov: np.ndarray, weights: np.ndarray) -> Anchor:
+    """The moments of poses `(P, 3)` with covariances `pose_cov (P, 3, 3)` and normalised
+    weights `(P,)`: one compiled pass for the means, one for the rest."""
     first, central, raw = np.empty(4), np.empty((5, 5)), np.empty(6)
     pv, pv_c, pv_s, pv_2 = np.empty((3, 3)), np.empty(3), np.empty(3), np.empty(3)
     weights = np.ascontiguousarray(weights, dtype=np.float64)
     best = _anchor_kernel(
         np.ascontiguousarray(poses, dtype=np.float64),
-        np.zeros((0, 3, 3)) if pose_cov is None else np.ascontiguousarray(pose_cov, np.float64),
+        np.ascontiguousarray(pose_cov, dtype=np.float64),
         weights,
         first,
         central,
@@ -137,6 +137,29 @@ def coast_step(coast: Coast, control: np.ndarray, dt_s: float, motion: MotionCon
     )
     frames = (coast.frames, control.copy(), float(dt_s))
     return Coast(frames, coast.count + 1, coast.anchor, sums)
+
+
+def next_coast(
+    poses: np.ndarray,
+    pose_cov: np.ndarray,
+    weights: Callable[[], np.ndarray],
+    coast: Coast | None,
+    control: np.ndarray,
+    dt_s: float,
+    motion: MotionConfig,
+) -> tuple[np.ndarray, np.ndarray, Coast]:
+    """A set of poses `(P, 3)`, covariances `(P, 3, 3)` and `coast` (None: none) after one
+    more frame without observations: the poses, covariances and coast it then holds. A coast
+    of COAST_FRAMES is caught up first (the poses move; the new anchor has covariances); a
+    new coast is anchored on the set with its normalised `weights()` (asked for only then).
+    The one definition that onboard (`fastslam.core.filter.step`) and the tracker
+    (`cloud_tracker.track.Track`) share, so that they anchor and catch up alike."""
+    if coast is not None and coast.count >= COAST_FRAMES:
+        poses, pose_cov = catch_up(poses, pose_cov, *coast.controls(), motion)
+        coast = None
+    if coast is None:
+        coast = start_coast(anchor_moments(poses, pose_cov, weights()))
+    return poses, pose_cov, coast_step(coast, control, dt_s, motion)
 
 
 def coast_estimate(coast: Coast) -> PoseEstimate:
@@ -185,7 +208,7 @@ def shown_poses(
 
 @njit(cache=True)
 def _anchor_kernel(poses, pose_cov, weights, first, central, raw, pv, pv_c, pv_s, pv_2):
-    """`anchor_moments`; `pose_cov` empty: every covariance is zero (a drawn set)."""
+    """`anchor_moments`."""
     n = poses.shape[0]
     trig = np.empty((n, 2))  # each heading's cosine and sine, for the second pass
     sx = sy = sc = ss = 0.0
@@ -208,7 +231,6 @@ def _anchor_kernel(poses, pose_cov, weights, first, central, raw, pv, pv_c, pv_s
     pv_c[:] = 0.0
     pv_s[:] = 0.0
     pv_2[:] = 0.0
-    with_cov = pose_cov.shape[0] > 0
     u = np.empty(5)
     for p in range(n):
         w = weights[p]
@@ -222,15 +244,14 @@ def _anchor_kernel(poses, pose_cov, weights, first, central, raw, pv, pv_c, pv_s
         raw[3] += w * c * c
         raw[4] += w * c * s
         raw[5] += w * s * s
-        if with_cov:
-            for i in range(3):
-                for k in range(3):
-                    pv[i, k] += w * pose_cov[p, i, k]
-                pv_c[i] += w * c * pose_cov[p, 2, i]
-                pv_s[i] += w * s * pose_cov[p, 2, i]
-            pv_2[0] += w * c * c * pose_cov[p, 2, 2]
-            pv_2[1] += w * c * s * pose_cov[p, 2, 2]
-            pv_2[2] += w * s * s * pose_cov[p, 2, 2]
+        for i in range(3):
+            for k in range(3):
+                pv[i, k] += w * pose_cov[p, i, k]
+            pv_c[i] += w * c * pose_cov[p, 2, i]
+            pv_s[i] += w * s * pose_cov[p, 2, i]
+        pv_2[0] += w * c * c * pose_cov[p, 2, 2]
+        pv_2[1] += w * c * s * pose_cov[p, 2, 2]
+        pv_2[2] += w * s * s * pose_cov[p, 2, 2]
     for i in range(5):
         for k in range(i):
             central[i, k] = central[k, i]

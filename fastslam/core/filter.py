@@ -14,15 +14,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from fastslam.core.association import Association
-from fastslam.core.coast import (
-    COAST_FRAMES,
-    anchor_moments,
-    catch_up,
-    coast_estimate,
-    coast_moves,
-    coast_step,
-    start_coast,
-)
+from fastslam.core.coast import catch_up, coast_estimate, coast_moves, next_coast
 from fastslam.core.config import FilterConfig, MotionConfig, RobotModel
 from fastslam.core.estimate import PoseEstimate
 from fastslam.core.frames import Frame
@@ -56,19 +48,16 @@ def step(
     the next frame with observations (or when the coast reaches COAST_FRAMES), through all
     those frames in one pass."""
     if frame.z.shape[0] == 0:
-        if state.coast is not None and state.coast.count >= COAST_FRAMES:
-            state = caught_up(state, robot.motion)
-        coast = state.coast or start_coast(
-            anchor_moments(state.poses, state.pose_cov, state.weights())
-        )
-        coast = coast_step(coast, frame.control, frame.dt_s, robot.motion)
-        return replace(state, coast=coast), StepInfo(
+        poses, pose_cov, coast = next_coast(
+            state.poses, state.pose_cov, state.weights, state.coast, frame.control, frame.dt_s,
+            robot.motion,
+        )  # fmt: skip
+        return replace(state, poses=poses, pose_cov=pose_cov, coast=coast), StepInfo(
             coast_estimate(coast), coast.anchor.weights, None, None
         )
     # One pass through the coast's frames and this one, as the workers and the tracker make.
     moves = coast_moves(state.coast, frame.control, frame.dt_s)
     poses, pose_cov = catch_up(state.poses, state.pose_cov, *moves, robot.motion)
-    state = replace(state, coast=None)
 
     sensor = robot.sensor
     slices = map_slices(state, poses, frame.z_ids, sensor, cfg.association, cfg.candidate_margin_m)
