@@ -98,7 +98,7 @@ def _rows_through(ancestry: list[np.ndarray], p: int) -> np.ndarray:
     return rows
 
 
-def _seen(served, record: StepRecord, map_seq: int):
+def _seen(served, map_seq: int, record: StepRecord):
     """The landmarks that `record` updates, as the slices served for its frame read them from
     the map it applies to (`apply_record`'s `seen`: of its rows after resampling, unless it
     resamples after the draw); None if those slices were read from another map."""
@@ -252,8 +252,8 @@ class Mapper:
                 record = work.received.popleft()
                 work.applying = record
                 state, cfg, model = work.state, work.cfg, work.model
-                seen = _seen(work.served, record, work.seq)
-                work.served = None
+                served, work.served = (work.served, work.seq), None
+            seen = _seen(*served, record)  # outside the lock: it may copy the rows
             if self.apply_delay_s:
                 self.stop.wait(self.apply_delay_s)  # stands for a slower mapper (study, tests)
             try:
