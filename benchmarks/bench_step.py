@@ -66,8 +66,11 @@ def main() -> None:
     parser.add_argument(
         "--leaf", type=int, default=StoreLayout().leaf, help="landmarks per leaf of the store"
     )
+    parser.add_argument(
+        "--fanout", type=int, default=StoreLayout().fanout, help="children per node of the store"
+    )
     args = parser.parse_args()
-    layout = StoreLayout(leaf=args.leaf)
+    layout = StoreLayout(leaf=args.leaf, fanout=args.fanout)
 
     scenario = load_scenario(SCENARIO)
     recording = simulate(scenario, seed=1)
@@ -77,7 +80,7 @@ def main() -> None:
     print(
         f"# {len(timed)} observation frames, {np.mean([len(f.z) for f in timed]):.2f} "
         f"observations each, after {args.warmup_s:.0f} s of warm-up; order {args.order}; "
-        f"leaves of {args.leaf}"
+        f"leaves of {args.leaf}, fanout {args.fanout}"
     )
     print(
         "| particles | core ms/step | reference ms/step | ratio | catching up ms/step "

@@ -1,6 +1,7 @@
 """The parts of one observation step that the services run, each timed alone, in this process.
 
     python -m benchmarks.step_parts [--particles 10000 100000] [--association known|unknown]
+        [--leaf B] [--fanout F]
 
 The filter (drawing first) runs onboard over the first 30 s of example_webmap, then the next
 frame with observations is split as the cloud splits it: the tracker's job encode and the
@@ -27,6 +28,7 @@ from fastslam.core.motion import predict
 from fastslam.core.resampling import draw_ancestors
 from fastslam.core.rng import Stream, normals
 from fastslam.core.state import initial_state
+from fastslam.core.store import StoreLayout
 from fastslam.core.tracking import associate, conclude_drawn, sample_and_weigh
 from fastslam.net import wire
 from fastslam.net.messages import job_fields, record_fields
@@ -36,10 +38,10 @@ from fastslam.sources.simulator import simulate
 WARMUP_FRAMES = 1200  # 30 s at 25 ms
 
 
-def parts(particles: int, association: str) -> dict[str, float]:
+def parts(particles: int, association: str, layout: StoreLayout) -> dict[str, float]:
     rec = simulate(load_scenario(SCENARIO), 1, max_time_s=40.0)
     cfg = FilterConfig(particles=particles, seed=1, order="draw_first", association=association)
-    state = initial_state(rec.robot, cfg)
+    state = initial_state(rec.robot, cfg, layout=layout)
     for frame in rec.frames[:WARMUP_FRAMES]:
         state, _ = step(state, frame, rec.robot, cfg)
     frame = next(f for f in rec.frames[WARMUP_FRAMES:] if len(f.z))
@@ -128,11 +130,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--particles", type=int, nargs="+", default=[10_000, 100_000])
     parser.add_argument("--association", choices=("known", "unknown"), default="known")
+    parser.add_argument("--leaf", type=int, default=StoreLayout().leaf, help="store leaf size")
+    parser.add_argument("--fanout", type=int, default=StoreLayout().fanout, help="store fanout")
     args = parser.parse_args()
+    layout = StoreLayout(leaf=args.leaf, fanout=args.fanout)
     keep_freed_memory()
-    table = {p: parts(p, args.association) for p in args.particles}
+    table = {p: parts(p, args.association, layout) for p in args.particles}
     names = list(next(iter(table.values())))
-    print(f"{args.association} association, drawing first; ms unless named")
+    print(
+        f"{args.association} association, drawing first; store leaves of {layout.leaf}, "
+        f"fanout {layout.fanout}; ms unless named"
+    )
     print()
     print("| part | " + " | ".join(f"P = {p:,}" for p in args.particles) + " |")
     print("|---|" + "---:|" * len(args.particles))

@@ -34,6 +34,7 @@ from fastslam.core.association import Association
 from fastslam.core.coast import catch_up, coast_moves, shown_poses
 from fastslam.core.config import FilterConfig
 from fastslam.core.frames import Frame
+from fastslam.core.mapping import StepRecord
 from fastslam.core.proposal import Proposal, Sample
 from fastslam.core.tracking import conclude, conclude_drawn
 from fastslam.core.warmup import warm_up
@@ -53,6 +54,12 @@ from fastslam.net.transport import (
 )
 
 log = logging.getLogger("cloud_tracker")
+
+
+def encode_record(item: tuple[StepRecord, int]) -> bytes:
+    """A step record and the seq of the one before it, as the mapper takes them."""
+    record, prev = item
+    return wire.encode("record", record_fields(record, prev))
 
 
 @dataclass
@@ -99,7 +106,8 @@ class Tracker:
         self.pose_queries = Inbox()
         # To the mapper, in order: (robot, seq, record bytes), or (robot, -1, None): open the
         # robot's maps again and send the records the mapper lacks (from the journal).
-        self.records: queue.SimpleQueue[tuple[str, int, bytes | None]] = queue.SimpleQueue()
+        # (robot, seq, the record encoded or (record, prev seq); None: resynchronise)
+        self.records: queue.SimpleQueue[tuple[str, int, object]] = queue.SimpleQueue()
         self.pool = WorkerPool(session)
         self._poses_lock = threading.Lock()
         self._latest: dict[str, bytes] = {}
@@ -407,16 +415,23 @@ class Tracker:
             workers_s,
             map_wait_s,
         )
-        self._conclude(
-            tr, frame, frame_data, pose, wire.encode("record", record_fields(record, prev))
-        )
+        self._conclude(tr, frame, frame_data, pose, (record, prev))
 
-    def _conclude(self, tr: Track, frame: Frame, frame_data: bytes, pose: bytes, record) -> None:
-        """Journal the frame, then publish its pose and send its record: what the robot or the
-        mapper hears of is always in the journal."""
+    def _conclude(
+        self,
+        tr: Track,
+        frame: Frame,
+        frame_data: bytes,
+        pose: bytes,
+        record: tuple[StepRecord, int] | None,
+    ) -> None:
+        """Journal the frame, then publish its pose and send its record (with the seq of the
+        record before it): what the robot or the mapper hears of is always in the journal."""
         journal = self.journals.get(tr.robot)
         if journal is not None:
             began = time.perf_counter()
+            if record is not None:
+                record = encode_record(record)
             journal.frame(frame.seq, frame_data, pose, record)
             self.journal_s += time.perf_counter() - began
             self.journaled += 1
@@ -428,7 +443,8 @@ class Tracker:
         if record is not None:
             # Off this thread: the next frame need not wait for the acknowledgement (the
             # mapper orders records by prev_seq, and the next slice request waits for the map
-            # it needs).
+            # it needs), nor, with no journal, for the record's encode (a few hundred
+            # microseconds at P = 10,000, on the robot's round trip when done here).
             self.records.put((tr.robot, frame.seq, record))
 
     # record sender thread
@@ -444,6 +460,8 @@ class Tracker:
             if data is None:
                 self._resync(robot)
                 continue
+            if not isinstance(data, bytes):
+                data = encode_record(data)
             ack = request_until(
                 self.session, keys.mapper_record(robot), data, "ack", self.stop, what="the mapper"
             )
