@@ -222,7 +222,10 @@ def answer_queries(
 ) -> None:
     """Answer the queries in `inbox` until `stop`: `handlers[tag](query, key)` returns the
     reply (None: none, the query is another instance's); a WireError or ValueError is
-    counted, logged and answered with a refusal."""
+    counted, logged and answered with a refusal. Any other exception is a bug here: it is
+    logged with its traceback, counted (`handler_errors`) and answered with a refusal too,
+    and the service goes on. Were it to end this thread, the process would keep its
+    liveliness token and never answer again: its clients would wait instead of failing over."""
     while not stop.is_set():
         item = inbox.get(0.2)
         if item is None:
@@ -234,6 +237,10 @@ def answer_queries(
         except (wire.WireError, ValueError) as exc:
             reject(logger, counters, key, str(exc))
             answer = wire.ack(False, str(exc))
+        except Exception as exc:
+            logger.exception("query on %s", key)
+            counters.add("handler_errors")
+            answer = wire.ack(False, f"{logger.name} error: {exc!r}")
         if answer is None:  # not this instance's robot: another one answers
             query.drop()
             continue

@@ -1,0 +1,87 @@
+"""A service's query loop (`fastslam.net.transport.answer_queries`) outlives a bug in one of
+its handlers: that query is refused with the error named, and the next is answered. Real
+Zenoh sessions through an in-process router on loopback."""
+
+import logging
+import threading
+
+import pytest
+
+from fastslam.apps.demo import free_port
+from fastslam.net import wire
+from fastslam.net.transport import (
+    Counters,
+    Inbox,
+    answer_queries,
+    open_client,
+    payload_bytes,
+    run_router,
+)
+from tests.cloud_harness import wait_until
+
+KEY = "fastslam/test/answer"
+
+
+def handler(query, key: str) -> bytes:
+    data = payload_bytes(query)
+    if data == b"bug":
+        raise KeyError("a handler's bug")
+    if data == b"bad":
+        raise wire.WireError("bad input")
+    return wire.ack(True, data.decode())
+
+
+def ask(session, data: bytes) -> wire.Message:
+    replies = list(session.get(KEY, payload=data, timeout=10.0))
+    assert len(replies) == 1 and replies[0].ok is not None, replies
+    return wire.decode(replies[0].ok.payload.to_bytes(), "ack")
+
+
+def reachable(session) -> bool:
+    """Whether the queryable answers yet (its declaration reaches the client through the
+    router a moment after it is made; until then a query gets no reply)."""
+    return bool(list(session.get(KEY, payload=b"probe", timeout=1.0)))
+
+
+@pytest.fixture
+def endpoint():
+    listen = f"tcp/127.0.0.1:{free_port()}"
+    stop, ready = threading.Event(), threading.Event()
+    router = threading.Thread(target=run_router, args=(listen, None, stop, ready.set))
+    router.start()
+    try:
+        assert ready.wait(20.0), "the router did not start"
+        yield listen
+    finally:
+        stop.set()
+        router.join(10.0)
+
+
+def test_a_handler_bug_is_refused_and_the_loop_goes_on(endpoint, caplog):
+    server, client = open_client(endpoint), open_client(endpoint)
+    stop, inbox, counters = threading.Event(), Inbox(), Counters()
+    logger = logging.getLogger("test_service")
+    queryable = server.declare_queryable(KEY, inbox.callback("q"))
+    loop = threading.Thread(
+        target=answer_queries, args=(inbox, stop, {"q": handler}, logger, counters)
+    )
+    loop.start()
+    try:
+        wait_until(lambda: reachable(client), 20.0, "the queryable")
+        with caplog.at_level(logging.ERROR, logger="test_service"):
+            refused = ask(client, b"bug")
+        assert not refused["ok"]
+        assert "test_service error" in refused["detail"] and "a handler's bug" in refused["detail"]
+        assert any(r.exc_info for r in caplog.records), "the traceback is logged"
+        assert ask(client, b"bad")["detail"] == "bad input"
+        answered = ask(client, b"next")
+        assert answered["ok"] and answered["detail"] == "next"
+        assert loop.is_alive()
+        counts = counters.snapshot()
+        assert counts.get("handler_errors") == 1, counts
+    finally:
+        stop.set()
+        loop.join(5.0)
+        del queryable
+        server.close()
+        client.close()
