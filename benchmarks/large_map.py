@@ -1,7 +1,7 @@
 """Maps that scale (issue 11): the observation step, the mapper's record application, the
 candidate search and the store's memory against the number of landmarks M and particles P.
 
-    python -m benchmarks.large_map [--quick] [--leaves 4 16]
+    python -m benchmarks.large_map [--quick] [--leaves 4 16] [--fanouts 16 64] [--association-only]
 
 Worlds are made by `fastslam scenario`'s generator (fastslam.sources.worldgen): the paper's
 5.6 km² with 100,000 landmarks, Bailey's vehicle and 30 m half-disc sensor (about 25
@@ -105,10 +105,13 @@ def run_steps(recording, cfg: FilterConfig, prior: PriorMap, skip_s: float = 1.0
     return 1e3 * statistics.median(steps), 1e3 * statistics.median(applies), state
 
 
-def time_candidates(recording, cfg: FilterConfig, prior: PriorMap, skip_s: float = 1.0):
-    """Median ms of unknown association's candidate search alone, and of the whole step."""
+def time_candidates(
+    recording, cfg: FilterConfig, prior: PriorMap, skip_s: float = 1.0, layout=None
+):
+    """Median ms of unknown association's candidate search alone, and of the whole step
+    (the store of `layout`, default StoreLayout())."""
     robot = recording.robot
-    state = initial_state(robot, cfg, prior)
+    state = initial_state(robot, cfg, prior, layout=layout)
     search, steps = [], []
     for frame in recording.frames:
         if frame.z.shape[0] and frame.t_s > skip_s:
@@ -149,9 +152,20 @@ def main() -> None:
         type=int,
         nargs="+",
         default=[StoreLayout().leaf],
-        help="landmarks per leaf of the store: the known-association table for each",
+        help="landmarks per leaf of the store: the association tables for each",
+    )
+    parser.add_argument(
+        "--fanouts",
+        type=int,
+        nargs="+",
+        default=[StoreLayout().fanout],
+        help="children per node of the store: the association tables for each",
+    )
+    parser.add_argument(
+        "--association-only", action="store_true", help="the two association tables only"
     )
     args = parser.parse_args()
+    layouts = [StoreLayout(leaf=b, fanout=f) for b in args.leaves for f in args.fanouts]
     seconds = args.seconds or (6.0 if args.quick else 20.0)
     big_p = 1000 if args.quick else 10_000
     warm_up()
@@ -170,47 +184,52 @@ def main() -> None:
         f"Median over {args.repeats} interleaved runs of each run's median (and the runs' range).\n"
     )
     print(
-        "| P | leaf | M | tree depth | step ms | (range) | mapper apply ms | (range) "
+        "| P | leaf | fanout | M | tree depth | step ms | (range) | mapper apply ms | (range) "
         "| private bytes / particle |"
     )
-    print("|---:|---:|---:|---:|---:|---|---:|---|---:|")
+    print("|---:|---:|---:|---:|---:|---:|---|---:|---|---:|")
     sizes = (1_000, 10_000, 100_000, 1_000_000)
     for p in (1000, big_p) if big_p != 1000 else (1000,):
-        got: dict[tuple[int, int], list] = {(b, m): [] for b in args.leaves for m in sizes}
+        got: dict[tuple[StoreLayout, int], list] = {(la, m): [] for la in layouts for m in sizes}
         for _ in range(args.repeats):
-            for b in args.leaves:
+            for la in layouts:
                 for m in sizes:  # interleaved: a slow spell of the machine hits every size
                     cfg = FilterConfig(particles=p, seed=0)
-                    layout = StoreLayout(leaf=b)
-                    got[b, m].append(run_steps(recording, cfg, padded(local_prior, m), 1.0, layout))
-        for b in args.leaves:
+                    got[la, m].append(run_steps(recording, cfg, padded(local_prior, m), 1.0, la))
+        for la in layouts:
             for m in sizes:
-                steps = [g[0] for g in got[b, m]]
-                applies = [g[1] for g in got[b, m]]
-                end = got[b, m][-1][2].landmarks
+                steps = [g[0] for g in got[la, m]]
+                applies = [g[1] for g in got[la, m]]
+                end = got[la, m][-1][2].landmarks
                 per = end.stats().private_bytes_per_particle
                 print(
-                    f"| {p:,} | {b} | {m:,} | {end.depth} | {statistics.median(steps):.1f} | "
-                    f"{min(steps):.1f}-{max(steps):.1f} | {statistics.median(applies):.1f} | "
+                    f"| {p:,} | {la.leaf} | {la.fanout} | {m:,} | {end.depth} | "
+                    f"{statistics.median(steps):.1f} | {min(steps):.1f}-{max(steps):.1f} | "
+                    f"{statistics.median(applies):.1f} | "
                     f"{min(applies):.1f}-{max(applies):.1f} | {per:,.0f} |",
                     flush=True,
                 )
 
     print("\n## Unknown association: candidate search and step against M (P = 1,000)\n")
-    print("| M | candidate search ms | (range) | step ms | (range) |")
-    print("|---:|---:|---|---:|---|")
-    unknown: dict[int, list] = {1_000: [], 100_000: []}
+    print("| leaf | fanout | M | candidate search ms | (range) | step ms | (range) |")
+    print("|---:|---:|---:|---:|---|---:|---|")
+    unknown: dict[tuple[StoreLayout, int], list] = {
+        (la, m): [] for la in layouts for m in (1_000, 100_000)
+    }
     for _ in range(args.repeats):
-        for m in unknown:
+        for la, m in unknown:
             cfg = FilterConfig(particles=1000, seed=0, association="unknown")
-            unknown[m].append(time_candidates(recording, cfg, padded(local_prior, m)))
-    for m, runs in unknown.items():
+            unknown[la, m].append(time_candidates(recording, cfg, padded(local_prior, m), 1.0, la))
+    for (la, m), runs in unknown.items():
         search, steps = [r[0] for r in runs], [r[1] for r in runs]
         print(
-            f"| {m:,} | {statistics.median(search):.2f} | {min(search):.2f}-{max(search):.2f} | "
+            f"| {la.leaf} | {la.fanout} | {m:,} | {statistics.median(search):.2f} | "
+            f"{min(search):.2f}-{max(search):.2f} | "
             f"{statistics.median(steps):.1f} | {min(steps):.1f}-{max(steps):.1f} |",
             flush=True,
         )
+    if args.association_only:
+        return
 
     print("\n## Store memory against M and P (after the stretch, known association)\n")
     print(

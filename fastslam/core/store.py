@@ -48,7 +48,7 @@ class StoreLayout:
     so that a slot's path is bit fields of it."""
 
     leaf: int = 4  # a write copies whole leaves: small ones cost less (docs/ARCHITECTURE.md)
-    fanout: int = 64
+    fanout: int = 16  # a write copies a node per level too: a 64-byte node, one cache line
 
     def __post_init__(self) -> None:
         for name, lo in (("leaf", 1), ("fanout", 2)):
