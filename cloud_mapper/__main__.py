@@ -60,7 +60,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if viz is not None:
         viz.close()
     print(f"mapper stopped: {stats.robots} {stats.counters}")
-    return 0
+    return 1 if stats.counters.get("applier_errors") else 0
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -265,6 +265,20 @@ class Mapper:
                 self.counters.add("bad_records")
                 log.error("robot %s: record %d not applied: %s", work.robot, record.seq, exc)
                 new_state = state
+            except Exception:
+                # A bug here: going on would serve maps that skipped a record, and ending
+                # only this thread would leave a mapper that holds its token and never
+                # answers ("not ready"). Stop the mapper instead: its token goes, a
+                # supervisor restarts it or another instance takes its robots, and the
+                # tracker sends their records again (docs/ARCHITECTURE.md, "Crashes").
+                log.exception(
+                    "robot %s: record %d: the applier failed; the mapper stops",
+                    work.robot,
+                    record.seq,
+                )
+                self.counters.add("applier_errors")
+                self.stop.set()
+                return
             with self.cond:
                 if self.robots.get(work.robot) is work:
                     work.state, work.seq, work.applying = new_state, record.seq, None
