@@ -12,6 +12,8 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,6 +25,7 @@ from fastslam.core.angles import wrap_angle
 from fastslam.core.config import FilterConfig
 from fastslam.evaluation.outputs import read_map_json, read_tum
 from fastslam.evaluation.runner import run_filter
+from fastslam.net.transport import run_router
 from fastslam.sources.scenario import load_scenario
 from fastslam.sources.simulator import simulate
 from fastslam.sources.spacing import spacing_gates
@@ -35,6 +38,22 @@ def free_port(host: str = "127.0.0.1") -> int:
     with socket.socket() as s:
         s.bind((host, 0))
         return s.getsockname()[1]
+
+
+@contextmanager
+def router_in_process() -> Iterator[str]:
+    """A Zenoh router in this process (`fastslam.net.transport.run_router`) on a free
+    loopback port, for tests that run a service's loop in-process: its endpoint."""
+    listen = f"tcp/127.0.0.1:{free_port()}"
+    stop, ready = threading.Event(), threading.Event()
+    router = threading.Thread(target=run_router, args=(listen, None, stop, ready.set))
+    router.start()
+    try:
+        assert ready.wait(20.0), "the router did not start"
+        yield listen
+    finally:
+        stop.set()
+        router.join(10.0)
 
 
 def wait_until(predicate, timeout_s: float, what: str, interval_s: float = 0.02) -> None:

@@ -7,7 +7,6 @@ import threading
 
 import pytest
 
-from fastslam.apps.demo import free_port
 from fastslam.net import wire
 from fastslam.net.transport import (
     Counters,
@@ -15,9 +14,8 @@ from fastslam.net.transport import (
     answer_queries,
     open_client,
     payload_bytes,
-    run_router,
 )
-from tests.cloud_harness import wait_until
+from tests.cloud_harness import router_in_process, wait_until
 
 KEY = "fastslam/test/answer"
 
@@ -45,16 +43,8 @@ def reachable(session) -> bool:
 
 @pytest.fixture
 def endpoint():
-    listen = f"tcp/127.0.0.1:{free_port()}"
-    stop, ready = threading.Event(), threading.Event()
-    router = threading.Thread(target=run_router, args=(listen, None, stop, ready.set))
-    router.start()
-    try:
-        assert ready.wait(20.0), "the router did not start"
+    with router_in_process() as listen:
         yield listen
-    finally:
-        stop.set()
-        router.join(10.0)
 
 
 def test_a_handler_bug_is_refused_and_the_loop_goes_on(endpoint, caplog):

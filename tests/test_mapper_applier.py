@@ -9,15 +9,14 @@ import numpy as np
 import pytest
 
 import cloud_mapper.service as mapper_service
-from fastslam.apps.demo import free_port
 from fastslam.core.config import FilterConfig
 from fastslam.core.mapping import StepRecord
 from fastslam.net import keys, wire
 from fastslam.net.messages import record_fields
-from fastslam.net.transport import open_client, request_until, run_router
+from fastslam.net.transport import open_client, request_until
 from fastslam.sources.scenario import load_scenario
 from fastslam.sources.simulator import simulate
-from tests.cloud_harness import SCENARIO
+from tests.cloud_harness import SCENARIO, router_in_process
 
 ROBOT = "robot1"
 PARTICLES = 4
@@ -25,16 +24,8 @@ PARTICLES = 4
 
 @pytest.fixture
 def endpoint():
-    listen = f"tcp/127.0.0.1:{free_port()}"
-    stop, ready = threading.Event(), threading.Event()
-    router = threading.Thread(target=run_router, args=(listen, None, stop, ready.set))
-    router.start()
-    try:
-        assert ready.wait(20.0), "the router did not start"
+    with router_in_process() as listen:
         yield listen
-    finally:
-        stop.set()
-        router.join(10.0)
 
 
 def a_record() -> bytes:
