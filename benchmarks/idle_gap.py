@@ -1,0 +1,102 @@
+"""What a pause costs: one observation step's parts, timed after the process has been idle.
+
+    python -m benchmarks.idle_gap [--particles 100] [--gaps-ms 0 0.5 2 5 20] [--calls 300]
+
+A service runs its handler once per message, and between messages it waits. The filter
+(drawing first) runs onboard over the first 30 s of example_webmap; then the next frame with
+observations is timed, `--calls` times after each idle gap: the worker's handling of its job
+(decode and compute, as `particle_workers.service` does) and the onboard step of that frame.
+Each gap is spent either asleep (`time.sleep`, as a service waits on its inbox) or spinning
+on the clock (the CPU busy, nothing else touched). Medians, ms. The step_parts and bench_step
+loops time the calls back to back, at gap 0 (docs/benchmarks.md, "What a pause costs").
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from benchmarks.bench_step import SCENARIO
+from fastslam.core.config import FilterConfig
+from fastslam.core.filter import step
+from fastslam.core.mapping import map_slices
+from fastslam.core.state import initial_state
+from fastslam.net import wire
+from fastslam.net.messages import job_fields
+from fastslam.sources.scenario import load_scenario
+from fastslam.sources.simulator import simulate
+from particle_workers.service import compute
+
+WARMUP_FRAMES = 1200  # 30 s at 25 ms
+
+
+def after_gap(call, gap_s: float, spin: bool, calls: int) -> float:
+    """Median seconds of `call()` run `calls` times, each after `gap_s` asleep or spinning."""
+    for _ in range(20):
+        call()
+    times = []
+    for _ in range(calls):
+        if spin:
+            end = time.perf_counter() + gap_s
+            while time.perf_counter() < end:
+                pass
+        elif gap_s > 0:
+            time.sleep(gap_s)
+        began = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - began)
+    return float(np.median(times))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--particles", type=int, default=100)
+    parser.add_argument("--gaps-ms", type=float, nargs="+", default=[0, 0.5, 2, 5, 20])
+    parser.add_argument("--calls", type=int, default=300)
+    args = parser.parse_args()
+    rec = simulate(load_scenario(SCENARIO), 1, max_time_s=40.0)
+    cfg = FilterConfig(particles=args.particles, seed=1, order="draw_first")
+    state = initial_state(rec.robot, cfg)
+    for frame in rec.frames[:WARMUP_FRAMES]:
+        state, _ = step(state, frame, rec.robot, cfg)
+    i = WARMUP_FRAMES
+    while not len(rec.frames[i].z):  # the coast up to the next frame with observations
+        state, _ = step(state, rec.frames[i], rec.robot, cfg)
+        i += 1
+    frame = rec.frames[i]
+    slices = map_slices(state, state.poses, frame.z_ids, rec.robot.sensor, "known", 5.0)
+    controls, dt_s = state.coast.controls() if state.coast else (np.zeros((0, 2)), np.zeros(0))
+    moves = (np.vstack([controls, frame.control]), np.append(dt_s, frame.dt_s))
+    job = wire.encode(
+        "track_job",
+        job_fields(
+            "robot", frame.seq, 0, args.particles, rec.robot, cfg, state.poses,
+            state.pose_cov[:0], moves, frame.z, slices, 0,
+        ),
+    )  # fmt: skip
+    parts = {
+        "worker: decode + compute": lambda: compute(wire.decode(job, "track_job")),
+        "onboard step": lambda: step(state, frame, rec.robot, cfg),
+    }
+    print(
+        f"P = {args.particles}, one observation frame of example_webmap; medians of "
+        f"{args.calls} calls, ms"
+    )
+    print()
+    print("| part | idle as | " + " | ".join(f"gap {g:g} ms" for g in args.gaps_ms) + " |")
+    print("|---|---|" + "---:|" * len(args.gaps_ms))
+    for name, call in parts.items():
+        for spin in (False, True):
+            row = [after_gap(call, g / 1e3, spin, args.calls) * 1e3 for g in args.gaps_ms]
+            print(
+                f"| {name} | {'spinning' if spin else 'asleep'} | "
+                + " | ".join(f"{t:.3f}" for t in row)
+                + " |",
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main()
