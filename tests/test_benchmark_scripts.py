@@ -117,3 +117,18 @@ def test_deadline_counts_choose_the_largest_count_within_each_deadline():
         for chosen, col in zip(counts, (0, column), strict=True):
             within = [p for p, v in latency.items() if v[col] <= float(deadline)]
             assert chosen == (f"{max(within):,}" if within else "-"), (deadline, delay, out)
+
+
+def test_idle_gap_times_both_parts_after_each_gap():
+    out = run_benchmark(
+        "benchmarks.idle_gap", "--particles", "20", "--gaps-ms", "0", "1", "--calls", "5"
+    )
+    cells = [[c.strip() for c in line.strip("|").split("|")] for line in out.splitlines()]
+    rows = [r for r in cells if len(r) == 4 and r[1] in ("asleep", "spinning")]
+    assert [(r[0], r[1]) for r in rows] == [
+        ("worker: decode + compute", "asleep"),
+        ("worker: decode + compute", "spinning"),
+        ("onboard step", "asleep"),
+        ("onboard step", "spinning"),
+    ], out
+    assert all(float(v) > 0 for r in rows for v in r[2:])
