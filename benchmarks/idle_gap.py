@@ -3,12 +3,13 @@
     python -m benchmarks.idle_gap [--particles 100] [--gaps-ms 0 0.5 2 5 20] [--calls 300]
 
 A service runs its handler once per message, and between messages it waits. The filter
-(drawing first) runs onboard over the first 30 s of example_webmap; then the next frame with
-observations is timed, `--calls` times after each idle gap: the worker's handling of its job
-(decode and compute, as `particle_workers.service` does) and the onboard step of that frame.
-Each gap is spent either asleep (`time.sleep`, as a service waits on its inbox) or spinning
-on the clock (the CPU busy, nothing else touched). Medians, ms. The step_parts and bench_step
-loops time the calls back to back, at gap 0 (docs/benchmarks.md, "What a pause costs").
+(drawing first) runs onboard over the first 30 s of example_webmap, as in
+`benchmarks.step_parts`. Then the next frame with observations is timed, `--calls` times
+after each idle gap: the worker's handling of its job (decode and compute, as
+`particle_workers.service` does) and the onboard step of that frame. Each gap is spent
+either asleep (`time.sleep`, as a service waits on its inbox) or spinning on the clock (the
+CPU busy, nothing else touched). Medians, ms. The step_parts and bench_step loops time the
+calls back to back, at gap 0 (docs/benchmarks.md, "What a pause costs").
 """
 
 from __future__ import annotations
@@ -18,18 +19,12 @@ import time
 
 import numpy as np
 
-from benchmarks.bench_step import SCENARIO
-from fastslam.core.config import FilterConfig
+from benchmarks.step_parts import after_warmup
 from fastslam.core.filter import step
 from fastslam.core.mapping import map_slices
-from fastslam.core.state import initial_state
 from fastslam.net import wire
 from fastslam.net.messages import job_fields
-from fastslam.sources.scenario import load_scenario
-from fastslam.sources.simulator import simulate
 from particle_workers.service import compute
-
-WARMUP_FRAMES = 1200  # 30 s at 25 ms
 
 
 def after_gap(call, gap_s: float, spin: bool, calls: int) -> float:
@@ -56,17 +51,9 @@ def main() -> None:
     parser.add_argument("--gaps-ms", type=float, nargs="+", default=[0, 0.5, 2, 5, 20])
     parser.add_argument("--calls", type=int, default=300)
     args = parser.parse_args()
-    rec = simulate(load_scenario(SCENARIO), 1, max_time_s=40.0)
-    cfg = FilterConfig(particles=args.particles, seed=1, order="draw_first")
-    state = initial_state(rec.robot, cfg)
-    for frame in rec.frames[:WARMUP_FRAMES]:
-        state, _ = step(state, frame, rec.robot, cfg)
-    i = WARMUP_FRAMES
-    while not len(rec.frames[i].z):  # the coast up to the next frame with observations
-        state, _ = step(state, rec.frames[i], rec.robot, cfg)
-        i += 1
-    frame = rec.frames[i]
-    slices = map_slices(state, state.poses, frame.z_ids, rec.robot.sensor, "known", 5.0)
+    rec, cfg, state, frame = after_warmup(args.particles)
+    sensor, margin_m = rec.robot.sensor, cfg.candidate_margin_m
+    slices = map_slices(state, state.poses, frame.z_ids, sensor, cfg.association, margin_m)
     controls, dt_s = state.coast.controls() if state.coast else (np.zeros((0, 2)), np.zeros(0))
     moves = (np.vstack([controls, frame.control]), np.append(dt_s, frame.dt_s))
     job = wire.encode(

@@ -38,13 +38,19 @@ from fastslam.sources.simulator import simulate
 WARMUP_FRAMES = 1200  # 30 s at 25 ms
 
 
-def parts(particles: int, association: str, layout: StoreLayout) -> dict[str, float]:
+def after_warmup(particles: int, association: str = "known", layout: StoreLayout | None = None):
+    """The recording, the filter's configuration (drawing first), its state after the first
+    30 s of example_webmap, and the next frame with observations."""
     rec = simulate(load_scenario(SCENARIO), 1, max_time_s=40.0)
     cfg = FilterConfig(particles=particles, seed=1, order="draw_first", association=association)
     state = initial_state(rec.robot, cfg, layout=layout)
     for frame in rec.frames[:WARMUP_FRAMES]:
         state, _ = step(state, frame, rec.robot, cfg)
-    frame = next(f for f in rec.frames[WARMUP_FRAMES:] if len(f.z))
+    return rec, cfg, state, next(f for f in rec.frames[WARMUP_FRAMES:] if len(f.z))
+
+
+def parts(particles: int, association: str, layout: StoreLayout) -> dict[str, float]:
+    rec, cfg, state, frame = after_warmup(particles, association, layout)
     sensor = rec.robot.sensor
     motion = rec.robot.motion
     now = caught_up(state, motion)
