@@ -20,6 +20,7 @@ import time
 import numpy as np
 
 from benchmarks.step_parts import after_warmup
+from fastslam.core.coast import coast_moves
 from fastslam.core.filter import step
 from fastslam.core.mapping import map_slices
 from fastslam.net import wire
@@ -54,8 +55,7 @@ def main() -> None:
     rec, cfg, state, frame = after_warmup(args.particles)
     sensor, margin_m = rec.robot.sensor, cfg.candidate_margin_m
     slices = map_slices(state, state.poses, frame.z_ids, sensor, cfg.association, margin_m)
-    controls, dt_s = state.coast.controls() if state.coast else (np.zeros((0, 2)), np.zeros(0))
-    moves = (np.vstack([controls, frame.control]), np.append(dt_s, frame.dt_s))
+    moves = coast_moves(state.coast, frame.control, frame.dt_s)
     job = wire.encode(
         "track_job",
         job_fields(

@@ -37,6 +37,7 @@ import numpy as np
 from benchmarks.bench_step import time_calls
 from benchmarks.cloud_latency import read_latency
 from fastslam.apps import demo
+from fastslam.core.coast import coast_moves
 from fastslam.core.config import FilterConfig
 from fastslam.core.filter import caught_up, step
 from fastslam.core.mapping import map_slices
@@ -72,8 +73,7 @@ def shard_parts(particles: int, order: str, shards: list[int]) -> dict[int, dict
     poses, _ = predict(now.poses, now.pose_cov, frame.control, frame.dt_s, motion)
     # The job as the tracker sends it (known association): the poses as last drawn and the
     # frames since, which the worker predicts.
-    controls, dt_s = state.coast.controls() if state.coast else (np.zeros((0, 2)), np.zeros(0))
-    moves = (np.vstack([controls, frame.control]), np.append(dt_s, frame.dt_s))
+    moves = coast_moves(state.coast, frame.control, frame.dt_s)
     sensor = rec.robot.sensor
     slices = map_slices(state, poses, frame.z_ids, sensor, cfg.association, cfg.candidate_margin_m)
     out = {}

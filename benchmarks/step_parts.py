@@ -19,6 +19,7 @@ import numpy as np
 
 from benchmarks.bench_step import SCENARIO, time_calls
 from fastslam.apps.memory import keep_freed_memory
+from fastslam.core.coast import coast_moves
 from fastslam.core.config import FilterConfig
 from fastslam.core.estimate import pose_estimate
 from fastslam.core.filter import caught_up, step
@@ -58,8 +59,7 @@ def parts(particles: int, association: str, layout: StoreLayout) -> dict[str, fl
     # The job as the tracker sends it: known association, the poses as last drawn and the
     # frames since (the worker predicts); unknown, the poses it predicted for the mapper.
     if association == "known":
-        controls, dt_s = state.coast.controls() if state.coast else (np.zeros((0, 2)), np.zeros(0))
-        moves = (np.vstack([controls, frame.control]), np.append(dt_s, frame.dt_s))
+        moves = coast_moves(state.coast, frame.control, frame.dt_s)
         job_rows = (state.poses, state.pose_cov[:0], moves)
     else:
         job_rows = (poses, pose_cov, (np.zeros((0, 2)), np.zeros(0)))
