@@ -1,9 +1,12 @@
 """The mapper: owns each robot's per-particle maps, applies step records strictly in order,
 serves map slices to the tracker and the assembled map to anyone.
 
-Three threads share one lock: the *receiver* validates, orders and acknowledges records (so the
-tracker never waits for a landmark update), the *applier* applies them in sequence, and the
-*server* answers slice and map queries from the newest applied map. A slice request waits for
+Four threads share one lock: the *receiver* validates, orders and acknowledges records (so the
+tracker never waits for a landmark update), the *applier* applies them in sequence, the
+*server* answers the tracker's slice queries and the *map server* everyone's map queries, both
+from the newest applied map. (A map query may wait for a record the tracker has not sent yet;
+on the slice server's thread that wait would hold up the very slices the tracker needs to
+send it.) A slice request waits for
 the map after record `min_seq` (staleness 0: the record just before it) and maps the tracker's
 particles onto this map through the ancestry of the records received but not yet applied, so
 tracking may run on a map a few steps old (the paper's "previous sub-optimal map").
@@ -154,7 +157,8 @@ class Mapper:
         self.cond = threading.Condition()
         self.counters = Counters()
         self.writes = Inbox()
-        self.reads = Inbox()
+        self.reads = Inbox()  # slice queries
+        self.map_reads = Inbox()  # map queries
 
     # receiver thread
 
@@ -289,20 +293,26 @@ class Mapper:
     # server thread
 
     def serve(self) -> None:
-        handlers = {"slices": self._slices, "map": self._map}
-        answer_queries(self.reads, self.stop, handlers, log, self.counters)
+        answer_queries(self.reads, self.stop, {"slices": self._slices}, log, self.counters)
 
-    def _ready(self, robot: str, min_seq: int, received: int = -1) -> RobotMap:
+    # map server thread
+
+    def serve_maps(self) -> None:
+        answer_queries(self.map_reads, self.stop, {"map": self._map}, log, self.counters)
+
+    def _ready(
+        self, robot: str, min_seq: int, received: int = -1, wait_s: float = READY_TIMEOUT_S
+    ) -> RobotMap:
         """The robot's maps once the map after record `min_seq` is applied and every record
         up to `received` has arrived (so that the ancestry of those not yet applied is
-        complete)."""
+        complete); refused if that takes more than `wait_s`."""
 
         def ready() -> bool:
             rm = self.robots.get(robot)
             return rm is None or (rm.seq >= min_seq and rm.last_seq >= received)
 
         with self.cond:
-            waited = self.cond.wait_for(ready, timeout=READY_TIMEOUT_S)
+            waited = self.cond.wait_for(ready, timeout=wait_s)
             rm = self.robots.get(robot)
             if rm is None:  # never started here, or started before this mapper restarted
                 raise wire.WireError(f"{wire.NO_SESSION} {robot!r}")
@@ -337,7 +347,10 @@ class Mapper:
 
     def _map(self, query, key: str) -> bytes | None:
         """A page of the assembled map; with `near=x,y&radius=r` only the landmarks within r
-        of (x, y) (the robot's fallback asks for the map round it, not a whole city's)."""
+        of (x, y) (the robot's fallback asks for the map round it, not a whole city's); with
+        `min_seq=Q` the map after record Q or a later one, waited for at most `wait_s`
+        (default READY_TIMEOUT_S; a client that asks often asks for less, so that its queries
+        do not pile up here while the map is not there)."""
         robot = keys.robot_of(key)
         if self._other(robot):
             return None
@@ -346,17 +359,20 @@ class Mapper:
             start = int(params.get("start", 0))
             count = int(params.get("count", MAP_PAGE))
             min_seq = int(params.get("min_seq", -1))
+            wait_s = float(params.get("wait_s", READY_TIMEOUT_S))
             near = [float(v) for v in params["near"].split(",")] if "near" in params else None
             radius = float(params["radius"]) if "radius" in params else None
         except ValueError:
             raise wire.WireError(f"map parameters must be numbers: {params}") from None
         if start < 0 or not 0 < count <= MAP_PAGE:
             raise wire.WireError(f"map page start={start} count={count} out of range")
+        if not 0.0 <= wait_s <= READY_TIMEOUT_S:  # also NaN
+            raise wire.WireError(f"map wait_s={wait_s} not in [0, {READY_TIMEOUT_S}]")
         if (near is None) != (radius is None) or (
             near is not None and (len(near) != 2 or not np.isfinite([*near, radius]).all())
         ):
             raise wire.WireError("map parameters near=x,y and radius=r go together, finite")
-        rm = self._ready(robot, min_seq)
+        rm = self._ready(robot, min_seq, wait_s=wait_s)
         with self.cond:
             state, seq, cfg, assembled = rm.state, rm.seq, rm.cfg, rm.assembled
         if assembled is not None and assembled[0] == seq:
@@ -406,7 +422,7 @@ def run(
     mapper = Mapper(session, stop, apply_delay_s, viz, maps_dir, members)
     threads = [
         threading.Thread(target=fn, name=f"mapper-{fn.__name__}", daemon=True)
-        for fn in (mapper.receive, mapper.apply, mapper.serve)
+        for fn in (mapper.receive, mapper.apply, mapper.serve, mapper.serve_maps)
     ]
     held: list = []
     try:
@@ -415,7 +431,7 @@ def run(
             session.declare_queryable(keys.ALL_MAPPER_STARTS, mapper.writes.callback("start")),
             session.declare_queryable(keys.ALL_MAPPER_RECORDS, mapper.writes.callback("record")),
             session.declare_queryable(keys.ALL_MAPPER_SLICES, mapper.reads.callback("slices")),
-            session.declare_queryable(keys.ALL_MAPS, mapper.reads.callback("map")),
+            session.declare_queryable(keys.ALL_MAPS, mapper.map_reads.callback("map")),
             session.liveliness().declare_token(keys.service_token("mapper", service_id)),
         ]
         for t in threads:

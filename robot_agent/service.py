@@ -588,16 +588,16 @@ def _refresh_map(session, robot_id, fallback: Fallback, link: CloudLink, every_s
         if newest is None:
             continue
         x, y = float(newest.mean[0]), float(newest.mean[1])
-        landmarks = map_pages(
-            session, robot_id, f"near={x!r},{y!r}&radius={FALLBACK_MAP_RADIUS_M}", 2.0
-        )
-        if landmarks is not None:
-            fallback.set_map(landmarks)
+        got = map_pages(session, robot_id, f"near={x!r},{y!r}&radius={FALLBACK_MAP_RADIUS_M}", 2.0)
+        if got is not None:
+            fallback.set_map(got[1])
 
 
-def map_pages(session, robot_id: str, parameters: str, timeout_s: float) -> MapEstimate | None:
-    """Every page of one map query (one try each), or None if any is not answered or the map
-    changed between pages."""
+def map_pages(
+    session, robot_id: str, parameters: str, timeout_s: float
+) -> tuple[int, MapEstimate] | None:
+    """(the record the map is after, its landmarks): every page of one map query (one try
+    each), or None if any is not answered or the map changed between pages."""
     ids, means, covs = [], [], []
     start, total, seq = 0, None, None
     while total is None or start < total:
@@ -616,7 +616,7 @@ def map_pages(session, robot_id: str, parameters: str, timeout_s: float) -> MapE
         means.append(page["mean"])
         covs.append(page["cov"])
         start += page["ids"].shape[0]
-    return MapEstimate(
+    return seq, MapEstimate(
         np.concatenate(ids),
         np.concatenate(means).reshape(-1, 2),
         np.concatenate(covs).reshape(-1, 2, 2),

@@ -102,7 +102,7 @@ def run(
         frames = recording.frames
         seq_of = {ns_of(f.t_s): f.seq for f in frames}
         poses: dict[int, tuple] = {}
-        latest_map: list[MapEstimate] = []
+        latest_map: list[tuple[int, MapEstimate]] = []  # (stamp ns, map) of the newest
 
         def take(timeout: float) -> None:
             item = inbox.get(timeout)
@@ -150,18 +150,28 @@ def run(
             log.error("poses missing: %d of %d back", len(poses), len(frames))
             return None
         wall_s = time.perf_counter() - start
-        # The map the adapter publishes after the last frame (it publishes every map_every_s).
-        until = time.monotonic() + 10.0
-        latest_map.clear()
-        while not latest_map and time.monotonic() < until and not stop.is_set():
+        # The map that holds the last observations: stamped with their frame's time (the
+        # adapter publishes every map_every_s; the mapper applies records behind the poses).
+        observed = [f for f in frames if f.z.shape[0]]
+        if not observed:  # nothing seen, nothing mapped
+            latest_map[:] = [(0, MapEstimate.empty())]
+        last_ns = ns_of(observed[-1].t_s) if observed else 0
+
+        def final_map() -> bool:
+            return bool(latest_map) and latest_map[0][0] >= last_ns
+
+        until = time.monotonic() + timeout_s
+        while not final_map() and time.monotonic() < until and not stop.is_set():
             take(0.1)
+        if not final_map():
+            log.error("no map holds the observations of %d ns within %.0f s", last_ns, timeout_s)
+            return None
     finally:
         node.close()
         session.close()
     means = np.array([poses[f.seq][0] for f in frames])
     covs = np.array([poses[f.seq][1] for f in frames])
-    empty = MapEstimate(np.zeros(0, dtype=np.int64), np.zeros((0, 2)), np.zeros((0, 2, 2)))
-    lm = latest_map[0] if latest_map else empty
+    lm = latest_map[0][1]
     result = RunResult(
         recording,
         FilterConfig(association=association),

@@ -7,7 +7,8 @@ fastslam_msgs/msg/RangeBearingArray), turns them into frames in time order
 hello, frames, selective repeat and poses: robot_agent.service.CloudLink). Each pose that
 comes back is published as `NS/fastslam/pose` (geometry_msgs/msg/PoseWithCovarianceStamped,
 stamped with its frame's time); the map, every `map_every_s`, as `NS/fastslam/map`
-(visualization_msgs/msg/MarkerArray). Both are transient local with depth 1, so RViz started
+(visualization_msgs/msg/MarkerArray, stamped with the newest frame whose observations it
+holds, and never behind the poses published). Both are transient local with depth 1, so RViz started
 late still shows them.
 
 The robot's motion and sensor description (what the hello carries) is given, not read from
@@ -63,6 +64,7 @@ class Adapter:
         self.link = CloudLink(session, robot_id, self.frames, counters)
         self.inbox = Inbox()
         self.published = 0  # poses published up to (not including) this seq
+        self.observed_published = -1  # the newest frame with observations whose pose is out
         self.arrivals: deque[tuple[float, int]] = deque()  # (monotonic s, stamp ns) of inputs
         self.early_counted = 0  # of assembler.dropped_early
         self.pose_pub = node.publisher(POSE_TOPIC, POSE_WITH_COVARIANCE_STAMPED, LATCHED)
@@ -136,18 +138,26 @@ class Adapter:
             self.pose_pub.put(
                 pose_message(self.types, self.assembler.stamps_ns[seq], pr.mean, pr.cov)
             )
+            if self.frames[seq].z.shape[0]:
+                self.observed_published = seq
             self.published += 1
 
     def publish_maps(self, every_s: float, stop: threading.Event) -> None:
         """Every `every_s`, the mapper's map as markers (a thread of its own: a slow map query
-        must not hold frames up)."""
+        must not hold frames up). The map holds at least every observation whose pose is out
+        (the mapper applies records behind the poses), and it is stamped with the newest frame
+        whose observations it holds, so a robot knows which map goes with which pose."""
+        wait_s = max(every_s, 1.0)  # one query at a time, each waited for at most this
         while not stop.wait(every_s):
-            stamps = self.assembler.stamps_ns
-            if not stamps:
-                continue
-            t_ns = stamps[-1]
-            landmarks = map_pages(self.session, self.robot_id, "", timeout_s=max(every_s, 1.0))
-            if landmarks is not None:
+            got = map_pages(
+                self.session,
+                self.robot_id,
+                f"min_seq={self.observed_published}&wait_s={wait_s}",
+                timeout_s=wait_s + 1.0,  # the mapper's refusal, rather than no answer
+            )
+            if got is not None and got[0] >= 0:  # a map after some record: that frame's stamp
+                record, landmarks = got
+                t_ns = self.assembler.stamps_ns[record]
                 self.map_pub.put(map_message(self.types, t_ns, landmarks))
 
 

@@ -144,9 +144,16 @@ def attacked_run(tmp_path_factory):
                 "z_ids": np.array([1]),
             },
         )
+        # A map query that waits (for a record this run never reaches) holds up no slice query:
+        # the refusal of the slices comes while the map query is still waiting for its own.
+        waiting = session.get(f"fastslam/{ROBOT}/map?min_seq={10**9}&wait_s=3", timeout=10.0)
         details["slices for another particle count"] = refused(
             query(session, f"fastslam/{ROBOT}/mapper/slices", wrong_count)
         )
+        details["map still waiting then"] = waiting.try_recv() is None
+        details["the waiting map query"] = refused([r.ok.payload.to_bytes() for r in waiting])
+        for params in ("wait_s=nan", "wait_s=11", "wait_s=-1"):
+            details[f"map?{params}"] = refused(query(session, f"fastslam/{ROBOT}/map?{params}"))
         assert cloud.wait("robot", 120.0) == 0, cloud.tails()
         plain = {
             "pose": query(session, f"fastslam/{ROBOT}/pose"),
@@ -190,6 +197,10 @@ def test_bad_input_is_rejected_and_changes_nothing(attacked_run):
     for key, detail in details.items():
         assert detail, key
     assert "particle count does not match" in details["slices for another particle count"]
+    assert details["map still waiting then"] is True
+    assert "map after record 1000000000" in details["the waiting map query"]
+    for params in ("wait_s=nan", "wait_s=11", "wait_s=-1"):
+        assert "not in [0, 10.0]" in details[f"map?{params}"], params
     mapper = cloud.log("mapper")
     for key in ("mapper/start", "mapper/record", "mapper/slices", "map"):
         assert f"rejected message on fastslam/robot1/{key}" in mapper, key

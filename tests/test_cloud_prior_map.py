@@ -81,7 +81,7 @@ def test_the_mapper_refuses_a_map_it_lacks_or_that_differs(tmp_path):
         centre, radius = means[0], 25.0
         session = cloud.client()
         try:
-            near = map_pages(
+            map_seq, near = map_pages(
                 session, "robot1", f"near={centre[0]},{centre[1]}&radius={radius}", 5.0
             )
             refused = request(session, keys.map_("robot1"), b"", "map", 5.0, "near=1,2")
@@ -92,6 +92,7 @@ def test_the_mapper_refuses_a_map_it_lacks_or_that_differs(tmp_path):
         inside = np.hypot(*(means - centre).T) <= radius
         assert 0 < inside.sum() < len(ids)
         np.testing.assert_array_equal(near.ids, ids[inside])
+        assert 0 <= map_seq < 80  # the map after one of the run's records
         assert isinstance(refused, Refused) and "go together" in str(refused)
     finally:
         cloud.close()

@@ -319,8 +319,13 @@ def test_real_ros2_sees_the_adapter(cloud):
 
 def test_demo_ros2_equals_onboard(tmp_path):
     """`fastslam demo --ros2`: the whole path on this machine (router, mapper, tracker,
-    workers, adapter, replaying ROS 2 robot) gives the onboard run's poses and map."""
-    run_demo(tmp_path / "out", 10.0, PARTICLES, SEED, "--ros2", "--workers", 1)
+    workers, adapter, replaying ROS 2 robot) gives the onboard run's poses and map. The
+    mapper is slowed (0.3 s a record) so that it applies the last records well
+    after their poses are out: the map the robot keeps must still hold them (it is the one
+    stamped with the last observation frame's time, not whichever comes after the poses)."""
+    run_demo(
+        tmp_path / "out", 10.0, PARTICLES, SEED, "--ros2", "--workers", 1, "--mapper-delay-s", 0.3
+    )
     assert_same_run(tmp_path / "out", onboard(10.0, PARTICLES, SEED, "known"))
     metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert metrics["mode"] == "ros2" and metrics["steps"] == 400

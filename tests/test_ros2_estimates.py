@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fastslam.core.estimate import MapEstimate
-from fastslam.ros2.estimates import ellipse_axes, map_message, pose_message, pose_of
+from fastslam.ros2.estimates import ellipse_axes, map_message, map_of, pose_message, pose_of
 from fastslam.ros2.types import MARKER_ARRAY, POSE_WITH_COVARIANCE_STAMPED, RosTypes
 
 
@@ -59,3 +59,21 @@ def test_map_markers(types):
     assert markers[1].scale.x == pytest.approx(0.8) and markers[1].scale.y == pytest.approx(0.4)
     assert markers[2].scale.x == pytest.approx(2.0) and markers[2].scale.y == pytest.approx(2.0)
     assert all(m.header.frame_id == "map" for m in markers)
+
+
+def test_map_round_trip(types):
+    """The stamp (which frame's observations the map holds) and the landmarks come back."""
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(5, 2, 2))
+    landmarks = MapEstimate(
+        np.array([2, 3, 5, 7, 11]), rng.normal(size=(5, 2)) * 40.0, a @ a.transpose(0, 2, 1)
+    )
+    data = types.encode(map_message(types, 12_345_678_901, landmarks), MARKER_ARRAY)
+    t_ns, back = map_of(types.decode(data, MARKER_ARRAY))
+    assert t_ns == 12_345_678_901
+    np.testing.assert_array_equal(back.ids, landmarks.ids)
+    np.testing.assert_array_equal(back.means, landmarks.means)
+    np.testing.assert_allclose(back.covs, landmarks.covs, rtol=1e-9, atol=1e-12)
+    data = types.encode(map_message(types, 7, MapEstimate.empty()), MARKER_ARRAY)
+    t_ns, empty = map_of(types.decode(data, MARKER_ARRAY))
+    assert t_ns == 7 and empty.ids.shape == (0,) and empty.means.shape == (0, 2)

@@ -27,6 +27,10 @@ class MapEstimate:
     means: np.ndarray
     covs: np.ndarray
 
+    @staticmethod
+    def empty() -> MapEstimate:
+        return MapEstimate(np.zeros(0, dtype=np.int64), np.zeros((0, 2)), np.zeros((0, 2, 2)))
+
 
 def pose_estimate(
     poses: np.ndarray, pose_cov: np.ndarray | None, weights: np.ndarray, factor: bool = False

@@ -123,8 +123,9 @@ def map_message(types: RosTypes, t_ns: int, landmarks: MapEstimate, frame_id=MAP
     return t[MARKER_ARRAY](markers=markers)
 
 
-def map_of(msg) -> MapEstimate:
-    """The landmarks of a MarkerArray from `map_message` (covariances from the ellipses)."""
+def map_of(msg) -> tuple[int, MapEstimate]:
+    """(stamp ns, the landmarks) of a MarkerArray from `map_message` (covariances from the
+    ellipses; the stamp is the DELETEALL's that starts it, which every marker shares)."""
     ids, means, covs = [], [], []
     for m in msg.markers:
         if m.action != m.ADD:  # the DELETEALL that starts it
@@ -135,7 +136,7 @@ def map_of(msg) -> MapEstimate:
         ids.append(m.id)
         means.append([m.pose.position.x, m.pose.position.y])
         covs.append(rot @ np.diag([(m.scale.x / 4.0) ** 2, (m.scale.y / 4.0) ** 2]) @ rot.T)
-    return MapEstimate(
+    return stamp_ns(msg.markers[0].header.stamp), MapEstimate(
         np.array(ids, dtype=np.int64),
         np.array(means, dtype=np.float64).reshape(-1, 2),
         np.array(covs, dtype=np.float64).reshape(-1, 2, 2),
