@@ -214,7 +214,11 @@ class CloudLink:
         counters: Counters,
         net: NetLink | None = None,
         view: LiveView | None = None,
+        inbox: Inbox | None = None,
     ) -> None:
+        """`inbox`: the queue the poses arrive on (tag "pose"), when the caller waits on one
+        queue for its own inputs too and hands the poses to `arrive` (then it must not call
+        `drain`, which takes every item as a pose); a new one of the link's own if None."""
         self.robot_id = robot_id
         self.recording_frames = frames  # frame seq is its index: to send again from a seq
         self.view = view
@@ -223,7 +227,7 @@ class CloudLink:
         self._up: list[tuple[float, int, bytes]] = []
         self._down: list[tuple[float, int, object]] = []
         self._held = 0
-        self.inbox = Inbox()
+        self.inbox = Inbox() if inbox is None else inbox
         self.key = keys.pose(robot_id)
         self._sub = session.declare_subscriber(self.key, self.inbox.callback("pose"))
         self._pub = session.declare_publisher(
@@ -293,13 +297,14 @@ class CloudLink:
             wait = min(until, self._next_due()) - self.now()
             item = self.inbox.get(max(wait, 0.0))
             while item is not None:
-                self._arrive(item[1])
+                self.arrive(item[1])
                 item = self.inbox.get(0.0)
             self._pump()
             if len(self.poses) > before or self.now() >= until:
                 return
 
-    def _arrive(self, sample) -> None:
+    def arrive(self, sample) -> None:
+        """A pose sample from the cloud: taken in now, or when the emulated downlink says."""
         if self.net is None:
             self._take(sample)
             return

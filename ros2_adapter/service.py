@@ -51,6 +51,7 @@ INPUT_QOS = QoS(depth=10)
 LATCHED = QoS(transient_local=True, depth=1)
 POSE_TOPIC = "fastslam/pose"
 MAP_TOPIC = "fastslam/map"
+TIMERS_S = 0.01  # the longest the loop sleeps with nothing in: the hold and resend timers
 
 
 class Adapter:
@@ -61,8 +62,10 @@ class Adapter:
         self.counters = counters
         self.frames: list[Frame] = []
         self.assembler = FrameAssembler()
-        self.link = CloudLink(session, robot_id, self.frames, counters)
+        # One queue for the ROS inputs and the cloud's poses, so that whichever comes first
+        # wakes the adapter (two queues polled in turn cost up to a poll each way per frame).
         self.inbox = Inbox()
+        self.link = CloudLink(session, robot_id, self.frames, counters, inbox=self.inbox)
         self.published = 0  # poses published up to (not including) this seq
         self.observed_published = -1  # the newest frame with observations whose pose is out
         self.arrivals: deque[tuple[float, int]] = deque()  # (monotonic s, stamp ns) of inputs
@@ -213,12 +216,14 @@ def run(
         )
         mapper.start()
         while not stop.is_set():
-            item = adapter.inbox.get(0.001)  # short waits on both queues: ROS in, poses back
+            item = adapter.inbox.get(TIMERS_S)
             while item is not None:
-                adapter.take(item[0], item[1])
+                if item[0] == "pose":
+                    adapter.link.arrive(item[1])
+                else:
+                    adapter.take(item[0], item[1])
                 item = adapter.inbox.get(0.0)
             adapter.release_held(hold_s)
-            adapter.link.drain(0.001)
             adapter.publish_poses()
             resend_overdue(adapter.link, resend_s)
         mapper.join(timeout=5.0)

@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 
 def test_map_size_runs_in_both_association_modes():
@@ -132,3 +133,12 @@ def test_idle_gap_times_both_parts_after_each_gap():
         ("onboard step", "spinning"),
     ], out
     assert all(float(v) > 0 for r in rows for v in r[2:])
+
+
+def test_ros2_round_trip_times_both_robots_in_pairs():
+    out = run_benchmark("benchmarks.ros2_round_trip", "--max-time-s", "1", "--pairs", "1")
+    cells = [[c.strip() for c in line.strip("|").split("|")] for line in out.splitlines()]
+    rows = {r[0]: r[1:] for r in cells if len(r) == 3 and r[0] not in ("robot", "---")}
+    assert list(rows) == ["fastslam robot", "ROS 2 robot + adapter", "the adapter adds"], out
+    plain, ros, added = (float(rows[k][1]) for k in rows)
+    assert plain > 0 and ros > 0 and added == pytest.approx(ros - plain, abs=0.011), out
