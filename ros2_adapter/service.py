@@ -8,8 +8,8 @@ hello, frames, selective repeat and poses: robot_agent.service.CloudLink). Each 
 comes back is published as `NS/fastslam/pose` (geometry_msgs/msg/PoseWithCovarianceStamped,
 stamped with its frame's time); the map, every `map_every_s`, as `NS/fastslam/map`
 (visualization_msgs/msg/MarkerArray, stamped with the newest frame whose observations it
-holds, and never behind the poses published). Both are transient local with depth 1, so RViz started
-late still shows them.
+holds, and never behind the poses published). Both are transient local with depth 1, so RViz
+started late still shows them.
 
 The robot's motion and sensor description (what the hello carries) is given, not read from
 ROS: `fastslam ros2 --description FILE`, or the source options of `fastslam robot`.
@@ -150,7 +150,7 @@ class Adapter:
         must not hold frames up). The map holds at least every observation whose pose is out
         (the mapper applies records behind the poses), and it is stamped with the newest frame
         whose observations it holds, so a robot knows which map goes with which pose."""
-        wait_s = max(every_s, 1.0)  # one query at a time, each waited for at most this
+        wait_s = 1.0  # one query at a time, each waited for at most this (the next comes)
         while not stop.wait(every_s):
             got = map_pages(
                 self.session,
@@ -158,10 +158,12 @@ class Adapter:
                 f"min_seq={self.observed_published}&wait_s={wait_s}",
                 timeout_s=wait_s + 1.0,  # the mapper's refusal, rather than no answer
             )
-            if got is not None and got[0] >= 0:  # a map after some record: that frame's stamp
+            stamps = self.assembler.stamps_ns
+            # A map after one of this run's records: that frame's stamp (a map the mapper
+            # still has of another run, before this session's start reaches it, is not shown).
+            if got is not None and 0 <= got[0] < len(stamps):
                 record, landmarks = got
-                t_ns = self.assembler.stamps_ns[record]
-                self.map_pub.put(map_message(self.types, t_ns, landmarks))
+                self.map_pub.put(map_message(self.types, stamps[record], landmarks))
 
 
 def run(
