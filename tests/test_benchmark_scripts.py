@@ -95,6 +95,35 @@ def test_mrclam_clusters_runs_on_the_excerpt():
     assert "6 clusters of 15 landmarks" in out
 
 
+def test_the_identity_rule_maps_each_identity_once():
+    """The rule starts a landmark only for an identity not mapped before, so the map ends with
+    one landmark per identity seen, whatever the sightings were associated with (with pruning
+    off, none goes)."""
+    from benchmarks.mrclam_new_or_old import run_identity_rule
+    from fastslam.core.config import FilterConfig
+    from fastslam.core.frames import truncate
+    from fastslam.sources.mrclam import MRCLAM_ROBOT_MODEL, load_mrclam
+
+    recording = truncate(load_mrclam("tests/data/mrclam6_excerpt", 1, MRCLAM_ROBOT_MODEL), 60.0)
+    seen = {int(k) for f in recording.frames for k in f.z_ids if k >= 0}
+    cfg = FilterConfig(particles=20, seed=3, association="unknown", gate_new=50.0)
+    result = run_identity_rule(recording, cfg)
+    assert len(seen) >= 3
+    assert len(result.landmarks.means) == len(seen)
+    assert np.isfinite(result.poses).all()
+
+
+def test_mrclam_new_or_old_runs_on_the_excerpt():
+    out = run_benchmark(
+        "benchmarks.mrclam_new_or_old", "--seeds", "1", "--robots", "1",
+        "--dataset", "tests/data/mrclam6_excerpt", "--max-time-s", "60",
+    )  # fmt: skip
+    (row,) = table_rows(out, "1")
+    known, target = float(row[1]), float(row[2])
+    assert target == pytest.approx(max(1.5 * known, known + 0.3), abs=0.011)
+    assert float(row[3]) == float(row[4]) > 0  # one seed: its ATE is the mean
+
+
 def test_step_parts_splits_the_mappers_apply():
     out = run_benchmark("benchmarks.step_parts", "--particles", "50")
     cells = [[c.strip() for c in line.strip("|").split("|")] for line in out.splitlines()]
