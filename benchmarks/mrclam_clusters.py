@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import statistics
 from collections import Counter, defaultdict
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
@@ -98,34 +99,52 @@ def _median(values: list) -> str:
     return f"{statistics.median(values):.3f}" if values else "-"
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=3)
+def add_mrclam_arguments(parser: argparse.ArgumentParser, seeds: int) -> None:
+    """The options of the MRCLAM association benchmarks: filter seeds 0 to `--seeds` - 1,
+    robots, particles, unknown association's gates and pruning (Victoria Park's by default),
+    and the data."""
+    parser.add_argument("--seeds", type=int, default=seeds)
     parser.add_argument("--robots", type=int, nargs="+", default=[1, 2, 3, 4, 5])
     parser.add_argument("--particles", type=int, default=100)
-    parser.add_argument("--within-m", type=float, default=0.5)
     parser.add_argument("--gate-accept", type=float, default=9.21)
     parser.add_argument("--gate-new", type=float, default=50.0)
     parser.add_argument("--existence-miss", type=float, default=0.15)
     parser.add_argument("--max-time-s", type=float, default=None)
     parser.add_argument("--dataset", type=Path, default=None)
-    args = parser.parse_args()
-    directory = args.dataset or ROOT.parent / "shared" / "datasets" / "mrclam" / "MRCLAM_Dataset6"
-    unknown = {
+
+
+def unknown_settings(args: argparse.Namespace) -> dict:
+    """FilterConfig's unknown association settings from `add_mrclam_arguments`' options."""
+    return {
         "association": "unknown",
         "gate_accept": args.gate_accept,
         "gate_new": args.gate_new,
         "existence_miss": args.existence_miss,
     }
+
+
+def recordings(args: argparse.Namespace) -> Iterator[tuple[int, Recording]]:
+    """Each robot of `--robots` and its recording (cut at `--max-time-s`)."""
+    directory = args.dataset or ROOT.parent / "shared" / "datasets" / "mrclam" / "MRCLAM_Dataset6"
+    for robot in args.robots:
+        recording = load_mrclam(directory, robot, MRCLAM_ROBOT_MODEL)
+        if args.max_time_s is not None:
+            recording = truncate(recording, args.max_time_s)
+        yield robot, recording
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_mrclam_arguments(parser, seeds=3)
+    parser.add_argument("--within-m", type=float, default=0.5)
+    args = parser.parse_args()
+    unknown = unknown_settings(args)
     print(
         "| robot | known ATE m | cluster-known ATE m | unknown ATE m | unknown landmarks "
         "| same identity | same cluster | new after 60 s: pose error m | particle spread m |"
     )
     print("|---:|---:|---:|---:|---|---:|---:|---:|---:|")
-    for robot in args.robots:
-        recording = load_mrclam(directory, robot, MRCLAM_ROBOT_MODEL)
-        if args.max_time_s is not None:
-            recording = truncate(recording, args.max_time_s)
+    for robot, recording in recordings(args):
         ids = recording.truth_landmark_ids.tolist()
         labels = clusters(recording.truth_landmarks, args.within_m)
         cluster_of = {identity: ids[labels[k]] for k, identity in enumerate(ids)}

@@ -22,25 +22,22 @@ import argparse
 import statistics
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 
+from benchmarks.mrclam_clusters import add_mrclam_arguments, recordings, unknown_settings
 from fastslam.core.angles import wrap_angle
 from fastslam.core.association import Association, first_uses
 from fastslam.core.coast import catch_up, coast_moves
 from fastslam.core.config import FilterConfig, RobotModel
 from fastslam.core.estimate import state_map
 from fastslam.core.filter import StepInfo, step
-from fastslam.core.frames import Frame, Recording, truncate
+from fastslam.core.frames import Frame, Recording
 from fastslam.core.mapping import Candidates, apply_record, map_slices
 from fastslam.core.observation import observe
 from fastslam.core.state import ParticleState, initial_state
 from fastslam.core.tracking import conclude, weigh
 from fastslam.evaluation.runner import RunResult, evaluate, run_filter
-from fastslam.sources.mrclam import MRCLAM_ROBOT_MODEL, load_mrclam
-
-ROOT = Path(__file__).parents[1]
 
 
 def associate_by_identity(
@@ -158,37 +155,21 @@ def run_identity_rule(
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=5)
-    parser.add_argument("--robots", type=int, nargs="+", default=[1, 2, 3, 4, 5])
-    parser.add_argument("--particles", type=int, default=100)
-    parser.add_argument("--gate-accept", type=float, default=9.21)
-    parser.add_argument("--gate-new", type=float, default=50.0)
-    parser.add_argument("--existence-miss", type=float, default=0.15)
+    add_mrclam_arguments(parser, seeds=5)
     parser.add_argument(
         "--rule-gate",
         type=float,
         default=np.inf,
         help="NIS below which the rule takes a sighting of a mapped identity (default: any)",
     )
-    parser.add_argument("--max-time-s", type=float, default=None)
-    parser.add_argument("--dataset", type=Path, default=None)
     args = parser.parse_args()
-    directory = args.dataset or ROOT.parent / "shared" / "datasets" / "mrclam" / "MRCLAM_Dataset6"
-    unknown = {
-        "association": "unknown",
-        "gate_accept": args.gate_accept,
-        "gate_new": args.gate_new,
-        "existence_miss": args.existence_miss,
-    }
+    unknown = unknown_settings(args)
     print(
         "| robot | known ATE m | target m | identity decides new: ATE m | per seed "
         "| unknown ATE m | rule's landmarks |"
     )
     print("|---:|---:|---:|---:|---|---:|---|")
-    for robot in args.robots:
-        recording = load_mrclam(directory, robot, MRCLAM_ROBOT_MODEL)
-        if args.max_time_s is not None:
-            recording = truncate(recording, args.max_time_s)
+    for robot, recording in recordings(args):
         known, rule, ours, counts = [], [], [], []
         for seed in range(args.seeds):
             cfg = FilterConfig(particles=args.particles, seed=seed, association="known")
