@@ -145,8 +145,13 @@ def test_deadline_counts_choose_the_largest_count_within_each_deadline():
     for deadline, delay, *counts in choices:
         column = {"0": 1, "20": 2}[delay]  # onboard is column 0, then the delays
         for chosen, col in zip(counts, (0, column), strict=True):
-            within = [p for p, v in latency.items() if v[col] <= float(deadline)]
-            assert chosen == (f"{max(within):,}" if within else "-"), (deadline, delay, out)
+            # The table shows 0.1 ms: a latency shown within 0.05 ms of the deadline may be on
+            # either side of it, so either count is right there.
+            allowed = set()
+            for margin in (-0.05, 0.05):
+                within = [p for p, v in latency.items() if v[col] <= float(deadline) + margin]
+                allowed.add(f"{max(within):,}" if within else "-")
+            assert chosen in allowed, (deadline, delay, out)
 
 
 def test_idle_gap_times_both_parts_after_each_gap():
