@@ -20,23 +20,20 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 from dataclasses import replace
+from functools import partial
 
 import numpy as np
 
 from benchmarks.mrclam_clusters import add_mrclam_arguments, recordings, unknown_settings
-from fastslam.core.angles import wrap_angle
-from fastslam.core.association import Association, first_uses
+from fastslam.core.association import Association, associate_unknown, first_uses
 from fastslam.core.coast import catch_up, coast_moves
 from fastslam.core.config import FilterConfig, RobotModel
-from fastslam.core.estimate import state_map
 from fastslam.core.filter import StepInfo, step
 from fastslam.core.frames import Frame, Recording
 from fastslam.core.mapping import Candidates, apply_record, map_slices
-from fastslam.core.observation import observe
-from fastslam.core.state import ParticleState, initial_state
-from fastslam.core.tracking import conclude, weigh
+from fastslam.core.state import ParticleState
+from fastslam.core.tracking import conclude, gather_columns, weigh
 from fastslam.evaluation.runner import RunResult, evaluate, run_filter
 
 
@@ -52,57 +49,33 @@ def associate_by_identity(
     accept_nis: float = np.inf,
 ) -> tuple[Association, np.ndarray, np.ndarray]:
     """The rule: an observation whose identity is not in `mapped` (the identities seen before
-    this frame) is new in every particle; the others go to each particle's least-cost candidate
-    (NIS + log det S, S as in `associate_unknown`), taken at most once a frame, if its NIS is
-    below `accept_nis` (by default whatever it is; else the sighting is ignored). Every
-    particle sees the same identities and none prunes, so every particle holds the same
-    identities in the same slots. Returns the association and the associated landmarks'
-    mean `(P, Z, 2)` and cov `(P, Z, 2, 2)`; `mapped` gains the frame's new identities."""
-    p, nz, c = poses.shape[0], z.shape[0], cands.slots.shape[1]
-    sensor = robot.sensor
-    rows = np.arange(p)
+    this frame) is new in every particle. The others go through this project's association
+    (`associate_unknown`: the least-cost candidate, once a frame) with the accept gate at
+    `accept_nis` (by default none) and no new landmark: a sighting it does not associate is
+    ignored. Every particle sees the same identities and none prunes, so every particle holds
+    the same identities in the same slots. Returns the association and the associated
+    landmarks' mean `(P, Z, 2)` and cov `(P, Z, 2, 2)`; `mapped` gains the frame's new
+    identities."""
+    p, nz = poses.shape[0], z.shape[0]
+    used = first_uses(z_ids)
+    fresh = np.array([used[j] and int(z_ids[j]) not in mapped for j in range(nz)], bool)
+    old = used & ~fresh
+    mapped.update(int(k) for k in z_ids[fresh])
     cols = np.full((p, nz), -1, np.int64)
     slots = np.full((p, nz), -1, np.int64)
     associated = np.zeros((p, nz), bool)
-    new = np.zeros((p, nz), bool)
-    n_new = 0
-    if c:
-        z_hat, hv, hf = observe(poses[:, None, :], cands.mean)
-        spread = hv @ pose_cov[:, None] @ np.swapaxes(hv, -1, -2)
-        spread += hf @ cands.cov @ np.swapaxes(hf, -1, -2)
-        reach = sensor.max_range_m + cfg.candidate_margin_m
-        usable = (cands.slots >= 0) & (z_hat[..., 0] <= reach)
-    obs_covs = sensor.obs_covs(z)
-    for j in np.flatnonzero(first_uses(z_ids)):
-        if int(z_ids[j]) not in mapped:
-            mapped.add(int(z_ids[j]))
-            slots[:, j] = cands.count + n_new
-            new[:, j] = True
-            n_new += 1
-            continue
-        if c == 0:
-            continue
-        s = spread + obs_covs[j]
-        s = 0.5 * (s + np.swapaxes(s, -1, -2))
-        v = z[j] - z_hat
-        v[..., 1] = wrap_angle(v[..., 1])
-        nis = np.einsum("pci,pcij,pcj->pc", v, np.linalg.inv(s), v)
-        cost = np.where(usable, nis + np.linalg.slogdet(s)[1], np.inf)
-        best = cost.argmin(axis=1)
-        take = np.isfinite(cost[rows, best]) & (nis[rows, best] < accept_nis)
-        cols[take, j] = best[take]
-        slots[take, j] = cands.slots[rows[take], best[take]]
-        associated[take, j] = True
-        usable[rows[take], best[take]] = False  # one observation per landmark a frame
-    picked = np.clip(cols, 0, None)
-    held = (cols >= 0)[..., None]
-    mean = np.where(held, cands.mean[rows[:, None], picked], 0.0) if c else np.zeros((p, nz, 2))
-    cov = (
-        np.where(held[..., None], cands.cov[rows[:, None], picked], 0.0)
-        if c
-        else np.zeros((p, nz, 2, 2))
-    )
-    return Association(slots, associated, new), mean, cov
+    if old.any():
+        gates = replace(cfg, gate_accept=accept_nis, gate_new=np.inf)
+        known, known_cols = associate_unknown(
+            poses, pose_cov, z[old], cands.mean, cands.cov, cands.slots, cands.count,
+            robot.sensor, gates,
+        )  # fmt: skip
+        associated[:, old] = known.associated
+        slots[:, old] = np.where(known.associated, known.slots, -1)
+        cols[:, old] = np.where(known.associated, known_cols, -1)
+    new = np.broadcast_to(fresh, (p, nz)).copy()
+    slots[new] = (cands.count[:, None] + np.cumsum(fresh) - 1)[new]
+    return Association(slots, associated, new), *gather_columns(cands.mean, cands.cov, cols)
 
 
 def identity_step(
@@ -139,18 +112,8 @@ def run_identity_rule(
     """The rule over `recording` with unknown association's settings `cfg` (its gates set only
     the weight of an unassociated observation, p0), without pruning: the cited code has none."""
     cfg = replace(cfg, association="unknown", existence_miss=0.0)
-    state = initial_state(recording.robot, cfg)
-    mapped: set[int] = set()
-    n = len(recording.frames)
-    poses, covs = np.empty((n, 3)), np.empty((n, 3, 3))
-    start = time.perf_counter()
-    for i, frame in enumerate(recording.frames):
-        state, info = identity_step(state, frame, recording.robot, cfg, mapped, accept_nis)
-        poses[i], covs[i] = info.estimate.mean, info.estimate.cov
-    wall_s = time.perf_counter() - start
-    t_s = np.array([f.t_s for f in recording.frames])
-    landmarks = state_map(state, cfg.association)
-    return RunResult(recording, cfg, t_s, poses, covs, landmarks, 0, wall_s)
+    rule = partial(identity_step, mapped=set(), accept_nis=accept_nis)
+    return run_filter(recording, cfg, progress=False, step_fn=rule)
 
 
 def main() -> None:

@@ -37,7 +37,9 @@ def normalise_log_weights(log_w: np.ndarray) -> np.ndarray:
     return log_w - (top + np.log(np.sum(np.exp(log_w - top))))
 
 
-def _columns(mean: np.ndarray, cov: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def gather_columns(
+    mean: np.ndarray, cov: np.ndarray, cols: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """`(P, Z, 2)`, `(P, Z, 2, 2)`: column `cols[p, j]` of each particle's candidates `mean
     (P, C, 2)`, `cov (P, C, 2, 2)` (zeros where cols is -1)."""
     if mean.shape[1] == 0:
@@ -66,7 +68,7 @@ def associate(
         assoc, cols = associate_unknown(
             poses, pose_cov, z, slices.mean, slices.cov, slices.slots, slices.count, sensor, cfg
         )
-        return (assoc, *_columns(slices.mean, slices.cov, cols))
+        return (assoc, *gather_columns(slices.mean, slices.cov, cols))
     raise TypeError(f"unknown map slices {type(slices).__name__}")
 
 

@@ -48,10 +48,12 @@ def run_filter(
     progress: bool | None = None,
     viewer=None,
     prior: PriorMap | None = None,
+    step_fn=step,
 ) -> RunResult:
     """Run FastSLAM 2.0 over every frame of `recording`, from the map `prior` (or none);
     `viewer` (fastslam.apps.viz.Viewer), if given, is shown every frame (its time is not
-    counted in `wall_s`)."""
+    counted in `wall_s`). `step_fn` is the step (`fastslam.core.filter.step`; a benchmark
+    may pass a variant with the same signature)."""
     if progress is None:
         progress = sys.stderr.isatty()
     frames = recording.frames
@@ -68,7 +70,7 @@ def run_filter(
     for i, frame in enumerate(
         tqdm(frames, desc=recording.name, unit="frame", disable=not progress, mininterval=0.5)
     ):
-        state, info = step(state, frame, recording.robot, cfg)
+        state, info = step_fn(state, frame, recording.robot, cfg)
         poses[i] = info.estimate.mean
         covs[i] = info.estimate.cov
         resamples += info.ancestors is not None
