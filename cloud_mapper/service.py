@@ -25,9 +25,11 @@ from urllib.parse import parse_qs
 import numpy as np
 
 from cloud_mapper.priors import PriorMapRefused, PriorMaps
+from cloud_mapper.rows import remember, rows_reply
 from fastslam.apps.viz import log_map
 from fastslam.core.config import FilterConfig, RobotModel
 from fastslam.core.estimate import MapEstimate, state_map
+from fastslam.core.map_pack import BaseIndex
 from fastslam.core.mapping import (
     KnownSlices,
     MapSlices,
@@ -36,7 +38,7 @@ from fastslam.core.mapping import (
     candidates,
     known_slices,
 )
-from fastslam.core.state import ParticleState, initial_state
+from fastslam.core.state import ParticleState, PriorMap, initial_state
 from fastslam.core.warmup import warm_up
 from fastslam.net import keys, wire
 from fastslam.net.membership import Membership
@@ -72,6 +74,11 @@ class RobotMap:
     # instead of reading its landmarks again (`seen`, as onboard): a fifth of the record's
     # application at P = 100,000 (docs/benchmarks.md).
     served: tuple[int, int, KnownSlices] | None = None
+    # The maps after the newest records applied, (seq, state), for workers that fetch rows
+    # (cloud_mapper.rows); the prior map and its index in the store, which packs leave out.
+    history: deque[tuple[int, ParticleState]] = field(default_factory=deque)
+    prior: PriorMap | None = None
+    base: BaseIndex | None = None
 
     @property
     def last_seq(self) -> int:
@@ -197,8 +204,11 @@ class Mapper:
                 log.info("robot %s: maps kept, records up to %d", robot, rm.last_seq)
                 return wire.encode("started", {"robot": robot, "last_seq": rm.last_seq})
         state = initial_state(model, cfg, prior)
+        base = BaseIndex.of(state.landmarks) if prior is not None and prior.ids.size else None
+        rm = RobotMap(robot, model, cfg, state, session, prior=prior, base=base)
+        remember(rm, -1, state)
         with self.cond:
-            self.robots[robot] = RobotMap(robot, model, cfg, state, session)
+            self.robots[robot] = rm
             self.cond.notify_all()
         log.info(
             "robot %s: %d particles, %s association, %s",
@@ -286,6 +296,7 @@ class Mapper:
             with self.cond:
                 if self.robots.get(work.robot) is work:
                     work.state, work.seq, work.applying = new_state, record.seq, None
+                    remember(work, record.seq, new_state)
                 self.cond.notify_all()
             if self.viz is not None:  # the map is computed and logged on the logging thread
                 self.viz.put(_log_state_map, work.robot, record.seq, new_state, cfg.association)
@@ -293,7 +304,8 @@ class Mapper:
     # server thread
 
     def serve(self) -> None:
-        answer_queries(self.reads, self.stop, {"slices": self._slices}, log, self.counters)
+        handlers = {"slices": self._slices, "rows": self._rows}
+        answer_queries(self.reads, self.stop, handlers, log, self.counters)
 
     # map server thread
 
@@ -344,6 +356,19 @@ class Mapper:
             with self.cond:
                 rm.served = (msg["seq"], seq, slices)
         return reply
+
+    def _rows(self, query, key: str) -> bytes | None:
+        robot = keys.robot_of(key)
+        if self._other(robot):
+            return None
+        msg = wire.decode(payload_bytes(query), "rows_request")
+        if msg["robot"] != robot:
+            raise wire.WireError(f"rows_request.robot {msg['robot']!r} on the key of {robot!r}")
+        rm = self._ready(robot, msg["map_seq"])
+        with self.cond:
+            history = list(rm.history)
+        self.counters.add("rows_served", msg["rows"].shape[0])
+        return rows_reply(rm, history, msg)
 
     def _map(self, query, key: str) -> bytes | None:
         """A page of the assembled map; with `near=x,y&radius=r` only the landmarks within r
@@ -431,6 +456,7 @@ def run(
             session.declare_queryable(keys.ALL_MAPPER_STARTS, mapper.writes.callback("start")),
             session.declare_queryable(keys.ALL_MAPPER_RECORDS, mapper.writes.callback("record")),
             session.declare_queryable(keys.ALL_MAPPER_SLICES, mapper.reads.callback("slices")),
+            session.declare_queryable(keys.ALL_MAPPER_ROWS, mapper.reads.callback("rows")),
             session.declare_queryable(keys.ALL_MAPS, mapper.map_reads.callback("map")),
             session.liveliness().declare_token(keys.service_token("mapper", service_id)),
         ]

@@ -20,9 +20,11 @@ from fastslam.core.coast import catch_up, coast_moves
 from fastslam.core.frames import Frame
 from fastslam.core.mapping import StepRecord
 from fastslam.core.proposal import Proposal, Sample
+from fastslam.core.sharded import rows_of_record
+from fastslam.core.shards import worker_ranges
 from fastslam.core.tracking import conclude, conclude_drawn
 from fastslam.net import wire
-from fastslam.net.messages import job_fields
+from fastslam.net.messages import held_job_fields, job_fields
 from fastslam.net.transport import Counters
 
 
@@ -53,6 +55,9 @@ class Stepper:
         self.view = view
         self.journals = journals
         self.journal_s, self.journaled = 0.0, 0  # journal writes since the last load line
+        # Staleness 0: the workers keep their rows' maps (docs/ARCHITECTURE.md, "Maps held by
+        # the workers"); else they are sent slices of the mapper's older maps.
+        self.held = staleness == 0
 
     def process(self, tr: Track, frame: Frame, frame_data: bytes) -> None:
         start = time.perf_counter()
@@ -66,21 +71,30 @@ class Stepper:
             self._conclude(tr, frame, frame_data, pose, None)
             return
         controls, dt_s = coast_moves(tr.coast, frame.control, frame.dt_s)
-        if tr.cfg.association == "unknown":
-            # The mapper's range search needs the predicted poses: predicted here.
-            poses, pose_cov = catch_up(tr.poses, tr.pose_cov, controls, dt_s, tr.model.motion)
-            controls, dt_s = controls[:0], dt_s[:0]
-        else:  # the workers predict their own rows
+        if self.held:  # the workers keep the maps and predict their own rows
             poses, pose_cov = tr.poses, tr.pose_cov[:0] if tr.drawn else tr.pose_cov
-        k = self.staleness
-        min_seq = tr.record_seqs[-1 - k] if len(tr.record_seqs) > k else -1
-        asked = time.perf_counter()
-        got = self.mapper.slices(tr, frame, poses, min_seq)
-        if got is None:
-            return
-        map_wait_s = time.perf_counter() - asked
-        slices_msg, slices = got
-        results = self._track(tr, frame, poses, pose_cov, (controls, dt_s), slices_msg, slices)
+            map_seq, map_wait_s = tr.last_record, 0.0
+            shards = self._held_jobs(tr, frame, poses, pose_cov, (controls, dt_s))
+        else:
+            if tr.cfg.association == "unknown":
+                # The mapper's range search needs the predicted poses: predicted here.
+                poses, pose_cov = catch_up(tr.poses, tr.pose_cov, controls, dt_s, tr.model.motion)
+                controls, dt_s = controls[:0], dt_s[:0]
+            else:  # the workers predict their own rows
+                poses, pose_cov = tr.poses, tr.pose_cov[:0] if tr.drawn else tr.pose_cov
+            k = self.staleness
+            min_seq = tr.record_seqs[-1 - k] if len(tr.record_seqs) > k else -1
+            asked = time.perf_counter()
+            got = self.mapper.slices(tr, frame, poses, min_seq)
+            if got is None:
+                return
+            map_wait_s = time.perf_counter() - asked
+            slices_msg, slices = got
+            map_seq = slices_msg["map_seq"]
+            shards = self._slice_jobs(
+                tr, frame, poses, pose_cov, (controls, dt_s), slices_msg, slices
+            )
+        results = self._track(tr, frame, shards)
         if results is None:
             return
         tracked, assoc, shard_s = results
@@ -96,13 +110,13 @@ class Stepper:
         record = done.record
         prev = tr.last_record
         tr.take_record(record)
-        tr.note_record(frame.seq, k)
+        tr.note_record(frame.seq, self.staleness)
         pose = self._pose(
             tr,
             frame,
             done.estimate.mean,
             done.estimate.cov,
-            slices_msg["map_seq"],
+            map_seq,
             record.ancestors is not None,
             start,
             workers_s,
@@ -137,7 +151,7 @@ class Stepper:
             # microseconds at P = 10,000, on the robot's round trip when done here).
             self.mapper.records.put((tr.robot, frame.seq, record))
 
-    def _track(self, tr, frame, poses, pose_cov, moves, slices_msg, slices):
+    def _slice_jobs(self, tr, frame, poses, pose_cov, moves, slices_msg, slices) -> list[Shard]:
         shards = []
         for lo, hi in shard_bounds(tr.cfg.particles, max(1, len(self.pool.live()))):
             fields = job_fields(
@@ -145,6 +159,26 @@ class Stepper:
                 slices, slices_msg["map_seq"],
             )  # fmt: skip
             shards.append(Shard(lo, hi, wire.encode("track_job", fields)))
+        return shards
+
+    def _held_jobs(self, tr, frame, poses, pose_cov, moves) -> list[Shard]:
+        """One job a live worker, each for a block of logical shards (so that a worker keeps
+        the same rows from frame to frame), with the rows of the newest record it brings its
+        maps up to."""
+        shards = []
+        workers = max(1, len(self.pool.live()))
+        for lo, hi in worker_ranges(tr.cfg.particles, tr.cfg.shards, workers):
+            record = None
+            if tr.record is not None:
+                record = (tr.record_base, *rows_of_record(tr.record, lo, hi))
+            fields = held_job_fields(
+                tr.robot, tr.epoch, frame.seq, lo, hi, tr.model, tr.cfg, tr.prior, poses,
+                pose_cov, moves, frame, tr.last_record, record,
+            )  # fmt: skip
+            shards.append(Shard(lo, hi, wire.encode("held_job", fields)))
+        return shards
+
+    def _track(self, tr, frame, shards: list[Shard]):
         done = run_shards(
             self.session,
             self.pool,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import uuid
 from collections import OrderedDict, deque
 from dataclasses import dataclass, field
 
@@ -28,7 +29,9 @@ class Track:
     all zero), normalised log-weights `(P,)`, and the frames without observations since
     (`coast`, as `fastslam.core.filter.step` keeps them: the poses have not moved through
     them); `prior`: the session's prior map (file name, SHA-256; "" for none);
-    `record_seqs`: the newest K + 1 records (staleness K)."""
+    `record_seqs`: the newest K + 1 records (staleness K); `record`: the newest record and
+    `record_base` the one before it (-1: none), which the workers that keep the maps bring
+    theirs up to; `epoch`: names the session for them (their maps of another are no use)."""
 
     robot: str
     model: RobotModel
@@ -43,6 +46,9 @@ class Track:
     record_seqs: deque[int] = field(default_factory=deque)
     recent_poses: OrderedDict[int, bytes] = field(default_factory=OrderedDict)
     early: dict[int, tuple] = field(default_factory=dict)  # seq: (Frame, its bytes)
+    record: StepRecord | None = None
+    record_base: int = -1
+    epoch: str = field(default_factory=lambda: uuid.uuid4().hex)
     # The normalised weights of `log_w`, and the array they were computed from: the frames
     # between two records (7 in 8 in the example world) share them.
     _weights: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
@@ -80,6 +86,7 @@ class Track:
     def take_record(self, record: StepRecord) -> None:
         """The particle set after a frame with observations: the record's draws (copies of
         its ancestors when it resamples after the draw, as the mapper does)."""
+        self.record, self.record_base = record, self.last_record
         self.poses, self.log_w = record.poses, record.log_w
         if record.resample_after and record.ancestors is not None:
             p = record.ancestors.shape[0]

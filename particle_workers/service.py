@@ -21,13 +21,23 @@ import numpy as np
 
 from fastslam.core.coast import COAST_FRAMES, catch_up
 from fastslam.core.config import FilterConfig
+from fastslam.core.mapping import map_slices
+from fastslam.core.state import ParticleState
 from fastslam.core.tracking import sample_particles, track_particles
 from fastslam.core.warmup import warm_up
-from fastslam.net import keys, wire
-from fastslam.net.messages import check_rows, result_fields, slices_from
+from fastslam.net import keys, transport, wire
+from fastslam.net.messages import (
+    check_rows,
+    held_record_from,
+    map_rows_from,
+    result_fields,
+    slices_from,
+)
 from fastslam.net.transport import Counters, Inbox, answer_queries, open_service, payload_bytes
+from particle_workers.held import HeldCounts, HeldMaps
 
 log = logging.getLogger("particle_workers")
+FETCH_TIMEOUT_S = 10.0  # a fetch waits for the mapper to apply the record it names
 
 
 @dataclass
@@ -35,36 +45,42 @@ class WorkerStats:
     worker_id: str
     jobs: int
     counters: dict[str, int]
+    held: HeldCounts
 
 
-def compute(job: wire.Message) -> bytes:
-    """The reply to one decoded track_job (raises WireError on inconsistent content)."""
-    start = time.perf_counter()
+def _filter_config(job: wire.Message, **more) -> FilterConfig:
+    try:
+        return FilterConfig(
+            association=job["association"],
+            gate_accept=job["gate_accept"],
+            gate_new=max(job["gate_new"], job["gate_accept"]),
+            candidate_margin_m=job["candidate_margin_m"],
+            order=job["order"],
+            seed=job["seed"],
+            unmatched_nis=wire.filter_arg("unmatched_nis", job["unmatched_nis"]),
+            **more,
+        )
+    except ValueError as exc:
+        raise wire.WireError(f"{job.kind}: {exc}") from None
+
+
+def _predicted(job: wire.Message, motion) -> tuple[np.ndarray, np.ndarray]:
+    """The job's rows predicted through its frames without observations and its own
+    (fastslam.core.coast), after the checks of their shapes."""
     poses, pose_cov = job["poses"], job["pose_cov"]
     rows = poses.shape[0]
     check_rows(job, rows)
     if pose_cov.shape[0] not in (0, rows):
-        raise wire.WireError(f"track_job: pose_cov has {pose_cov.shape[0]} rows, poses {rows}")
+        raise wire.WireError(f"{job.kind}: pose_cov has {pose_cov.shape[0]} rows, poses {rows}")
     controls, dt_s = job["controls"], job["dt_s"]
     if controls.shape[0] > COAST_FRAMES + 1 or (dt_s < 0).any():
-        raise wire.WireError(f"track_job: {controls.shape[0]} frames to predict, or dt_s < 0")
-    slices = slices_from(job["slices"])
-    if (job["association"] == "known") != (job["slices"].kind == "known_slices"):
-        raise wire.WireError("track_job: slices do not match the association mode")
-    sensor, motion = wire.sensor_from(job), wire.motion_from(job)
-    cfg = FilterConfig(
-        association=job["association"],
-        gate_accept=job["gate_accept"],
-        gate_new=max(job["gate_new"], job["gate_accept"]),
-        candidate_margin_m=job["candidate_margin_m"],
-        order=job["order"],
-        seed=job["seed"],
-        unmatched_nis=wire.filter_arg("unmatched_nis", job["unmatched_nis"]),
-    )
-    # The frames without observations since the poses, and this job's (fastslam.core.coast).
-    poses, pose_cov = catch_up(
+        raise wire.WireError(f"{job.kind}: {controls.shape[0]} frames to predict, or dt_s < 0")
+    return catch_up(
         poses, pose_cov if pose_cov.shape[0] else np.zeros((rows, 3, 3)), controls, dt_s, motion
     )
+
+
+def _track(job, start, poses, pose_cov, slices, sensor, cfg) -> bytes:
     if cfg.order == "draw_first":
         tracked, assoc = sample_particles(
             poses, pose_cov, job["z"], slices, sensor, cfg, np.arange(job["lo"], job["hi"]),
@@ -75,6 +91,68 @@ def compute(job: wire.Message) -> bytes:
     fields = result_fields(job["robot"], job["seq"], job["lo"], tracked, assoc)
     fields["compute_s"] = time.perf_counter() - start
     return wire.encode("track_result", fields)
+
+
+def compute(job: wire.Message) -> bytes:
+    """The reply to one decoded track_job (raises WireError on inconsistent content)."""
+    start = time.perf_counter()
+    sensor, motion = wire.sensor_from(job), wire.motion_from(job)
+    cfg = _filter_config(job)
+    poses, pose_cov = _predicted(job, motion)
+    slices = slices_from(job["slices"])
+    if (job["association"] == "known") != (job["slices"].kind == "known_slices"):
+        raise wire.WireError("track_job: slices do not match the association mode")
+    return _track(job, start, poses, pose_cov, slices, sensor, cfg)
+
+
+def compute_held(job: wire.Message, held: HeldMaps) -> bytes:
+    """The reply to one decoded held_job, on the rows' maps that `held` keeps (brought up to
+    the job's record, or fetched); raises WireError on inconsistent content."""
+    start = time.perf_counter()
+    sensor, motion = wire.sensor_from(job), wire.motion_from(job)
+    cfg = _filter_config(
+        job,
+        particles=job["particles"],
+        existence_hit=job["existence_hit"],
+        existence_miss=job["existence_miss"],
+    )
+    if job["hi"] > job["particles"]:
+        raise wire.WireError("held_job: rows beyond the particles")
+    poses, pose_cov = _predicted(job, motion)
+    part = held_record_from(job)
+    try:
+        maps = held.maps(
+            job["robot"], job["epoch"], job["lo"], job["hi"], job["map_seq"], job["base_seq"],
+            part, bool(job["prior_map"]), sensor, cfg,
+        )  # fmt: skip
+    except ValueError as exc:  # WireError included: the record does not fit, or no maps
+        raise wire.WireError(f"held_job: {exc}") from None
+    mine = ParticleState(poses, pose_cov, np.zeros(poses.shape[0]), maps.landmarks, maps.ids)
+    slices = map_slices(mine, poses, job["z_ids"], sensor, cfg.association, cfg.candidate_margin_m)
+    return _track(job, start, poses, pose_cov, slices, sensor, cfg)
+
+
+def fetcher(session, timeout_s: float = FETCH_TIMEOUT_S):
+    """`HeldMaps`' fetch over Zenoh: the mapper's rows (WireError if it does not answer)."""
+
+    def fetch(robot: str, map_seq: int, rows: np.ndarray, with_prior: bool):
+        request = wire.encode(
+            "rows_request",
+            {"robot": robot, "map_seq": map_seq, "rows": rows, "with_prior": with_prior},
+        )
+        try:
+            msg = transport.request(
+                session, keys.mapper_rows(robot), request, "map_rows", timeout_s
+            )
+        except transport.Refused as exc:
+            raise wire.WireError(f"the mapper refused rows: {exc.detail}") from None
+        if msg is None:
+            raise wire.WireError(f"no answer from the mapper for the maps after {map_seq}")
+        if msg["map_seq"] != map_seq or msg["root"].shape[0] != rows.shape[0]:
+            raise wire.WireError("the mapper answered for other rows")
+        return map_rows_from(msg)
+
+    return fetch
 
 
 def run(
@@ -94,23 +172,26 @@ def run(
     session = open_service(connect, config_file, direct)
     jobs = [0]
 
+    held = HeldMaps(fetcher(session))
+
     def serve(query, key: str) -> bytes:
-        answer = compute(wire.decode(payload_bytes(query), "track_job"))
+        job = wire.decode(payload_bytes(query), ("track_job", "held_job"))
+        answer = compute(job) if job.kind == "track_job" else compute_held(job, held)
         jobs[0] += 1
         return answer
 
-    held: list = []
+    declared: list = []
     try:
         key = keys.worker_job(worker_id)
         # Declared entities live as long as their Python objects: hold them.
-        held += [
+        declared += [
             session.declare_queryable(key, inbox.callback("job")),
             session.liveliness().declare_token(keys.worker_token(worker_id)),
         ]
         log.info("worker %s serving %s", worker_id, key)
         answer_queries(inbox, stop, {"job": serve}, log, counters)
     finally:
-        held.clear()
+        declared.clear()
         session.close()
-    log.info("worker %s stopped after %d jobs", worker_id, jobs[0])
-    return WorkerStats(worker_id, jobs[0], counters.snapshot())
+    log.info("worker %s stopped after %d jobs; maps held: %s", worker_id, jobs[0], held.counts)
+    return WorkerStats(worker_id, jobs[0], counters.snapshot(), held.counts)

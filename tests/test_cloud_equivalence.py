@@ -3,6 +3,7 @@ reproduces `fastslam run` exactly, whatever the number of workers, in both assoc
 modes and both step orders."""
 
 import json
+import re
 
 import pytest
 
@@ -42,15 +43,21 @@ def test_demo_equals_onboard(tmp_path, workers, association, order):
     lines = (out / "latency.csv").read_text().splitlines()
     assert lines[0].startswith("seq,t_s,observations,sent_s,received_s,latency_s,compute_s")
     assert len(lines) == len(result.t_s) + 1
-    # With known association the mapper applied every record with the slices it had served
-    # for its frame (from the same map), not reading the landmarks again: the maps above
-    # are equal all the same.
+    # The workers kept their rows' maps: after the first job each brought them up to every
+    # record itself (advanced), none fetched whole rows again, and the mapper applied every
+    # record off the step (reading the landmarks again, as it has no slices of its own).
     mapper_log = (out / "logs" / "mapper.log").read_text()
-    if association == "known":
-        assert "'records_with_served_slices'" in mapper_log, mapper_log[-2000:]
-        assert "'records_read_again'" not in mapper_log, mapper_log[-2000:]
-    else:
-        assert "'records_with_served_slices'" not in mapper_log, mapper_log[-2000:]
+    assert "'records_read_again'" in mapper_log, mapper_log[-2000:]
+    for i in range(workers):
+        log = (out / "logs" / f"worker{i}.log").read_text()
+        held = re.search(
+            r"HeldCounts\(whole=(\d+), whole_rows=\d+, parents=(\d+), "
+            r"parent_rows=\d+, advanced=(\d+)",
+            log,
+        )
+        assert held is not None, log[-2000:]
+        whole, parents, advanced = (int(g) for g in held.groups())
+        assert whole == 1 and advanced > 0, log[-2000:]
     # Every worker served shards.
     for i in range(workers):
         log = (out / "logs" / f"worker{i}.log").read_text()

@@ -18,7 +18,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from fastslam.core.coast import Coast, catch_up, coast_moves, next_coast
-from fastslam.core.config import FilterConfig, RobotModel
+from fastslam.core.config import FilterConfig, RobotModel, SensorConfig
 from fastslam.core.frames import Frame
 from fastslam.core.identities import IdTable
 from fastslam.core.map_pack import BaseIndex, pack_maps, stack_maps, unpack_maps
@@ -134,6 +134,68 @@ def update_shards(
         after = apply_record(mine, rows, robot.sensor, cfg)
         out.append(replace(shard, landmarks=after.landmarks))
     return tuple(out)
+
+
+def foreign_parents(ancestors: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    """The distinct parents, sorted, outside rows `[lo, hi)` of those rows' `ancestors (n,)`."""
+    outside = ancestors[(ancestors < lo) | (ancestors >= hi)]
+    return np.unique(outside).astype(np.int64)
+
+
+def rows_of_record(record: StepRecord, lo: int, hi: int) -> tuple[np.ndarray, StepRecord]:
+    """What the holder of rows `[lo, hi)`'s maps needs of `record (P rows)`: the global rows
+    it keeps of it (`[lo, hi)`, then, drawing first, the parents from other rows, whose maps
+    are updated before they are copied) and the record of those rows, with the global
+    ancestors `(hi - lo,)` of `[lo, hi)` (or None)."""
+    anc = None if record.ancestors is None else record.ancestors[lo:hi]
+    rows = np.arange(lo, hi, dtype=np.int64)
+    if anc is not None and record.resample_after:
+        rows = np.concatenate([rows, foreign_parents(anc, lo, hi)])
+    part = replace(
+        record, ancestors=anc, poses=record.poses[rows], log_w=record.log_w[rows],
+        slots=record.slots[rows], associated=record.associated[rows], new=record.new[rows],
+    )  # fmt: skip
+    return rows, part
+
+
+def advance_rows(
+    maps: Landmarks,
+    ids: IdTable | None,
+    lo: int,
+    hi: int,
+    part: StepRecord,
+    foreign: Landmarks | None,
+    sensor: SensorConfig,
+    cfg: FilterConfig,
+) -> ParticleState:
+    """Rows `[lo, hi)`'s maps (and identities) after a record, from `maps` (their `hi - lo`
+    maps after the record before it) and `part` (`rows_of_record`'s record of those rows):
+    copies of parents from other rows take their maps from `foreign` (the maps of
+    `foreign_parents(part.ancestors, lo, hi)` after the record before, in the store of `maps`;
+    None if there are none). Elementwise over rows, as `follow_ancestry` and `update_shards`
+    are, so it equals the one-store step's maps of those rows bit for bit. The state's poses
+    and weights are the record's, not the set's after resampling."""
+    n = hi - lo
+    anc = part.ancestors
+    parents = foreign_parents(anc, lo, hi) if anc is not None else np.zeros(0, dtype=np.int64)
+    if parents.size:
+        if foreign is None or foreign.particles != parents.size:
+            raise ValueError(f"{parents.size} parents from other rows, not their maps")
+        maps = stack_maps([maps, foreign])
+    plain = replace(part, ancestors=None, resample_after=False)
+    if anc is not None:
+        inside = (anc >= lo) & (anc < hi)
+        local = np.where(inside, anc - lo, n + np.searchsorted(parents, anc))
+    if anc is not None and not part.resample_after:
+        maps = maps.select(local)
+    rows = part.poses.shape[0]
+    if maps.particles != rows:
+        raise ValueError(f"record rows ({rows}) do not match the maps ({maps.particles})")
+    state = ParticleState(part.poses, np.zeros((rows, 3, 3)), part.log_w, maps, ids)
+    state = apply_record(state, plain, sensor, cfg)
+    if anc is not None and part.resample_after:
+        state = state.select(local)
+    return state
 
 
 def sharded_step(

@@ -18,6 +18,8 @@ particles local for the same reason).
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 
@@ -68,3 +70,13 @@ def moved_children(ancestors: np.ndarray, bounds: np.ndarray) -> int:
     """How many rows of `ancestors (P,)` hold a copy of a particle from another shard."""
     rows = np.arange(ancestors.shape[0])
     return int(np.count_nonzero(shard_of(ancestors, bounds) != shard_of(rows, bounds)))
+
+
+def worker_ranges(particles: int, shards: int, workers: int) -> list[tuple[int, int]]:
+    """The rows of each of `workers` workers: worker k serves logical shards
+    `[k L // W, (k + 1) L // W)`, contiguous rows; workers left without rows (W > L, or
+    empty shards) get none and are not listed."""
+    bounds = shard_bounds(particles, shards)
+    w = max(1, min(workers, shards))
+    cuts = [int(bounds[k * shards // w]) for k in range(w + 1)]
+    return [(lo, hi) for lo, hi in itertools.pairwise(cuts) if hi > lo]

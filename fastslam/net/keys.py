@@ -70,6 +70,11 @@ def mapper_slices(robot: str) -> str:
     return f"{ROOT}/{check_name(robot)}/mapper/slices"
 
 
+def mapper_rows(robot: str) -> str:
+    """Queryable (mapper): a worker asks for particles' maps after a record (a pack)."""
+    return f"{ROOT}/{check_name(robot)}/mapper/rows"
+
+
 def worker_token(worker: str) -> str:
     """Liveliness token of a particle worker."""
     return f"{ROOT}/workers/{check_name(worker, 'worker id')}"
@@ -93,6 +98,7 @@ ALL_MAPS = f"{ROOT}/*/map"
 ALL_MAPPER_STARTS = f"{ROOT}/*/mapper/start"
 ALL_MAPPER_RECORDS = f"{ROOT}/*/mapper/record"
 ALL_MAPPER_SLICES = f"{ROOT}/*/mapper/slices"
+ALL_MAPPER_ROWS = f"{ROOT}/*/mapper/rows"
 ALL_WORKERS = f"{ROOT}/workers/*"
 
 

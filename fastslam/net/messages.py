@@ -8,9 +8,13 @@ import numpy as np
 from fastslam.core.association import Association
 from fastslam.core.config import FilterConfig, RobotModel
 from fastslam.core.frames import Frame
+from fastslam.core.map_pack import MapPack
 from fastslam.core.mapping import Candidates, KnownSlices, MapSlices, StepRecord
 from fastslam.core.proposal import Proposal, Sample
+from fastslam.core.state import PriorMap
+from fastslam.core.store import StoreLayout
 from fastslam.net.wire import (
+    HELD_FILTER_FIELDS,
     JOB_FILTER_FIELDS,
     Message,
     WireError,
@@ -192,3 +196,158 @@ def record_from(msg: Message) -> StepRecord:
         msg["new"],
         msg["resample_after"],
     )
+
+
+def held_job_fields(
+    robot: str,
+    epoch: str,
+    seq: int,
+    lo: int,
+    hi: int,
+    model: RobotModel,
+    cfg: FilterConfig,
+    prior: tuple[str, str],
+    poses: np.ndarray,
+    pose_cov: np.ndarray,
+    moves: tuple[np.ndarray, np.ndarray],
+    frame: Frame,
+    map_seq: int,
+    record: tuple[int, np.ndarray, StepRecord] | None,
+) -> dict:
+    """The held_job for rows lo..hi of the set (as `job_fields`, less the slices): tracked on
+    the maps after record `map_seq`; `record`: (the record before it, the rows and the record
+    of them that bring the maps there, `fastslam.core.sharded.rows_of_record`), or None."""
+    controls, dt_s = moves
+    if record is None:
+        base_seq, z, rows = -2, np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
+        part = StepRecord(
+            map_seq, z, rows, None, np.zeros((0, 3)), np.zeros(0), np.zeros((0, 0), np.int64),
+            np.zeros((0, 0), bool), np.zeros((0, 0), bool),
+        )  # fmt: skip
+    else:
+        base_seq, rows, part = record
+    return {
+        "robot": robot,
+        "epoch": epoch,
+        "seq": seq,
+        "lo": lo,
+        "hi": hi,
+        "particles": cfg.particles,
+        **motion_fields(model.motion),
+        **sensor_fields(model.sensor),
+        **{k: filter_value(cfg, k) for k in HELD_FILTER_FIELDS},
+        "prior_map": prior[0],
+        "prior_map_sha256": prior[1],
+        "poses": poses[lo:hi],
+        "pose_cov": pose_cov[lo:hi],
+        "controls": controls,
+        "dt_s": dt_s,
+        "z": frame.z,
+        "z_ids": frame.z_ids,
+        "map_seq": map_seq,
+        "base_seq": base_seq,
+        "rec_z": part.z,
+        "rec_z_ids": part.z_ids,
+        "rec_rows": rows,
+        "rec_poses": part.poses,
+        "rec_log_w": part.log_w,
+        "rec_slots": part.slots,
+        "rec_associated": part.associated,
+        "rec_new": part.new,
+        "ancestors": np.zeros(0, dtype=np.int64) if part.ancestors is None else part.ancestors,
+        "resample_after": part.resample_after,
+    }
+
+
+def held_record_from(job: Message) -> StepRecord | None:
+    """The record of a held_job's rows (None: it carries none), checked to be the rows the
+    holder of lo..hi needs (`fastslam.core.sharded.rows_of_record`)."""
+    if job["base_seq"] == -2:
+        return None
+    lo, hi = job["lo"], job["hi"]
+    anc, rows = job["ancestors"], job["rec_rows"]
+    if job["base_seq"] >= job["map_seq"]:
+        raise WireError("held_job: base_seq must be below map_seq")
+    if anc.shape[0] not in (0, hi - lo):
+        raise WireError(f"held_job.ancestors: {anc.shape[0]} entries for {hi - lo} rows")
+    n = hi - lo
+    if rows.shape[0] < n or not np.array_equal(rows[:n], np.arange(lo, hi)):
+        raise WireError("held_job.rec_rows must start with lo..hi")
+    extra = rows[n:]
+    if extra.size and (
+        not (anc.size and job["resample_after"])
+        or (np.diff(extra) <= 0).any()
+        or ((extra >= lo) & (extra < hi)).any()
+    ):
+        raise WireError("held_job.rec_rows: rows beyond lo..hi only for parents drawn first")
+    if (job["rec_associated"] & job["rec_new"]).any():
+        raise WireError("held_job: an observation both associated and new")
+    return StepRecord(
+        job["map_seq"], job["rec_z"], job["rec_z_ids"], anc if anc.shape[0] else None,
+        job["rec_poses"], job["rec_log_w"], job["rec_slots"], job["rec_associated"],
+        job["rec_new"], job["resample_after"],
+    )  # fmt: skip
+
+
+def map_rows_fields(
+    robot: str,
+    map_seq: int,
+    pack: MapPack,
+    ids: np.ndarray | None,
+    prior: PriorMap | None,
+) -> dict:
+    """A map_rows reply: `pack`, the identities by slot (known association) and the prior."""
+    none = PriorMap(np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2, 2)))
+    prior = prior or none
+    return {
+        "robot": robot,
+        "map_seq": map_seq,
+        "leaf_size": pack.layout.leaf,
+        "fanout": pack.layout.fanout,
+        "depth": pack.depth,
+        "root": pack.root,
+        "count": pack.count,
+        "level_sizes": pack.level_sizes,
+        "nodes": pack.nodes,
+        "node_box": pack.node_box,
+        "leaf": pack.leaf,
+        "leaf_box": pack.leaf_box,
+        "base_keys": pack.base_keys,
+        "known": ids is not None,
+        "ids": np.zeros(0, np.int64) if ids is None else ids,
+        "prior_ids": prior.ids,
+        "prior_mean": prior.means,
+        "prior_cov": prior.covs,
+    }
+
+
+def map_rows_from(msg: Message) -> tuple[MapPack, np.ndarray | None, PriorMap | None]:
+    """A map_rows reply's pack, identities by slot (None: unknown association) and prior map
+    (None if not sent)."""
+    try:
+        layout = StoreLayout(msg["leaf_size"], msg["fanout"])
+    except ValueError as exc:
+        raise WireError(f"map_rows: {exc}") from None
+    if msg["leaf"].shape[1] not in (0, layout.leaf) or msg["nodes"].shape[1] not in (
+        0,
+        layout.fanout,
+    ):
+        raise WireError("map_rows: nodes or leaves do not match the layout")
+    if (
+        msg["level_sizes"].shape[0] != msg["depth"]
+        or msg["level_sizes"].sum() != msg["nodes"].shape[0]
+    ):
+        raise WireError("map_rows: level sizes do not add up to the nodes")
+    int32 = np.iinfo(np.int32)
+    for name in ("root", "nodes"):
+        if msg[name].size and (msg[name].min() < int32.min or msg[name].max() > int32.max):
+            raise WireError(f"map_rows.{name}: beyond int32")
+    pack = MapPack(
+        layout, msg["depth"], msg["root"].astype(np.int32), msg["count"], msg["level_sizes"],
+        msg["nodes"].astype(np.int32), msg["node_box"], msg["leaf"], msg["leaf_box"],
+        msg["base_keys"],
+    )  # fmt: skip
+    prior = None
+    if msg["prior_ids"].shape[0]:
+        prior = PriorMap(msg["prior_ids"], msg["prior_mean"], msg["prior_cov"])
+    return pack, msg["ids"] if msg["known"] else None, prior

@@ -36,8 +36,9 @@ from fastslam.net.keys import check_name
 # order and the draws from the workers; 7: the weight of an unassociated observation
 # (FilterConfig.unmatched_nis); 8: known association's slice request without the poses; 9: a
 # track_job carries the frames without observations since its poses (the workers predict);
-# 10: the logical shards of the particle set (FilterConfig.shards), which place resampled copies
-WIRE_VERSION = 10
+# 10: the logical shards of the particle set (FilterConfig.shards), which place resampled copies;
+# 11: workers keep their rows' maps (held_job, rows_request, map_rows)
+WIRE_VERSION = 11
 MIB = 1 << 20
 
 
@@ -54,6 +55,7 @@ class Arr:
     shape: tuple[int | str, ...]
     lo: int | None = None
     hi: int | str | None = None
+    infinite: bool = False  # floats may be infinite (an empty box), never NaN
 
 
 @dataclass(frozen=True)
@@ -131,6 +133,10 @@ _SENSOR_FIELDS = {
 JOB_FILTER_FIELDS = (
     "association", "gate_accept", "gate_new", "candidate_margin_m", "order", "seed",
     "unmatched_nis",
+)  # fmt: skip
+# And those of a worker that keeps its rows' maps: the record's application too.
+HELD_FILTER_FIELDS = (
+    *JOB_FILTER_FIELDS, "existence_hit", "existence_miss",
 )  # fmt: skip
 # Resampling first: the proposals (Q = P) and their marginal weights, no draw (S = 0). Drawing
 # first: no proposals (Q = 0), the draws (S = P) and their weights at the draw.
@@ -283,6 +289,84 @@ SCHEMAS: dict[str, Schema] = {
             "z": Arr(F8, ("Z", 2)),
         }
     ),
+    # tracker -> worker (fastslam/workers/<id>/job), when the workers keep their rows' maps:
+    # rows lo..hi of robot's frame `seq` (poses, covariances and frames to predict as in
+    # track_job), tracked on the maps after record `map_seq`, which the worker holds or
+    # brings there. `epoch` names the robot's session (maps held for another are not used).
+    # With `base_seq` >= -1 the job carries record `map_seq`'s rows `rec_rows` (lo..hi, then
+    # drawing first the parents from other rows) for maps held after record `base_seq`;
+    # `ancestors` (A = 0: no resampling, else hi - lo) are the global parents of lo..hi.
+    # `base_seq` = -2: no record rows (the worker holds the maps or asks the mapper).
+    "held_job": Schema(
+        {
+            "robot": Str(name=True),
+            "epoch": Str(max_len=64),
+            "seq": Num(int, lo=0),
+            "lo": Num(int, lo=0),
+            "hi": Num(int, lo=1),
+            "particles": Num(int, lo=1, hi=1 << 22),
+            **_MOTION_FIELDS,
+            **_SENSOR_FIELDS,
+            **{k: _FILTER_FIELDS[k] for k in HELD_FILTER_FIELDS},
+            **_PRIOR_FIELDS,
+            "poses": Arr(F8, ("P", 3)),
+            "pose_cov": Arr(F8, ("Pv", 3, 3)),
+            "controls": Arr(F8, ("K", 2)),
+            "dt_s": Arr(F8, ("K",)),
+            "z": Arr(F8, ("Z", 2)),
+            "z_ids": Arr(I8, ("Z",), hi=ID_LIMIT),
+            "map_seq": Num(int, lo=-1),
+            "base_seq": Num(int, lo=-2),
+            "rec_z": Arr(F8, ("Y", 2)),
+            "rec_z_ids": Arr(I8, ("Y",), hi=ID_LIMIT),
+            "rec_rows": Arr(I8, ("R",), lo=0, hi="particles"),
+            "rec_poses": Arr(F8, ("R", 3)),
+            "rec_log_w": Arr(F8, ("R",)),
+            "rec_slots": Arr(I8, ("R", "Y"), lo=-1),
+            "rec_associated": Arr(B1, ("R", "Y")),
+            "rec_new": Arr(B1, ("R", "Y")),
+            "ancestors": Arr(I8, ("A",), lo=0, hi="particles"),
+            "resample_after": Num(bool),
+        }
+    ),
+    # worker -> mapper (fastslam/<robot>/mapper/rows): the maps of particles `rows` after
+    # record `map_seq` (waited for), and with `with_prior` the session's prior map, for a
+    # worker that holds no maps of them there.
+    "rows_request": Schema(
+        {
+            "robot": Str(name=True),
+            "map_seq": Num(int, lo=-1),
+            "rows": Arr(I8, ("N",), lo=0),
+            "with_prior": Num(bool),
+        }
+    ),
+    # mapper -> worker: the rows' maps as a pack (fastslam.core.map_pack.MapPack: child and
+    # root numbers of the pack, 0 empty, < 0 the prior map's nodes named in `base_keys`),
+    # with known association every identity's slot (`ids`, by slot), and the prior map if
+    # asked for (else M = 0).
+    "map_rows": Schema(
+        {
+            "robot": Str(name=True),
+            "map_seq": Num(int, lo=-1),
+            "leaf_size": Num(int, lo=1, hi=4096),
+            "fanout": Num(int, lo=2, hi=4096),
+            "depth": Num(int, lo=0, hi=64),
+            "root": Arr(I8, ("N",)),
+            "count": Arr(I8, ("N",), lo=0),
+            "level_sizes": Arr(I8, ("D",), lo=0),
+            "nodes": Arr(I8, ("G", "F")),
+            "node_box": Arr(F8, ("G", 2, 2), infinite=True),
+            "leaf": Arr(F8, ("K", "B", 8), infinite=True),
+            "leaf_box": Arr(F8, ("K", 2, 2), infinite=True),
+            "base_keys": Arr(I8, ("J",), lo=0),
+            "known": Num(bool),
+            "ids": Arr(I8, ("S",)),
+            "prior_ids": Arr(I8, ("M",)),
+            "prior_mean": Arr(F8, ("M", 2)),
+            "prior_cov": Arr(F8, ("M", 2, 2)),
+        },
+        max_bytes=1024 * MIB,
+    ),
     # worker -> tracker: the shard's proposals, weights and association.
     "track_result": Schema(
         {
@@ -370,7 +454,8 @@ def _array_checker(name: str, spec: Arr):
     fixed = tuple((k, d) for k, d in enumerate(spec.shape) if isinstance(d, int))
     lo, hi = spec.lo, spec.hi
     hi_fixed = hi if isinstance(hi, int) else None
-    finite, boolean = dtype == F8, dtype == B1
+    finite, boolean = dtype == F8 and not spec.infinite, dtype == B1
+    no_nan = dtype == F8 and spec.infinite
 
     def check(raw: Any, dims: dict[str, int]) -> np.ndarray:
         if not isinstance(raw, dict) or raw.keys() != _ARRAY_KEYS:
@@ -407,6 +492,8 @@ def _array_checker(name: str, spec: Arr):
         values = arr.ravel().tolist() if count <= _SMALL else None
         if finite and not _all_finite(arr, values):
             raise WireError(f"{name}: NaN or infinite values")
+        if no_nan and np.isnan(arr).any():
+            raise WireError(f"{name}: NaN values")
         if lo is not None and count and (min(values) if values else arr.min()) < lo:
             raise WireError(f"{name}: values below {lo}")
         if hi is not None and count:

@@ -1,0 +1,38 @@
+"""Particles' maps for the workers that keep them (docs/ARCHITECTURE.md, "Maps held by the
+workers"): the mapper keeps the maps after its newest few records, and answers a worker's
+request for some rows after one of them with a pack of their maps (the prior map left out:
+the worker builds its own from the prior map, sent along when asked for)."""
+
+from __future__ import annotations
+
+from fastslam.core.map_pack import pack_maps
+from fastslam.core.state import ParticleState
+from fastslam.net import wire
+from fastslam.net.messages import map_rows_fields
+
+# The maps after this many of the newest records are kept: a worker asks for the maps after
+# the record before the one it applies, or after the newest (the mapper may be one ahead).
+HISTORY = 4
+
+
+def remember(rm, seq: int, state: ParticleState) -> None:
+    """Keep `state`, the maps after record `seq`, among `rm`'s newest (a RobotMap)."""
+    rm.history.append((seq, state))
+    while len(rm.history) > HISTORY:
+        rm.history.popleft()
+
+
+def rows_reply(rm, history: list[tuple[int, ParticleState]], msg: wire.Message) -> bytes:
+    """The map_rows reply to a rows_request, from `history` (`rm.history`, as it stood)."""
+    seq = msg["map_seq"]
+    state = next((s for q, s in history if q == seq), None)
+    if state is None:
+        kept = [q for q, _ in history]
+        raise wire.WireError(f"the maps after record {seq} are not kept here (kept: {kept})")
+    rows = msg["rows"]
+    if rows.size and rows.max() >= state.particles:
+        raise wire.WireError(f"rows_request.rows: beyond the {state.particles} particles")
+    pack = pack_maps(state.landmarks, rows, rm.base)
+    ids = state.ids.ids_of_slots() if state.ids is not None else None
+    prior = rm.prior if msg["with_prior"] else None
+    return wire.encode("map_rows", map_rows_fields(rm.robot, seq, pack, ids, prior))
