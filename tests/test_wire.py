@@ -211,6 +211,62 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "z": np.array([[2.0, 0.1], [4.5, -0.7], [0.3, 1.2]]),
             "slices": (nested, slices),
         }
+    if kind == "held_job":
+        rec = _record(rng)
+        return {
+            "robot": "robot_1",
+            "epoch": "0f" * 16,
+            "seq": 13,
+            "lo": 0,
+            "hi": P,
+            "particles": P,
+            **wire.motion_fields(ROBOT.motion),
+            **wire.sensor_fields(ROBOT.sensor),
+            **{k: wire.filter_value(FILTER, k) for k in wire.HELD_FILTER_FIELDS},
+            **prior,
+            "poses": rng.normal(size=(P, 3)),
+            "pose_cov": _spd(rng, (P,), 3),
+            "controls": np.array([[1.5, -0.2], [1.4, 0.1]]),
+            "dt_s": np.array([0.025, 0.03]),
+            "z": np.array([[2.0, 0.1], [4.5, -0.7], [0.3, 1.2]]),
+            "z_ids": [4, -1, 9],
+            "map_seq": 12,
+            "base_seq": 10,
+            "rec_z": rec["z"],
+            "rec_z_ids": rec["z_ids"],
+            "rec_rows": np.arange(P),
+            "rec_poses": rec["poses"],
+            "rec_log_w": rec["log_w"],
+            "rec_slots": rec["slots"],
+            "rec_associated": rec["associated"],
+            "rec_new": rec["new"],
+            "ancestors": rec["ancestors"],
+            "resample_after": False,
+        }
+    if kind == "rows_request":
+        return {"robot": "robot_1", "map_seq": 12, "rows": np.array([1, 3, 4]), "with_prior": True}
+    if kind == "map_rows":
+        box = np.array([[[0.5, -1.0], [2.5, 3.0]], [[np.inf, np.inf], [-np.inf, -np.inf]]])
+        return {
+            "robot": "robot_1",
+            "map_seq": 12,
+            "leaf_size": 4,
+            "fanout": 16,
+            "depth": 1,
+            "root": np.array([1, -1, 0]),
+            "count": np.array([3, 4, 0]),
+            "level_sizes": np.array([2]),
+            "nodes": np.tile(np.array([1] + [0] * 15), (2, 1)),
+            "node_box": box,
+            "leaf": rng.normal(size=(1, 4, 8)),
+            "leaf_box": box[:1],
+            "base_keys": np.array([(1 << 48) + 0]),
+            "known": True,
+            "ids": np.array([4, 9, 2, 7]),
+            "prior_ids": np.array([2, 7]),
+            "prior_mean": rng.normal(size=(2, 2)),
+            "prior_cov": _spd(rng, (2,), 2),
+        }
     if kind == "track_result":
         return {
             "robot": "robot_1",
@@ -323,7 +379,7 @@ def assert_conforms(msg: Message, expected: tuple[str, ...], dims: dict | None =
                 else:
                     assert dims.setdefault(dim, size) == size, name
             if spec.dtype == "<f8":
-                assert np.isfinite(v).all(), name
+                assert (~np.isnan(v) if spec.infinite else np.isfinite(v)).all(), name
             arrays.append((name, spec, v))
         elif isinstance(spec, Num):
             assert type(v) is spec.kind, name
@@ -398,7 +454,7 @@ def test_wire_layout(kind, nested):
     """The documented layout: v, type, and arrays as {dtype, shape, data} little-endian C order."""
     fields = valid_fields(kind, nested)
     raw = unpacked(kind, nested)
-    assert raw["v"] == WIRE_VERSION == 10
+    assert raw["v"] == WIRE_VERSION == 11
     assert raw["type"] == kind
     for name, spec in SCHEMAS[kind].fields.items():
         if isinstance(spec, Arr):
@@ -666,12 +722,12 @@ def test_not_a_map(raw):
 
 
 @pytest.mark.parametrize(
-    "version", [0, 1, 9, 11, -1, 2**64 - 1, True, 10.0, "10", None, b"\x0a", [10]]
+    "version", [0, 1, 10, 12, -1, 2**64 - 1, True, 11.0, "11", None, b"\x0b", [11]]
 )
 def test_wrong_version(version):
     raw = unpacked("frame")
     raw["v"] = version
-    rejects(raw, "frame", r"wire version .*speaks 10")
+    rejects(raw, "frame", r"wire version .*speaks 11")
 
 
 def test_missing_version():

@@ -271,6 +271,9 @@ def held_record_from(job: Message) -> StepRecord | None:
     if anc.shape[0] not in (0, hi - lo):
         raise WireError(f"held_job.ancestors: {anc.shape[0]} entries for {hi - lo} rows")
     n = hi - lo
+    p = job["particles"]
+    if (rows.size and rows.max() >= p) or (anc.size and anc.max() >= p):
+        raise WireError(f"held_job: rows or ancestors beyond the {p} particles")
     if rows.shape[0] < n or not np.array_equal(rows[:n], np.arange(lo, hi)):
         raise WireError("held_job.rec_rows must start with lo..hi")
     extra = rows[n:]

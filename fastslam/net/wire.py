@@ -319,13 +319,13 @@ SCHEMAS: dict[str, Schema] = {
             "base_seq": Num(int, lo=-2),
             "rec_z": Arr(F8, ("Y", 2)),
             "rec_z_ids": Arr(I8, ("Y",), hi=ID_LIMIT),
-            "rec_rows": Arr(I8, ("R",), lo=0, hi="particles"),
+            "rec_rows": Arr(I8, ("R",), lo=0),  # below `particles` (checked with the rows)
             "rec_poses": Arr(F8, ("R", 3)),
             "rec_log_w": Arr(F8, ("R",)),
             "rec_slots": Arr(I8, ("R", "Y"), lo=-1),
             "rec_associated": Arr(B1, ("R", "Y")),
             "rec_new": Arr(B1, ("R", "Y")),
-            "ancestors": Arr(I8, ("A",), lo=0, hi="particles"),
+            "ancestors": Arr(I8, ("A",), lo=0),  # below `particles`, as rec_rows
             "resample_after": Num(bool),
         }
     ),
@@ -364,8 +364,7 @@ SCHEMAS: dict[str, Schema] = {
             "prior_ids": Arr(I8, ("M",)),
             "prior_mean": Arr(F8, ("M", 2)),
             "prior_cov": Arr(F8, ("M", 2, 2)),
-        },
-        max_bytes=1024 * MIB,
+        }
     ),
     # worker -> tracker: the shard's proposals, weights and association.
     "track_result": Schema(

@@ -345,6 +345,7 @@ def key_expressions() -> dict[str, str]:
         "mapper_start": keys.mapper_start(R),
         "mapper_record": keys.mapper_record(R),
         "mapper_slices": keys.mapper_slices(R),
+        "mapper_rows": keys.mapper_rows(R),
         "worker_token": keys.worker_token(W),
         "worker_job": keys.worker_job(W),
         "service_token": keys.service_token("KINDX", "IDX"),
@@ -397,7 +398,7 @@ def latency_columns() -> tuple[str, ...]:
 def render(tmpl: str) -> str:
     from fastslam.net import wire
 
-    assert wire.WIRE_VERSION == 10, "tools/docs/example.py checks the wire version: update it"
+    assert wire.WIRE_VERSION == 11, "tools/docs/example.py checks the wire version: update it"
 
     def sub(m: re.Match) -> str:
         tag, _, arg = m.group(1).partition(":")
