@@ -27,6 +27,8 @@ from fastslam.net import wire
 from fastslam.net.messages import held_job_fields, job_fields
 from fastslam.net.transport import Counters
 
+RESYNC_EVERY_S = 1.0
+
 
 class Stepper:
     """`journals`: the tracker's own dict (robot -> SessionJournal)."""
@@ -58,6 +60,7 @@ class Stepper:
         # Staleness 0: the workers keep their rows' maps (docs/ARCHITECTURE.md, "Maps held by
         # the workers"); else they are sent slices of the mapper's older maps.
         self.held = staleness == 0
+        self.resynced: dict[str, float] = {}  # robot: when its maps were last sent again
 
     def process(self, tr: Track, frame: Frame, frame_data: bytes) -> None:
         start = time.perf_counter()
@@ -189,6 +192,7 @@ class Stepper:
             self.counters,
             self.job_timeout_s,
             tr.cfg.order,
+            lambda detail: self._refused(tr, detail),
         )
         if done is None:
             return None
@@ -200,6 +204,17 @@ class Stepper:
             tracked = Proposal(cat("mean"), cat("chol"), cat("log_weight"))
         assoc = Association(cat("slots"), cat("associated"), cat("new"))
         return tracked, assoc, [(m["lo"], m["compute_s"]) for m in parts]
+
+    def _refused(self, tr: Track, detail: str) -> None:
+        """A worker could not get maps from the mapper because it lacks the robot's (it
+        restarted): the mapper gets them again from the journal, as when it refuses slices."""
+        if (wire.NO_SESSION in detail or wire.RECORDS_MISSING in detail) and (
+            tr.robot in self.journals
+        ):
+            now = time.monotonic()
+            if now - self.resynced.get(tr.robot, -RESYNC_EVERY_S) >= RESYNC_EVERY_S:
+                self.resynced[tr.robot] = now  # once a while: retries come every 10 ms
+                self.mapper.records.put((tr.robot, -1, None))
 
     def _pose(self, tr, frame, mean, cov, map_seq, resampled, start, workers_s, map_wait_s):
         return wire.encode(

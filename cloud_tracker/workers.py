@@ -86,9 +86,11 @@ def run_shards(
     counters: Counters,
     timeout_s: float,
     order: str,
+    on_refusal=None,
 ) -> dict[int, wire.Message] | None:
     """Every shard's track_result, keyed by `lo`, each checked to carry what the step `order`
-    needs (`tracked_from`); None if stopped first."""
+    needs (`tracked_from`); None if stopped first. `on_refusal(detail)` hears each worker's
+    refusal of a job (its reason) before the job is retried."""
     done: dict[int, wire.Message] = {}
     todo = list(shards)
     rounds = 0
@@ -113,7 +115,7 @@ def run_shards(
         rounds += 1
         todo = []
         for shard, worker, replies in flights:
-            result = _first_valid(replies, shard, worker, robot, seq, counters, order)
+            result = _first_valid(replies, shard, worker, robot, seq, counters, order, on_refusal)
             if result is None:
                 todo.append(shard)
             else:
@@ -124,8 +126,9 @@ def run_shards(
 
 
 def _first_valid(
-    replies, shard: Shard, worker: str, robot: str, seq: int, counters: Counters, order: str
-) -> wire.Message | None:
+    replies, shard: Shard, worker: str, robot: str, seq: int, counters: Counters, order: str,
+    on_refusal=None,
+) -> wire.Message | None:  # fmt: skip
     result = None
     for answer in replies:
         if result is not None:
@@ -136,6 +139,8 @@ def _first_valid(
         try:
             msg = wire.decode(answer.ok.payload.to_bytes(), ("track_result", "ack"))
             if msg.kind == "ack":
+                if on_refusal is not None:
+                    on_refusal(msg["detail"])
                 raise wire.WireError(f"worker refused the job: {msg['detail']}")
             check_rows(msg, msg["log_weight"].shape[0])
             tracked_from(msg, order)

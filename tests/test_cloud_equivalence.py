@@ -48,6 +48,7 @@ def test_demo_equals_onboard(tmp_path, workers, association, order):
     # record off the step (reading the landmarks again, as it has no slices of its own).
     mapper_log = (out / "logs" / "mapper.log").read_text()
     assert "'records_read_again'" in mapper_log, mapper_log[-2000:]
+    crossed = 0
     for i in range(workers):
         log = (out / "logs" / f"worker{i}.log").read_text()
         held = re.search(
@@ -58,6 +59,8 @@ def test_demo_equals_onboard(tmp_path, workers, association, order):
         assert held is not None, log[-2000:]
         whole, parents, advanced = (int(g) for g in held.groups())
         assert whole == 1 and advanced > 0, log[-2000:]
+        crossed += parents
+    assert workers == 1 or crossed > 0  # copies of another worker's particles came in
     # Every worker served shards.
     for i in range(workers):
         log = (out / "logs" / f"worker{i}.log").read_text()
