@@ -1,7 +1,8 @@
-"""Particles' maps for the workers that keep them (docs/ARCHITECTURE.md, "Maps held by the
-workers"): the mapper keeps the maps after its newest few records, and answers a worker's
-request for some rows after one of them with a pack of their maps (the prior map left out:
-the worker builds its own from the prior map, sent along when asked for)."""
+"""Particles' maps and poses for the workers that keep them (docs/ARCHITECTURE.md, "Maps
+held by the workers"): the mapper keeps the maps after its newest few records, and answers a
+worker's request for some rows after one of them with their poses and a pack of their maps
+(the prior map left out: the worker builds its own from the prior map, sent along when asked
+for)."""
 
 from __future__ import annotations
 
@@ -35,4 +36,5 @@ def rows_reply(rm, history: list[tuple[int, ParticleState]], msg: wire.Message) 
     pack = pack_maps(state.landmarks, rows, rm.base)
     ids = state.ids.ids_of_slots() if state.ids is not None else None
     prior = rm.prior if msg["with_prior"] else None
-    return wire.encode("map_rows", map_rows_fields(rm.robot, seq, pack, ids, prior))
+    fields = map_rows_fields(rm.robot, seq, state.poses[rows], pack, ids, prior)
+    return wire.encode("map_rows", fields)

@@ -7,24 +7,20 @@ from __future__ import annotations
 import threading
 import time
 
-import numpy as np
-
+from cloud_tracker.held_jobs import held_jobs, tracked_of
 from cloud_tracker.journal import SessionJournal
 from cloud_tracker.mapper_link import MapperLink, encode_record
 from cloud_tracker.poses import PoseBook
 from cloud_tracker.track import Track
 from cloud_tracker.view import TrackerView
 from cloud_tracker.workers import Shard, WorkerPool, run_shards, shard_bounds
-from fastslam.core.association import Association
 from fastslam.core.coast import catch_up, coast_moves
 from fastslam.core.frames import Frame
 from fastslam.core.mapping import StepRecord
-from fastslam.core.proposal import Proposal, Sample
-from fastslam.core.sharded import rows_of_record
-from fastslam.core.shards import worker_ranges
+from fastslam.core.proposal import Sample
 from fastslam.core.tracking import conclude, conclude_drawn
 from fastslam.net import wire
-from fastslam.net.messages import held_job_fields, job_fields
+from fastslam.net.messages import job_fields
 from fastslam.net.transport import Counters
 
 RESYNC_EVERY_S = 1.0
@@ -113,6 +109,7 @@ class Stepper:
         record = done.record
         prev = tr.last_record
         tr.take_record(record)
+        tr.tracked, tr.assoc = tracked, assoc
         tr.note_record(frame.seq, self.staleness)
         pose = self._pose(
             tr,
@@ -165,21 +162,11 @@ class Stepper:
         return shards
 
     def _held_jobs(self, tr, frame, poses, pose_cov, moves) -> list[Shard]:
-        """One job a live worker, each for a block of logical shards (so that a worker keeps
-        the same rows from frame to frame), with the rows of the newest record it brings its
-        maps up to."""
-        shards = []
         workers = max(1, len(self.pool.live()))
-        for lo, hi in worker_ranges(tr.cfg.particles, tr.cfg.shards, workers):
-            record = None
-            if tr.record is not None:
-                record = (tr.record_base, *rows_of_record(tr.record, lo, hi))
-            fields = held_job_fields(
-                tr.robot, tr.epoch, frame.seq, lo, hi, tr.model, tr.cfg, tr.prior, poses,
-                pose_cov, moves, frame, tr.last_record, record,
-            )  # fmt: skip
-            shards.append(Shard(lo, hi, wire.encode("held_job", fields)))
-        return shards
+        return [
+            Shard(lo, hi, wire.encode("held_job", fields))
+            for lo, hi, fields in held_jobs(tr, frame, poses, pose_cov, moves, workers)
+        ]
 
     def _track(self, tr, frame, shards: list[Shard]):
         done = run_shards(
@@ -197,12 +184,7 @@ class Stepper:
         if done is None:
             return None
         parts = [done[lo] for lo in sorted(done)]
-        cat = lambda name: np.concatenate([m[name] for m in parts])  # noqa: E731
-        if tr.cfg.order == "draw_first":
-            tracked = Sample(cat("sampled"), cat("log_weight"))
-        else:
-            tracked = Proposal(cat("mean"), cat("chol"), cat("log_weight"))
-        assoc = Association(cat("slots"), cat("associated"), cat("new"))
+        tracked, assoc = tracked_of(parts, tr.cfg.order)
         return tracked, assoc, [(m["lo"], m["compute_s"]) for m in parts]
 
     def _refused(self, tr: Track, detail: str) -> None:

@@ -8,11 +8,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fastslam.core.association import Association
 from fastslam.core.coast import Coast, coast_estimate, next_coast
 from fastslam.core.config import FilterConfig, RobotModel
 from fastslam.core.estimate import PoseEstimate
 from fastslam.core.frames import Frame
 from fastslam.core.mapping import StepRecord
+from fastslam.core.proposal import Proposal, Sample
 from fastslam.core.state import weights_from_log
 
 # Poses kept to answer a frame sent again (its pose was lost); frames further back than this
@@ -31,7 +33,8 @@ class Track:
     them); `prior`: the session's prior map (file name, SHA-256; "" for none);
     `record_seqs`: the newest K + 1 records (staleness K); `record`: the newest record and
     `record_base` the one before it (-1: none), which the workers that keep the maps bring
-    theirs up to; `epoch`: names the session for them (their maps of another are no use)."""
+    theirs up to (from `tracked` and `assoc`); `epoch`: names the session for them (their
+    maps of another are no use)."""
 
     robot: str
     model: RobotModel
@@ -48,6 +51,10 @@ class Track:
     early: dict[int, tuple] = field(default_factory=dict)  # seq: (Frame, its bytes)
     record: StepRecord | None = None
     record_base: int = -1
+    # The workers' tracking that made `record` (proposals or draws, association, every row),
+    # which the workers' maps are brought up to it from; None after a recovery.
+    tracked: Proposal | Sample | None = None
+    assoc: Association | None = None
     epoch: str = field(default_factory=lambda: uuid.uuid4().hex)
     # The normalised weights of `log_w`, and the array they were computed from: the frames
     # between two records (7 in 8 in the example world) share them.
@@ -87,6 +94,7 @@ class Track:
         """The particle set after a frame with observations: the record's draws (copies of
         its ancestors when it resamples after the draw, as the mapper does)."""
         self.record, self.record_base = record, self.last_record
+        self.tracked = self.assoc = None
         self.poses, self.log_w = record.poses, record.log_w
         if record.resample_after and record.ancestors is not None:
             p = record.ancestors.shape[0]

@@ -1,52 +1,75 @@
-"""The maps a particle worker keeps: for each robot, the rows of its recent jobs, after the
-newest record it has applied to them (docs/ARCHITECTURE.md, "Maps held by the workers").
+"""The maps a particle worker keeps: for each robot, the rows of its recent jobs, their maps
+and poses after the newest record it has applied to them, and its tracking of them since
+(docs/ARCHITECTURE.md, "Maps held by the workers").
 
-A job names the maps it is tracked on (after record `map_seq`) and, with the record's rows,
-the maps they are brought from (after `base_seq`). Held maps after `map_seq` serve as they
-are (a job sent again); held maps after `base_seq` follow the record
+A job names the maps it is tracked on (after record `map_seq`). Held maps after `map_seq`
+serve as they are (a job sent again). A worker that tracked the rows for record `map_seq` on
+its maps after the record before makes the record's rows itself, from its own tracking and
+the tracker's resampling (`fastslam.core.sharded.held_record`), and follows it
 (`fastslam.core.sharded.advance_rows`), taking the maps of parents from other rows from the
-mapper; anything else (a worker that joins, rows that moved to it, a robot's new session)
-comes whole from the mapper. The mapper holds every particle's map after every record it has
-applied, so what is held here is only ever a copy of what it can give back.
+mapper. Anything else (a worker that joins, rows that moved to it, a job retried on it, a
+robot's new session) comes whole from the mapper. The mapper holds every particle's map
+after every record it has applied, so what is held here is only ever a copy of what it can
+give back.
 """
 
 from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
+from fastslam.core.association import Association
 from fastslam.core.config import FilterConfig, SensorConfig
 from fastslam.core.identities import IdTable
 from fastslam.core.map_pack import BaseIndex, MapPack, unpack_maps
-from fastslam.core.mapping import StepRecord
-from fastslam.core.sharded import advance_rows, foreign_parents
+from fastslam.core.proposal import Proposal, Sample
+from fastslam.core.sharded import advance_rows, held_record
 from fastslam.core.state import PriorMap, prior_maps
 from fastslam.core.store import Landmarks
+from fastslam.net.messages import HeldStep
 
 # (robot, map_seq, rows, with the prior map) -> the rows' maps after record map_seq, the
-# identities by slot (known association) and the prior map (if asked for)
-Fetch = Callable[[str, int, np.ndarray, bool], tuple[MapPack, np.ndarray | None, PriorMap | None]]
+# identities by slot (known association), the prior map (if asked for), the rows' poses
+Fetch = Callable[
+    [str, int, np.ndarray, bool],
+    tuple[MapPack, np.ndarray | None, PriorMap | None, np.ndarray],
+]
 KEEP = 8  # row ranges kept over all robots (a worker serves one or two of each robot's)
 
 
 @dataclass(frozen=True, eq=False)
+class Tracked:
+    """A job's tracking of the rows (proposals or draws, association) for record `seq`, of
+    observations `z (Z, 2)`, `z_ids (Z,)`."""
+
+    seq: int
+    z: np.ndarray
+    z_ids: np.ndarray
+    tracked: Proposal | Sample
+    assoc: Association
+
+
+@dataclass(frozen=True, eq=False)
 class Held:
-    """Rows' maps after record `seq` of the robot's session `epoch`, in a store whose prior
-    map (if any) is `base`."""
+    """Rows' maps and poses `(n, 3)` after record `seq` of the robot's session `epoch`, in a
+    store whose prior map (if any) is `base`; `since`: the rows' tracking on these maps."""
 
     epoch: str
     seq: int
     landmarks: Landmarks
     ids: IdTable | None
     base: BaseIndex | None
+    poses: np.ndarray
+    since: Tracked | None = None
 
 
 @dataclass
 class HeldCounts:
-    """What came from the mapper: whole row ranges, and parents' maps at a record."""
+    """What came from the mapper (whole row ranges; parents' maps at a record) and what the
+    worker did itself (records followed; maps reused as they were)."""
 
     whole: int = 0
     whole_rows: int = 0
@@ -54,6 +77,11 @@ class HeldCounts:
     parent_rows: int = 0
     advanced: int = 0
     reused: int = 0
+
+
+def _stacked(a, b):
+    """One dataclass of arrays (proposals, draws, association): the rows of `a`, then `b`'s."""
+    return type(a)(*(np.concatenate([getattr(a, f.name), getattr(b, f.name)]) for f in fields(a)))
 
 
 class HeldMaps:
@@ -70,14 +98,13 @@ class HeldMaps:
         lo: int,
         hi: int,
         map_seq: int,
-        base_seq: int,
-        part: StepRecord | None,
+        step: HeldStep | None,
         has_prior: bool,
         sensor: SensorConfig,
         cfg: FilterConfig,
     ) -> Held:
-        """Rows `[lo, hi)`'s maps after record `map_seq` (raises ValueError if the record's
-        rows do not fit them, or the fetch's own errors)."""
+        """Rows `[lo, hi)`'s maps and poses after record `map_seq` (raises ValueError if the
+        step does not fit them, or the fetch's own errors)."""
         key = (robot, lo, hi)
         held = self._held.get(key)
         if held is not None and held.epoch != epoch:
@@ -87,32 +114,58 @@ class HeldMaps:
         if held is not None and held.seq == map_seq:
             self.counts.reused += 1
             out = held
-        elif held is not None and part is not None and held.seq == base_seq:
-            out = self._advance(robot, held, lo, hi, map_seq, part, sensor, cfg)
+        elif (
+            held is not None
+            and step is not None
+            and held.seq == step.base_seq
+            and held.since is not None
+            and held.since.seq == map_seq
+        ):
+            out = self._advance(robot, held, lo, hi, map_seq, step, sensor, cfg)
         else:
             out = self._whole(robot, epoch, lo, hi, map_seq, has_prior, cfg)
-        self._held[key] = out
+        self._keep_held(key, out)
+        return out
+
+    def tracked(self, robot: str, lo: int, hi: int, since: Tracked) -> None:
+        """Note the rows' tracking on the maps held for them (the job's, just done)."""
+        key = (robot, lo, hi)
+        held = self._held.get(key)
+        if held is not None:
+            self._held[key] = replace(held, since=since)
+
+    def _keep_held(self, key, held: Held) -> None:
+        self._held[key] = held
         self._held.move_to_end(key)
         while len(self._held) > self._keep:
             self._held.popitem(last=False)
-        return out
 
-    def _advance(self, robot, held, lo, hi, map_seq, part, sensor, cfg) -> Held:
+    def _advance(self, robot, held, lo, hi, map_seq, step, sensor, cfg) -> Held:
+        since = held.since
+        if type(step.tracked) is not type(since.tracked):
+            raise ValueError("the parents were tracked in another step order")
+        tracked = _stacked(since.tracked, step.tracked)
+        assoc = since.assoc
+        if step.parents.size:
+            if step.assoc.slots.shape[1] != assoc.slots.shape[1]:
+                raise ValueError("the parents' association is of another frame")
+            assoc = _stacked(assoc, step.assoc)
+        part, poses = held_record(
+            map_seq, since.z, since.z_ids, tracked, assoc, step.ancestors, lo, hi, cfg
+        )
         foreign = None
-        if part.ancestors is not None:
-            parents = foreign_parents(part.ancestors, lo, hi)
-            if parents.size:
-                pack, _, _ = self._fetch(robot, held.seq, parents, False)
-                foreign = unpack_maps(pack, held.landmarks, held.base)
-                self.counts.parents += 1
-                self.counts.parent_rows += int(parents.size)
+        if step.parents.size:
+            pack, _, _, _ = self._fetch(robot, held.seq, step.parents, False)
+            foreign = unpack_maps(pack, held.landmarks, held.base)
+            self.counts.parents += 1
+            self.counts.parent_rows += int(step.parents.size)
         state = advance_rows(held.landmarks, held.ids, lo, hi, part, foreign, sensor, cfg)
         self.counts.advanced += 1
-        return Held(held.epoch, map_seq, state.landmarks, state.ids, held.base)
+        return Held(held.epoch, map_seq, state.landmarks, state.ids, held.base, poses)
 
     def _whole(self, robot, epoch, lo, hi, map_seq, has_prior, cfg) -> Held:
         rows = np.arange(lo, hi, dtype=np.int64)
-        pack, ids, prior = self._fetch(robot, map_seq, rows, has_prior)
+        pack, ids, prior, poses = self._fetch(robot, map_seq, rows, has_prior)
         if has_prior and prior is None:
             raise ValueError("the mapper sent no prior map for a session that has one")
         # A store of this worker's own with the prior map once, which the pack's maps share.
@@ -121,4 +174,5 @@ class HeldMaps:
         landmarks = unpack_maps(pack, start, base)
         self.counts.whole += 1
         self.counts.whole_rows += int(rows.size)
-        return Held(epoch, map_seq, landmarks, None if ids is None else IdTable.of(ids), base)
+        table = None if ids is None else IdTable.of(ids)
+        return Held(epoch, map_seq, landmarks, table, base, poses)

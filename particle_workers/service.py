@@ -28,13 +28,13 @@ from fastslam.core.warmup import warm_up
 from fastslam.net import keys, transport, wire
 from fastslam.net.messages import (
     check_rows,
-    held_record_from,
+    held_step_from,
     map_rows_from,
     result_fields,
     slices_from,
 )
 from fastslam.net.transport import Counters, Inbox, answer_queries, open_service, payload_bytes
-from particle_workers.held import HeldCounts, HeldMaps
+from particle_workers.held import HeldCounts, HeldMaps, Tracked
 
 log = logging.getLogger("particle_workers")
 FETCH_TIMEOUT_S = 10.0  # a fetch waits for the mapper to apply the record it names
@@ -64,10 +64,10 @@ def _filter_config(job: wire.Message, **more) -> FilterConfig:
         raise wire.WireError(f"{job.kind}: {exc}") from None
 
 
-def _predicted(job: wire.Message, motion) -> tuple[np.ndarray, np.ndarray]:
-    """The job's rows predicted through its frames without observations and its own
-    (fastslam.core.coast), after the checks of their shapes."""
-    poses, pose_cov = job["poses"], job["pose_cov"]
+def _predicted(job: wire.Message, poses, pose_cov, motion) -> tuple[np.ndarray, np.ndarray]:
+    """The job's rows, `poses (n, 3)` and `pose_cov (n or 0, 3, 3)` (0: all zero), predicted
+    through its frames without observations and its own (fastslam.core.coast), after the
+    checks of their shapes."""
     rows = poses.shape[0]
     check_rows(job, rows)
     if pose_cov.shape[0] not in (0, rows):
@@ -80,14 +80,16 @@ def _predicted(job: wire.Message, motion) -> tuple[np.ndarray, np.ndarray]:
     )
 
 
-def _track(job, start, poses, pose_cov, slices, sensor, cfg) -> bytes:
+def _track(job, poses, pose_cov, slices, sensor, cfg):
     if cfg.order == "draw_first":
-        tracked, assoc = sample_particles(
+        return sample_particles(
             poses, pose_cov, job["z"], slices, sensor, cfg, np.arange(job["lo"], job["hi"]),
             job["seq"],
         )  # fmt: skip
-    else:
-        tracked, assoc = track_particles(poses, pose_cov, job["z"], slices, sensor, cfg)
+    return track_particles(poses, pose_cov, job["z"], slices, sensor, cfg)
+
+
+def _result(job, start, tracked, assoc) -> bytes:
     fields = result_fields(job["robot"], job["seq"], job["lo"], tracked, assoc)
     fields["compute_s"] = time.perf_counter() - start
     return wire.encode("track_result", fields)
@@ -98,11 +100,11 @@ def compute(job: wire.Message) -> bytes:
     start = time.perf_counter()
     sensor, motion = wire.sensor_from(job), wire.motion_from(job)
     cfg = _filter_config(job)
-    poses, pose_cov = _predicted(job, motion)
+    poses, pose_cov = _predicted(job, job["poses"], job["pose_cov"], motion)
     slices = slices_from(job["slices"])
     if (job["association"] == "known") != (job["slices"].kind == "known_slices"):
         raise wire.WireError("track_job: slices do not match the association mode")
-    return _track(job, start, poses, pose_cov, slices, sensor, cfg)
+    return _result(job, start, *_track(job, poses, pose_cov, slices, sensor, cfg))
 
 
 def compute_held(job: wire.Message, held: HeldMaps) -> bytes:
@@ -118,18 +120,26 @@ def compute_held(job: wire.Message, held: HeldMaps) -> bytes:
     )
     if job["hi"] > job["particles"]:
         raise wire.WireError("held_job: rows beyond the particles")
-    poses, pose_cov = _predicted(job, motion)
-    part = held_record_from(job)
+    if job["poses"].shape[0] == 0 and job["pose_cov"].shape[0]:
+        raise wire.WireError("held_job: covariances without the poses")
+    step = held_step_from(job)
+    robot, lo, hi = job["robot"], job["lo"], job["hi"]
     try:
         maps = held.maps(
-            job["robot"], job["epoch"], job["lo"], job["hi"], job["map_seq"], job["base_seq"],
-            part, bool(job["prior_map"]), sensor, cfg,
+            robot, job["epoch"], lo, hi, job["map_seq"], step, bool(job["prior_map"]), sensor,
+            cfg,
         )  # fmt: skip
-    except ValueError as exc:  # WireError included: the record does not fit, or no maps
+    except ValueError as exc:  # WireError included: the step does not fit, or no maps
         raise wire.WireError(f"held_job: {exc}") from None
+    if job["poses"].shape[0]:  # the tracker's, moved by a long coast
+        poses, pose_cov = _predicted(job, job["poses"], job["pose_cov"], motion)
+    else:
+        poses, pose_cov = _predicted(job, maps.poses, job["pose_cov"], motion)
     mine = ParticleState(poses, pose_cov, np.zeros(poses.shape[0]), maps.landmarks, maps.ids)
     slices = map_slices(mine, poses, job["z_ids"], sensor, cfg.association, cfg.candidate_margin_m)
-    return _track(job, start, poses, pose_cov, slices, sensor, cfg)
+    tracked, assoc = _track(job, poses, pose_cov, slices, sensor, cfg)
+    held.tracked(robot, lo, hi, Tracked(job["seq"], job["z"], job["z_ids"], tracked, assoc))
+    return _result(job, start, tracked, assoc)
 
 
 def fetcher(session, timeout_s: float = FETCH_TIMEOUT_S):
@@ -148,7 +158,7 @@ def fetcher(session, timeout_s: float = FETCH_TIMEOUT_S):
             raise wire.WireError(f"the mapper refused rows: {exc.detail}") from None
         if msg is None:
             raise wire.WireError(f"no answer from the mapper for the maps after {map_seq}")
-        if msg["map_seq"] != map_seq or msg["root"].shape[0] != rows.shape[0]:
+        if msg["map_seq"] != map_seq or msg["poses"].shape[0] != rows.shape[0]:
             raise wire.WireError("the mapper answered for other rows")
         return map_rows_from(msg)
 

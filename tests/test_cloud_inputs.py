@@ -126,6 +126,10 @@ def attacked_run(tmp_path_factory):
             f"fastslam/{ROBOT}/mapper/start": mutate(record, v=0),
             f"fastslam/{ROBOT}/mapper/record": record,
             f"fastslam/{ROBOT}/mapper/slices": b"\x93\x01\x02",
+            f"fastslam/{ROBOT}/mapper/rows": wire.encode(
+                "rows_request",
+                {"robot": ROBOT, "map_seq": -1, "rows": [10**9], "with_prior": False},
+            ),
             f"fastslam/{ROBOT}/map?start=-1": b"",
             f"fastslam/{ROBOT}/map?count=abc": b"",
             "fastslam/workers/w0/job": b"\xc1",
@@ -202,7 +206,8 @@ def test_bad_input_is_rejected_and_changes_nothing(attacked_run):
     for params in ("wait_s=nan", "wait_s=11", "wait_s=-1"):
         assert "not in [0, 10.0]" in details[f"map?{params}"], params
     mapper = cloud.log("mapper")
-    for key in ("mapper/start", "mapper/record", "mapper/slices", "map"):
+    assert "beyond the" in details[f"fastslam/{ROBOT}/mapper/rows"]
+    for key in ("mapper/start", "mapper/record", "mapper/slices", "mapper/rows", "map"):
         assert f"rejected message on fastslam/robot1/{key}" in mapper, key
     assert "rejected message on fastslam/workers/w0/job" in cloud.log("w0")
     assert re.search(r"rejected message on fastslam/robot1/pose", cloud.log("robot"))
@@ -217,7 +222,7 @@ def test_plain_client_gets_pose_and_map(attacked_run):
     _, out, _, plain = attacked_run
     (pose_bytes,) = plain["pose"]
     pose = msgpack.unpackb(pose_bytes)
-    assert pose["v"] == 10 and pose["type"] == "pose" and pose["robot"] == ROBOT
+    assert pose["v"] == 11 and pose["type"] == "pose" and pose["robot"] == ROBOT
     t_s, poses = read_tum(out / "estimate.tum")
     assert pose["seq"] == len(t_s) - 1 and pose["t_s"] == t_s[-1]
     np.testing.assert_allclose(decode_array(pose["mean"])[:2], poses[-1, :2], atol=1e-12)

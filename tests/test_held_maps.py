@@ -1,27 +1,32 @@
 """The maps a worker keeps (particle_workers.held) are the onboard filter's maps of its rows
-after every record, bit for bit: brought up to each record from the record's rows alone,
+after every record, bit for bit, and the step through workers that keep them is the onboard
+step: the tracker's jobs (cloud_tracker.held_jobs) and the workers' computation
+(particle_workers.service.compute_held) run here in one process, over the wire format, the
+workers bringing their maps up to each record from their own tracking and the resampling,
 parents from other rows fetched at the record before, and rows that are new to a worker (one
 joins, one leaves) fetched whole; in both association modes and step orders, with and without
-a prior map. The fetches here read the onboard run's own maps after each record, as the
-mapper's would."""
+a prior map. The fetches read the onboard run's own maps after each record, as the mapper's
+would."""
 
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from cloud_tracker.held_jobs import held_jobs, tracked_of
+from cloud_tracker.track import Track
+from fastslam.core.coast import coast_moves
 from fastslam.core.config import FilterConfig
 from fastslam.core.filter import step
 from fastslam.core.map_pack import BaseIndex, pack_maps, unpack_maps
-from fastslam.core.mapping import StepRecord
-from fastslam.core.sharded import rows_of_record
-from fastslam.core.shards import worker_ranges
 from fastslam.core.state import initial_state
+from fastslam.core.tracking import conclude, conclude_drawn
 from fastslam.net import wire
-from fastslam.net.messages import held_job_fields, held_record_from, map_rows_fields, map_rows_from
+from fastslam.net.messages import held_step_from, map_rows_fields, map_rows_from
 from fastslam.sources.scenario import load_scenario
 from fastslam.sources.simulator import simulate
 from particle_workers.held import HeldMaps
+from particle_workers.service import compute_held
 from tests.test_prior_map import true_prior
 
 SCENARIO = Path(__file__).parent / "data" / "example_webmap.json"
@@ -35,6 +40,7 @@ def assert_same_maps(held, onboard, lo, hi):
     want = onboard.landmarks.dense(np.arange(lo, hi))
     for a, b in zip(got, want, strict=True):
         np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(held.poses, onboard.poses[lo:hi])
     if onboard.ids is not None:
         np.testing.assert_array_equal(held.ids.ids_of_slots(), onboard.ids.ids_of_slots())
 
@@ -48,51 +54,64 @@ def assert_same_maps(held, onboard, lo, hi):
         ("unknown", "draw_first", False),
     ],
 )
-def test_held_maps_are_the_onboard_maps_of_their_rows(association, order, with_prior):
+def test_the_step_through_workers_that_keep_maps_is_the_onboard_step(
+    association, order, with_prior
+):
     recording = simulate(load_scenario(SCENARIO), seed=3, max_steps=8 * 120)
+    robot = recording.robot
     prior = true_prior(recording, count=20) if with_prior else None
     cfg = FilterConfig(
         particles=30, seed=5, association=association, order=order, shards=8,
         resample_threshold=0.9, existence_miss=0.3 if association == "unknown" else 0.0,
         gate_accept=20.0, gate_new=200.0,
     )  # fmt: skip
-    state = initial_state(recording.robot, cfg, prior)
+    state = initial_state(robot, cfg, prior)
     base = BaseIndex.of(state.landmarks) if prior is not None else None
     history = {-1: state}
     fetched = []
 
-    def fetch(robot, map_seq, rows, with_prior):
+    def fetch(robot_id, map_seq, rows, with_prior):
         fetched.append((map_seq, rows.size))
         maps = history[map_seq]
         ids = maps.ids.ids_of_slots() if maps.ids is not None else None
-        return pack_maps(maps.landmarks, rows, base), ids, prior if with_prior else None
+        pack = pack_maps(maps.landmarks, rows, base)
+        return pack, ids, prior if with_prior else None, maps.poses[rows]
 
     workers = [HeldMaps(fetch) for _ in range(max(WORKERS))]
-    record, record_base, last = None, -1, -1
+    tr = Track.start("r1", robot, cfg, ("prior.json", "ab" * 32) if prior else ("", ""))
     records = moved = expected_whole = 0
-    served = {}  # worker: the rows of its last job
+    served: dict[int, tuple[int, int]] = {}  # worker: the rows of its last job
     for frame in recording.frames:
-        state, info = step(state, frame, recording.robot, cfg)
-        if info.record is None:
+        state, info = step(state, frame, robot, cfg)
+        if frame.z.shape[0] == 0:
+            tr.coast_frame(frame)
             continue
-        # The job of this frame, on the maps after the record before it.
+        moves = coast_moves(tr.coast, frame.control, frame.dt_s)
+        pose_cov = tr.pose_cov[:0] if tr.drawn else tr.pose_cov
         count = WORKERS[records % len(WORKERS)]
         before, served = served, {}
-        for k, (lo, hi) in enumerate(worker_ranges(cfg.particles, cfg.shards, count)):
-            part = None
-            if record is not None:
-                _, part = rows_of_record(record, lo, hi)
-            held = workers[k].maps(
-                "r1", "e1", lo, hi, last, record_base, part, prior is not None,
-                recording.robot.sensor, cfg,
-            )  # fmt: skip
-            assert_same_maps(held, history[last], lo, hi)
+        parts = []
+        for k, (lo, hi, fields) in enumerate(
+            held_jobs(tr, frame, tr.poses, pose_cov, moves, count)
+        ):
+            job = wire.decode(wire.encode("held_job", fields), "held_job")
+            parts.append(wire.decode(compute_held(job, workers[k]), "track_result"))
+            held = workers[k]._held[("r1", lo, hi)]
+            assert_same_maps(held, history[tr.last_record], lo, hi)
             expected_whole += before.get(k) != (lo, hi)
             served[k] = (lo, hi)
-        record, record_base, last = info.record, last, info.record.seq
-        history[last] = state
+        tracked, assoc = tracked_of(parts, order)
+        finish = conclude_drawn if order == "draw_first" else conclude
+        done = finish(tr.log_w, tracked, assoc, frame.seq, frame.z, frame.z_ids, cfg)
+        for name in ("poses", "log_w", "slots", "associated", "new"):
+            np.testing.assert_array_equal(getattr(done.record, name), getattr(info.record, name))
+        tr.take_record(done.record)
+        tr.tracked, tr.assoc = tracked, assoc
+        tr.note_record(frame.seq, 0)
+        np.testing.assert_array_equal(tr.poses, state.poses)
+        history[frame.seq] = state
         records += 1
-        moved += record.ancestors is not None
+        moved += done.record.ancestors is not None
     assert records >= 40 and moved >= 5
     counts = [w.counts for w in workers]
     assert sum(c.parents for c in counts) > 0  # copies of other workers' particles came in
@@ -109,54 +128,15 @@ def test_maps_of_another_session_are_not_used():
 
     def fetch(robot, map_seq, rows, with_prior):
         calls.append(map_seq)
-        return pack_maps(state.landmarks, rows), state.ids.ids_of_slots(), None
+        return pack_maps(state.landmarks, rows), state.ids.ids_of_slots(), None, state.poses[rows]
 
     held = HeldMaps(fetch)
     sensor = recording.robot.sensor
-    held.maps("r1", "e1", 0, 8, -1, -2, None, False, sensor, cfg)
-    held.maps("r1", "e1", 0, 8, -1, -2, None, False, sensor, cfg)
+    held.maps("r1", "e1", 0, 8, -1, None, False, sensor, cfg)
+    held.maps("r1", "e1", 0, 8, -1, None, False, sensor, cfg)
     assert calls == [-1] and held.counts.reused == 1
-    held.maps("r1", "e2", 0, 8, -1, -2, None, False, sensor, cfg)  # the robot's new session
+    held.maps("r1", "e2", 0, 8, -1, None, False, sensor, cfg)  # the robot's new session
     assert calls == [-1, -1]
-
-
-def _record(p=12, z=3, resample_after=True):
-    rng = np.random.default_rng(4)
-    associated = rng.random((p, z)) < 0.5
-    new = ~associated & (rng.random((p, z)) < 0.5)
-    return StepRecord(
-        seq=9, z=rng.uniform(1, 5, (z, 2)), z_ids=np.array([3, 7, 11]),
-        ancestors=np.array([0, 0, 1, 5, 5, 5, 2, 7, 11, 11, 8, 9]), poses=rng.normal(size=(p, 3)),
-        log_w=-rng.uniform(0, 3, p), slots=np.where(associated | new, 2, -1),
-        associated=associated, new=new, resample_after=resample_after,
-    )  # fmt: skip
-
-
-@pytest.mark.parametrize("resample_after", [False, True])
-def test_a_held_job_carries_its_rows_of_the_record(resample_after):
-    recording = simulate(load_scenario(SCENARIO), seed=3, max_steps=8)
-    record = _record(resample_after=resample_after)
-    cfg = FilterConfig(particles=12, shards=4, order="draw_first" if resample_after else
-                       "resample_first")  # fmt: skip
-    lo, hi = 3, 9
-    rows, part = rows_of_record(record, lo, hi)
-    # Drawing first, the parents from other rows (2 and 11) come along, sorted.
-    extra = [2, 11] if resample_after else []
-    np.testing.assert_array_equal(rows, [*range(lo, hi), *extra])
-    fields = held_job_fields(
-        "r1", "e1", 10, lo, hi, recording.robot, cfg, ("", ""), np.zeros((12, 3)),
-        np.zeros((0, 3, 3)), (np.zeros((1, 2)), np.full(1, 0.025)), recording.frames[0], 9,
-        (7, rows, part),
-    )  # fmt: skip
-    job = wire.decode(wire.encode("held_job", fields), "held_job")
-    got = held_record_from(job)
-    for name in ("z", "z_ids", "ancestors", "poses", "log_w", "slots", "associated", "new"):
-        np.testing.assert_array_equal(getattr(got, name), getattr(part, name))
-    assert (got.seq, got.resample_after, job["base_seq"]) == (9, resample_after, 7)
-    # Rows that are not the holder's: refused.
-    fields["rec_rows"] = rows[::-1].copy()
-    with pytest.raises(wire.WireError, match="rec_rows"):
-        held_record_from(wire.decode(wire.encode("held_job", fields), "held_job"))
 
 
 def test_map_rows_round_trip_with_a_prior_map():
@@ -170,8 +150,11 @@ def test_map_rows_round_trip_with_a_prior_map():
     rows = np.array([1, 4, 5, 9])
     pack = pack_maps(state.landmarks, rows, base)
     ids = state.ids.ids_of_slots()
-    data = wire.encode("map_rows", map_rows_fields("r1", 40, pack, ids, prior))
-    got_pack, got_ids, got_prior = map_rows_from(wire.decode(data, "map_rows"))
+    fields = map_rows_fields("r1", 40, state.poses[rows], pack, ids, prior)
+    got_pack, got_ids, got_prior, poses = map_rows_from(
+        wire.decode(wire.encode("map_rows", fields), "map_rows")
+    )
+    np.testing.assert_array_equal(poses, state.poses[rows])
     np.testing.assert_array_equal(got_ids, ids)
     np.testing.assert_array_equal(got_prior.means, prior.means)
     # Into a store of the receiver's own, built from the prior it was sent.
@@ -179,3 +162,14 @@ def test_map_rows_round_trip_with_a_prior_map():
     maps = unpack_maps(got_pack, start, BaseIndex.of(start))
     for a, b in zip(maps.dense(), state.landmarks.dense(rows), strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_a_held_job_whose_parents_are_not_its_rows_parents_is_refused():
+    from tests.test_wire import valid_fields
+
+    fields = valid_fields("held_job")  # rows 2..5, ancestors 0, 3, 3: parent 0 from elsewhere
+    assert held_step_from(wire.decode(wire.encode("held_job", fields), "held_job")) is not None
+    for bad in ({"parent_rows": np.array([1])}, {"ancestors": np.array([0, 3, 9])}):
+        job = wire.decode(wire.encode("held_job", {**fields, **bad}), "held_job")
+        with pytest.raises(wire.WireError, match="held_job"):
+            held_step_from(job)

@@ -799,16 +799,17 @@ def ancestors_kernel(weights, u, out):
 
 
 @njit(cache=True)
-def draw_kernel(mean, chol, rows, k0, k1, stream, step, out):
+def draw_kernel(mean, chol, rows, first, k0, k1, stream, step, out):
     """Poses `out (P, 3)`: row i drawn from N(mean[rows[i]], L L^T), L = chol[rows[i]] (lower),
-    with the standard normals of `normals_kernel` for index i (`step`, `stream`); the heading
-    wrapped as `fastslam.core.angles.wrap_angle` wraps it: the numbers of `normals`, a gather
-    and `mean + einsum("pij,pj->pi", L, n)`, to the bit."""
+    with the standard normals of `normals_kernel` for index first + i (`step`, `stream`); the
+    heading wrapped as `fastslam.core.angles.wrap_angle` wraps it: the numbers of `normals`, a
+    gather and `mean + einsum("pij,pj->pi", L, n)`, to the bit."""
     two_pi = 2.0 * math.pi
     n = np.empty(4)
     for i in range(out.shape[0]):
         for b in range(2):
-            w0, w1, w2, w3 = _philox(np.uint64(i), step, stream, np.uint64(b), k0, k1, 10)
+            index = np.uint64(first + i)
+            w0, w1, w2, w3 = _philox(index, step, stream, np.uint64(b), k0, k1, 10)
             radius = math.sqrt(-2.0 * math.log(_res53(w0, w1)))
             angle = 2.0 * math.pi * _res53(w2, w3)
             n[2 * b] = radius * math.cos(angle)

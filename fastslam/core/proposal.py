@@ -120,16 +120,20 @@ def _run(poses, pose_cov, z, associated, lm_mean, lm_cov, obs_cov, normals):
     return Proposal(mean, chol, log_weight), Sample(sampled, sample_log_weight)
 
 
-def draw(mean: np.ndarray, chol: np.ndarray, rows: np.ndarray, seed: int, step: int) -> np.ndarray:
+def draw(
+    mean: np.ndarray, chol: np.ndarray, rows: np.ndarray, seed: int, step: int, first: int = 0
+) -> np.ndarray:
     """Poses `(P, 3)`: row i drawn from N(mean[rows[i]], L L^T), L = chol[rows[i]], with the
-    standard normals of `Stream.PROPOSAL` for (seed, step, index i), its heading wrapped:
-    `mean[rows] + L n_i` (`rows (P,)`: the resampling's ancestors, or every row in order).
+    standard normals of `Stream.PROPOSAL` for (seed, step, index first + i), its heading
+    wrapped: `mean[rows] + L n_i` (`rows (P,)`: the resampling's ancestors, or every row in
+    order; `first`: the set's row of row 0, for a block of rows drawn apart).
     Compiled: `fastslam.core.kernels.draw_kernel`, gather, normals and draw in one loop."""
     out = np.empty((rows.shape[0], 3))
     draw_kernel(
         np.ascontiguousarray(mean, dtype=np.float64),
         np.ascontiguousarray(chol, dtype=np.float64),
         np.ascontiguousarray(rows, dtype=np.int64),
+        first,
         *counter_words(seed, Stream.PROPOSAL, step),
         out,
     )

@@ -17,12 +17,14 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
+from fastslam.core.association import Association
 from fastslam.core.coast import Coast, catch_up, coast_moves, next_coast
 from fastslam.core.config import FilterConfig, RobotModel, SensorConfig
 from fastslam.core.frames import Frame
 from fastslam.core.identities import IdTable
 from fastslam.core.map_pack import BaseIndex, pack_maps, stack_maps, unpack_maps
 from fastslam.core.mapping import StepRecord, apply_record, known_slots, map_slices
+from fastslam.core.proposal import Proposal, Sample, draw
 from fastslam.core.shards import shard_bounds
 from fastslam.core.state import ParticleState, PriorMap, prior_maps, weights_from_log
 from fastslam.core.store import Landmarks, StoreLayout
@@ -156,6 +158,49 @@ def rows_of_record(record: StepRecord, lo: int, hi: int) -> tuple[np.ndarray, St
         slots=record.slots[rows], associated=record.associated[rows], new=record.new[rows],
     )  # fmt: skip
     return rows, part
+
+
+def held_record(
+    seq: int,
+    z: np.ndarray,
+    z_ids: np.ndarray,
+    tracked: Proposal | Sample,
+    assoc: Association,
+    ancestors: np.ndarray | None,
+    lo: int,
+    hi: int,
+    cfg: FilterConfig,
+) -> tuple[StepRecord, np.ndarray]:
+    """Rows `[lo, hi)`'s record of frame `seq`, as `rows_of_record` gives it but made by the
+    holder of those rows from the tracking it did for them and the tracker's `ancestors`
+    (global, `(hi - lo,)`, or None): `tracked` and `assoc` are the rows `[lo, hi)` then
+    `foreign_parents(ancestors, lo, hi)` (their rows, which the tracker sends). Resampling
+    first, the poses are drawn here as `fastslam.core.tracking.conclude` draws them (each
+    global row's normals), so they are the tracker's to the bit. The record's weights are not
+    known here and not needed for the maps (zeros). Also the rows' poses after the step
+    `(hi - lo, 3)`."""
+    n = hi - lo
+    local = np.arange(n)
+    if ancestors is not None:
+        parents = foreign_parents(ancestors, lo, hi)
+        inside = (ancestors >= lo) & (ancestors < hi)
+        local = np.where(inside, ancestors - lo, n + np.searchsorted(parents, ancestors))
+    if isinstance(tracked, Proposal):  # resampling first: the record's rows are the children
+        poses = draw(tracked.mean, tracked.chol, local, cfg.seed, seq, first=lo)
+        part_assoc = assoc.select(local)
+        record = StepRecord(
+            seq, z, z_ids, ancestors, poses, np.zeros(n), part_assoc.slots,
+            part_assoc.associated, part_assoc.new,
+        )  # fmt: skip
+        return record, poses
+    rows = tracked.poses.shape[0]
+    if ancestors is None:
+        rows = n
+    record = StepRecord(
+        seq, z, z_ids, ancestors, tracked.poses[:rows], np.zeros(rows), assoc.slots[:rows],
+        assoc.associated[:rows], assoc.new[:rows], resample_after=True,
+    )  # fmt: skip
+    return record, tracked.poses[local]
 
 
 def advance_rows(

@@ -3,6 +3,8 @@ that need more than one field (a shard's rows, a record's ancestry)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from fastslam.core.association import Association
@@ -22,6 +24,20 @@ from fastslam.net.wire import (
     motion_fields,
     sensor_fields,
 )
+
+
+@dataclass(frozen=True, eq=False)
+class HeldStep:
+    """What brings a worker's maps of rows lo..hi from the record before (`base_seq`) to the
+    job's: the rows' global `ancestors (hi - lo,)` (None: no resampling) and the tracking of
+    `parents (F,)`, the parents from other rows, sorted: their proposals or draws and
+    association (fastslam.core.sharded.held_record)."""
+
+    base_seq: int
+    ancestors: np.ndarray | None
+    tracked: Proposal | Sample
+    assoc: Association
+    parents: np.ndarray
 
 
 def frame_fields(frame: Frame, sent_s: float) -> dict:
@@ -207,25 +223,28 @@ def held_job_fields(
     model: RobotModel,
     cfg: FilterConfig,
     prior: tuple[str, str],
-    poses: np.ndarray,
+    poses: np.ndarray | None,
     pose_cov: np.ndarray,
     moves: tuple[np.ndarray, np.ndarray],
     frame: Frame,
     map_seq: int,
-    record: tuple[int, np.ndarray, StepRecord] | None,
+    step: HeldStep | None,
 ) -> dict:
-    """The held_job for rows lo..hi of the set (as `job_fields`, less the slices): tracked on
-    the maps after record `map_seq`; `record`: (the record before it, the rows and the record
-    of them that bring the maps there, `fastslam.core.sharded.rows_of_record`), or None."""
+    """The held_job for rows lo..hi of the set: tracked on the maps after record `map_seq`,
+    from `poses (P, 3)` and `pose_cov (P, 3, 3)` (no rows: all zero) that `moves` take to the
+    frame, or (`poses` None) from the worker's own; `step`: how the worker that tracked the
+    rows for that record brings its maps up to it (None: it holds them or asks the mapper)."""
     controls, dt_s = moves
-    if record is None:
-        base_seq, z, rows = -2, np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
-        part = StepRecord(
-            map_seq, z, rows, None, np.zeros((0, 3)), np.zeros(0), np.zeros((0, 0), np.int64),
-            np.zeros((0, 0), bool), np.zeros((0, 0), bool),
-        )  # fmt: skip
-    else:
-        base_seq, rows, part = record
+    none = HeldStep(-2, None, Proposal(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0)),
+                    Association(np.zeros((0, 0), np.int64), np.zeros((0, 0), bool),
+                                np.zeros((0, 0), bool)), np.zeros(0, np.int64))  # fmt: skip
+    step = step or none
+    tracked = step.tracked
+    mean, chol, sampled = (
+        (tracked.mean, tracked.chol, np.zeros((0, 3)))
+        if isinstance(tracked, Proposal)
+        else (np.zeros((0, 3)), np.zeros((0, 3, 3)), tracked.poses)
+    )
     return {
         "robot": robot,
         "epoch": epoch,
@@ -238,63 +257,60 @@ def held_job_fields(
         **{k: filter_value(cfg, k) for k in HELD_FILTER_FIELDS},
         "prior_map": prior[0],
         "prior_map_sha256": prior[1],
-        "poses": poses[lo:hi],
-        "pose_cov": pose_cov[lo:hi],
+        "poses": np.zeros((0, 3)) if poses is None else poses[lo:hi],
+        "pose_cov": pose_cov[:0] if poses is None else pose_cov[lo:hi],
         "controls": controls,
         "dt_s": dt_s,
         "z": frame.z,
         "z_ids": frame.z_ids,
         "map_seq": map_seq,
-        "base_seq": base_seq,
-        "rec_z": part.z,
-        "rec_z_ids": part.z_ids,
-        "rec_rows": rows,
-        "rec_poses": part.poses,
-        "rec_log_w": part.log_w,
-        "rec_slots": part.slots,
-        "rec_associated": part.associated,
-        "rec_new": part.new,
-        "ancestors": np.zeros(0, dtype=np.int64) if part.ancestors is None else part.ancestors,
-        "resample_after": part.resample_after,
+        "base_seq": step.base_seq,
+        "ancestors": np.zeros(0, np.int64) if step.ancestors is None else step.ancestors,
+        "parent_rows": step.parents,
+        "parent_mean": mean,
+        "parent_chol": chol,
+        "parent_sampled": sampled,
+        "parent_slots": step.assoc.slots,
+        "parent_associated": step.assoc.associated,
+        "parent_new": step.assoc.new,
     }
 
 
-def held_record_from(job: Message) -> StepRecord | None:
-    """The record of a held_job's rows (None: it carries none), checked to be the rows the
-    holder of lo..hi needs (`fastslam.core.sharded.rows_of_record`)."""
+def held_step_from(job: Message) -> HeldStep | None:
+    """How a held_job's maps are brought up to its record (None: they are not), checked: the
+    parents are those of its ancestors from other rows, tracked as the step order tracks."""
     if job["base_seq"] == -2:
         return None
-    lo, hi = job["lo"], job["hi"]
-    anc, rows = job["ancestors"], job["rec_rows"]
+    lo, hi, p = job["lo"], job["hi"], job["particles"]
+    anc, parents = job["ancestors"], job["parent_rows"]
     if job["base_seq"] >= job["map_seq"]:
         raise WireError("held_job: base_seq must be below map_seq")
     if anc.shape[0] not in (0, hi - lo):
         raise WireError(f"held_job.ancestors: {anc.shape[0]} entries for {hi - lo} rows")
-    n = hi - lo
-    p = job["particles"]
-    if (rows.size and rows.max() >= p) or (anc.size and anc.max() >= p):
-        raise WireError(f"held_job: rows or ancestors beyond the {p} particles")
-    if rows.shape[0] < n or not np.array_equal(rows[:n], np.arange(lo, hi)):
-        raise WireError("held_job.rec_rows must start with lo..hi")
-    extra = rows[n:]
-    if extra.size and (
-        not (anc.size and job["resample_after"])
-        or (np.diff(extra) <= 0).any()
-        or ((extra >= lo) & (extra < hi)).any()
-    ):
-        raise WireError("held_job.rec_rows: rows beyond lo..hi only for parents drawn first")
-    if (job["rec_associated"] & job["rec_new"]).any():
+    if anc.size and anc.max() >= p:
+        raise WireError(f"held_job.ancestors: beyond the {p} particles")
+    outside = anc[(anc < lo) | (anc >= hi)]
+    if not np.array_equal(parents, np.unique(outside)):
+        raise WireError("held_job.parent_rows: not the parents from other rows")
+    f = parents.shape[0]
+    if job["order"] == "draw_first":
+        if job["parent_sampled"].shape[0] != f or job["parent_mean"].shape[0]:
+            raise WireError("held_job: drawing first, the parents' draws and no proposals")
+        tracked = Sample(job["parent_sampled"], np.zeros(f))
+    else:
+        if job["parent_mean"].shape[0] != f or job["parent_sampled"].shape[0]:
+            raise WireError("held_job: resampling first, the parents' proposals and no draws")
+        tracked = Proposal(job["parent_mean"], job["parent_chol"], np.zeros(f))
+    if (job["parent_associated"] & job["parent_new"]).any():
         raise WireError("held_job: an observation both associated and new")
-    return StepRecord(
-        job["map_seq"], job["rec_z"], job["rec_z_ids"], anc if anc.shape[0] else None,
-        job["rec_poses"], job["rec_log_w"], job["rec_slots"], job["rec_associated"],
-        job["rec_new"], job["resample_after"],
-    )  # fmt: skip
+    assoc = Association(job["parent_slots"], job["parent_associated"], job["parent_new"])
+    return HeldStep(job["base_seq"], anc if anc.size else None, tracked, assoc, parents)
 
 
 def map_rows_fields(
     robot: str,
     map_seq: int,
+    poses: np.ndarray,
     pack: MapPack,
     ids: np.ndarray | None,
     prior: PriorMap | None,
@@ -315,6 +331,7 @@ def map_rows_fields(
         "node_box": pack.node_box,
         "leaf": pack.leaf,
         "leaf_box": pack.leaf_box,
+        "poses": poses,
         "base_keys": pack.base_keys,
         "known": ids is not None,
         "ids": np.zeros(0, np.int64) if ids is None else ids,
@@ -324,9 +341,9 @@ def map_rows_fields(
     }
 
 
-def map_rows_from(msg: Message) -> tuple[MapPack, np.ndarray | None, PriorMap | None]:
-    """A map_rows reply's pack, identities by slot (None: unknown association) and prior map
-    (None if not sent)."""
+def map_rows_from(msg: Message) -> tuple[MapPack, np.ndarray | None, PriorMap | None, np.ndarray]:
+    """A map_rows reply's pack, identities by slot (None: unknown association), prior map
+    (None if not sent) and the rows' poses."""
     try:
         layout = StoreLayout(msg["leaf_size"], msg["fanout"])
     except ValueError as exc:
@@ -353,4 +370,4 @@ def map_rows_from(msg: Message) -> tuple[MapPack, np.ndarray | None, PriorMap | 
     prior = None
     if msg["prior_ids"].shape[0]:
         prior = PriorMap(msg["prior_ids"], msg["prior_mean"], msg["prior_cov"])
-    return pack, msg["ids"] if msg["known"] else None, prior
+    return pack, msg["ids"] if msg["known"] else None, prior, msg["poses"]

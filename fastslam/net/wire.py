@@ -290,13 +290,16 @@ SCHEMAS: dict[str, Schema] = {
         }
     ),
     # tracker -> worker (fastslam/workers/<id>/job), when the workers keep their rows' maps:
-    # rows lo..hi of robot's frame `seq` (poses, covariances and frames to predict as in
-    # track_job), tracked on the maps after record `map_seq`, which the worker holds or
-    # brings there. `epoch` names the robot's session (maps held for another are not used).
-    # With `base_seq` >= -1 the job carries record `map_seq`'s rows `rec_rows` (lo..hi, then
-    # drawing first the parents from other rows) for maps held after record `base_seq`;
-    # `ancestors` (A = 0: no resampling, else hi - lo) are the global parents of lo..hi.
-    # `base_seq` = -2: no record rows (the worker holds the maps or asks the mapper).
+    # rows lo..hi of robot's frame `seq`, tracked on the maps after record `map_seq`, which
+    # the worker holds or brings there. `epoch` names the robot's session (maps held for
+    # another are not used). The rows' poses and covariances are the worker's own as the
+    # record left them (P = 0 rows), or these (a long coast caught up); the K frames of
+    # `controls` and `dt_s` move them to the job's. With `base_seq` >= -1 the worker that
+    # tracked these rows for record `map_seq` on the maps after `base_seq` brings them up to it
+    # itself: `ancestors` (A = 0: no resampling, else hi - lo) are the rows' global parents,
+    # and the `parent_*` fields the tracking of the parents from other rows, `parent_rows`
+    # (sorted): their proposals (resampling first) or draws (drawing first) and association.
+    # `base_seq` = -2: the worker holds the maps after `map_seq` or asks the mapper for them.
     "held_job": Schema(
         {
             "robot": Str(name=True),
@@ -317,16 +320,14 @@ SCHEMAS: dict[str, Schema] = {
             "z_ids": Arr(I8, ("Z",), hi=ID_LIMIT),
             "map_seq": Num(int, lo=-1),
             "base_seq": Num(int, lo=-2),
-            "rec_z": Arr(F8, ("Y", 2)),
-            "rec_z_ids": Arr(I8, ("Y",), hi=ID_LIMIT),
-            "rec_rows": Arr(I8, ("R",), lo=0),  # below `particles` (checked with the rows)
-            "rec_poses": Arr(F8, ("R", 3)),
-            "rec_log_w": Arr(F8, ("R",)),
-            "rec_slots": Arr(I8, ("R", "Y"), lo=-1),
-            "rec_associated": Arr(B1, ("R", "Y")),
-            "rec_new": Arr(B1, ("R", "Y")),
-            "ancestors": Arr(I8, ("A",), lo=0),  # below `particles`, as rec_rows
-            "resample_after": Num(bool),
+            "ancestors": Arr(I8, ("A",), lo=0),  # below `particles` (checked with the rows)
+            "parent_rows": Arr(I8, ("F",), lo=0),
+            "parent_mean": Arr(F8, ("Fq", 3)),
+            "parent_chol": Arr(F8, ("Fq", 3, 3)),
+            "parent_sampled": Arr(F8, ("Fs", 3)),
+            "parent_slots": Arr(I8, ("F", "Y"), lo=-1),
+            "parent_associated": Arr(B1, ("F", "Y")),
+            "parent_new": Arr(B1, ("F", "Y")),
         }
     ),
     # worker -> mapper (fastslam/<robot>/mapper/rows): the maps of particles `rows` after
@@ -340,10 +341,10 @@ SCHEMAS: dict[str, Schema] = {
             "with_prior": Num(bool),
         }
     ),
-    # mapper -> worker: the rows' maps as a pack (fastslam.core.map_pack.MapPack: child and
-    # root numbers of the pack, 0 empty, < 0 the prior map's nodes named in `base_keys`),
-    # with known association every identity's slot (`ids`, by slot), and the prior map if
-    # asked for (else M = 0).
+    # mapper -> worker: the rows' poses after the record, their maps as a pack
+    # (fastslam.core.map_pack.MapPack: child and root numbers of the pack, 0 empty, < 0 the
+    # prior map's nodes named in `base_keys`), with known association every identity's slot
+    # (`ids`, by slot), and the prior map if asked for (else M = 0).
     "map_rows": Schema(
         {
             "robot": Str(name=True),
@@ -358,6 +359,7 @@ SCHEMAS: dict[str, Schema] = {
             "node_box": Arr(F8, ("G", 2, 2), infinite=True),
             "leaf": Arr(F8, ("K", "B", 8), infinite=True),
             "leaf_box": Arr(F8, ("K", 2, 2), infinite=True),
+            "poses": Arr(F8, ("N", 3)),
             "base_keys": Arr(I8, ("J",), lo=0),
             "known": Num(bool),
             "ids": Arr(I8, ("S",)),
