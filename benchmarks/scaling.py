@@ -6,15 +6,19 @@ against whole cloud runs (docs/benchmarks.md, "The scaling model").
 
 The parts, measured in this run:
 - per shard of s = P / n particles, in this process: the tracker's encode of the job and decode
-  of the result, the worker's decode of the job, and its compute (which ends with the result's
-  encode), on a real job: the filter's state after 30 s of example_webmap (seed 1) and its next
-  observation frame, sharded as the tracker shards it;
+  of the result, the worker's decode of the job, and its compute on the maps it keeps (which
+  begins with bringing them up to the record before and ends with the result's encode), on a
+  real job: the filter's state after 30 s of example_webmap (seed 1), one observation step
+  through n workers, and the job of the next observation frame, as the tracker shards it;
 - the transport: a Zenoh `get` between two service sessions on loopback (peers linked
   directly, as the tracker and the workers are), timed over request and reply sizes,
   fitted as t0 + bytes / bandwidth;
-- the rest of an observation step (robot to tracker and back, the prediction, the mapper's
-  slices, the conclusion, the pose): a whole cloud (`fastslam demo`) with one worker, its
-  observation steps' latency p50 minus the model's job round trip for one shard.
+- the rest of an observation step (robot to tracker and back, the conclusion, the pose): a
+  whole cloud (`fastslam demo`) with one worker, its observation steps' latency p50 minus the
+  model's job round trip for one shard.
+Moving maps at resampling (a worker's fetch of parents from other workers' rows) is left out:
+most observation steps do not resample, and those that do move about 1 % of the rows
+(`python -m benchmarks.migration`).
 
 The job round trip with n shards, each on its own host: the tracker encodes the n jobs and
 decodes the n results one after another, and the shards travel and compute at once:
@@ -30,24 +34,27 @@ import argparse
 import sys
 import tempfile
 import time
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
 
 from benchmarks.bench_step import time_calls
 from benchmarks.cloud_latency import read_latency
+from cloud_tracker.held_jobs import held_jobs, tracked_of
+from cloud_tracker.track import Track
 from fastslam.apps import demo
 from fastslam.core.coast import coast_moves
 from fastslam.core.config import FilterConfig
-from fastslam.core.filter import caught_up, step
-from fastslam.core.mapping import map_slices
-from fastslam.core.motion import predict
+from fastslam.core.filter import step
+from fastslam.core.map_pack import pack_maps
 from fastslam.core.state import initial_state
+from fastslam.core.tracking import conclude, conclude_drawn
 from fastslam.net import wire
-from fastslam.net.messages import job_fields
 from fastslam.sources.scenario import load_scenario
 from fastslam.sources.simulator import simulate
-from particle_workers.service import compute
+from particle_workers.held import HeldMaps
+from particle_workers.service import compute_held
 
 SCENARIO = Path(__file__).parents[1] / "tests" / "data" / "example_webmap.json"
 ECHO_KEY = "bench/echo"
@@ -61,50 +68,79 @@ def median_s(fn, repeats: int = 15) -> float:
 
 def shard_parts(particles: int, order: str, shards: list[int]) -> dict[int, dict[str, float]]:
     """Per shard count n: seconds to encode the job, decode it, compute, decode the result,
-    and the job's and result's bytes, for shard 0 of n (rows 0 .. P / n)."""
+    and the job's and result's bytes, for shard 0 of n, on the workers' kept maps: the
+    filter's state after 30 s of example_webmap, then one observation step through n workers
+    in this process (the tracker's jobs, the workers' computation, the conclusion), then the
+    next observation frame's job, whose compute brings the worker's maps up to that step's
+    record before it tracks."""
     rec = simulate(load_scenario(SCENARIO), 1, max_time_s=40.0)
     cfg = FilterConfig(particles=particles, seed=1, order=order)
     state = initial_state(rec.robot, cfg)
     for frame in rec.frames[:1200]:
-        state, _ = step(state, frame, rec.robot, cfg)
-    frame = next(f for f in rec.frames[1200:] if len(f.z))
-    motion = rec.robot.motion
-    now = caught_up(state, motion)
-    poses, _ = predict(now.poses, now.pose_cov, frame.control, frame.dt_s, motion)
-    # The job as the tracker sends it (known association): the poses as last drawn and the
-    # frames since, which the worker predicts.
-    moves = coast_moves(state.coast, frame.control, frame.dt_s)
-    sensor = rec.robot.sensor
-    slices = map_slices(state, poses, frame.z_ids, sensor, cfg.association, cfg.candidate_margin_m)
+        state, info = step(state, frame, rec.robot, cfg)
+        if info.record is not None:
+            last = info.record.seq
+    history = {last: state}
+
+    def fetch(robot, map_seq, rows, with_prior):
+        maps = history[map_seq]
+        pack = pack_maps(maps.landmarks, rows)
+        return pack, maps.ids.ids_of_slots(), None, maps.poses[rows]
+
+    obs = [i for i in range(1200, len(rec.frames)) if len(rec.frames[i].z)][:2]
     out = {}
     for n in shards:
-        hi = max(1, particles // n)
-        fields = job_fields(
-            "robot1",
-            frame.seq,
-            0,
-            hi,
-            rec.robot,
-            cfg,
-            state.poses,
-            state.pose_cov[:0],
-            moves,
-            frame.z,
-            slices,
-            0,
-        )  # the tracker's job for shard 0 (fmt: skip)
-        job = wire.encode("track_job", fields)
-        decoded = wire.decode(job, "track_job")
-        result = compute(decoded)
+        tr = Track.start("robot1", rec.robot, cfg, ("", ""))
+        tr.poses, tr.pose_cov, tr.log_w = state.poses, state.pose_cov, state.log_w
+        tr.coast, tr.drawn = state.coast, not state.pose_cov.any()
+        tr.record_seqs.append(last)
+        workers = [HeldMaps(fetch) for _ in range(n)]
+        for i in range(1200, obs[1]):
+            frame = rec.frames[i]
+            if i != obs[0]:
+                tr.coast_frame(frame)
+                continue
+            parts = [
+                wire.decode(compute_held(_job(tr, frame, n, k), workers[k]), "track_result")
+                for k in range(n)
+            ]
+            tracked, assoc = tracked_of(parts, order)
+            finish = conclude_drawn if order == "draw_first" else conclude
+            done = finish(tr.log_w, tracked, assoc, frame.seq, frame.z, frame.z_ids, cfg)
+            tr.take_record(done.record)
+            tr.tracked, tr.assoc = tracked, assoc
+            tr.note_record(frame.seq, 0)
+        frame = rec.frames[obs[1]]
+        fields = _fields(tr, frame, n, 0)
+        data = wire.encode("held_job", fields)
+        decoded = wire.decode(data, "held_job")
+        kept = OrderedDict(workers[0]._held)
+
+        def held_compute(d=decoded, w=workers[0], k=kept):
+            w._held = OrderedDict(k)  # the maps as before this job, each time
+            return compute_held(d, w)
+
+        result = held_compute()
         out[n] = {
-            "encode": median_s(lambda f=fields: wire.encode("track_job", f)),
-            "decode": median_s(lambda j=job: wire.decode(j, "track_job")),
-            "compute": median_s(lambda d=decoded: compute(d)),
+            "encode": median_s(lambda f=fields: wire.encode("held_job", f)),
+            "decode": median_s(lambda j=data: wire.decode(j, "held_job")),
+            "compute": median_s(held_compute),
             "decode_result": median_s(lambda r=result: wire.decode(r, "track_result")),
-            "bytes": len(job) + len(result),
-            "rows": hi,
+            "bytes": len(data) + len(result),
+            "rows": fields["hi"] - fields["lo"],
         }
     return out
+
+
+def _fields(tr, frame, n: int, k: int) -> dict:
+    """The tracker's job of frame `frame` for worker k of n."""
+    moves = coast_moves(tr.coast, frame.control, frame.dt_s)
+    pose_cov = tr.pose_cov[:0] if tr.drawn else tr.pose_cov
+    return held_jobs(tr, frame, tr.poses, pose_cov, moves, n)[k][2]
+
+
+def _job(tr, frame, n: int, k: int) -> wire.Message:
+    return wire.decode(wire.encode("held_job", _fields(tr, frame, n, k)), "held_job")
 
 
 def echo(connect: str) -> None:
@@ -153,8 +189,8 @@ def transport_fit(sizes: list[int]) -> tuple[float, float]:
 
 
 def cloud_p50(particles: int, workers: int, order: str, max_time_s: float) -> dict[str, float]:
-    """A whole cloud with `workers` workers, p50 over its observation steps (s): latency,
-    transport (robot to tracker and back), the wait for the mapper's slices."""
+    """A whole cloud with `workers` workers, p50 over its observation steps (s): latency and
+    transport (robot to tracker and back)."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "demo"
         demo.run(
@@ -168,7 +204,7 @@ def cloud_p50(particles: int, workers: int, order: str, max_time_s: float) -> di
         )
         lat = read_latency(out / "latency.csv")
     obs = lat["observations"] > 0
-    parts = ("latency", "transport", "map_wait")
+    parts = ("latency", "transport")
     return {k: float(np.percentile(lat[f"{k}_s"][obs], 50)) for k in parts}
 
 
@@ -205,8 +241,8 @@ def main() -> None:
         f"P = {args.particles:,}, order {args.order}; transport t0 {t0 * 1e3:.2f} ms, "
         f"{bandwidth / 1e6:.0f} MB/s; the rest of a step (one worker's run minus the model's "
         f"round trip) {rest * 1e3:.2f} ms: robot-tracker transport "
-        f"{one['transport'] * 1e3:.2f}, the mapper's slices {one['map_wait'] * 1e3:.2f}, the "
-        f"tracker's own {(rest - one['transport'] - one['map_wait']) * 1e3:.2f}; times in ms\n"
+        f"{one['transport'] * 1e3:.2f}, the tracker's own {(rest - one['transport']) * 1e3:.2f}; "
+        "times in ms\n"
     )
     print(
         "| workers | rows per shard | encode + decode result x n | transport | worker decode "

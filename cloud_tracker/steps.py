@@ -53,8 +53,9 @@ class Stepper:
         self.view = view
         self.journals = journals
         self.journal_s, self.journaled = 0.0, 0  # journal writes since the last load line
-        # Staleness 0: the workers keep their rows' maps (docs/ARCHITECTURE.md, "Maps held by
-        # the workers"); else they are sent slices of the mapper's older maps.
+        # Staleness 0: the workers keep their rows' maps
+        # (docs/ARCHITECTURE.md, "Maps held by the workers"); else they are sent slices of
+        # the mapper's older maps.
         self.held = staleness == 0
         self.resynced: dict[str, float] = {}  # robot: when its maps were last sent again
 

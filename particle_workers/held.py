@@ -50,6 +50,10 @@ class Tracked:
     z_ids: np.ndarray
     tracked: Proposal | Sample
     assoc: Association
+    # Known association: the slices the tracking read, mean `(n, Z, 2)` and cov
+    # `(n, Z, 2, 2)`, which the record's landmark updates then take instead of reading the
+    # map again (`fastslam.core.mapping.apply_record`'s `seen`, as onboard).
+    seen: tuple[np.ndarray, np.ndarray] | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -153,13 +157,18 @@ class HeldMaps:
         part, poses = held_record(
             map_seq, since.z, since.z_ids, tracked, assoc, step.ancestors, lo, hi, cfg
         )
-        foreign = None
+        foreign, seen = None, None
         if step.parents.size:
             pack, _, _, _ = self._fetch(robot, held.seq, step.parents, False)
             foreign = unpack_maps(pack, held.landmarks, held.base)
             self.counts.parents += 1
             self.counts.parent_rows += int(step.parents.size)
-        state = advance_rows(held.landmarks, held.ids, lo, hi, part, foreign, sensor, cfg)
+        elif since.seen is not None:  # every row's slices are at hand (no parents elsewhere)
+            mean, cov = since.seen
+            if step.ancestors is not None and isinstance(since.tracked, Proposal):
+                mean, cov = mean[step.ancestors - lo], cov[step.ancestors - lo]
+            seen = mean, cov
+        state = advance_rows(held.landmarks, held.ids, lo, hi, part, foreign, sensor, cfg, seen)
         self.counts.advanced += 1
         return Held(held.epoch, map_seq, state.landmarks, state.ids, held.base, poses)
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from fastslam.core.coast import COAST_FRAMES, catch_up
 from fastslam.core.config import FilterConfig
-from fastslam.core.mapping import map_slices
+from fastslam.core.mapping import KnownSlices, map_slices
 from fastslam.core.state import ParticleState
 from fastslam.core.tracking import sample_particles, track_particles
 from fastslam.core.warmup import warm_up
@@ -138,7 +138,9 @@ def compute_held(job: wire.Message, held: HeldMaps) -> bytes:
     mine = ParticleState(poses, pose_cov, np.zeros(poses.shape[0]), maps.landmarks, maps.ids)
     slices = map_slices(mine, poses, job["z_ids"], sensor, cfg.association, cfg.candidate_margin_m)
     tracked, assoc = _track(job, poses, pose_cov, slices, sensor, cfg)
-    held.tracked(robot, lo, hi, Tracked(job["seq"], job["z"], job["z_ids"], tracked, assoc))
+    seen = (slices.mean, slices.cov) if isinstance(slices, KnownSlices) else None
+    since = Tracked(job["seq"], job["z"], job["z_ids"], tracked, assoc, seen)
+    held.tracked(robot, lo, hi, since)
     return _result(job, start, tracked, assoc)
 
 

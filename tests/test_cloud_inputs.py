@@ -128,7 +128,7 @@ def attacked_run(tmp_path_factory):
             f"fastslam/{ROBOT}/mapper/slices": b"\x93\x01\x02",
             f"fastslam/{ROBOT}/mapper/rows": wire.encode(
                 "rows_request",
-                {"robot": ROBOT, "map_seq": -1, "rows": [10**9], "with_prior": False},
+                {"robot": ROBOT, "map_seq": -1, "rows": [0], "with_prior": False},
             ),
             f"fastslam/{ROBOT}/map?start=-1": b"",
             f"fastslam/{ROBOT}/map?count=abc": b"",
@@ -206,7 +206,7 @@ def test_bad_input_is_rejected_and_changes_nothing(attacked_run):
     for params in ("wait_s=nan", "wait_s=11", "wait_s=-1"):
         assert "not in [0, 10.0]" in details[f"map?{params}"], params
     mapper = cloud.log("mapper")
-    assert "beyond the" in details[f"fastslam/{ROBOT}/mapper/rows"]
+    assert "not kept here" in details[f"fastslam/{ROBOT}/mapper/rows"]
     for key in ("mapper/start", "mapper/record", "mapper/slices", "mapper/rows", "map"):
         assert f"rejected message on fastslam/robot1/{key}" in mapper, key
     assert "rejected message on fastslam/workers/w0/job" in cloud.log("w0")

@@ -144,22 +144,6 @@ def foreign_parents(ancestors: np.ndarray, lo: int, hi: int) -> np.ndarray:
     return np.unique(outside).astype(np.int64)
 
 
-def rows_of_record(record: StepRecord, lo: int, hi: int) -> tuple[np.ndarray, StepRecord]:
-    """What the holder of rows `[lo, hi)`'s maps needs of `record (P rows)`: the global rows
-    it keeps of it (`[lo, hi)`, then, drawing first, the parents from other rows, whose maps
-    are updated before they are copied) and the record of those rows, with the global
-    ancestors `(hi - lo,)` of `[lo, hi)` (or None)."""
-    anc = None if record.ancestors is None else record.ancestors[lo:hi]
-    rows = np.arange(lo, hi, dtype=np.int64)
-    if anc is not None and record.resample_after:
-        rows = np.concatenate([rows, foreign_parents(anc, lo, hi)])
-    part = replace(
-        record, ancestors=anc, poses=record.poses[rows], log_w=record.log_w[rows],
-        slots=record.slots[rows], associated=record.associated[rows], new=record.new[rows],
-    )  # fmt: skip
-    return rows, part
-
-
 def held_record(
     seq: int,
     z: np.ndarray,
@@ -171,14 +155,16 @@ def held_record(
     hi: int,
     cfg: FilterConfig,
 ) -> tuple[StepRecord, np.ndarray]:
-    """Rows `[lo, hi)`'s record of frame `seq`, as `rows_of_record` gives it but made by the
-    holder of those rows from the tracking it did for them and the tracker's `ancestors`
-    (global, `(hi - lo,)`, or None): `tracked` and `assoc` are the rows `[lo, hi)` then
-    `foreign_parents(ancestors, lo, hi)` (their rows, which the tracker sends). Resampling
-    first, the poses are drawn here as `fastslam.core.tracking.conclude` draws them (each
-    global row's normals), so they are the tracker's to the bit. The record's weights are not
-    known here and not needed for the maps (zeros). Also the rows' poses after the step
-    `(hi - lo, 3)`."""
+    """What the holder of rows `[lo, hi)`'s maps needs of the record of frame `seq`, made by
+    it from the tracking it did for them and the tracker's `ancestors` (global,
+    `(hi - lo,)`, or None): `tracked` and `assoc` are the rows `[lo, hi)` then
+    `foreign_parents(ancestors, lo, hi)` (their rows, which the tracker sends). The record's
+    rows are the children `[lo, hi)` (resampling first) or, drawing first, the rows as drawn,
+    `[lo, hi)` then the parents from other rows, whose maps are updated before they are
+    copied. Resampling first, the poses are drawn here as `fastslam.core.tracking.conclude`
+    draws them (each global row's normals), so they are the tracker's to the bit. The
+    record's weights are not known here and not needed for the maps (zeros). Also the rows'
+    poses after the step `(hi - lo, 3)`."""
     n = hi - lo
     local = np.arange(n)
     if ancestors is not None:
@@ -212,13 +198,15 @@ def advance_rows(
     foreign: Landmarks | None,
     sensor: SensorConfig,
     cfg: FilterConfig,
+    seen: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> ParticleState:
     """Rows `[lo, hi)`'s maps (and identities) after a record, from `maps` (their `hi - lo`
-    maps after the record before it) and `part` (`rows_of_record`'s record of those rows):
+    maps after the record before it) and `part` (`held_record`'s record of those rows):
     copies of parents from other rows take their maps from `foreign` (the maps of
-    `foreign_parents(part.ancestors, lo, hi)` after the record before, in the store of `maps`;
-    None if there are none). Elementwise over rows, as `follow_ancestry` and `update_shards`
-    are, so it equals the one-store step's maps of those rows bit for bit. The state's poses
+    `foreign_parents(part.ancestors, lo, hi)` after the record before, in the store of
+    `maps`; None if there are none); `seen`: `apply_record`'s, for the rows it applies to.
+    Elementwise over rows, as `follow_ancestry` and `update_shards` are, so it equals the
+    one-store step's maps of those rows bit for bit. The state's poses
     and weights are the record's, not the set's after resampling."""
     n = hi - lo
     anc = part.ancestors
@@ -237,7 +225,7 @@ def advance_rows(
     if maps.particles != rows:
         raise ValueError(f"record rows ({rows}) do not match the maps ({maps.particles})")
     state = ParticleState(part.poses, np.zeros((rows, 3, 3)), part.log_w, maps, ids)
-    state = apply_record(state, plain, sensor, cfg)
+    state = apply_record(state, plain, sensor, cfg, seen)
     if anc is not None and part.resample_after:
         state = state.select(local)
     return state
