@@ -41,19 +41,14 @@ import numpy as np
 
 from benchmarks.bench_step import time_calls
 from benchmarks.cloud_latency import read_latency
-from cloud_tracker.held_jobs import held_jobs, tracked_of
-from cloud_tracker.track import Track
+from benchmarks.held_local import LocalCloud
 from fastslam.apps import demo
-from fastslam.core.coast import coast_moves
 from fastslam.core.config import FilterConfig
 from fastslam.core.filter import step
-from fastslam.core.map_pack import pack_maps
 from fastslam.core.state import initial_state
-from fastslam.core.tracking import conclude, conclude_drawn
 from fastslam.net import wire
 from fastslam.sources.scenario import load_scenario
 from fastslam.sources.simulator import simulate
-from particle_workers.held import HeldMaps
 from particle_workers.service import compute_held
 
 SCENARIO = Path(__file__).parents[1] / "tests" / "data" / "example_webmap.json"
@@ -80,67 +75,33 @@ def shard_parts(particles: int, order: str, shards: list[int]) -> dict[int, dict
         state, info = step(state, frame, rec.robot, cfg)
         if info.record is not None:
             last = info.record.seq
-    history = {last: state}
-
-    def fetch(robot, map_seq, rows, with_prior):
-        maps = history[map_seq]
-        pack = pack_maps(maps.landmarks, rows)
-        return pack, maps.ids.ids_of_slots(), None, maps.poses[rows]
-
     obs = [i for i in range(1200, len(rec.frames)) if len(rec.frames[i].z)][:2]
     out = {}
     for n in shards:
-        tr = Track.start("robot1", rec.robot, cfg, ("", ""))
-        tr.poses, tr.pose_cov, tr.log_w = state.poses, state.pose_cov, state.log_w
-        tr.coast, tr.drawn = state.coast, not state.pose_cov.any()
-        tr.record_seqs.append(last)
-        workers = [HeldMaps(fetch) for _ in range(n)]
-        for i in range(1200, obs[1]):
-            frame = rec.frames[i]
-            if i != obs[0]:
-                tr.coast_frame(frame)
-                continue
-            parts = [
-                wire.decode(compute_held(_job(tr, frame, n, k), workers[k]), "track_result")
-                for k in range(n)
-            ]
-            tracked, assoc = tracked_of(parts, order)
-            finish = conclude_drawn if order == "draw_first" else conclude
-            done = finish(tr.log_w, tracked, assoc, frame.seq, frame.z, frame.z_ids, cfg)
-            tr.take_record(done.record)
-            tr.tracked, tr.assoc = tracked, assoc
-            tr.note_record(frame.seq, 0)
-        frame = rec.frames[obs[1]]
-        fields = _fields(tr, frame, n, 0)
-        data = wire.encode("held_job", fields)
+        cloud = LocalCloud(rec.robot, cfg, state, last, n)
+        onboard = state
+        for frame in rec.frames[1200 : obs[1]]:
+            onboard, _ = step(onboard, frame, rec.robot, cfg)
+            cloud.frame(frame, onboard)
+        data = cloud.jobs(rec.frames[obs[1]])[0]
         decoded = wire.decode(data, "held_job")
-        kept = OrderedDict(workers[0]._held)
+        worker = cloud.workers[0]
+        kept = OrderedDict(worker._held)
 
-        def held_compute(d=decoded, w=workers[0], k=kept):
+        def held_compute(d=decoded, w=worker, k=kept):
             w._held = OrderedDict(k)  # the maps as before this job, each time
             return compute_held(d, w)
 
         result = held_compute()
         out[n] = {
-            "encode": median_s(lambda f=fields: wire.encode("held_job", f)),
+            "encode": median_s(lambda d=decoded: wire.encode("held_job", dict(d.fields))),
             "decode": median_s(lambda j=data: wire.decode(j, "held_job")),
             "compute": median_s(held_compute),
             "decode_result": median_s(lambda r=result: wire.decode(r, "track_result")),
             "bytes": len(data) + len(result),
-            "rows": fields["hi"] - fields["lo"],
+            "rows": decoded["hi"] - decoded["lo"],
         }
     return out
-
-
-def _fields(tr, frame, n: int, k: int) -> dict:
-    """The tracker's job of frame `frame` for worker k of n."""
-    moves = coast_moves(tr.coast, frame.control, frame.dt_s)
-    pose_cov = tr.pose_cov[:0] if tr.drawn else tr.pose_cov
-    return held_jobs(tr, frame, tr.poses, pose_cov, moves, n)[k][2]
-
-
-def _job(tr, frame, n: int, k: int) -> wire.Message:
-    return wire.decode(wire.encode("held_job", _fields(tr, frame, n, k)), "held_job")
 
 
 def echo(connect: str) -> None:

@@ -43,22 +43,23 @@ def test_demo_equals_onboard(tmp_path, workers, association, order):
     lines = (out / "latency.csv").read_text().splitlines()
     assert lines[0].startswith("seq,t_s,observations,sent_s,received_s,latency_s,compute_s")
     assert len(lines) == len(result.t_s) + 1
-    # The workers kept their rows' maps: after the first job each brought them up to every
-    # record itself (advanced), none fetched whole rows again, and the mapper applied every
-    # record off the step (reading the landmarks again, as it has no slices of its own).
+    # The workers kept their rows' maps: each brought them up to nearly every record itself
+    # (advanced); whole rows came from the mapper at its first job (and again only if the
+    # workers' blocks changed, a worker joining late or a job retried elsewhere), and the
+    # mapper applied every record off the step (reading the landmarks again).
     mapper_log = (out / "logs" / "mapper.log").read_text()
     assert "'records_read_again'" in mapper_log, mapper_log[-2000:]
     crossed = 0
     for i in range(workers):
         log = (out / "logs" / f"worker{i}.log").read_text()
         held = re.search(
-            r"HeldCounts\(whole=(\d+), whole_rows=\d+, parents=(\d+), "
-            r"parent_rows=\d+, advanced=(\d+)",
+            r"after (\d+) jobs; maps held: HeldCounts\(whole=(\d+), whole_rows=\d+, "
+            r"parents=(\d+), parent_rows=\d+, advanced=(\d+)",
             log,
         )
         assert held is not None, log[-2000:]
-        whole, parents, advanced = (int(g) for g in held.groups())
-        assert whole == 1 and advanced > 0, log[-2000:]
+        jobs, whole, parents, advanced = (int(g) for g in held.groups())
+        assert whole >= 1 and advanced >= 0.9 * jobs, log[-2000:]
         crossed += parents
     assert workers == 1 or crossed > 0  # copies of another worker's particles came in
     # Every worker served shards.
