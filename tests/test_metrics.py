@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import itertools
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -269,6 +271,23 @@ def test_nees_exact_value_and_nan_rows():
     wrapped = 2 * np.pi - 6.2
     assert nees[1] == pytest.approx(wrapped**2 / 0.01, rel=1e-9)
     assert np.isnan(nees[2]) and np.isnan(nees[3])
+
+
+@pytest.mark.parametrize("dof", [1, 2, 3, 9, 150, 600])
+def test_chi2_quantile_is_scipy_stats_to_the_bit(dof):
+    for p in (0.0005, 0.025, 0.5, 0.95, 0.975, 0.9995):
+        assert metrics.chi2_quantile(p, dof) == chi2.ppf(p, dof)
+
+
+def test_metrics_do_not_import_scipy_stats():
+    """A run's metrics.json needs chi-square quantiles, not scipy.stats (half a second)."""
+    code = (
+        "import sys; from fastslam.evaluation import metrics; "
+        "metrics.nees_summary([1.0, 2.0, 9.0], 3); metrics.nees_bounds(3, 5); "
+        "print('scipy.stats' in sys.modules)"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "False"
 
 
 def test_nees_bounds_bracket_dof_and_tighten_with_runs():

@@ -240,6 +240,16 @@ def pose_nees(est_poses: np.ndarray, cov: np.ndarray, truth_poses: np.ndarray) -
     return _nees(err, cov)
 
 
+def chi2_quantile(p: float, dof: int) -> float:
+    """The `p` quantile of the chi-square distribution with `dof` degrees of freedom:
+    `scipy.stats.chi2.ppf(p, dof)` to the bit (its formula, 2 P^-1(dof / 2, p) with P the
+    regularised lower incomplete gamma function). scipy.special, not scipy.stats: importing
+    scipy.stats takes half a second, longer than a short run's filter."""
+    from scipy.special import gammaincinv
+
+    return float(2.0 * gammaincinv(dof / 2.0, p))
+
+
 def nees_bounds(dof: int, runs: int, confidence: float = 0.95) -> tuple[float, float]:
     """Two-sided chi-square acceptance interval for the NEES averaged over `runs` runs.
 
@@ -251,11 +261,9 @@ def nees_bounds(dof: int, runs: int, confidence: float = 0.95) -> tuple[float, f
         raise ValueError("dof and runs must be positive")
     if not 0.0 < confidence < 1.0:
         raise ValueError("confidence must be in (0, 1)")
-    from scipy.stats import chi2
-
     k = int(dof) * int(runs)
-    lo = chi2.ppf((1.0 - confidence) / 2.0, k) / runs
-    hi = chi2.ppf((1.0 + confidence) / 2.0, k) / runs
+    lo = chi2_quantile((1.0 - confidence) / 2.0, k) / runs
+    hi = chi2_quantile((1.0 + confidence) / 2.0, k) / runs
     return float(lo), float(hi)
 
 
@@ -345,11 +353,9 @@ def consistency_horizon(
 def chi2_inside(nees: np.ndarray, dof: int, confidence: float = 0.95) -> np.ndarray:
     """`(T,)` bool: whether each of `nees (T,)` lies inside the `confidence` region of a
     `dof`-dimensional Gaussian, NEES <= chi2.ppf(confidence, dof) (NaN: False)."""
-    from scipy.stats import chi2
-
     nees = np.asarray(nees, dtype=np.float64)
     with np.errstate(invalid="ignore"):
-        return nees <= chi2.ppf(confidence, int(dof))
+        return nees <= chi2_quantile(confidence, int(dof))
 
 
 def nees_summary(nees: np.ndarray, dof: int, confidence: float = 0.95) -> dict:
