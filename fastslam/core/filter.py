@@ -29,13 +29,19 @@ class StepInfo:
     """What one step did: the estimate and normalised weights `(P,)` before resampling, the
     resampling ancestors `(P,)` (None if it did not resample), the association, and the step
     record the mapper applies (`fastslam.core.mapping.StepRecord`; None without
-    observations)."""
+    observations). With observations, also what the step weighed: the particles predicted
+    through the frame, `predicted` (poses `(P, 3)`, covariances `(P, 3, 3)`), and the
+    landmarks associated, `seen` (mean `(P, Z, 2)`, cov `(P, Z, 2, 2)`, zeros elsewhere),
+    so that the offline run takes the innovations (`fastslam.evaluation.innovations`) without
+    predicting and reading the map again."""
 
     estimate: PoseEstimate
     weights: np.ndarray
     ancestors: np.ndarray | None
     association: Association | None
     record: StepRecord | None = None
+    predicted: tuple[np.ndarray, np.ndarray] | None = None
+    seen: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def step(
@@ -70,15 +76,19 @@ def step(
         done = conclude_drawn(state.log_w, sample, assoc, frame.seq, frame.z, frame.z_ids, cfg)
         state = apply_record(state, done.record, sensor, cfg, (seen_mean, seen_cov))
         return state, StepInfo(
-            done.estimate, done.weights, done.record.ancestors, assoc, done.record
-        )
+            done.estimate, done.weights, done.record.ancestors, assoc, done.record,
+            (poses, pose_cov), (seen_mean, seen_cov),
+        )  # fmt: skip
     prop = weigh(poses, pose_cov, frame.z, assoc, seen_mean, seen_cov, sensor, cfg)
     done = conclude(state.log_w, prop, assoc, frame.seq, frame.z, frame.z_ids, cfg)
     # The map is the one tracking read: the landmarks seen need not be read again.
     rows = done.record.ancestors
     seen = (seen_mean, seen_cov) if rows is None else (seen_mean[rows], seen_cov[rows])
     state = apply_record(state, done.record, sensor, cfg, seen)
-    return state, StepInfo(done.estimate, done.weights, done.record.ancestors, assoc, done.record)
+    return state, StepInfo(
+        done.estimate, done.weights, done.record.ancestors, assoc, done.record,
+        (poses, pose_cov), (seen_mean, seen_cov),
+    )  # fmt: skip
 
 
 def caught_up(state: ParticleState, motion: MotionConfig) -> ParticleState:

@@ -46,8 +46,9 @@ def observe(poses: np.ndarray, lm_xy: np.ndarray) -> tuple[np.ndarray, np.ndarra
     x = [poses[..., 0], poses[..., 1], poses[..., 2]]
     z_hat, hv, hf = observe_components(x, [lm_xy[..., 0], lm_xy[..., 1]])
     shape = np.broadcast_shapes(lm_xy[..., 0].shape, poses[..., 0].shape)
-    hv = [[np.broadcast_to(e, shape) for e in row] for row in hv]
-    return np.stack(np.broadcast_arrays(*z_hat), axis=-1), _join(hv, shape), _join(hf, shape)
+    # Each entry assigned into its place broadcasts as it goes (per-frame calls: numpy's
+    # broadcasting wrappers cost more than the arithmetic).
+    return _join([z_hat], shape)[..., 0, :], _join(hv, shape), _join(hf, shape)
 
 
 def innovation(z: np.ndarray, z_hat: np.ndarray) -> np.ndarray:

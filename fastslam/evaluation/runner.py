@@ -89,7 +89,11 @@ def run_filter(
         state, info = step_fn(state, frame, recording.robot, cfg)
         if innovations and frame.z.shape[0]:
             began = time.perf_counter()
-            nis.append(frame_nis(before, frame, recording.robot, info.association))
+            nis.append(
+                frame_nis(
+                    before, frame, recording.robot, info.association, info.predicted, info.seen
+                )
+            )
             untimed_s += time.perf_counter() - began
         poses[i] = info.estimate.mean
         covs[i] = info.estimate.cov
