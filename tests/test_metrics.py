@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 import pytest
+from scipy.special import gammaincinv
 from scipy.stats import chi2
 
 from fastslam.evaluation import metrics
@@ -279,15 +280,21 @@ def test_chi2_quantile_is_scipy_stats_to_the_bit(dof):
         assert metrics.chi2_quantile(p, dof) == chi2.ppf(p, dof)
 
 
+def test_chi2_quantiles_kept_for_runs_are_gammaincinvs():
+    for (p, dof), value in metrics._CHI2_QUANTILES.items():
+        assert value == 2.0 * gammaincinv(dof / 2.0, p) == chi2.ppf(p, dof)
+
+
 def test_metrics_do_not_import_scipy_stats():
-    """A run's metrics.json needs chi-square quantiles, not scipy.stats (half a second)."""
+    """A run's metrics.json needs chi-square quantiles, not scipy.stats (half a second): a
+    run's own quantiles import no SciPy at all, the others scipy.special."""
     code = (
         "import sys; from fastslam.evaluation import metrics; "
         "metrics.nees_summary([1.0, 2.0, 9.0], 3); metrics.nees_bounds(3, 5); "
-        "print('scipy.stats' in sys.modules)"
+        "print('scipy.stats' in sys.modules, 'scipy.special' in sys.modules)"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert done.stdout.strip() == "False"
+    assert done.stdout.split() == ["False", "True"]
 
 
 def test_nees_bounds_bracket_dof_and_tighten_with_runs():

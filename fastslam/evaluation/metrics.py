@@ -240,11 +240,19 @@ def pose_nees(est_poses: np.ndarray, cov: np.ndarray, truth_poses: np.ndarray) -
     return _nees(err, cov)
 
 
+# The quantiles every run's metrics.json asks for (`nees_summary` at 3 and 2 dof), as
+# `chi2_quantile` computes them (tests/test_metrics.py checks): a run then imports no SciPy.
+_CHI2_QUANTILES = {(0.95, 3): 7.814727903251179, (0.95, 2): 5.991464547107979}
+
+
 def chi2_quantile(p: float, dof: int) -> float:
     """The `p` quantile of the chi-square distribution with `dof` degrees of freedom:
     `scipy.stats.chi2.ppf(p, dof)` to the bit (its formula, 2 P^-1(dof / 2, p) with P the
     regularised lower incomplete gamma function). scipy.special, not scipy.stats: importing
     scipy.stats takes half a second, longer than a short run's filter."""
+    known = _CHI2_QUANTILES.get((p, dof))
+    if known is not None:
+        return known
     from scipy.special import gammaincinv
 
     return float(2.0 * gammaincinv(dof / 2.0, p))
