@@ -52,7 +52,6 @@ log = logging.getLogger("cloud_mapper")
 MAP_PAGE = 10_000  # landmarks per map reply unless the query asks for fewer
 READY_TIMEOUT_S = 10.0
 MAX_FUTURE_RECORDS = 10_000
-APPLIER_NICENESS = 10  # added to the applier thread's niceness (lower priority)
 
 
 @dataclass
@@ -262,9 +261,10 @@ class Mapper:
     def apply(self) -> None:
         # The workers keep their own maps up to date: the mapper's application is off the
         # step's path, and on a machine it shares with workers it should take only the CPU
-        # they leave (a thread's niceness is its own on Linux; elsewhere this is a no-op).
+        # they leave: SCHED_IDLE runs it only when no other thread wants a core (a thread's
+        # policy is its own on Linux; elsewhere this is a no-op).
         with contextlib.suppress(AttributeError, OSError):
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), APPLIER_NICENESS)
+            os.sched_setscheduler(threading.get_native_id(), os.SCHED_IDLE, os.sched_param(0))
         while not self.stop.is_set():
             with self.cond:
                 work = next((rm for rm in self.robots.values() if rm.received), None)
