@@ -36,17 +36,21 @@ class Decider:
     def decide(self, link: CloudLink, frames, i: int, stop: threading.Event) -> None:
         self.wait_then_fall_back(link, frames, i, stop, link.sent[frames[i].seq])
 
-    def wait_then_fall_back(self, link: CloudLink, frames, i: int, stop, sent: float) -> None:
+    def wait_then_fall_back(
+        self, link: CloudLink, frames, i: int, stop, sent: float, expected_s: float | None = None
+    ) -> None:
         """Wait for the cloud's pose of frame i until the fallback must start to be ready by
-        the deadline; then the cloud's pose if it is back, else the fallback's estimate."""
+        the deadline; then the cloud's pose if it is back, else the fallback's estimate.
+        `expected_s`: the fallback's expected time for it, if already known (None: here)."""
         frame = frames[i]
         fb = self.fallback
-        # Frames after this one are not sent yet, so the newest cloud pose is an earlier one's
-        # (or this one's, which ends the wait at once).
-        since = fb.at if fb.live else link.newest_pose
+        if expected_s is None:
+            # Frames after this one are not sent yet, so the newest cloud pose is an earlier
+            # one's (or this one's, which ends the wait at once).
+            since = fb.at if fb.live else link.newest_pose
+            expected_s = fb.expected_s(frames[since + 1 : i + 1])
         # Start the fallback early enough to be ready by the deadline (1 ms to spare).
-        todo = frames[since + 1 : i + 1]
-        until = sent + self.deadline_s - fb.expected_s(todo) - 1e-3
+        until = sent + self.deadline_s - expected_s - 1e-3
         while frame.seq not in link.poses and (wait := until - link.now()) > 0:
             if stop.is_set():
                 return

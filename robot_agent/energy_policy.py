@@ -9,19 +9,27 @@ differs counts):
   time; if it is not back by then, the onboard fallback computes (the `deadline` policy).
   Expected energy: the radio kept awake for the frame (`keep_awake_j`: its tail or idle power
   above its sleeping power over the frame period; the transfer itself is paid whichever option
-  runs, see below), the robot's CPU on a frame the cloud answers (sending, receiving,
-  decoding: measured online) and (1 - p) times the fallback's step (`fallback_j`), p the
+  runs, see below), p times what a frame the cloud answers costs the robot and (1 - p) times
+  what a frame whose cloud pose is late costs it (the wait, then the fallback: both), p the
   probability that the cloud's pose is back in time. The deadline is met if the pose is back
   in time or the fallback is ready by D: P = p + (1 - p) q_late.
 - `onboard`: the fallback computes at once; the frame is not sent now but owed, and the owed
-  frames go to the cloud together at the next probe (`probe_s`) or when the policy returns to
-  the cloud, so the cloud's session and map stay whole and the bytes are the same bytes
-  (hence the transfer energy cancels out of the choice). Expected energy: the robot's CPU
-  on an onboard frame (measured online; the fallback's expected step until one is);
-  P(meet) = q, the probability that the fallback is ready by D.
+  frames go to the cloud at the next probe (`probe_s`), at most OWED_PER_FRAME a frame from
+  then on until none is owed (so that no frame takes longer than its period), or all at once
+  when the policy returns to the cloud, so the cloud's session and map stay whole and the
+  bytes are the same bytes (hence the transfer energy cancels out of the choice). Expected
+  energy: what a frame costs the robot under this option (its fallback step, and its share
+  of sending the owed frames and taking in their poses); P(meet) = q, the probability that
+  the fallback is ready by D.
 
-CPU counts at the compute power above idle (`fallback_j`): a frame's CPU time on the robot,
-as the energy's accounting counts it (fastslam.evaluation.energy).
+What a frame costs: its energy above idle power as the accounting counts it
+(fastslam.evaluation.energy, `frame_marginal_j`: its CPU time on the robot at the compute
+power above idle, and idle power for CPU time beyond the frame's span), the mean over the
+last COST_WINDOW frames of each kind (cloud answered, cloud late, onboard), measured from
+frame to frame, so that it holds everything the robot did for the frame: the choice itself,
+the waiting, the fallback, the sending and the poses taken in. Before a kind has a sample:
+nothing for a cloud frame (try the cloud first), the fallback's expected step for an
+onboard frame (`fallback_j`), and both for a late one.
 
 q is the share of the recent frames the fallback answered whose estimate was ready by D,
 apart for the two options (at once, or after the wait for a late cloud pose; before there
@@ -40,8 +48,8 @@ cloud's answer in it and MAUI's latency constraint (MobiSys 2010) as a chance co
 
 from __future__ import annotations
 
+import bisect
 import math
-import statistics
 import threading
 from collections import deque
 from dataclasses import dataclass
@@ -53,9 +61,11 @@ from robot_agent.deadline import Fallback
 from robot_agent.decider import Decider
 from robot_agent.link import CloudLink
 
-WINDOW = 50  # round trips the estimate of p is made from (and of q, and of CPU per frame)
+WINDOW = 50  # round trips the estimate of p is made from (and of q)
+COST_WINDOW = 200  # frames of each kind a frame's expected cost is the mean of (8 s at 25 Hz)
 MIN_SAMPLES = 5  # fallback answers before q is their share in time
 PROBE_S = 1.0  # while onboard, the owed frames go to the cloud at least this often
+OWED_PER_FRAME = 8  # owed frames sent in one frame while onboard (a second's: 5 frames)
 
 
 def probe_s(profile: PowerProfile) -> float:
@@ -90,6 +100,17 @@ def fallback_j(profile: PowerProfile, fallback_s: float) -> float:
     return (profile.compute_w - profile.cpu_idle_w) * max(fallback_s, 0.0)
 
 
+def frame_marginal_j(profile: PowerProfile, cpu_s: float, span_s: float) -> float:
+    """A frame's energy above idle power without its radio, as the accounting counts it
+    (fastslam.evaluation.energy.frame_energy: compute power for its CPU time, idle power for
+    the rest of its span): `cpu_s` of the robot's CPU (robot seconds) at the compute power
+    above idle, and idle power for CPU time beyond the frame's `span_s`. Plain arithmetic:
+    it runs every frame."""
+    cpu_s = max(cpu_s, 0.0)
+    beyond_s = max(cpu_s - max(span_s, 0.0), 0.0)
+    return (profile.compute_w - profile.cpu_idle_w) * cpu_s + profile.cpu_idle_w * beyond_s
+
+
 def choose(
     profile: PowerProfile,
     p_cloud: float,
@@ -97,63 +118,81 @@ def choose(
     deadline_s: float,
     period_s: float,
     miss_target: float,
-    cloud_cpu_s: float = 0.0,
-    onboard_cpu_s: float | None = None,
+    cloud_j: float | None = None,
+    late_j: float | None = None,
+    onboard_j: float | None = None,
     q_fallback: float | None = None,
     q_late_fallback: float | None = None,
 ) -> Choice:
     """The cheaper option that meets the deadline with probability >= 1 - miss_target (module
     docstring); ties go to the cloud (it keeps the fallback asleep and the map current).
-    `cloud_cpu_s`: the robot's CPU time on a frame the cloud answers (sending, receiving,
-    decoding); `onboard_cpu_s`: on a frame the fallback answers, its step included (None: the
-    step alone, `fallback_s`); a cloud frame whose pose is late costs a fallback frame. Robot
-    seconds, as measured online. `q_fallback`:
-    the probability that the fallback's estimate is ready by the deadline when it starts at
-    once (the onboard option), `q_late_fallback` when it starts after the wait for a late cloud
-    pose (the cloud option), as observed (None: 1 if its expected time fits the deadline,
-    else 0)."""
+    What a frame costs the robot above idle power (joules, without the radio; measured
+    online): `cloud_j` one the cloud answers in time (None: nothing), `late_j` one whose
+    cloud pose is late, so the fallback answers after the wait (None: both, `cloud_j` and
+    `onboard_j`), `onboard_j` one the fallback answers at once (None: its step alone,
+    `fallback_j` of `fallback_s`). `q_fallback`: the probability that the fallback's
+    estimate is ready by the deadline when it starts at once (the onboard option),
+    `q_late_fallback` when it starts after the wait for a late cloud pose (the cloud option),
+    as observed (None: 1 if its expected time fits the deadline, else 0)."""
     fits = 1.0 if fallback_s <= deadline_s else 0.0
     q = fits if q_fallback is None else q_fallback
     q_late = fits if q_late_fallback is None else q_late_fallback
-    e_onboard = fallback_j(profile, fallback_s if onboard_cpu_s is None else onboard_cpu_s)
-    e_cloud = (
-        keep_awake_j(profile, period_s)
-        + p_cloud * fallback_j(profile, cloud_cpu_s)
-        + (1.0 - p_cloud) * e_onboard
-    )
+    e_onboard = fallback_j(profile, fallback_s) if onboard_j is None else onboard_j
+    e_answered = 0.0 if cloud_j is None else cloud_j
+    e_late = e_answered + e_onboard if late_j is None else late_j
+    e_cloud = keep_awake_j(profile, period_s) + p_cloud * e_answered + (1.0 - p_cloud) * e_late
     meet_cloud = p_cloud + (1.0 - p_cloud) * q_late
     meet_onboard = q
-    ok = {
-        name: e
-        for name, e, meet in (("cloud", e_cloud, meet_cloud), ("onboard", e_onboard, meet_onboard))
-        if meet >= 1.0 - miss_target
-    }
-    if ok:
-        option = min(ok, key=lambda n: (ok[n], n != "cloud"))
+    floor = 1.0 - miss_target
+    if meet_cloud >= floor and meet_onboard >= floor:
+        option = "cloud" if e_cloud <= e_onboard else "onboard"
+    elif meet_cloud >= floor or meet_onboard >= floor:
+        option = "cloud" if meet_cloud >= floor else "onboard"
     else:
         option = "cloud" if meet_cloud >= meet_onboard else "onboard"
     return Choice(option, p_cloud, e_cloud, e_onboard, meet_cloud, meet_onboard)
 
 
+class RecentMean:
+    """The mean of the last `window` values added (None before any)."""
+
+    def __init__(self, window: int) -> None:
+        self.values: deque[float] = deque(maxlen=window)
+
+    def add(self, value: float) -> None:
+        self.values.append(value)
+
+    def mean(self) -> float | None:
+        return sum(self.values) / len(self.values) if self.values else None
+
+    def __len__(self) -> int:
+        return len(self.values)
+
+
 class RoundTrips:
     """The robot's recent round trips (seconds; inf for a frame whose pose never came), for
-    p = P(round trip <= wait)."""
+    p = P(round trip <= wait): the last `window`, in order and sorted (p by bisection)."""
 
     def __init__(self, window: int = WINDOW) -> None:
-        self.samples: deque[float] = deque(maxlen=window)
+        self.samples: deque[float] = deque()
+        self.window = window
+        self._sorted: list[float] = []
 
     def add(self, round_trip_s: float) -> None:
+        if len(self.samples) == self.window:
+            del self._sorted[bisect.bisect_left(self._sorted, self.samples.popleft())]
         self.samples.append(round_trip_s)
+        bisect.insort(self._sorted, round_trip_s)
 
     def p_within(self, wait_s: float, pending_ages_s=()) -> float:
         """The share of the recent round trips within `wait_s`, counting the frames still
         outstanding for longer than `wait_s` (their ages in `pending_ages_s`) as late ones;
         1 before any is known (try the cloud first)."""
         late_pending = sum(1 for age in pending_ages_s if age > wait_s)
-        n = len(self.samples) + late_pending
+        n = len(self._sorted) + late_pending
         if n == 0:
             return 1.0
-        return sum(1 for r in self.samples if r <= wait_s) / n  # plain Python: 50 numbers
+        return bisect.bisect_right(self._sorted, wait_s) / n
 
 
 STALE_S = 10.0  # a watched frame whose pose is not back after this long is a lost one
@@ -162,7 +201,8 @@ STALE_S = 10.0  # a watched frame whose pose is not back after this long is a lo
 class EnergyDecider(Decider):
     """The `energy` policy on the robot (module docstring): per frame, `choose` between the
     cloud (sent now, then the `deadline` policy's wait and fallback) and onboard (kept back,
-    the fallback at once, the radio asleep); kept-back frames go in bursts."""
+    the fallback at once, the radio asleep); kept-back frames go at the probes, a few a
+    frame."""
 
     name = "energy"
 
@@ -182,17 +222,23 @@ class EnergyDecider(Decider):
         self.period_s = period_s  # None: measured, frame to frame (lock-step)
         self.round_trips = RoundTrips()
         self.watch: dict[int, float] = {}  # frames whose round trip is a sample: sent when
-        self.owed: list = []  # frames kept back, in order
-        self.last_burst_s = 0.0
+        self.owed: deque = deque()  # frames kept back, in order
+        self.last_burst_s = 0.0  # when the last probe began
+        self.sending_owed = False  # a probe's owed frames are going, a few a frame
+        self.carried: set[int] = set()  # frames that sent owed ones (their cost: onboard's)
         self.choices: dict[int, Choice] = {}
         self.radio_awake = True  # read by the map refresher's thread
-        # The robot's CPU per frame (robot seconds) on frames the cloud answered, and on
-        # frames the fallback answered (by choice, or after a late cloud pose).
-        self.cpu_s = {"cloud": deque(maxlen=WINDOW), "onboard": deque(maxlen=WINDOW)}
+        self.fallback_s = 0.0  # the fallback's expected time for the current frame
+        # What a frame costs the robot above idle (joules, fastslam.evaluation.energy's
+        # count), by kind: cloud answered in time, cloud late (the fallback answered after
+        # the wait), onboard (the fallback at once, the owed frames' sending included).
+        self.cost_j = {k: RecentMean(COST_WINDOW) for k in ("cloud", "late", "onboard")}
         # Whether the fallback's estimate was ready by the deadline, by the option chosen.
-        self.in_time = {"cloud": deque(maxlen=WINDOW), "onboard": deque(maxlen=WINDOW)}
+        self.in_time = {"cloud": RecentMean(WINDOW), "onboard": RecentMean(WINDOW)}
 
     def _sample(self, link: CloudLink) -> None:
+        if not self.watch:
+            return
         now = link.now()
         for seq, sent in list(self.watch.items()):
             if seq in link.poses:
@@ -203,17 +249,19 @@ class EnergyDecider(Decider):
                 continue
             del self.watch[seq]
 
-    def _send_owed(self, link: CloudLink) -> bool:
-        """Send the kept-back frames, in order; the first one's round trip is a sample (the
-        others wait behind it at the tracker). Whether there were any."""
+    def _send_owed(self, link: CloudLink, at_most: int | None = None) -> bool:
+        """Send the kept-back frames, in order (`at_most` of them; None: all); the first one
+        of a probe's has its round trip sampled (the others wait behind it at the tracker).
+        Whether there were any."""
         if not self.owed:
             return False
-        for k, frame in enumerate(self.owed):
+        n = len(self.owed) if at_most is None else min(at_most, len(self.owed))
+        for k in range(n):
+            frame = self.owed.popleft()
             link.send(frame)
-            if k == 0:
+            if k == 0 and not self.sending_owed:
                 self.watch[frame.seq] = link.sent[frame.seq]
-        self.owed = []
-        self.last_burst_s = link.now()
+        self.sending_owed = bool(self.owed)
         return True
 
     def _period_s(self, link: CloudLink, frames, i: int) -> float:
@@ -223,34 +271,41 @@ class EnergyDecider(Decider):
             return frames[1].t_s - frames[0].t_s if len(frames) > 1 else 0.0
         return link.started[frames[i].seq] - link.started[frames[i - 1].seq]
 
-    def _measure_cpu(self, link: CloudLink, frames, i: int) -> None:
-        """Frame i-1's CPU, now that frame i has begun."""
+    def _measure(self, link: CloudLink, frames, i: int) -> None:
+        """Frame i-1's cost and whether its fallback was in time, now that frame i has begun."""
         if i == 0:
             return
-        prev = frames[i - 1].seq
-        if prev not in self.choices or prev not in link.started_cpu:
-            return
-        cpu = self.fallback.cpu_factor * (link.started_cpu[frames[i].seq] - link.started_cpu[prev])
-        used = self.used.get(prev)
-        if used is None:
+        prev, seq = frames[i - 1].seq, frames[i].seq
+        choice, used = self.choices.get(prev), self.used.get(prev)
+        if choice is None or used is None or prev not in link.started_cpu:
             return
         if used[2] == "onboard":
-            in_time = used[3] - link.started[prev] <= self.deadline_s
-            self.in_time[self.choices[prev].option].append(in_time)
-        if i > 1:  # not the first frame's: it warms the process up
-            self.cpu_s[used[2]].append(cpu)
+            self.in_time[choice.option].add(used[3] - link.started[prev] <= self.deadline_s)
+        if i == 1:  # not the first frame's cost: it warms the process up
+            return
+        cpu = self.fallback.cpu_factor * (link.started_cpu[seq] - link.started_cpu[prev])
+        cost = frame_marginal_j(self.profile, cpu, link.started[seq] - link.started[prev])
+        if choice.option == "onboard" or prev in self.carried:
+            kind = "onboard"  # the owed frames' sending is the onboard option's
+        else:
+            kind = "cloud" if used[2] == "cloud" else "late"
+        self.cost_j[kind].add(cost)
 
     def send_now(self, link: CloudLink, frames, i: int) -> bool:
         self._sample(link)
-        self._measure_cpu(link, frames, i)
+        self._measure(link, frames, i)
         frame, fb = frames[i], self.fallback
-        median = {k: statistics.median(v) if v else None for k, v in self.cpu_s.items()}
         # The fallback's work if it must answer: from the newest estimate it can start from.
         since = fb.at if fb.live else link.newest_pose
-        fallback_s = fb.expected_s(frames[since + 1 : i + 1])
+        self.fallback_s = fallback_s = fb.expected_s(frames[since + 1 : i + 1])
         wait_s = self.deadline_s - fallback_s - 1e-3
         now = link.now()
-        p = self.round_trips.p_within(wait_s, [now - t for t in self.watch.values()])
+        pending = [now - t for t in self.watch.values()] if self.watch else ()
+        p = self.round_trips.p_within(wait_s, pending)
+        q_now, q_late = (
+            v.mean() if len(v) >= MIN_SAMPLES else None
+            for v in (self.in_time["onboard"], self.in_time["cloud"])
+        )
         choice = choose(
             self.profile,
             p,
@@ -258,33 +313,37 @@ class EnergyDecider(Decider):
             self.deadline_s,
             self._period_s(link, frames, i),
             self.miss_target,
-            median["cloud"] or 0.0,
-            median["onboard"],
-            *(
-                sum(self.in_time[k]) / len(self.in_time[k])
-                if len(self.in_time[k]) >= MIN_SAMPLES
-                else None
-                for k in ("onboard", "cloud")
-            ),
+            self.cost_j["cloud"].mean(),
+            self.cost_j["late"].mean(),
+            self.cost_j["onboard"].mean(),
+            q_now,
+            q_late,
         )
         self.choices[frame.seq] = choice
         if choice.option == "cloud":
             self.radio_awake = True
             behind = self._send_owed(link)
+            if behind:
+                self.carried.add(frame.seq)
+                self.last_burst_s = now
             link.send(frame)
             if not behind:
                 self.watch[frame.seq] = link.sent[frame.seq]
         else:
             self.radio_awake = False
             self.owed.append(frame)
-            if now - self.last_burst_s >= probe_s(self.profile):
-                self._send_owed(link)
+            if self.sending_owed:  # a probe's owed frames going on
+                self._send_owed(link, OWED_PER_FRAME)
+            elif now - self.last_burst_s >= probe_s(self.profile):
+                self.last_burst_s = now
+                self._send_owed(link, OWED_PER_FRAME)
         return False  # sent here, or kept back
 
     def decide(self, link: CloudLink, frames, i: int, stop: threading.Event) -> None:
         frame = frames[i]
         if self.choices[frame.seq].option == "cloud":
-            self.wait_then_fall_back(link, frames, i, stop, link.sent[frame.seq])
+            sent = link.sent[frame.seq]
+            self.wait_then_fall_back(link, frames, i, stop, sent, self.fallback_s)
         else:
             self.fall_back(link, frames, i, link.started[frame.seq])
 

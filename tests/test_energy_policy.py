@@ -6,8 +6,15 @@ import math
 
 import pytest
 
-from fastslam.evaluation.energy import PROFILES
-from robot_agent.energy_policy import RoundTrips, choose, fallback_j, keep_awake_j, probe_s
+from fastslam.evaluation.energy import PROFILES, FrameUsage, frame_energy
+from robot_agent.energy_policy import (
+    RoundTrips,
+    choose,
+    fallback_j,
+    frame_marginal_j,
+    keep_awake_j,
+    probe_s,
+)
 
 PI, LTE = PROFILES["pi4-wifi"], PROFILES["jetson-nano-lte"]
 
@@ -61,3 +68,40 @@ def test_round_trips_count_outstanding_frames_as_late():
 def test_probing_lets_a_cellular_radio_sleep():
     assert probe_s(PI) == 1.0
     assert probe_s(LTE) == pytest.approx(2 * 11.576)
+
+
+def test_measured_costs_pick_onboard_when_a_frame_costs_less_there():
+    # What frames cost as measured (above idle, J): a frame the cloud answers 7.4 mJ (about
+    # 8 ms of the robot's CPU: sending, the wait, the pose), one computed onboard 5.6 mJ (its
+    # 2 ms fallback step and its share of sending the owed frames). The fallback's step alone
+    # (1.9 mJ) is not what an onboard frame costs, nor is the cloud free.
+    kw = dict(p_cloud=1.0, fallback_s=0.002, deadline_s=0.02, period_s=0.025, miss_target=0.05)
+    c = choose(PI, **kw, cloud_j=0.0074, onboard_j=0.0056)
+    assert c.expected_onboard_j == pytest.approx(0.0056)
+    assert c.expected_cloud_j == pytest.approx(PI.radio_idle_w * 0.025 + 0.0074)
+    assert (c.meet_cloud, c.meet_onboard) == (1.0, 1.0) and c.option == "onboard"
+    # The same cloud frame with a dearer onboard one: the cloud.
+    assert choose(PI, **kw, cloud_j=0.0074, onboard_j=0.0090).option == "cloud"
+    # Cheaper onboard, but its fallback is seldom ready by the deadline (q = 0.8): the cloud.
+    assert choose(PI, **kw, cloud_j=0.0074, onboard_j=0.0056, q_fallback=0.8).option == "cloud"
+
+
+def test_a_late_cloud_frame_costs_what_late_frames_were_measured_to_cost():
+    kw = dict(fallback_s=0.002, deadline_s=0.02, period_s=0.025, miss_target=0.05)
+    awake = PI.radio_idle_w * 0.025
+    # p = 0.9: nine frames in ten cost a cloud frame, one a late one (wait, then fallback).
+    c = choose(PI, p_cloud=0.9, **kw, cloud_j=0.006, late_j=0.02, onboard_j=0.005)
+    assert c.expected_cloud_j == pytest.approx(awake + 0.9 * 0.006 + 0.1 * 0.02)
+    # Before a late frame is measured it costs both a cloud frame and an onboard one.
+    c = choose(PI, p_cloud=0.9, **kw, cloud_j=0.006, onboard_j=0.005)
+    assert c.expected_cloud_j == pytest.approx(awake + 0.9 * 0.006 + 0.1 * (0.006 + 0.005))
+
+
+@pytest.mark.parametrize("cpu_s, span_s", [(0.008, 0.025), (0.025, 0.025), (0.05, 0.025)])
+def test_a_frames_measured_cost_is_its_energy_above_idle_as_accounted(cpu_s, span_s):
+    # Within its span, compute above idle; beyond it (a frame that took longer than its
+    # period), also the idle power the accounting charges for the excess CPU time.
+    energy, _ = frame_energy(PI, FrameUsage(span_s, cpu_s), radio=False)
+    above_idle = energy.total_j - PI.cpu_idle_w * span_s
+    assert frame_marginal_j(PI, cpu_s, span_s) == pytest.approx(above_idle, abs=1e-12)
+    assert frame_marginal_j(PI, cpu_s, span_s) >= fallback_j(PI, cpu_s)
