@@ -6,6 +6,10 @@ for)."""
 
 from __future__ import annotations
 
+import contextlib
+import os
+import threading
+
 from fastslam.core.map_pack import pack_maps
 from fastslam.core.state import ParticleState
 from fastslam.net import wire
@@ -38,3 +42,30 @@ def rows_reply(rm, history: list[tuple[int, ParticleState]], msg: wire.Message) 
     prior = rm.prior if msg["with_prior"] else None
     fields = map_rows_fields(rm.robot, seq, state.poses[rows], pack, ids, prior)
     return wire.encode("map_rows", fields)
+
+
+class ApplierPriority:
+    """The applier thread's scheduling. The workers keep their own maps up to date, so the
+    mapper's application is off the step's path, and on a machine it shares with workers it
+    should take only the CPU they leave: SCHED_IDLE, which runs it only when no other thread
+    wants a core. A worker that waits for maps after a record not applied yet lends it the
+    normal policy until that record is applied (a thread's policy is its own on Linux;
+    elsewhere this does nothing)."""
+
+    def __init__(self) -> None:
+        self.wanted: dict[str, int] = {}  # robot: the newest record a worker waited for
+        self._urgent: bool | None = None
+
+    def want(self, robot: str, seq: int) -> None:
+        self.wanted[robot] = max(self.wanted.get(robot, -1), seq)
+
+    def settle(self, robots: dict) -> None:
+        """From the applier thread: its policy for the robots' maps as they stand (robot ->
+        RobotMap)."""
+        urgent = any(rm.seq < self.wanted.get(robot, -1) for robot, rm in robots.items())
+        if urgent == self._urgent:
+            return
+        self._urgent = urgent
+        policy = os.SCHED_OTHER if urgent else os.SCHED_IDLE
+        with contextlib.suppress(AttributeError, OSError):
+            os.sched_setscheduler(threading.get_native_id(), policy, os.sched_param(0))

@@ -14,9 +14,7 @@ tracking may run on a map a few steps old (the paper's "previous sub-optimal map
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import os
 import threading
 import uuid
 from collections import deque
@@ -27,7 +25,7 @@ from urllib.parse import parse_qs
 import numpy as np
 
 from cloud_mapper.priors import PriorMapRefused, PriorMaps
-from cloud_mapper.rows import remember, rows_reply
+from cloud_mapper.rows import ApplierPriority, remember, rows_reply
 from fastslam.apps.viz import log_map
 from fastslam.core.config import FilterConfig, RobotModel
 from fastslam.core.estimate import MapEstimate, state_map
@@ -168,6 +166,7 @@ class Mapper:
         self.writes = Inbox()
         self.reads = Inbox()  # slice queries
         self.map_reads = Inbox()  # map queries
+        self.priority = ApplierPriority()
 
     # receiver thread
 
@@ -259,14 +258,9 @@ class Mapper:
     # applier thread
 
     def apply(self) -> None:
-        # The workers keep their own maps up to date: the mapper's application is off the
-        # step's path, and on a machine it shares with workers it should take only the CPU
-        # they leave: SCHED_IDLE runs it only when no other thread wants a core (a thread's
-        # policy is its own on Linux; elsewhere this is a no-op).
-        with contextlib.suppress(AttributeError, OSError):
-            os.sched_setscheduler(threading.get_native_id(), os.SCHED_IDLE, os.sched_param(0))
         while not self.stop.is_set():
             with self.cond:
+                self.priority.settle(self.robots)  # cloud_mapper.rows.ApplierPriority
                 work = next((rm for rm in self.robots.values() if rm.received), None)
                 if work is None:
                     self.cond.wait(0.2)
@@ -372,6 +366,9 @@ class Mapper:
         msg = wire.decode(payload_bytes(query), "rows_request")
         if msg["robot"] != robot:
             raise wire.WireError(f"rows_request.robot {msg['robot']!r} on the key of {robot!r}")
+        with self.cond:
+            self.priority.want(robot, msg["map_seq"])
+            self.cond.notify_all()
         rm = self._ready(robot, msg["map_seq"])
         with self.cond:
             history = list(rm.history)
