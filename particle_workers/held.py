@@ -37,7 +37,7 @@ Fetch = Callable[
     [str, int, np.ndarray, bool],
     tuple[MapPack, np.ndarray | None, PriorMap | None, np.ndarray],
 ]
-KEEP = 8  # row ranges kept over all robots (a worker serves one or two of each robot's)
+KEEP = 64  # row ranges kept over all robots: one or two of each robot a worker serves
 
 
 @dataclass(frozen=True, eq=False)
