@@ -34,7 +34,6 @@ import argparse
 import sys
 import tempfile
 import time
-from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -86,10 +85,10 @@ def shard_parts(particles: int, order: str, shards: list[int]) -> dict[int, dict
         data = cloud.jobs(rec.frames[obs[1]])[0]
         decoded = wire.decode(data, "held_job")
         worker = cloud.workers[0]
-        kept = OrderedDict(worker._held)
+        kept = worker.snapshot()
 
         def held_compute(d=decoded, w=worker, k=kept):
-            w._held = OrderedDict(k)  # the maps as before this job, each time
+            w.restore(k)  # the maps as before this job, each time
             return compute_held(d, w)
 
         result = held_compute()

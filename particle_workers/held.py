@@ -131,6 +131,17 @@ class HeldMaps:
         self._keep_held(key, out)
         return out
 
+    def held(self, robot: str, lo: int, hi: int) -> Held | None:
+        """What is held of rows `[lo, hi)` of `robot`, if anything."""
+        return self._held.get((robot, lo, hi))
+
+    def snapshot(self) -> OrderedDict:
+        """Everything held, to `restore` (the values are immutable)."""
+        return OrderedDict(self._held)
+
+    def restore(self, snapshot: OrderedDict) -> None:
+        self._held = OrderedDict(snapshot)
+
     def tracked(self, robot: str, lo: int, hi: int, since: Tracked) -> None:
         """Note the rows' tracking on the maps held for them (the job's, just done)."""
         key = (robot, lo, hi)

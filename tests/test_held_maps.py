@@ -96,7 +96,7 @@ def test_the_step_through_workers_that_keep_maps_is_the_onboard_step(
         ):
             job = wire.decode(wire.encode("held_job", fields), "held_job")
             parts.append(wire.decode(compute_held(job, workers[k]), "track_result"))
-            held = workers[k]._held[("r1", lo, hi)]
+            held = workers[k].held("r1", lo, hi)
             assert_same_maps(held, history[tr.last_record], lo, hi)
             expected_whole += before.get(k) != (lo, hi)
             served[k] = (lo, hi)
