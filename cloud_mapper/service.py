@@ -368,7 +368,6 @@ class Mapper:
             raise wire.WireError(f"rows_request.robot {msg['robot']!r} on the key of {robot!r}")
         with self.cond:
             self.priority.want(robot, msg["map_seq"])
-            self.cond.notify_all()
         rm = self._ready(robot, msg["map_seq"])
         with self.cond:
             history = list(rm.history)

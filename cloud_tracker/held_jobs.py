@@ -9,17 +9,10 @@ from cloud_tracker.track import Track
 from fastslam.core.association import Association
 from fastslam.core.frames import Frame
 from fastslam.core.proposal import Proposal, Sample
-from fastslam.core.sharded import foreign_parents
+from fastslam.core.sharded import foreign_parents, take_rows
 from fastslam.core.shards import worker_ranges
 from fastslam.net import wire
 from fastslam.net.messages import HeldStep, held_job_fields
-
-
-def rows_of(tracked: Proposal | Sample, rows: np.ndarray) -> Proposal | Sample:
-    """The proposals or draws of `rows`."""
-    if isinstance(tracked, Proposal):
-        return Proposal(tracked.mean[rows], tracked.chol[rows], tracked.log_weight[rows])
-    return Sample(tracked.poses[rows], tracked.log_weight[rows])
 
 
 def held_jobs(
@@ -43,8 +36,8 @@ def held_jobs(
             anc = None if tr.record.ancestors is None else tr.record.ancestors[lo:hi]
             parents = foreign_parents(anc, lo, hi) if anc is not None else np.zeros(0, np.int64)
             step = HeldStep(
-                tr.record_base, anc, rows_of(tr.tracked, parents), tr.assoc.select(parents),
-                parents,
+                tr.record_base, anc, take_rows(tr.tracked, parents),
+                take_rows(tr.assoc, parents), parents,
             )  # fmt: skip
         fields = held_job_fields(
             tr.robot, tr.epoch, frame.seq, lo, hi, tr.model, tr.cfg, tr.prior,

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -26,7 +26,7 @@ from fastslam.core.config import FilterConfig, SensorConfig
 from fastslam.core.identities import IdTable
 from fastslam.core.map_pack import BaseIndex, MapPack, unpack_maps
 from fastslam.core.proposal import Proposal, Sample
-from fastslam.core.sharded import advance_rows, held_record
+from fastslam.core.sharded import advance_rows, held_record, stack_rows
 from fastslam.core.state import PriorMap, prior_maps
 from fastslam.core.store import Landmarks
 from fastslam.net.messages import HeldStep
@@ -81,11 +81,6 @@ class HeldCounts:
     parent_rows: int = 0
     advanced: int = 0
     reused: int = 0
-
-
-def _stacked(a, b):
-    """One dataclass of arrays (proposals, draws, association): the rows of `a`, then `b`'s."""
-    return type(a)(*(np.concatenate([getattr(a, f.name), getattr(b, f.name)]) for f in fields(a)))
 
 
 class HeldMaps:
@@ -159,12 +154,12 @@ class HeldMaps:
         since = held.since
         if type(step.tracked) is not type(since.tracked):
             raise ValueError("the parents were tracked in another step order")
-        tracked = _stacked(since.tracked, step.tracked)
+        tracked = stack_rows([since.tracked, step.tracked])
         assoc = since.assoc
         if step.parents.size:
             if step.assoc.slots.shape[1] != assoc.slots.shape[1]:
                 raise ValueError("the parents' association is of another frame")
-            assoc = _stacked(assoc, step.assoc)
+            assoc = stack_rows([assoc, step.assoc])
         part, poses = held_record(
             map_seq, since.z, since.z_ids, tracked, assoc, step.ancestors, lo, hi, cfg
         )

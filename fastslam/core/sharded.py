@@ -83,10 +83,16 @@ def initial_sharded(
     return ShardedState(state.poses, state.pose_cov, state.log_w, state.ids, tuple(shards))
 
 
-def _stacked(parts: list) -> object:
-    """One dataclass of arrays from the rows of `parts` (proposals, samples, associations)."""
+def stack_rows(parts: list) -> object:
+    """One dataclass of row arrays (proposals, draws, associations) from the rows of `parts`,
+    in order."""
     kind = type(parts[0])
     return kind(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(kind)))
+
+
+def take_rows(part, rows: np.ndarray) -> object:
+    """The dataclass of row arrays `part` (proposals, draws, association) at `rows`."""
+    return type(part)(*(getattr(part, f.name)[rows] for f in fields(part)))
 
 
 def follow_ancestry(shards: tuple[ShardMaps, ...], ancestors: np.ndarray) -> tuple[ShardMaps, ...]:
@@ -264,7 +270,7 @@ def sharded_step(
             )
         tracked.append(part)
         assocs.append(assoc)
-    whole, assoc = _stacked(tracked), _stacked(assocs)
+    whole, assoc = stack_rows(tracked), stack_rows(assocs)
     finish = conclude_drawn if cfg.order == "draw_first" else conclude
     done = finish(state.log_w, whole, assoc, frame.seq, frame.z, frame.z_ids, cfg)
     record = done.record
