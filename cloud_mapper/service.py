@@ -445,7 +445,7 @@ def run(
     prior maps that robots may name."""
     stop = stop or threading.Event()
     warm_up()  # compiled kernels ready before this service says it is
-    session = open_service(connect, config_file, direct)
+    session = open_service(connect, config_file, direct, stop)
     service_id = service_id or f"m{uuid.uuid4().hex[:8]}"
     members = Membership(session, "mapper", service_id)
     mapper = Mapper(session, stop, apply_delay_s, viz, maps_dir, members)

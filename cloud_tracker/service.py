@@ -308,7 +308,7 @@ def run(
     cfg = cfg or FilterConfig()
     stop = stop or threading.Event()
     warm_up()  # compiled kernels ready before this service says it is
-    session = open_service(connect, config_file, direct)
+    session = open_service(connect, config_file, direct, stop)
     service_id = service_id or f"t{uuid.uuid4().hex[:8]}"
     members = Membership(session, "tracker", service_id)
     tracker = Tracker(

@@ -181,7 +181,7 @@ def run(
     counters = Counters()
     inbox = Inbox()
     warm_up()  # compiled kernels ready before this service says it is
-    session = open_service(connect, config_file, direct)
+    session = open_service(connect, config_file, direct, stop)
     jobs = [0]
 
     held = HeldMaps(fetcher(session))

@@ -110,7 +110,7 @@ def run(
     counters = Counters()
     if fallback_cfg is not None:
         warm_up()  # the fallback's kernels ready before the first frame goes out
-    session = open_client(connect, config_file)
+    session = open_client(connect, config_file, stop)
     refresh_stop = threading.Event()
     refresher = None
     try:

@@ -93,7 +93,7 @@ def run(
     stop = stop or threading.Event()
     name = name or NodeName(namespace=f"/{robot_id}", name="fastslam_replay")
     types = RosTypes.load()
-    session = open_client(connect, config_file)
+    session = open_client(connect, config_file, stop)
     node = RosNode(session, types, name)
     try:
         odom = node.publisher("odom", ODOMETRY, INPUT_QOS)

@@ -21,6 +21,7 @@ import msgpack
 import numpy as np
 import zenoh
 
+from fastslam.apps.launch import ForkedProcess, Launcher
 from fastslam.core.angles import wrap_angle
 from fastslam.core.config import FilterConfig
 from fastslam.evaluation.outputs import read_map_json, read_pose_cov_csv, read_tum
@@ -73,7 +74,8 @@ class Cloud:
     log_dir: Path
     host: str = "127.0.0.1"
     port: int = 0  # 0: a free one
-    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+    procs: dict[str, subprocess.Popen | ForkedProcess] = field(default_factory=dict)
+    launcher: Launcher = field(default_factory=Launcher)
 
     def __post_init__(self) -> None:
         self.port = self.port or free_port(self.host)
@@ -82,20 +84,18 @@ class Cloud:
     def endpoint(self) -> str:
         return f"tcp/{self.host}:{self.port}"
 
-    def start(self, name: str, *args, wrap=None) -> subprocess.Popen:
-        """`python -m args...`, or `wrap` of that command line (e.g. in another host)."""
+    def start(self, name: str, *args, wrap=None) -> subprocess.Popen | ForkedProcess:
+        """`python -m args...`, or `wrap` of that command line (e.g. in another host), as
+        the demo starts its services (fastslam.apps.launch: forked from a warm server)."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        out = open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 (closed by the process end)
-        argv = [sys.executable, "-m", *map(str, args)]
-        proc = subprocess.Popen(
-            argv if wrap is None else wrap(argv),
-            stdout=out,
-            stderr=subprocess.STDOUT,
+        proc = self.launcher.start(
+            list(args),
+            self.log_dir / f"{name}.log",
             # Tracebacks of every thread on SIGABRT: `stop` sends it to a process that does not
             # end, so the log says where it hung.
-            env=os.environ | {"PYTHONUNBUFFERED": "1", "PYTHONFAULTHANDLER": "1"},
+            os.environ | {"PYTHONUNBUFFERED": "1", "PYTHONFAULTHANDLER": "1"},
+            wrap,
         )
-        out.close()
         self.procs[name] = proc
         return proc
 

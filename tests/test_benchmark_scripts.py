@@ -65,7 +65,10 @@ def test_cloud_latency_reports_latency_and_cpu_per_process():
         tracker, mapper, workers, router, serial = map(float, row[3:])
         assert min(tracker, mapper, workers, router) > 0  # every service worked in the run
         assert 0 < serial < 1
-        assert abs(serial - (tracker + mapper) / (tracker + mapper + workers)) < 0.01
+        # The serial share of the unrounded seconds: every figure is printed to 0.005.
+        serial_in = tracker + mapper + np.array([-0.01, 0.01])
+        lo, hi = serial_in / (serial_in + workers + np.array([0.005, -0.005]))
+        assert lo - 0.005 <= serial <= hi + 0.005, (tracker, mapper, workers, serial)
 
 
 def test_the_scaling_model_matches_its_one_worker_run():

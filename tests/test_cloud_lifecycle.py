@@ -41,9 +41,20 @@ def alive(pid: int) -> bool:
         return fh.read().split(")")[-1].split()[0] != "Z"
 
 
-def children_of(pid: int) -> list[int]:
-    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True)
-    return [int(p) for p in out.stdout.split()]
+def descendants_of(pid: int) -> list[int]:
+    """Every process below `pid`: the services the launcher forks are the children of its
+    fork server, itself a child of the demo."""
+    out = subprocess.run(["ps", "-e", "-o", "pid=,ppid="], capture_output=True, text=True)
+    children: dict[int, list[int]] = {}
+    for line in out.stdout.splitlines():
+        child, parent = map(int, line.split())
+        children.setdefault(parent, []).append(child)
+    found, todo = [], [pid]
+    while todo:
+        below = children.get(todo.pop(), [])
+        found += below
+        todo += below
+    return found
 
 
 def _default_sigint() -> None:
@@ -72,8 +83,9 @@ def test_demo_stops_every_process_on_interrupt(tmp_path, signum, status, message
             60.0,
             "the demo's robot to start",
         )
-        children = children_of(demo.pid)
-        assert len(children) == 6, children  # router, mapper, tracker, 2 workers, robot
+        children = descendants_of(demo.pid)
+        # router, mapper, tracker, 2 workers, robot (and the fork server they came from)
+        assert len(children) >= 6, children
         demo.send_signal(signum)
         _, err = demo.communicate(timeout=30)
         assert demo.returncode == status, err

@@ -14,17 +14,16 @@ import os
 import signal
 import socket
 import subprocess
-import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
 from fastslam.apps.hosts import Hosts
+from fastslam.apps.launch import ForkedProcess, Launcher
 from fastslam.apps.procstat import cpu_s
 from fastslam.apps.progress import DemoProgress
 from fastslam.apps.progress import say as progress_say
-from fastslam.core.warmup import warm_up
 
 log = logging.getLogger("fastslam.apps.demo")
 
@@ -60,20 +59,16 @@ def wait_for_port(
 class Cloud:
     """The processes of one demo, stopped in reverse order of start."""
 
-    procs: list[tuple[str, subprocess.Popen]]
+    procs: list[tuple[str, subprocess.Popen | ForkedProcess]]
+    launcher: Launcher = field(default_factory=Launcher)
 
     def start(
         self, name: str, args: list[str], log_dir: Path | None, wrap=None
-    ) -> subprocess.Popen:
-        """`python -m args...` (or `wrap` of that command line: in another host)."""
-        out = open(log_dir / f"{name}.log", "w") if log_dir else subprocess.DEVNULL  # noqa: SIM115
-        argv = [sys.executable, "-m", *args]
-        proc = subprocess.Popen(
-            argv if wrap is None else wrap(argv),
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            env=os.environ | {"PYTHONUNBUFFERED": "1"},
-        )
+    ) -> subprocess.Popen | ForkedProcess:
+        """`python -m args...` (or `wrap` of that command line: in another host), through
+        the launcher (fastslam.apps.launch: forked from its warm server)."""
+        log = log_dir / f"{name}.log" if log_dir else None
+        proc = self.launcher.start(args, log, os.environ | {"PYTHONUNBUFFERED": "1"}, wrap)
         self.procs.append((name, proc))
         return proc
 
@@ -214,7 +209,8 @@ def run(
     log_dir.mkdir(parents=True, exist_ok=True)
     say = progress_say if show else lambda text: None
     say("loading the compiled kernels (compiling them the first time: about a minute)")
-    warm_up()  # compiled once here; the processes below load the kernels from the cache
+    cloud = Cloud([])
+    cloud.launcher.ready()  # the processes below start with the kernels loaded
     net = Hosts(workers) if worker_hosts else None
     address = "127.0.0.1" if net is None else net.lan_ip
     port = free_port(address)
@@ -235,7 +231,6 @@ def run(
             return ["--rerun", "spawn" if name == "tracker" else "connect", *ident]
         return ["--rerun", "connect" + (f":{rerun.arg}" if rerun.arg else ""), *ident]
 
-    cloud = Cloud([])
     watch = robot_proc = None
     try:
         say(f"starting the router on {endpoint}, the mapper, the tracker and {workers} workers")

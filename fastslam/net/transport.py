@@ -117,18 +117,60 @@ def router_config(listen: str | None = None, config_file: Path | None = None) ->
     return zenoh.Config.from_json5(json.dumps(cfg))
 
 
-def open_client(connect: str = DEFAULT_ENDPOINT, config_file: Path | None = None) -> zenoh.Session:
+class StoppedBeforeOpen(SystemExit):
+    """The process was asked to stop while its session waited for the router: it ends, with
+    status 0, as it would have a moment later (SystemExit: every `finally` on the way runs)."""
+
+    def __init__(self) -> None:
+        super().__init__(0)
+
+
+def open_session(cfg: zenoh.Config, stop: threading.Event | None = None) -> zenoh.Session:
+    """`zenoh.open(cfg)`, in a thread of its own while this one waits on it: opening may
+    wait for a router for as long as it takes to appear, and Python runs a signal's handler
+    (Ctrl-C's KeyboardInterrupt, the services' `stop_on_signals`) only in the main thread
+    between bytecodes, never inside a call into Zenoh, so a service waiting for its router
+    could not be stopped. `stop` set meanwhile: StoppedBeforeOpen."""
+    opened: dict[str, object] = {}
+
+    def opening() -> None:
+        try:
+            opened["session"] = zenoh.open(cfg)
+        except BaseException as exc:  # handed to the caller's thread
+            opened["error"] = exc
+
+    thread = threading.Thread(target=opening, name="zenoh-open", daemon=True)
+    thread.start()
+    while thread.is_alive():
+        thread.join(0.05)
+        if stop is not None and stop.is_set():
+            log.info("stopped before the session opened")
+            raise StoppedBeforeOpen
+    if "error" in opened:
+        raise opened["error"]
+    return opened["session"]
+
+
+def open_client(
+    connect: str = DEFAULT_ENDPOINT,
+    config_file: Path | None = None,
+    stop: threading.Event | None = None,
+) -> zenoh.Session:
+    """A client session (`client_config`); `stop`: as for `open_session`."""
     log.info("connecting to %s", config_file or connect)
-    return zenoh.open(client_config(connect, config_file))
+    return open_session(client_config(connect, config_file), stop)
 
 
 def open_service(
-    connect: str = DEFAULT_ENDPOINT, config_file: Path | None = None, direct: bool = True
+    connect: str = DEFAULT_ENDPOINT,
+    config_file: Path | None = None,
+    direct: bool = True,
+    stop: threading.Event | None = None,
 ) -> zenoh.Session:
-    """A cloud service's session (`service_config`)."""
+    """A cloud service's session (`service_config`); `stop`: as for `open_session`."""
     cfg = service_config(connect, config_file, direct)
     log.info("connecting to %s as a %s", config_file or connect, json.loads(cfg.get_json("mode")))
-    return zenoh.open(cfg)
+    return open_session(cfg, stop)
 
 
 @dataclass
