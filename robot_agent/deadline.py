@@ -68,6 +68,7 @@ class Fallback:
         # Recent step times, apart for frames with and without observations (the first cost
         # several times the second).
         self.recent_s = {True: deque(maxlen=20), False: deque(maxlen=20)}
+        self._medians: dict[bool, float] | None = None  # of recent_s, until the next step
         self.cpu_s = 0.0
         self.seedings = 0
         self._map: MapEstimate | None = None
@@ -86,7 +87,10 @@ class Fallback:
 
     def expected_s(self, frames) -> float:
         """How long taking in `frames` should take, on the robot's computer."""
-        median = {k: statistics.median(v) if v else 0.0 for k, v in self.recent_s.items()}
+        if self._medians is None:  # asked every frame, changed only by a step: kept till then
+            recent = self.recent_s.items()
+            self._medians = {k: statistics.median(v) if v else 0.0 for k, v in recent}
+        median = dict(self._medians)
         if not median[True]:
             median[True] = 4.0 * median[False]  # a guess until an observation frame is timed
         return self.cpu_factor * sum(median[f.z.shape[0] > 0] for f in frames)
@@ -106,6 +110,7 @@ class Fallback:
             self.state, info = step(self.state, frame, self.robot, self.cfg)
             wall = time.perf_counter() - wall0
             self.recent_s[frame.z.shape[0] > 0].append(wall)
+            self._medians = None
             self.cpu_s += self.cpu_factor * (time.thread_time() - cpu0)
             if self.cpu_factor > 1:
                 time.sleep((self.cpu_factor - 1) * wall)

@@ -29,6 +29,12 @@ class Decider:
     def flush(self, link: CloudLink) -> None:
         """Send what was kept back (nothing, here)."""
 
+    def quiet(self):
+        """Until the next frame: None to take the cloud's poses in as they come (this policy
+        may need the next one at once), or else the frames whose round trips are being
+        measured, for which alone the robot wakes (CloudLink.idle)."""
+        return None
+
     def summary(self) -> dict:
         """The policy's own figures for the metrics (none, here)."""
         return {}

@@ -154,16 +154,26 @@ def choose(
 
 
 class RecentMean:
-    """The mean of the last `window` values added (None before any)."""
+    """The mean of the last `window` values added (None before any), kept as a running sum
+    (asked every frame), summed afresh every `window` additions so that rounding cannot
+    build up."""
 
     def __init__(self, window: int) -> None:
         self.values: deque[float] = deque(maxlen=window)
+        self._sum = 0.0
+        self._added = 0
 
     def add(self, value: float) -> None:
+        if len(self.values) == self.values.maxlen:
+            self._sum -= self.values[0]
         self.values.append(value)
+        self._sum += value
+        self._added += 1
+        if self._added % self.values.maxlen == 0:
+            self._sum = math.fsum(self.values)
 
     def mean(self) -> float | None:
-        return sum(self.values) / len(self.values) if self.values else None
+        return self._sum / len(self.values) if self.values else None
 
     def __len__(self) -> int:
         return len(self.values)
@@ -227,6 +237,8 @@ class EnergyDecider(Decider):
         self.sending_owed = False  # a probe's owed frames are going, a few a frame
         self.carried: set[int] = set()  # frames that sent owed ones (their cost: onboard's)
         self.choices: dict[int, Choice] = {}
+        self._last_option = "cloud"
+        self.last_p = 1.0  # the newest estimate of p (kept while it is not weighed)
         self.radio_awake = True  # read by the map refresher's thread
         self.fallback_s = 0.0  # the fallback's expected time for the current frame
         # What a frame costs the robot above idle (joules, fastslam.evaluation.energy's
@@ -249,17 +261,17 @@ class EnergyDecider(Decider):
                 continue
             del self.watch[seq]
 
-    def _send_owed(self, link: CloudLink, at_most: int | None = None) -> bool:
-        """Send the kept-back frames, in order (`at_most` of them; None: all); the first one
-        of a probe's has its round trip sampled (the others wait behind it at the tracker).
-        Whether there were any."""
+    def _send_owed(self, link: CloudLink, at_most: int | None = None, probe: bool = True) -> bool:
+        """Send the kept-back frames, in order (`at_most` of them; None: all); with `probe`,
+        the first one of a probe's has its round trip sampled (the others wait behind it at
+        the tracker). Whether there were any."""
         if not self.owed:
             return False
         n = len(self.owed) if at_most is None else min(at_most, len(self.owed))
         for k in range(n):
             frame = self.owed.popleft()
-            link.send(frame)
-            if k == 0 and not self.sending_owed:
+            link.send(frame, urgent=False)
+            if probe and k == 0 and not self.sending_owed:
                 self.watch[frame.seq] = link.sent[frame.seq]
         self.sending_owed = bool(self.owed)
         return True
@@ -291,17 +303,55 @@ class EnergyDecider(Decider):
             kind = "cloud" if used[2] == "cloud" else "late"
         self.cost_j[kind].add(cost)
 
+    def cloud_cannot_win(self, period_s: float) -> bool:
+        """Whether the cloud could not be the cheaper option even if it answered every frame
+        in time: a frame it answered (as measured) with the radio kept awake costs at least
+        what an onboard frame does (as measured), and the fallback, starting at once, meets
+        the deadline often enough. Then p does not matter: the robot neither probes nor
+        weighs it."""
+        onboard, in_time = self.cost_j["onboard"], self.in_time["onboard"]
+        e_c = self.cost_j["cloud"].mean()
+        if e_c is None or len(onboard) < MIN_SAMPLES or len(in_time) < MIN_SAMPLES:
+            return False
+        if in_time.mean() < 1.0 - self.miss_target:
+            return False
+        return keep_awake_j(self.profile, period_s) + e_c >= onboard.mean()
+
     def send_now(self, link: CloudLink, frames, i: int) -> bool:
         self._sample(link)
         self._measure(link, frames, i)
         frame, fb = frames[i], self.fallback
+        period_s = self._period_s(link, frames, i)
+        if self.cloud_cannot_win(period_s):
+            # Onboard, without weighing p: the owed frames still go at the probes' times (the
+            # cloud's session stays whole), none of them watched, so the robot never wakes
+            # for the cloud (`quiet`).
+            e_c = self.cost_j["cloud"].mean()
+            choice = Choice(
+                "onboard",
+                self.last_p,
+                keep_awake_j(self.profile, period_s) + e_c,
+                self.cost_j["onboard"].mean(),
+                math.nan,
+                self.in_time["onboard"].mean(),
+            )
+            self.choices[frame.seq] = choice
+            self._last_option = "onboard"
+            self.radio_awake = False
+            self.owed.append(frame)
+            now = link.now()
+            if self.sending_owed or now - self.last_burst_s >= probe_s(self.profile):
+                if not self.sending_owed:
+                    self.last_burst_s = now
+                self._send_owed(link, OWED_PER_FRAME, probe=False)
+            return False
         # The fallback's work if it must answer: from the newest estimate it can start from.
         since = fb.at if fb.live else link.newest_pose
         self.fallback_s = fallback_s = fb.expected_s(frames[since + 1 : i + 1])
         wait_s = self.deadline_s - fallback_s - 1e-3
         now = link.now()
         pending = [now - t for t in self.watch.values()] if self.watch else ()
-        p = self.round_trips.p_within(wait_s, pending)
+        self.last_p = p = self.round_trips.p_within(wait_s, pending)
         q_now, q_late = (
             v.mean() if len(v) >= MIN_SAMPLES else None
             for v in (self.in_time["onboard"], self.in_time["cloud"])
@@ -311,7 +361,7 @@ class EnergyDecider(Decider):
             p,
             fallback_s,
             self.deadline_s,
-            self._period_s(link, frames, i),
+            period_s,
             self.miss_target,
             self.cost_j["cloud"].mean(),
             self.cost_j["late"].mean(),
@@ -320,6 +370,7 @@ class EnergyDecider(Decider):
             q_late,
         )
         self.choices[frame.seq] = choice
+        self._last_option = choice.option
         if choice.option == "cloud":
             self.radio_awake = True
             behind = self._send_owed(link)
@@ -346,6 +397,11 @@ class EnergyDecider(Decider):
             self.wait_then_fall_back(link, frames, i, stop, sent, self.fallback_s)
         else:
             self.fall_back(link, frames, i, link.started[frame.seq])
+
+    def quiet(self):
+        """While it computes onboard the robot needs no pose before the next frame: it does
+        not wake for the cloud, but for the probes' round trips (measured as they arrive)."""
+        return self.watch if self._last_option == "onboard" else None
 
     def flush(self, link: CloudLink) -> None:
         self.radio_awake = True

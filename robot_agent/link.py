@@ -83,7 +83,7 @@ class CloudLink:
         self.view = view
         self.counters = counters
         self.net = net
-        self._up: list[tuple[float, int, bytes]] = []
+        self._up: list[tuple] = []  # (due, order, data, seq, publisher)
         self._down: list[tuple[float, int, object]] = []
         self._held = 0
         self.inbox = Inbox() if inbox is None else inbox
@@ -91,6 +91,11 @@ class CloudLink:
         self._sub = session.declare_subscriber(self.key, self.inbox.callback("pose"))
         self._pub = session.declare_publisher(
             keys.frame(robot_id), express=True, congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        # Frames that are not waited for (the energy policy's owed ones, sent a few at once):
+        # Zenoh may batch them into one write instead of one each.
+        self._pub_batched = session.declare_publisher(
+            keys.frame(robot_id), express=False, congestion_control=zenoh.CongestionControl.BLOCK
         )
         self.t0 = time.monotonic()
         self.poses: dict[int, PoseRecord] = {}
@@ -129,7 +134,10 @@ class CloudLink:
         self.started[seq] = self.now()
         self.started_cpu[seq] = time.process_time()
 
-    def send(self, frame) -> None:
+    def send(self, frame, urgent: bool = True) -> None:
+        """Send `frame` (again, if it went before); `urgent`: someone waits for its pose (else
+        Zenoh may batch it with others)."""
+        pub = self._pub if urgent else self._pub_batched
         if frame.seq in self.sent:
             self.resends[frame.seq] = self.resends.get(frame.seq, 0) + 1
             self.counters.add("resent_frames")
@@ -141,23 +149,25 @@ class CloudLink:
         data = wire.encode("frame", frame_fields(frame, self.now()))
         self.sent_bytes.append((self.now(), len(data)))
         if self.net is None:
-            self._pub.put(data)
+            pub.put(data)
             return
         due = self.net.up.send(len(data), self.now())
         if due is None:
             self.counters.add("lost_uplink")
             return
         self._held += 1
-        heapq.heappush(self._up, (due, self._held, data))
+        heapq.heappush(self._up, (due, self._held, data, frame.seq, pub))
         self._pump()
 
     def _pump(self) -> None:
         """Release what the emulated link has delivered by now."""
         now = self.now()
         while self._up and self._up[0][0] <= now:
-            self._pub.put(heapq.heappop(self._up)[2])
+            _, _, data, _, pub = heapq.heappop(self._up)
+            pub.put(data)
         while self._down and self._down[0][0] <= now:
-            self._take(heapq.heappop(self._down)[2])
+            due, _, sample = heapq.heappop(self._down)
+            self._take(sample, due)
 
     def _next_due(self) -> float:
         return min((h[0][0] for h in (self._up, self._down) if h), default=np.inf)
@@ -171,25 +181,41 @@ class CloudLink:
             wait = min(until, self._next_due()) - self.now()
             item = self.inbox.get(max(wait, 0.0))
             while item is not None:
-                self.arrive(item[1])
+                self.arrive(item[1], self.now() - self.inbox.waited_s)
                 item = self.inbox.get(0.0)
             self._pump()
             if len(self.poses) > before or self.now() >= until:
                 return
 
-    def arrive(self, sample) -> None:
-        """A pose sample from the cloud: taken in now, or when the emulated downlink says."""
+    def idle(self, until_s: float, stop, watched=()) -> None:
+        """Wait until link time `until_s` without waking for the cloud, then take in what
+        came: for a robot that needs no pose before then (the `energy` policy computing
+        onboard). Each wake-up costs the robot CPU (60-130 us on this machine's VMs, more
+        than a tenth of a frame's work), and a pose taken in later keeps the time it arrived
+        (its round trip is the same). The emulated uplink puts its frames on Zenoh then too,
+        except the `watched` ones (round trips being measured): for those it wakes on time."""
+        while (wait := until_s - self.now()) > 0 and not stop.is_set():
+            due = min((u[0] for u in self._up if u[3] in watched), default=math.inf)
+            stop.wait(max(min(wait, due - self.now()), 0.0))
+            self._pump()
+        self.drain(0.0)
+
+    def arrive(self, sample, at_s: float | None = None) -> None:
+        """A pose sample from the cloud that reached the robot's side at link time `at_s`
+        (None: now): taken in, or kept until the emulated downlink delivers it."""
+        at_s = self.now() if at_s is None else at_s
         if self.net is None:
-            self._take(sample)
+            self._take(sample, at_s)
             return
-        due = self.net.down.send(len(payload_bytes(sample)), self.now())
+        due = self.net.down.send(len(payload_bytes(sample)), at_s)
         if due is None:
             self.counters.add("lost_downlink")
             return
         self._held += 1
         heapq.heappush(self._down, (due, self._held, sample))
 
-    def _take(self, sample) -> None:
+    def _take(self, sample, received: float) -> None:
+        """A pose that reached the robot at link time `received` (it may be taken in later)."""
         data = payload_bytes(sample)
         try:
             msg = wire.decode(data, "pose")
@@ -201,11 +227,10 @@ class CloudLink:
         seq = msg["seq"]
         if seq not in self.sent:
             return
-        self.received_bytes.append((self.now(), len(data)))
+        self.received_bytes.append((received, len(data)))
         if seq in self.poses:  # sent again to a tracker that starts from an earlier frame
             self.outstanding.pop(seq, None)
             return
-        received = self.now()
         if not self.resends.get(seq) and self.sent[seq] > self.last_resend_s:
             self._sample_round_trip(received - self.sent[seq])  # Karn, and no resend since
         if self.view is not None:  # the latency latency.csv gives this pose

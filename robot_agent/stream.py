@@ -32,6 +32,9 @@ def stream(
             return False
         if factor > 0:
             due = origin + (frame.t_s - t_first) / factor
+            watched = None if decider is None else decider.quiet()
+            if watched is not None:
+                link.idle(due, stop, watched)
             while (wait := due - link.now()) > 0 and not stop.is_set():
                 link.drain(wait)
         link.begin(frame.seq)
@@ -43,7 +46,12 @@ def stream(
             await_poses(link, frames[i : i + 1], resend_s, stop)
         link.drain(0.0)
         resend_overdue(link, resend_s)
-    link.loop_end = (link.now(), time.process_time())  # the run's end, for its energy
+    end_s = link.now()
     if decider is not None:
         decider.flush(link)  # frames it kept back (the energy policy's) go now
-    return await_poses(link, frames, resend_s, stop)
+    done = await_poses(link, frames, resend_s, stop)
+    # The run's end, for its energy: the last frame's span ends with the loop, and its CPU
+    # holds what came after, the kept-back frames sent and the last poses taken in (their
+    # bytes count in it too), so that no work done for the run goes uncounted.
+    link.loop_end = (end_s, time.process_time())
+    return done

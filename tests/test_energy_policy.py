@@ -105,3 +105,72 @@ def test_a_frames_measured_cost_is_its_energy_above_idle_as_accounted(cpu_s, spa
     above_idle = energy.total_j - PI.cpu_idle_w * span_s
     assert frame_marginal_j(PI, cpu_s, span_s) == pytest.approx(above_idle, abs=1e-12)
     assert frame_marginal_j(PI, cpu_s, span_s) >= fallback_j(PI, cpu_s)
+
+
+class FakeLink:
+    """What EnergyDecider reads of a CloudLink, with a clock the test moves."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+        self.sent: dict[int, float] = {}
+        self.urgent: list[bool] = []
+        self.started: dict[int, float] = {}
+        self.started_cpu: dict[int, float] = {}
+        self.poses: dict = {}
+        self.newest_pose = -1
+
+    def now(self) -> float:
+        return self.t
+
+    def send(self, frame, urgent: bool = True) -> None:
+        self.sent.setdefault(frame.seq, self.t)
+        self.urgent.append(urgent)
+
+
+def test_no_probes_while_the_cloud_cannot_win_yet_every_owed_frame_goes():
+    # Measured: a frame the cloud answered costs 9 mJ, one computed onboard 7 mJ, and the
+    # fallback is always in time. Even answering every frame in time, the cloud would cost
+    # more: no frame's round trip is sampled (none watched), p is not weighed, and the robot
+    # does not wake for the cloud between frames; yet the owed frames go at the probes' times,
+    # a few a frame, and the rest at the end, so the cloud gets every frame once.
+    from types import SimpleNamespace
+
+    from robot_agent.energy_policy import PROBE_S, EnergyDecider
+
+    fallback = SimpleNamespace(cpu_factor=1.0, at=-1, live=True, expected_s=lambda frames: 0.002)
+    decider = EnergyDecider(0.02, fallback, PI, period_s=0.025)
+    for _ in range(10):
+        decider.cost_j["cloud"].add(0.009)
+        decider.cost_j["onboard"].add(0.007)
+        decider.in_time["onboard"].add(True)
+    assert decider.cloud_cannot_win(0.025)
+    link = FakeLink()
+    frames = [SimpleNamespace(seq=k, t_s=0.025 * k) for k in range(200)]
+    for i, frame in enumerate(frames):
+        link.t = frame.t_s
+        link.started[frame.seq], link.started_cpu[frame.seq] = link.t, 0.0
+        assert decider.send_now(link, frames, i) is False
+        assert decider.choices[frame.seq].option == "onboard"
+        assert decider.quiet() is not None and not decider.quiet()  # nothing to wake for
+    assert not decider.watch and len(decider.round_trips.samples) == 0
+    bursts = {int(t // PROBE_S) for t in link.sent.values()}
+    assert bursts == {1, 2, 3, 4} and 0 < len(link.sent) < len(frames)  # each second, 5 s
+    assert not any(link.urgent)  # nobody waits for them: Zenoh may batch them
+    decider.flush(link)
+    assert sorted(link.sent) == list(range(len(frames))) and len(link.urgent) == len(frames)
+    # A dearer onboard frame (13 mJ against the cloud's 9): the cloud could win, p counts.
+    for _ in range(200):
+        decider.cost_j["onboard"].add(0.013)
+    assert not decider.cloud_cannot_win(0.025)
+
+
+def test_recent_mean_is_the_mean_of_the_window():
+    from robot_agent.energy_policy import RecentMean
+
+    m = RecentMean(4)
+    assert m.mean() is None
+    values = [0.1 * k + 1e-9 * k * k for k in range(1, 23)]
+    for k, v in enumerate(values, start=1):
+        m.add(v)
+        window = values[max(k - 4, 0) : k]
+        assert m.mean() == pytest.approx(sum(window) / len(window), rel=1e-12)
