@@ -39,7 +39,10 @@ p is estimated online from the round trips the robot has measured: the share of 
 WINDOW frames sent (once, not behind a burst of owed ones) whose pose came back within the
 time the cloud option waits; a frame still outstanding past that counts as late, so loss
 shows as lateness. Of the options with P(meet) >= 1 - eps the cheaper is taken; if neither
-qualifies, the likelier to meet the deadline.
+qualifies, the likelier to meet the deadline. While the cloud cannot win even if it answered
+every frame in time (`EnergyDecider.cloud_cannot_win`), p does not matter: the robot computes
+onboard without weighing it and does not probe; and whenever it computes onboard it does not
+wake for the cloud between frames (`quiet`): each wake-up costs the robot CPU.
 
 This is Kumar & Lu's rule (IEEE Computer 2010: offload when the energy to compute locally
 exceeds the energy to wait and to transfer) made per frame, with the probability of the
