@@ -9,7 +9,9 @@ from benchmarks.soak import SERVICES, run
 
 
 def test_short_soak_loses_nothing_and_stays_bounded():
-    got = run(robots=2, minutes=1.0, factor=3.0, particles=30, sample_s=1.0)
+    # Admission (tests/test_cloud_admission.py) would judge the tracker by its time a frame,
+    # which the tests running beside this one on the same cores inflate: both robots admitted.
+    got = run(robots=2, minutes=1.0, factor=3.0, particles=30, sample_s=1.0, max_load=50.0)
     for r in got["robots"]:
         assert r["admitted"] == "yes" and r["poses"] == got["frames"], r
     for s in SERVICES:
