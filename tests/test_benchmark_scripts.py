@@ -235,3 +235,18 @@ def test_consistency_horizon_is_where_the_average_leaves_the_band_for_good():
 def test_every_benchmark_imports(module):
     """A benchmark without a test of its own still imports: the names it takes exist."""
     importlib.import_module(f"benchmarks.{module}")
+
+
+def test_inherited_covariance_reports_both_covariances_per_source():
+    out = run_benchmark(
+        "benchmarks.inherited_covariance", "--mrclam", "tests/data/mrclam6_excerpt",
+        "--robots", "1", "--webmap-seeds", "2", "--particles", "30", "--max-time-s", "20",
+    )  # fmt: skip
+    rows = table_rows(out, "MRCLAM robot 1") + table_rows(out, "webmap, 2 seeds")
+    assert [r[1] for r in rows] == ["100", "30"]
+    for r in rows:
+        inside, inside_with = (float(c.rstrip("%")) for c in r[3:5])
+        median, median_with = float(r[5]), float(r[6])
+        # The term adds a covariance: no frame's NEES grows.
+        assert inside_with >= inside and median_with <= median, r
+    assert rows[0][7:] == ["-", "-"] and float(rows[1][8]) > 0
