@@ -245,8 +245,8 @@ def test_inherited_covariance_reports_both_covariances_per_source():
     rows = table_rows(out, "MRCLAM robot 1") + table_rows(out, "webmap, 2 seeds")
     assert [r[1] for r in rows] == ["100", "30"]
     for r in rows:
-        inside, inside_with = (float(c.rstrip("%")) for c in r[3:5])
-        median, median_with = float(r[5]), float(r[6])
-        # The term adds a covariance: no frame's NEES grows.
-        assert inside_with >= inside and median_with <= median, r
-    assert rows[0][7:] == ["-", "-"] and float(rows[1][8]) > 0
+        inside, whole, lost = (float(c.rstrip("%")) for c in r[3:6])
+        median, median_whole, median_lost = map(float, r[6:9])
+        # The term adds a covariance, its lost share a part of it: no frame's NEES grows.
+        assert whole >= lost >= inside and median_whole <= median_lost <= median, r
+    assert rows[0][9:] == ["-"] * 3 and float(rows[1][10]) > 0

@@ -63,3 +63,17 @@ def test_the_term_only_widens():
     added = inherited_covs(poses, covs, frames, SENSOR) - covs
     assert np.all(np.linalg.eigvalsh(0.5 * (added + np.swapaxes(added, 1, 2))) > -1e-12)
     assert np.all(np.abs(added[-1]) > 0)  # it has taken in the landmarks seen
+
+
+def test_the_lost_share_adds_only_what_the_particles_no_longer_hold():
+    poses = np.zeros((3, 3))
+    covs = np.stack([np.eye(3) * 1e-2] * 3)
+    frames = [frame(0, [[2.0, 0.0]], [7]), frame(1, [[2.0, 0.0]], [7]), frame(2, [[2.0, 0.0]], [7])]
+    whole = inherited_covs(poses, covs, frames, SENSOR)
+    a7 = whole[1] - covs[1]  # landmark 7's inherited covariance
+    trace = np.trace(a7[:2, :2])
+    # Frame 1: the particles hold all of it (nothing added); frame 2: a quarter of it.
+    held = [np.zeros(1), np.array([trace]), np.array([0.25 * trace])]
+    got = inherited_covs(poses, covs, frames, SENSOR, held)
+    np.testing.assert_allclose(got[:2], covs[:2], atol=1e-15)
+    np.testing.assert_allclose(got[2], covs[2] + 0.75 * a7, atol=1e-15)

@@ -15,6 +15,9 @@ filter's: it is carried and never updated by the data.
   Jacobian of the landmark's position in range and bearing).
 - **A frame's term.** It is the mean of the inherited covariances of the known landmarks
   the frame sees, and it is kept through the frames that see none.
+- **The lost share** (given each seen landmark's position covariance over the particles,
+  their mixture's): each landmark adds only the share of its inherited covariance that the
+  particles no longer hold, so that a map error they still carry is not counted twice.
 - **What is published.** The mixture's covariance plus the term.
 
 The map's errors are not averaged down over several landmarks: landmarks placed from the same
@@ -40,18 +43,29 @@ def measurement_cov(pose: np.ndarray, z: np.ndarray, sensor: SensorConfig) -> np
     return jac @ r @ np.swapaxes(jac, -1, -2)
 
 
-def inherited_covs(poses: np.ndarray, covs: np.ndarray, frames, sensor: SensorConfig) -> np.ndarray:
+def inherited_covs(
+    poses: np.ndarray, covs: np.ndarray, frames, sensor: SensorConfig, held=None
+) -> np.ndarray:
     """`(T, 3, 3)`: the covariances `covs (T, 3, 3)` published with the estimates `poses
     (T, 3)` over `frames` (T, each with `z` and its known `z_ids`), with the consider term
-    added (module docstring). A loop over the frames, each depending on the one before."""
+    added (module docstring). `held`: per frame, the trace of each seen landmark's position
+    covariance over the particles (their mixture: what they still hold of its error), as
+    `(Z,)` beside `z_ids`, or None; a landmark then adds only the share of its inherited
+    covariance that the particles no longer hold, 1 - held / trace(inherited position
+    block), clipped to [0, 1]. A loop over the frames, each depending on the one before."""
     inherited: dict[int, np.ndarray] = {}
     term = np.zeros((3, 3))
     out = np.empty_like(np.asarray(covs, dtype=np.float64))
     for k, frame in enumerate(frames):
         ids = [int(i) for i in frame.z_ids]
-        known = [inherited[i] for i in ids if i in inherited]
-        if known:
-            term = np.mean(known, axis=0)
+        seen = [j for j, i in enumerate(ids) if i in inherited]
+        if seen:
+            lost = np.ones(len(seen))
+            if held is not None:
+                a = np.array([np.trace(inherited[ids[j]][:2, :2]) for j in seen])
+                lost = np.clip(1.0 - np.asarray(held[k])[seen] / a, 0.0, 1.0)
+            parts = [f * inherited[ids[j]] for f, j in zip(lost, seen, strict=True)]
+            term = np.mean(parts, axis=0)
         out[k] = covs[k] + term
         new = [j for j, i in enumerate(ids) if i not in inherited]
         if new:
