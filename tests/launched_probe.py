@@ -7,7 +7,10 @@ import signal
 import sys
 
 if __name__ == "__main__":
-    print(json.dumps({"argv": sys.argv[1:], "cwd": os.getcwd(), "env": os.environ.get("PROBE")}))
+    from fastslam.net import wire  # its CHECK_ENCODED is read from the environment at import
+
+    said = {"argv": sys.argv[1:], "cwd": os.getcwd(), "env": os.environ.get("PROBE")}
+    print(json.dumps(said | {"check": wire.CHECK_ENCODED}))
     print("to stderr", file=sys.stderr)
     if sys.argv[-1] == "wait":
         signal.pause()

@@ -35,11 +35,8 @@ def test_forked_and_execd_alike(tmp_path, monkeypatch, status):
         lines = log.read_text().splitlines()
         seen[way] = (json.loads(lines[0]), lines[1:])
     assert seen["fork"] == seen["exec"]
-    assert seen["fork"][0] == {
-        "argv": ["a b", "--x", str(status)],
-        "cwd": str(tmp_path),
-        "env": "here",
-    }
+    said = {"argv": ["a b", "--x", str(status)], "cwd": str(tmp_path), "env": "here"}
+    assert seen["fork"][0] == said | {"check": os.environ.get("FASTSLAM_WIRE_CHECK") == "1"}
     assert seen["fork"][1] == ["to stderr"]
 
 
@@ -59,17 +56,18 @@ def test_a_signal_ends_a_forked_process_as_it_ends_an_execd_one(tmp_path, signum
         assert proc.wait(timeout=30) == -signum, way
 
 
-def test_an_import_time_setting_other_than_the_servers_is_execd(tmp_path):
+def test_an_import_time_setting_other_than_the_servers_is_taken_up(tmp_path):
+    """A child whose FASTSLAM_WIRE_CHECK differs from the fork server's starts afresh, so the
+    module that reads it at import reads the launch's value; the same value, no fresh start."""
     launcher = Launcher("fork")
-    other = "0" if os.environ.get("FASTSLAM_WIRE_CHECK") == "1" else "1"
-    proc = launch(
-        launcher, tmp_path / "x.log", "0", env=os.environ | {"FASTSLAM_WIRE_CHECK": other}
-    )
-    assert isinstance(proc, subprocess.Popen)
-    assert proc.wait(timeout=60) == 0
-    proc = launch(launcher, tmp_path / "y.log", "0")
-    assert isinstance(proc, ForkedProcess)
-    assert proc.wait(timeout=60) == 0
+    server = os.environ.get("FASTSLAM_WIRE_CHECK") == "1"
+    for check in (not server, server):
+        env = os.environ | {"FASTSLAM_WIRE_CHECK": "1" if check else "0"}
+        log = tmp_path / f"{check}.log"
+        proc = launch(launcher, log, "0", env=env)
+        assert isinstance(proc, ForkedProcess)
+        assert proc.wait(timeout=60) == 0
+        assert json.loads(log.read_text().splitlines()[0])["check"] is check
 
 
 def test_an_unknown_way_is_refused():

@@ -14,9 +14,10 @@ working directory of the launch, and ends with its exit status; what differs fro
 is only how the process began. Its parent is the fork server, not the launcher: it is
 reaped there and its status comes back through multiprocessing.
 
-The `exec` way (`FASTSLAM_LAUNCH=exec`, a command line wrapped to run elsewhere, e.g. in
-another host, or an environment variable read at import that differs from the fork server's)
-starts `python -m` with subprocess as before.
+The `exec` way (`FASTSLAM_LAUNCH=exec`, or a command line wrapped to run elsewhere, e.g. in
+another host) starts `python -m` with subprocess as before. A forked child whose environment
+differs from the fork server's in a variable read at import (`IMPORT_TIME_ENV`) execs
+`python -m` itself, since the modules in its memory were imported with the server's value.
 """
 
 from __future__ import annotations
@@ -80,6 +81,9 @@ def _run_module(module: str, args: list[str], log: str | None, env: dict, cwd: s
     os.dup2(fd, 1)
     os.dup2(fd, 2)
     os.close(fd)
+    if any(os.environ.get(k) != env.get(k) for k in IMPORT_TIME_ENV):
+        # The modules in memory were imported with the server's values: start afresh.
+        os.execve(sys.executable, [sys.executable, "-m", module, *args], env)
     sys.stdout, sys.stderr = _writer(1), _writer(2)
     multiprocessing.current_process().name = "MainProcess"  # in its logs, as when exec'd
     os.environ.clear()
@@ -106,13 +110,11 @@ class Launcher:
             raise ValueError(f"FASTSLAM_LAUNCH must be fork or exec, got {way!r}")
         self.way = way
         self._context = None
-        self._server_env: dict[str, str | None] = {}
 
     def _forks(self) -> multiprocessing.context.BaseContext:
         if self._context is None:
             context = multiprocessing.get_context("forkserver")
             context.set_forkserver_preload([PRELOAD])
-            self._server_env = {k: os.environ.get(k) for k in IMPORT_TIME_ENV}
             self._context = context
         return self._context
 
@@ -138,11 +140,10 @@ class Launcher:
         environment `env`; `wrap` (a function of the command line) runs it elsewhere."""
         args = [str(a) for a in args]
         argv = [sys.executable, "-m", *args]
-        forks = self._forks() if self.way == "fork" and wrap is None else None
-        if forks is not None and all(env.get(k) == v for k, v in self._server_env.items()):
+        if self.way == "fork" and wrap is None:
             if log is not None:
                 open(log, "w").close()  # there (and empty) on return, as with exec
-            process = forks.Process(
+            process = self._forks().Process(
                 target=_run_module,
                 args=(args[0], args[1:], None if log is None else str(log), env, os.getcwd()),
                 name=args[0],
