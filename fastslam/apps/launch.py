@@ -14,6 +14,10 @@ working directory of the launch, and ends with its exit status; what differs fro
 is only how the process began. Its parent is the fork server, not the launcher: it is
 reaped there and its status comes back through multiprocessing.
 
+As with every multiprocessing start method but `fork`, each child first imports the launching
+program's main module (as `__mp_main__`): a script that launches services must keep its work
+under `if __name__ == "__main__":`, as every entry point here does.
+
 The `exec` way (`FASTSLAM_LAUNCH=exec`, or a command line wrapped to run elsewhere, e.g. in
 another host) starts `python -m` with subprocess as before. A forked child whose environment
 differs from the fork server's in a variable read at import (`IMPORT_TIME_ENV`) execs
