@@ -121,6 +121,12 @@ def attacked_run(tmp_path_factory):
             congestion_control=zenoh.CongestionControl.BLOCK,
         )
         record = wire.encode("ack", {"ok": True, "detail": ""})
+        # The rows request below asks for the maps before any record (map_seq -1), which the
+        # mapper keeps only until `cloud_mapper.rows.HISTORY` newer ones are applied; its
+        # applier takes the CPU that the rest leave (SCHED_IDLE), so on a busy machine they
+        # may not be yet. Frames 0-100 hold more observation frames than that, a record each.
+        newer = f"fastslam/{ROBOT}/map?min_seq=100&count=1&wait_s=60"
+        assert query(session, newer, timeout_s=70), cloud.tails()
         for key, payload in {
             f"fastslam/{ROBOT}/session": b"garbage",
             f"fastslam/{ROBOT}/mapper/start": mutate(record, v=0),
