@@ -15,7 +15,7 @@ from fastslam.core.frames import Frame
 from fastslam.evaluation.outputs import read_map_json, read_tum
 from fastslam.net import wire
 from fastslam.net.messages import frame_fields
-from tests.cloud_harness import Cloud, assert_same_run, onboard
+from tests.cloud_harness import Cloud, assert_same_run, onboard, wait_until
 
 MAX_TIME_S = 40.0
 PARTICLES = 30
@@ -125,8 +125,13 @@ def attacked_run(tmp_path_factory):
         # mapper keeps only until `cloud_mapper.rows.HISTORY` newer ones are applied; its
         # applier takes the CPU that the rest leave (SCHED_IDLE), so on a busy machine they
         # may not be yet. Frames 0-100 hold more observation frames than that, a record each.
-        newer = f"fastslam/{ROBOT}/map?min_seq=100&count=1&wait_s=60"
-        assert query(session, newer, timeout_s=70), cloud.tails()
+        newer = f"fastslam/{ROBOT}/map?min_seq=100&count=1"  # waited for 10 s at most
+
+        def applied_past() -> bool:
+            replies = query(session, newer, timeout_s=15)
+            return bool(replies) and msgpack.unpackb(replies[0])["type"] == "map"
+
+        wait_until(applied_past, 90.0, "the mapper to apply the records up to frame 100")
         for key, payload in {
             f"fastslam/{ROBOT}/session": b"garbage",
             f"fastslam/{ROBOT}/mapper/start": mutate(record, v=0),
