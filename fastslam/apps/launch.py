@@ -151,7 +151,7 @@ class Launcher:
                 target=_run_module,
                 args=(args[0], args[1:], None if log is None else str(log), env, os.getcwd()),
                 name=args[0],
-                daemon=True,  # stopped with the launcher if it ends first, as it should not
+                daemon=True,  # a launcher that exits normally first stops it (SIGTERM)
             )
             process.start()
             return ForkedProcess(process, argv)

@@ -18,7 +18,8 @@ filter's: it is carried and never updated by the data.
 - **The lost share** (given each seen landmark's position covariance over the particles,
   their mixture's): each landmark adds only the share of its inherited covariance that the
   particles no longer hold, so that a map error they still carry is not counted twice.
-- **What is published.** The mixture's covariance plus the term.
+- **The covariance with the term.** The mixture's covariance plus the term (computed
+  after the run: the `pose` message carries the mixture's alone).
 
 The map's errors are not averaged down over several landmarks: landmarks placed from the same
 stretch of path share its error. Known association only: the frame's landmark identities
