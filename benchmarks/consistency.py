@@ -1,5 +1,6 @@
-"""How long the published pose covariance stays honest, per particle count
-(docs/accuracy.md, "Consistency of the pose covariance").
+"""How long the particles' pose covariance stays honest, per particle count
+(docs/accuracy.md, "Consistency of the pose covariance"): the filter's own mixture, without the
+consider term that the published covariance adds (benchmarks.consider_term measures that).
 
     python -m benchmarks.consistency [--particles 100 1000 10000] [--seeds 20]
         [--sources webmap world] [--max-time-s S] [--jobs 2] [--plot docs/consistency.png]
@@ -61,9 +62,8 @@ def scenario(source: str) -> Scenario:
 def one_run(source: str, particles: int, seed: int, max_time_s: float | None):
     """(t_s (T,), NEES (T,), wall_s) of one seeded run."""
     rec = simulate(scenario(source), seed, max_time_s=max_time_s)
-    result = run_filter(
-        rec, FilterConfig(particles=particles, seed=seed), progress=False, innovations=False
-    )
+    cfg = FilterConfig(particles=particles, seed=seed, consider_map_error=False)
+    result = run_filter(rec, cfg, progress=False, innovations=False)
     nees = pose_nees(result.poses, result.pose_covs, rec.truth_poses)
     return result.t_s, nees, result.wall_s
 

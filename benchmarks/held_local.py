@@ -52,7 +52,7 @@ class LocalCloud:
     def fetch(self, robot, map_seq, rows, with_prior):
         maps = self.history[map_seq]
         ids = maps.ids.ids_of_slots() if maps.ids is not None else None
-        return pack_maps(maps.landmarks, rows), ids, None, maps.poses[rows]
+        return pack_maps(maps.landmarks, rows), ids, None, maps.poses[rows], maps.log_w[rows]
 
     def jobs(self, frame: Frame) -> list[bytes]:
         """The frame's jobs (one a worker), encoded."""

@@ -40,7 +40,7 @@ def rows_reply(rm, history: list[tuple[int, ParticleState]], msg: wire.Message) 
     pack = pack_maps(state.landmarks, rows, rm.base)
     ids = state.ids.ids_of_slots() if state.ids is not None else None
     prior = rm.prior if msg["with_prior"] else None
-    fields = map_rows_fields(rm.robot, seq, state.poses[rows], pack, ids, prior)
+    fields = map_rows_fields(rm.robot, seq, state.poses[rows], state.log_w[rows], pack, ids, prior)
     return wire.encode("map_rows", fields)
 
 

@@ -27,6 +27,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from cloud_tracker.track import Track
+from fastslam.core.consider import applies
 from fastslam.net import keys, wire
 from fastslam.net.journal import Journal, JournalError, read
 from fastslam.net.messages import frame_from, record_from
@@ -126,5 +127,11 @@ def _replay(entries: list[dict], robot: str, staleness: int) -> Track | None:
             track.take_record(record_from(wire.decode(entry["record"], "record")))
             track.note_record(seq, staleness)
         track.remember_pose(seq, entry["pose"])
+        if applies(track.cfg):  # the consider term as the frame left it, from its pose
+            pose = wire.decode(entry["pose"], "pose")
+            track.error = track.error.placed(
+                pose["map_term"], pose["mean"], pose["cov"], frame.z, frame.z_ids,
+                track.model.sensor,
+            )  # fmt: skip
         track.next_seq = seq + 1
     return track

@@ -122,6 +122,7 @@ class PoseBook:
                 "t_s": col("t_s"),
                 "mean": col("mean").reshape(-1, 3),
                 "cov": col("cov").reshape(-1, 3, 3),
+                "map_term": col("map_term").reshape(-1, 3, 3),
                 "map_seq": col("map_seq", np.int64),
                 "resampled": col("resampled", bool),
                 "tracker_s": col("tracker_s"),

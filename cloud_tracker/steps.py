@@ -7,6 +7,8 @@ from __future__ import annotations
 import threading
 import time
 
+import numpy as np
+
 from cloud_tracker.held_jobs import held_jobs, tracked_of
 from cloud_tracker.journal import SessionJournal
 from cloud_tracker.mapper_link import MapperLink, encode_record
@@ -15,6 +17,8 @@ from cloud_tracker.track import Track
 from cloud_tracker.view import TrackerView
 from cloud_tracker.workers import Shard, WorkerPool, run_shards, shard_bounds
 from fastslam.core.coast import catch_up, coast_moves
+from fastslam.core.consider import applies, combine_held, published
+from fastslam.core.filter import held_of
 from fastslam.core.frames import Frame
 from fastslam.core.mapping import StepRecord
 from fastslam.core.proposal import Sample
@@ -67,7 +71,10 @@ class Stepper:
             est = tr.coast_frame(frame)
             if self.view is not None:
                 self.view.coasted(tr, frame, est.mean)
-            pose = self._pose(tr, frame, est.mean, est.cov, tr.last_record, False, start, 0, 0)
+            tr.error, cov = published(tr.error, tr.cfg, tr.model.sensor, est, frame, None)
+            pose = self._pose(
+                tr, frame, est.mean, cov, tr.error, tr.last_record, False, start, 0, 0
+            )
             self._conclude(tr, frame, frame_data, pose, None)
             return
         controls, dt_s = coast_moves(tr.coast, frame.control, frame.dt_s)
@@ -97,7 +104,7 @@ class Stepper:
         results = self._track(tr, frame, shards)
         if results is None:
             return
-        tracked, assoc, shard_s = results
+        tracked, assoc, shard_s, parts = results
         workers_s = max(t for _, t in shard_s)
         if isinstance(tracked, Sample):
             done = conclude_drawn(tr.log_w, tracked, assoc, frame.seq, frame.z, frame.z_ids, tr.cfg)
@@ -107,6 +114,19 @@ class Stepper:
             shown = tracked.mean
         if self.view is not None:  # the proposals or draws, coloured by their weights
             self.view.frame(tr, frame, shown, done.weights, done.estimate.mean, shard_s)
+        held = None
+        if applies(tr.cfg):
+            if not self.held:  # the slices the workers tracked on, here
+                held = held_of(tr.log_w, tracked.log_weight, slices.mean, slices.cov)
+            elif all(m["held_centre"].shape[0] == frame.z.shape[0] for m in parts):
+                # The workers' rows, weighed by their share of the set's weight.
+                held = combine_held([
+                    (done.weights[m["lo"] : m["hi"]].sum(), m["held_centre"], m["held_spread"])
+                    for m in parts
+                ])  # fmt: skip
+            else:  # (a worker that kept no maps): the term of the frame before is kept
+                self.counters.add("held_moments_missing")
+        tr.error, cov = published(tr.error, tr.cfg, tr.model.sensor, done.estimate, frame, held)
         record = done.record
         prev = tr.last_record
         tr.take_record(record)
@@ -116,7 +136,8 @@ class Stepper:
             tr,
             frame,
             done.estimate.mean,
-            done.estimate.cov,
+            cov,
+            tr.error,
             map_seq,
             record.ancestors is not None,
             start,
@@ -186,7 +207,7 @@ class Stepper:
             return None
         parts = [done[lo] for lo in sorted(done)]
         tracked, assoc = tracked_of(parts, tr.cfg.order)
-        return tracked, assoc, [(m["lo"], m["compute_s"]) for m in parts]
+        return tracked, assoc, [(m["lo"], m["compute_s"]) for m in parts], parts
 
     def _refused(self, tr: Track, detail: str) -> None:
         """A worker could not get maps from the mapper because it lacks the robot's (it
@@ -199,7 +220,7 @@ class Stepper:
                 self.resynced[tr.robot] = now  # once a while: retries come every 10 ms
                 self.mapper.records.put((tr.robot, -1, None))
 
-    def _pose(self, tr, frame, mean, cov, map_seq, resampled, start, workers_s, map_wait_s):
+    def _pose(self, tr, frame, mean, cov, error, map_seq, resampled, start, workers_s, map_wait_s):
         return wire.encode(
             "pose",
             {
@@ -208,6 +229,7 @@ class Stepper:
                 "t_s": frame.t_s,
                 "mean": mean,
                 "cov": cov,
+                "map_term": error.term if applies(tr.cfg) else np.zeros((3, 3)),
                 "particles": tr.cfg.particles,
                 "map_seq": map_seq,
                 "resampled": resampled,

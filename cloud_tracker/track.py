@@ -11,6 +11,7 @@ import numpy as np
 from fastslam.core.association import Association
 from fastslam.core.coast import Coast, coast_estimate, next_coast
 from fastslam.core.config import FilterConfig, RobotModel
+from fastslam.core.consider import MapError
 from fastslam.core.estimate import PoseEstimate
 from fastslam.core.frames import Frame
 from fastslam.core.mapping import StepRecord
@@ -56,6 +57,8 @@ class Track:
     tracked: Proposal | Sample | None = None
     assoc: Association | None = None
     epoch: str = field(default_factory=lambda: uuid.uuid4().hex)
+    # The pose covariance's consider term (fastslam.core.consider).
+    error: MapError = field(default_factory=MapError.empty)
     # The normalised weights of `log_w`, and the array they were computed from: the frames
     # between two records (7 in 8 in the example world) share them.
     _weights: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)

@@ -144,6 +144,9 @@ def _first_valid(
                 raise wire.WireError(f"worker refused the job: {msg['detail']}")
             check_rows(msg, msg["log_weight"].shape[0])
             tracked_from(msg, order)
+            held = msg["held_centre"].shape[0]
+            if held not in (0, msg["slots"].shape[1]) or msg["held_spread"].shape[0] != held:
+                raise wire.WireError("track_result: held moments of other observations")
             if (msg["robot"], msg["seq"], msg["lo"], msg["hi"]) != (robot, seq, shard.lo, shard.hi):
                 raise wire.WireError("result for another job")
             result = msg

@@ -32,10 +32,11 @@ from fastslam.core.store import Landmarks
 from fastslam.net.messages import HeldStep
 
 # (robot, map_seq, rows, with the prior map) -> the rows' maps after record map_seq, the
-# identities by slot (known association), the prior map (if asked for), the rows' poses
+# identities by slot (known association), the prior map (if asked for), the rows' poses and
+# log-weights
 Fetch = Callable[
     [str, int, np.ndarray, bool],
-    tuple[MapPack, np.ndarray | None, PriorMap | None, np.ndarray],
+    tuple[MapPack, np.ndarray | None, PriorMap | None, np.ndarray, np.ndarray],
 ]
 KEEP = 64  # row ranges kept over all robots: one or two of each robot a worker serves
 
@@ -58,8 +59,10 @@ class Tracked:
 
 @dataclass(frozen=True, eq=False)
 class Held:
-    """Rows' maps and poses `(n, 3)` after record `seq` of the robot's session `epoch`, in a
-    store whose prior map (if any) is `base`; `since`: the rows' tracking on these maps."""
+    """Rows' maps, poses `(n, 3)` and log-weights `(n,)` after record `seq` of the robot's
+    session `epoch`, in a store whose prior map (if any) is `base`; `since`: the rows'
+    tracking on these maps. The log-weights are the set's up to a constant (the same for
+    all of the rows): the rows' weights relative to each other."""
 
     epoch: str
     seq: int
@@ -67,6 +70,7 @@ class Held:
     ids: IdTable | None
     base: BaseIndex | None
     poses: np.ndarray
+    log_w: np.ndarray
     since: Tracked | None = None
 
 
@@ -165,7 +169,7 @@ class HeldMaps:
         )
         foreign, seen = None, None
         if step.parents.size:
-            pack, _, _, _ = self._fetch(robot, held.seq, step.parents, False)
+            pack, _, _, _, _ = self._fetch(robot, held.seq, step.parents, False)
             foreign = unpack_maps(pack, held.landmarks, held.base)
             self.counts.parents += 1
             self.counts.parent_rows += int(step.parents.size)
@@ -175,12 +179,18 @@ class HeldMaps:
                 mean, cov = mean[step.ancestors - lo], cov[step.ancestors - lo]
             seen = mean, cov
         state = advance_rows(held.landmarks, held.ids, lo, hi, part, foreign, sensor, cfg, seen)
+        # The rows' weights after the record (fastslam.core.tracking.conclude): uniform after
+        # a resampling, else the weights before times the frame's factor.
+        if step.ancestors is not None:
+            log_w = np.zeros(hi - lo)
+        else:
+            log_w = held.log_w + since.tracked.log_weight[: hi - lo]
         self.counts.advanced += 1
-        return Held(held.epoch, map_seq, state.landmarks, state.ids, held.base, poses)
+        return Held(held.epoch, map_seq, state.landmarks, state.ids, held.base, poses, log_w)
 
     def _whole(self, robot, epoch, lo, hi, map_seq, has_prior, cfg) -> Held:
         rows = np.arange(lo, hi, dtype=np.int64)
-        pack, ids, prior, poses = self._fetch(robot, map_seq, rows, has_prior)
+        pack, ids, prior, poses, log_w = self._fetch(robot, map_seq, rows, has_prior)
         if has_prior and prior is None:
             raise ValueError("the mapper sent no prior map for a session that has one")
         # A store of this worker's own with the prior map once, which the pack's maps share.
@@ -190,4 +200,4 @@ class HeldMaps:
         self.counts.whole += 1
         self.counts.whole_rows += int(rows.size)
         table = None if ids is None else IdTable.of(ids)
-        return Held(epoch, map_seq, landmarks, table, base, poses)
+        return Held(epoch, map_seq, landmarks, table, base, poses, log_w)

@@ -21,6 +21,7 @@ import numpy as np
 
 from fastslam.core.coast import COAST_FRAMES, catch_up
 from fastslam.core.config import FilterConfig
+from fastslam.core.consider import held_moments
 from fastslam.core.mapping import KnownSlices, map_slices
 from fastslam.core.state import ParticleState
 from fastslam.core.tracking import sample_particles, track_particles
@@ -89,8 +90,8 @@ def _track(job, poses, pose_cov, slices, sensor, cfg):
     return track_particles(poses, pose_cov, job["z"], slices, sensor, cfg)
 
 
-def _result(job, start, tracked, assoc) -> bytes:
-    fields = result_fields(job["robot"], job["seq"], job["lo"], tracked, assoc)
+def _result(job, start, tracked, assoc, held=None) -> bytes:
+    fields = result_fields(job["robot"], job["seq"], job["lo"], tracked, assoc, held)
     fields["compute_s"] = time.perf_counter() - start
     return wire.encode("track_result", fields)
 
@@ -141,7 +142,10 @@ def compute_held(job: wire.Message, held: HeldMaps) -> bytes:
     seen = (slices.mean, slices.cov) if isinstance(slices, KnownSlices) else None
     since = Tracked(job["seq"], job["z"], job["z_ids"], tracked, assoc, seen)
     held.tracked(robot, lo, hi, since)
-    return _result(job, start, tracked, assoc)
+    # What the rows hold of the landmarks seen, weighed as the tracker will weigh them (the
+    # pose covariance's consider term, fastslam.core.consider).
+    moments = None if seen is None else held_moments(*seen, maps.log_w + tracked.log_weight)
+    return _result(job, start, tracked, assoc, moments)
 
 
 def fetcher(session, timeout_s: float = FETCH_TIMEOUT_S):

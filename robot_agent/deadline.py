@@ -6,7 +6,8 @@ an onboard fallback filter instead.
   is ready by D (decision `onboard`). A cloud pose that arrives later is kept (its latency is
   logged) but does not replace the estimate already used for its frame.
 - The fallback sleeps while the cloud keeps its deadlines. At the first miss it is seeded from
-  the cloud: `Q` particles drawn from the newest cloud pose N(mean, cov) (frame j), each with
+  the cloud: `Q` particles drawn from the newest cloud pose N(mean, cov) (frame j; cov less
+  its consider term, which the fallback's estimates then carry: fastslam.core.consider), each with
   the newest map the robot has fetched from the mapper (landmark means and covariances; fetched
   in the background every few seconds while the link is up), equal weights; it then replays the
   frames j+1 .. k and goes on, frame by frame, while the cloud stays late. When a cloud pose is
@@ -71,6 +72,7 @@ class Fallback:
         self._medians: dict[bool, float] | None = None  # of recent_s, until the next step
         self.cpu_s = 0.0
         self.seedings = 0
+        self.map_term = np.zeros((3, 3))  # the seed pose's consider term, kept
         self._map: MapEstimate | None = None
         self._lock = threading.Lock()
 
@@ -95,10 +97,14 @@ class Fallback:
             median[True] = 4.0 * median[False]  # a guess until an observation frame is timed
         return self.cpu_factor * sum(median[f.z.shape[0] > 0] for f in frames)
 
-    def seed(self, seq: int, mean: np.ndarray, cov: np.ndarray) -> None:
+    def seed(
+        self, seq: int, mean: np.ndarray, cov: np.ndarray, map_term: np.ndarray | None = None
+    ) -> None:
+        """Seed from a pose, `cov (3, 3)` with its consider term `map_term` (None: none)."""
         with self._lock:
             landmarks = self._map
-        self.state = seeded_state(self.robot, self.cfg, mean, cov, landmarks, seq)
+        self.map_term = np.zeros((3, 3)) if map_term is None else map_term
+        self.state = seeded_state(self.robot, self.cfg, mean, cov - self.map_term, landmarks, seq)
         self.at = seq
         self.seedings += 1
 
@@ -116,4 +122,4 @@ class Fallback:
                 time.sleep((self.cpu_factor - 1) * wall)
             self.at = frame.seq
             est = info.estimate
-        return est
+        return est if est is None else replace(est, cov=est.cov + self.map_term)

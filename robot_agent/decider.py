@@ -82,7 +82,8 @@ class Decider:
                 fb.seed(0, init, np.zeros((3, 3)))
                 fb.at = -1
             else:
-                fb.seed(newest, link.poses[newest].mean, link.poses[newest].cov)
+                pr = link.poses[newest]
+                fb.seed(newest, pr.mean, pr.cov, pr.map_term)
         est = fb.catch_up(frames[fb.at + 1 : i + 1])
         now = link.now()
         self.used[frame.seq] = (est.mean, est.cov, "onboard", now)

@@ -45,7 +45,8 @@ class NetLink:
 @dataclass(frozen=True)
 class PoseRecord:
     mean: np.ndarray
-    cov: np.ndarray
+    cov: np.ndarray  # with the consider term `map_term` (fastslam.core.consider)
+    map_term: np.ndarray
     received_s: float
     tracker_s: float
     workers_s: float
@@ -240,6 +241,7 @@ class CloudLink:
         self.poses[seq] = PoseRecord(
             msg["mean"],
             msg["cov"],
+            msg["map_term"],
             received,
             msg["tracker_s"],
             msg["workers_s"],

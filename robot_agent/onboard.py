@@ -11,9 +11,10 @@ cloud's processes need when both run here.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from fastslam.core.config import FilterConfig, RobotModel
+from fastslam.core.consider import MapError, published
 from fastslam.core.estimate import PoseEstimate
 from fastslam.core.filter import step
 from fastslam.core.frames import Frame
@@ -22,7 +23,8 @@ from fastslam.core.state import ParticleState, PriorMap, initial_state
 
 @dataclass(frozen=True)
 class OnboardStep:
-    """One onboard step: the estimate, the emulated time it took and the CPU it used."""
+    """One onboard step: the estimate (its covariance as published: with the consider
+    term, fastslam.core.consider), the emulated time it took and the CPU it used."""
 
     estimate: PoseEstimate
     resampled: bool
@@ -44,15 +46,19 @@ class OnboardFilter:
         self.cfg = cfg
         self.cpu_factor = cpu_factor
         self.state: ParticleState = initial_state(robot, cfg, prior)
+        self.error = MapError.empty()
 
     def step(self, frame: Frame, wait: bool = True) -> OnboardStep:
         wall0, cpu0 = time.perf_counter(), time.thread_time()
         self.state, info = step(self.state, frame, self.robot, self.cfg)
+        self.error, cov = published(
+            self.error, self.cfg, self.robot.sensor, info.estimate, frame, info.held
+        )
         wall, cpu = time.perf_counter() - wall0, time.thread_time() - cpu0
         if wait and self.cpu_factor > 1.0:
             time.sleep((self.cpu_factor - 1.0) * wall)
         return OnboardStep(
-            info.estimate,
+            replace(info.estimate, cov=cov),
             info.ancestors is not None,
             self.cpu_factor * wall,
             self.cpu_factor * cpu,

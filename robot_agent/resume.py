@@ -35,6 +35,7 @@ def resume_from(session, link: CloudLink, robot_id: str, next_seq: int, stop) ->
             link.poses[int(s)] = PoseRecord(
                 msg["mean"][i],
                 msg["cov"][i],
+                msg["map_term"][i],
                 np.nan,
                 msg["tracker_s"][i],
                 msg["workers_s"][i],

@@ -237,16 +237,16 @@ def test_every_benchmark_imports(module):
     importlib.import_module(f"benchmarks.{module}")
 
 
-def test_inherited_covariance_reports_both_covariances_per_source():
+def test_consider_term_reports_both_covariances_per_source():
     out = run_benchmark(
-        "benchmarks.inherited_covariance", "--mrclam", "tests/data/mrclam6_excerpt",
+        "benchmarks.consider_term", "--mrclam", "tests/data/mrclam6_excerpt",
         "--robots", "1", "--webmap-seeds", "2", "--particles", "30", "--max-time-s", "20",
     )  # fmt: skip
     rows = table_rows(out, "MRCLAM robot 1") + table_rows(out, "webmap, 2 seeds")
     assert [r[1] for r in rows] == ["100", "30"]
     for r in rows:
-        inside, whole, lost = (float(c.rstrip("%")) for c in r[3:6])
-        median, median_whole, median_lost = map(float, r[6:9])
-        # The term adds a covariance, its lost share a part of it: no frame's NEES grows.
-        assert whole >= lost >= inside and median_whole <= median_lost <= median, r
-    assert rows[0][9:] == ["-"] * 3 and float(rows[1][10]) > 0
+        inside, published = (float(c.rstrip("%")) for c in r[3:5])
+        median, median_published = map(float, r[5:7])
+        # The term adds a covariance: no frame's NEES grows.
+        assert published >= inside and median_published <= median, r
+    assert rows[0][7:] == ["-"] * 2 and float(rows[1][8]) > 0

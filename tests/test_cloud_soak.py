@@ -10,8 +10,12 @@ from benchmarks.soak import SERVICES, run
 
 def test_short_soak_loses_nothing_and_stays_bounded():
     # Admission (tests/test_cloud_admission.py) would judge the tracker by its time a frame,
-    # which the tests running beside this one on the same cores inflate: both robots admitted.
-    got = run(robots=2, minutes=1.0, factor=3.0, particles=30, sample_s=1.0, max_load=50.0)
+    # which the tests running beside this one on the same cores inflate (to 23 ms an
+    # observation frame at 30 particles, seen): both robots admitted, by either bound.
+    got = run(
+        robots=2, minutes=1.0, factor=3.0, particles=30, sample_s=1.0, max_load=50.0,
+        max_burst_ms=1e4,
+    )  # fmt: skip
     for r in got["robots"]:
         assert r["admitted"] == "yes" and r["poses"] == got["frames"], r
     for s in SERVICES:

@@ -32,7 +32,10 @@ def test_mean_pose_nees_within_chi_square_bounds():
     nees = []
     for run in range(RUNS):
         recording = simulate(scenario, 1000 + run, max_time_s=60.0)
-        result = run_filter(recording, FilterConfig(particles=1000, seed=1000 + run))
+        # The particles' own covariance: the published one adds the consider term
+        # (fastslam.core.consider; tests/test_consider.py).
+        cfg = FilterConfig(particles=1000, seed=1000 + run, consider_map_error=False)
+        result = run_filter(recording, cfg)
         nees.append(pose_nees(result.poses, result.pose_covs, recording.truth_poses))
     per_step = np.mean(nees, axis=0)[40:]  # from 1 s on: the first steps have ~zero covariance
     lo, hi = nees_bounds(dof=3, runs=RUNS)

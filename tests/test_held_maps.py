@@ -17,6 +17,7 @@ from cloud_tracker.held_jobs import held_jobs, tracked_of
 from cloud_tracker.track import Track
 from fastslam.core.coast import coast_moves
 from fastslam.core.config import FilterConfig
+from fastslam.core.consider import combine_held
 from fastslam.core.filter import step
 from fastslam.core.map_pack import BaseIndex, pack_maps, unpack_maps
 from fastslam.core.state import initial_state
@@ -75,7 +76,7 @@ def test_the_step_through_workers_that_keep_maps_is_the_onboard_step(
         maps = history[map_seq]
         ids = maps.ids.ids_of_slots() if maps.ids is not None else None
         pack = pack_maps(maps.landmarks, rows, base)
-        return pack, ids, prior if with_prior else None, maps.poses[rows]
+        return pack, ids, prior if with_prior else None, maps.poses[rows], maps.log_w[rows]
 
     workers = [HeldMaps(fetch) for _ in range(max(WORKERS))]
     tr = Track.start("r1", robot, cfg, ("prior.json", "ab" * 32) if prior else ("", ""))
@@ -98,6 +99,9 @@ def test_the_step_through_workers_that_keep_maps_is_the_onboard_step(
             parts.append(wire.decode(compute_held(job, workers[k]), "track_result"))
             held = workers[k].held("r1", lo, hi)
             assert_same_maps(held, history[tr.last_record], lo, hi)
+            # The rows' weights relative to each other are the set's.
+            offset = held.log_w - history[tr.last_record].log_w[lo:hi]
+            np.testing.assert_allclose(offset, offset[0], rtol=0, atol=1e-9)
             expected_whole += before.get(k) != (lo, hi)
             served[k] = (lo, hi)
         tracked, assoc = tracked_of(parts, order)
@@ -105,6 +109,14 @@ def test_the_step_through_workers_that_keep_maps_is_the_onboard_step(
         done = finish(tr.log_w, tracked, assoc, frame.seq, frame.z, frame.z_ids, cfg)
         for name in ("poses", "log_w", "slots", "associated", "new"):
             np.testing.assert_array_equal(getattr(done.record, name), getattr(info.record, name))
+        if association == "known":  # what the workers' rows hold, added up, is the whole set's
+            held_whole = combine_held([
+                (done.weights[m["lo"] : m["hi"]].sum(), m["held_centre"], m["held_spread"])
+                for m in parts
+            ])  # fmt: skip
+            np.testing.assert_allclose(held_whole, info.held, rtol=1e-9, atol=1e-12)
+        else:
+            assert all(m["held_centre"].shape[0] == 0 for m in parts)
         tr.take_record(done.record)
         tr.tracked, tr.assoc = tracked, assoc
         tr.note_record(frame.seq, 0)
@@ -128,7 +140,10 @@ def test_maps_of_another_session_are_not_used():
 
     def fetch(robot, map_seq, rows, with_prior):
         calls.append(map_seq)
-        return pack_maps(state.landmarks, rows), state.ids.ids_of_slots(), None, state.poses[rows]
+        return (
+            pack_maps(state.landmarks, rows), state.ids.ids_of_slots(), None, state.poses[rows],
+            state.log_w[rows],
+        )  # fmt: skip
 
     held = HeldMaps(fetch)
     sensor = recording.robot.sensor
@@ -150,11 +165,12 @@ def test_map_rows_round_trip_with_a_prior_map():
     rows = np.array([1, 4, 5, 9])
     pack = pack_maps(state.landmarks, rows, base)
     ids = state.ids.ids_of_slots()
-    fields = map_rows_fields("r1", 40, state.poses[rows], pack, ids, prior)
-    got_pack, got_ids, got_prior, poses = map_rows_from(
+    fields = map_rows_fields("r1", 40, state.poses[rows], state.log_w[rows], pack, ids, prior)
+    got_pack, got_ids, got_prior, poses, log_w = map_rows_from(
         wire.decode(wire.encode("map_rows", fields), "map_rows")
     )
     np.testing.assert_array_equal(poses, state.poses[rows])
+    np.testing.assert_array_equal(log_w, state.log_w[rows])
     np.testing.assert_array_equal(got_ids, ids)
     np.testing.assert_array_equal(got_prior.means, prior.means)
     # Into a store of the receiver's own, built from the prior it was sent.

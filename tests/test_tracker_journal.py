@@ -1,7 +1,9 @@
 """The tracker's journal read back (cloud_tracker.journal.recover) is the particle set that the
 onboard filter holds after the same frames, bit for bit: in both step orders (drawing first,
 the records resample after the draw), through frames without observations (the coast), and
-through a coast longer than COAST_FRAMES, which is caught up on the way."""
+through a coast longer than COAST_FRAMES, which is caught up on the way; and the pose
+covariance's consider term (fastslam.core.consider) is rebuilt from the journalled poses as
+the onboard run left it."""
 
 from dataclasses import replace
 from pathlib import Path
@@ -12,6 +14,7 @@ import pytest
 from cloud_tracker.journal import SessionJournal, recover
 from fastslam.core.coast import COAST_FRAMES, catch_up
 from fastslam.core.config import FilterConfig
+from fastslam.core.consider import MapError, published
 from fastslam.core.filter import caught_up, step
 from fastslam.core.state import initial_state
 from fastslam.net import wire
@@ -39,28 +42,43 @@ def test_the_journal_replays_to_the_onboard_state(tmp_path, order):
         wire.encode("welcome", {"robot": ROBOT, "next_seq": 0, **wire.filter_fields(cfg)}),
     )
     state, prev, checked, longest = initial_state(model, cfg), -1, 0, 0
+    error, widest = MapError.empty(), 0.0
     for frame in frames[:-1]:
         state, info = step(state, frame, model, cfg)
+        error, cov = published(error, cfg, model.sensor, info.estimate, frame, info.held)
+        pose = wire.encode("pose", pose_fields(frame, info.estimate.mean, cov, error.term))
+        widest = max(widest, float(np.trace(error.term)))
         record = None
         if info.record is not None:
             record = wire.encode("record", record_fields(info.record, prev))
             prev = frame.seq
         longest = max(longest, state.coast.count if state.coast else 0)
-        journal.frame(frame.seq, wire.encode("frame", frame_fields(frame, 0.0)), b"pose", record)
+        journal.frame(frame.seq, wire.encode("frame", frame_fields(frame, 0.0)), pose, record)
         # Read back where it is hardest: after records that resampled (and at the end).
         if (info.ancestors is not None and checked < 4) or frame.seq == frames[-2].seq:
-            assert_replays(tmp_path, state, frames[frame.seq + 1], model, cfg)
+            assert_replays(tmp_path, state, error, frames[frame.seq + 1], model, cfg)
             checked += 1
     journal.close()
     assert longest == COAST_FRAMES  # the coast was caught up on the way
     assert checked == 5
+    assert error.ids.size >= 4 and widest > 0.1  # landmarks placed, a term of them carried
 
 
-def assert_replays(state_dir, state, following, model, cfg):
-    """The Track read back from the journal is `state`, and takes `following` (without its
-    observations) as onboard does."""
+def pose_fields(frame, mean, cov, term) -> dict:
+    return {
+        "robot": ROBOT, "seq": frame.seq, "t_s": frame.t_s, "mean": mean, "cov": cov,
+        "map_term": term, "particles": 25, "map_seq": -1, "resampled": False,
+        "tracker_s": 0.0, "workers_s": 0.0, "map_wait_s": 0.0,
+    }  # fmt: skip
+
+
+def assert_replays(state_dir, state, error, following, model, cfg):
+    """The Track read back from the journal is `state` with the consider term's `error`, and
+    takes `following` (without its observations) as onboard does."""
     (track, again), *_ = recover(state_dir, staleness=0).values()
     again.close()
+    for name in ("ids", "inherited", "term"):
+        np.testing.assert_array_equal(getattr(track.error, name), getattr(error, name))
     assert track.next_seq == following.seq
     np.testing.assert_array_equal(track.log_w, state.log_w)
     now = caught_up(state, model.motion)

@@ -150,6 +150,7 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "t_s": 3.25,
             "mean": np.array([1.0, 2.0, -0.5]),
             "cov": _spd(rng, (), 3),
+            "map_term": _spd(rng, (), 3),
             "particles": P,
             "map_seq": 11,
             "resampled": True,
@@ -167,6 +168,7 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "t_s": 0.5 + 0.025 * np.arange(k),
             "mean": rng.normal(size=(k, 3)),
             "cov": _spd(rng, (k,), 3),
+            "map_term": _spd(rng, (k,), 3),
             "map_seq": np.array([-1, 19, 19, 22]),
             "resampled": np.array([False, True, False, False]),
             "tracker_s": rng.uniform(0, 0.01, k),
@@ -259,6 +261,7 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "leaf": rng.normal(size=(1, 4, 8)),
             "leaf_box": box[:1],
             "poses": rng.normal(size=(3, 3)),
+            "log_w": -rng.uniform(0.0, 5.0, 3),
             "base_keys": np.array([(1 << 48) + 0]),
             "known": True,
             "ids": np.array([4, 9, 2, 7]),
@@ -280,6 +283,8 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "slots": np.tile([0, -1, 2], (P, 1)),
             "associated": np.tile([True, False, False], (P, 1)),
             "new": np.tile([False, False, True], (P, 1)),
+            "held_centre": rng.normal(0.0, 10.0, (Z, 2)),
+            "held_spread": rng.uniform(0.0, 1.0, Z),
         }
     if kind == "record":
         return _record(rng)
@@ -453,7 +458,7 @@ def test_wire_layout(kind, nested):
     """The documented layout: v, type, and arrays as {dtype, shape, data} little-endian C order."""
     fields = valid_fields(kind, nested)
     raw = unpacked(kind, nested)
-    assert raw["v"] == WIRE_VERSION == 11
+    assert raw["v"] == WIRE_VERSION == 12
     assert raw["type"] == kind
     for name, spec in SCHEMAS[kind].fields.items():
         if isinstance(spec, Arr):
@@ -721,12 +726,12 @@ def test_not_a_map(raw):
 
 
 @pytest.mark.parametrize(
-    "version", [0, 1, 10, 12, -1, 2**64 - 1, True, 11.0, "11", None, b"\x0b", [11]]
+    "version", [0, 1, 11, 13, -1, 2**64 - 1, True, 12.0, "12", None, b"\x0c", [12]]
 )
 def test_wrong_version(version):
     raw = unpacked("frame")
     raw["v"] = version
-    rejects(raw, "frame", r"wire version .*speaks 11")
+    rejects(raw, "frame", r"wire version .*speaks 12")
 
 
 def test_missing_version():

@@ -2,8 +2,9 @@
 d, the largest particle count that the robot meets onboard (its computer `cpu_factor` times
 slower than this machine) and the largest that the cloud meets, and the ATE those particle
 counts give over whole runs (the paper's central claim: offloading lets a robot run more
-particles, for better poses and maps), and the consistency they buy: how long the published
-covariance stays honest (docs/accuracy.md, "Consistency of the pose covariance").
+particles, for better poses and maps), and the consistency they buy: how long the particles'
+own covariance (the mixture, the consider term off) stays honest (docs/accuracy.md,
+"Consistency of the pose covariance").
 
 A particle count meets D when the observation steps' pose latency p95 is at most D (at most 5 %
 of them miss): onboard, the robot's own step; in the cloud, the pose's round trip through a
@@ -43,7 +44,7 @@ def _webmap_run(particles: int, seed: int, max_time_s: float | None):
     from fastslam.sources.simulator import simulate
 
     rec = simulate(load_scenario(default_scenario()), seed, max_time_s=max_time_s)
-    cfg = FilterConfig(particles=particles, seed=seed)
+    cfg = FilterConfig(particles=particles, seed=seed, consider_map_error=False)
     result = run_filter(rec, cfg, progress=False, innovations=False)
     nees = pose_nees(result.poses, result.pose_covs, rec.truth_poses)
     return float(evaluate(result)["ate_rmse_m"]), result.t_s, nees
@@ -59,7 +60,7 @@ def _mrclam_run(particles: int, path: str, robot: int, max_time_s: float | None)
     rec = load_mrclam(Path(path), robot)
     if max_time_s is not None:
         rec = truncate(rec, max_time_s)
-    cfg = FilterConfig(particles=particles, seed=0)
+    cfg = FilterConfig(particles=particles, seed=0, consider_map_error=False)
     metrics = evaluate(run_filter(rec, cfg, progress=False, innovations=False))
     return float(metrics["ate_rmse_m"]), float(metrics["pose_in_95"])
 

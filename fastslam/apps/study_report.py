@@ -91,10 +91,11 @@ def _accuracy_section(cfg: StudyConfig, results: dict) -> list[str]:
         f"the ATE those counts give: example_webmap's two loops, mean over "
         f"{cfg.accuracy_seeds} seeds, and MRCLAM Dataset 6, mean over its robots (known "
         f"association; the cloud equals onboard, so the ATE is measured offline), and the "
-        f"consistency they buy: example_webmap's horizon (s from the start until the seeds' "
-        f"average NEES leaves its 95 % band for good) and, on both, the fraction of frames "
-        f"inside the 95 % region (docs/accuracy.md, 'Consistency of the pose covariance'). "
-        f"'-': no count measured meets D. Counts tried: "
+        f"consistency they buy, of the particles' own covariance (the mixture, without the "
+        f"consider term the pose adds): example_webmap's horizon (s from the start until "
+        f"the seeds' average NEES leaves its 95 % band for good) and, on both, the fraction "
+        f"of frames inside the 95 % region (docs/accuracy.md, 'Consistency of the pose "
+        f"covariance'). '-': no count measured meets D. Counts tried: "
         + ", ".join(str(p) for p in cfg.accuracy_particles)
         + ".",
         "",

@@ -91,21 +91,31 @@ class SensorConfig:
     The range noise may grow with range: its std is `range_std_m + range_std_per_m * r` at
     measured range r (real range finders and detectors err more on far objects: MRCLAM's
     range error is ~0.06 m at 1-2 m and ~0.2 m at 4-5 m, docs/accuracy.md). It is evaluated at
-    the measured range, so every particle uses the same R for an observation."""
+    the measured range, so every particle uses the same R for an observation.
+
+    `map_range_std_m` and `map_bearing_std_rad` (0: the filter's own R): the noise of the
+    measurements that placed the landmarks, as the pose covariance's consider term takes it
+    (fastslam.core.consider), larger than the filter's where the errors are correlated in
+    time (a run of observations of one landmark then carries less information than white
+    noise would)."""
 
     range_std_m: float = 0.1
     bearing_std_rad: float = 0.017453
     max_range_m: float = 30.0
     fov_rad: float = np.pi
     range_std_per_m: float = 0.0
+    map_range_std_m: float = 0.0
+    map_bearing_std_rad: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("range_std_m", "bearing_std_rad", "max_range_m", "fov_rad"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {value}")
-        if not (np.isfinite(self.range_std_per_m) and self.range_std_per_m >= 0):
-            raise ValueError(f"range_std_per_m must be finite and >= 0, got {self.range_std_per_m}")
+        for name in ("range_std_per_m", "map_range_std_m", "map_bearing_std_rad"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
 
     @property
     def obs_cov(self) -> np.ndarray:
@@ -118,6 +128,16 @@ class SensorConfig:
         r = np.zeros((range_std.shape[0], 2, 2))
         r[:, 0, 0] = range_std**2
         r[:, 1, 1] = self.bearing_std_rad**2
+        return r
+
+    def map_obs_covs(self, z: np.ndarray) -> np.ndarray:
+        """R `(Z, 2, 2)` of observations `z (Z, 2)` as the consider term places landmarks
+        with them (`map_range_std_m`, `map_bearing_std_rad`; `obs_covs` where those are 0)."""
+        r = self.obs_covs(z)
+        if self.map_range_std_m > 0:
+            r[:, 0, 0] = self.map_range_std_m**2
+        if self.map_bearing_std_rad > 0:
+            r[:, 1, 1] = self.map_bearing_std_rad**2
         return r
 
 
@@ -163,6 +183,9 @@ class FilterConfig:
     updates its map, then resamples: a particle's whole step before the one global decision,
     so the cloud's workers draw and weigh their own shards.
 
+    `consider_map_error` (known association): the published pose covariance adds the map's
+    inherited error as a consider term (fastslam.core.consider; the estimates are the same).
+
     `shards`: the number of logical shards the set is cut into (`fastslam.core.shards`),
     fixed for a run whatever the number of workers; resampling places each copy in its
     ancestor's shard where there is room, so that few maps move between workers.
@@ -181,6 +204,7 @@ class FilterConfig:
     order: StepOrder = "resample_first"
     unmatched_nis: float | None = None
     shards: int = 64
+    consider_map_error: bool = True
 
     def __post_init__(self) -> None:
         if self.particles < 1:

@@ -16,6 +16,7 @@ import numpy as np
 from fastslam.core.association import Association
 from fastslam.core.coast import catch_up, coast_estimate, coast_moves, next_coast
 from fastslam.core.config import FilterConfig, MotionConfig, RobotModel
+from fastslam.core.consider import combine_held, held_moments
 from fastslam.core.estimate import PoseEstimate
 from fastslam.core.frames import Frame
 from fastslam.core.mapping import StepRecord, apply_record, map_slices
@@ -33,7 +34,9 @@ class StepInfo:
     through the frame, `predicted` (poses `(P, 3)`, covariances `(P, 3, 3)`), and the
     landmarks associated, `seen` (mean `(P, Z, 2)`, cov `(P, Z, 2, 2)`, zeros elsewhere),
     so that the offline run takes the innovations (`fastslam.evaluation.innovations`) without
-    predicting and reading the map again."""
+    predicting and reading the map again. `held` `(Z,)` (known association, with
+    observations): what the particles hold of each observation's landmark, for the pose
+    covariance's consider term (fastslam.core.consider)."""
 
     estimate: PoseEstimate
     weights: np.ndarray
@@ -42,6 +45,17 @@ class StepInfo:
     record: StepRecord | None = None
     predicted: tuple[np.ndarray, np.ndarray] | None = None
     seen: tuple[np.ndarray, np.ndarray] | None = None
+    held: np.ndarray | None = None
+
+
+def held_of(
+    log_w: np.ndarray, frame_log_w: np.ndarray, seen_mean: np.ndarray, seen_cov: np.ndarray
+) -> np.ndarray:
+    """`(Z,)`: what the whole set holds of each landmark seen (`fastslam.core.consider`),
+    weighed as `fastslam.core.tracking.conclude` weighs: the log-weights before the frame
+    `log_w (P,)` plus the frame's `frame_log_w (P,)`; as one block of rows, as the tracker
+    adds up the workers'."""
+    return combine_held([(1.0, *held_moments(seen_mean, seen_cov, log_w + frame_log_w))])
 
 
 def step(
@@ -74,20 +88,26 @@ def step(
             poses, pose_cov, frame.z, assoc, seen_mean, seen_cov, sensor, cfg, draws
         )
         done = conclude_drawn(state.log_w, sample, assoc, frame.seq, frame.z, frame.z_ids, cfg)
+        held = None
+        if cfg.association == "known":
+            held = held_of(state.log_w, sample.log_weight, seen_mean, seen_cov)
         state = apply_record(state, done.record, sensor, cfg, (seen_mean, seen_cov))
         return state, StepInfo(
             done.estimate, done.weights, done.record.ancestors, assoc, done.record,
-            (poses, pose_cov), (seen_mean, seen_cov),
+            (poses, pose_cov), (seen_mean, seen_cov), held,
         )  # fmt: skip
     prop = weigh(poses, pose_cov, frame.z, assoc, seen_mean, seen_cov, sensor, cfg)
     done = conclude(state.log_w, prop, assoc, frame.seq, frame.z, frame.z_ids, cfg)
+    held = None
+    if cfg.association == "known":
+        held = held_of(state.log_w, prop.log_weight, seen_mean, seen_cov)
     # The map is the one tracking read: the landmarks seen need not be read again.
     rows = done.record.ancestors
     seen = (seen_mean, seen_cov) if rows is None else (seen_mean[rows], seen_cov[rows])
     state = apply_record(state, done.record, sensor, cfg, seen)
     return state, StepInfo(
         done.estimate, done.weights, done.record.ancestors, assoc, done.record,
-        (poses, pose_cov), (seen_mean, seen_cov),
+        (poses, pose_cov), (seen_mean, seen_cov), held,
     )  # fmt: skip
 
 

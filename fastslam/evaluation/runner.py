@@ -16,6 +16,7 @@ from tqdm import tqdm
 
 from fastslam.core.coast import shown_poses
 from fastslam.core.config import FilterConfig
+from fastslam.core.consider import MapError, published
 from fastslam.core.estimate import MapEstimate, state_map
 from fastslam.core.filter import step
 from fastslam.core.frames import FIX_MATCH_S, Recording
@@ -75,6 +76,7 @@ def run_filter(
     poses = np.empty((n, 3))
     covs = np.empty((n, 3, 3))
     state = initial_state(recording.robot, cfg, prior)
+    error = MapError.empty()  # the pose covariance's consider term (fastslam.core.consider)
     resamples = 0
     untimed_s = 0.0
     nis: list[np.ndarray] = []
@@ -96,7 +98,9 @@ def run_filter(
             )
             untimed_s += time.perf_counter() - began
         poses[i] = info.estimate.mean
-        covs[i] = info.estimate.cov
+        error, covs[i] = published(
+            error, cfg, recording.robot.sensor, info.estimate, frame, info.held
+        )
         resamples += info.ancestors is not None
         if viewer is not None:
             began = time.perf_counter()

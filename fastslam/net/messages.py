@@ -131,9 +131,18 @@ def job_fields(
 
 
 def result_fields(
-    robot: str, seq: int, lo: int, tracked: Proposal | Sample, assoc: Association
+    robot: str,
+    seq: int,
+    lo: int,
+    tracked: Proposal | Sample,
+    assoc: Association,
+    held: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> dict:
-    """A shard's result: its proposals (resampling first) or its draws (drawing first)."""
+    """A shard's result: its proposals (resampling first) or its draws (drawing first), and
+    what its rows hold of the landmarks seen (`fastslam.core.consider.held_moments`; None:
+    not sent)."""
+    if held is None:
+        held = np.zeros((0, 2)), np.zeros(0)
     rows = assoc.slots.shape[0]
     if isinstance(tracked, Proposal):
         mean, chol, sampled = tracked.mean, tracked.chol, np.zeros((0, 3))
@@ -151,6 +160,8 @@ def result_fields(
         "slots": assoc.slots,
         "associated": assoc.associated,
         "new": assoc.new,
+        "held_centre": held[0],
+        "held_spread": held[1],
     }
 
 
@@ -311,11 +322,13 @@ def map_rows_fields(
     robot: str,
     map_seq: int,
     poses: np.ndarray,
+    log_w: np.ndarray,
     pack: MapPack,
     ids: np.ndarray | None,
     prior: PriorMap | None,
 ) -> dict:
-    """A map_rows reply: `pack`, the identities by slot (known association) and the prior."""
+    """A map_rows reply: the rows' poses and log-weights, `pack`, the identities by slot
+    (known association) and the prior."""
     none = PriorMap(np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2, 2)))
     prior = prior or none
     return {
@@ -332,6 +345,7 @@ def map_rows_fields(
         "leaf": pack.leaf,
         "leaf_box": pack.leaf_box,
         "poses": poses,
+        "log_w": log_w,
         "base_keys": pack.base_keys,
         "known": ids is not None,
         "ids": np.zeros(0, np.int64) if ids is None else ids,
@@ -341,9 +355,13 @@ def map_rows_fields(
     }
 
 
-def map_rows_from(msg: Message) -> tuple[MapPack, np.ndarray | None, PriorMap | None, np.ndarray]:
+def map_rows_from(
+    msg: Message,
+) -> tuple[MapPack, np.ndarray | None, PriorMap | None, np.ndarray, np.ndarray]:
     """A map_rows reply's pack, identities by slot (None: unknown association), prior map
-    (None if not sent) and the rows' poses."""
+    (None if not sent), the rows' poses and log-weights."""
+    if msg["log_w"].shape[0] != msg["poses"].shape[0]:
+        raise WireError("map_rows: log-weights and poses of different rows")
     try:
         layout = StoreLayout(msg["leaf_size"], msg["fanout"])
     except ValueError as exc:
@@ -370,4 +388,4 @@ def map_rows_from(msg: Message) -> tuple[MapPack, np.ndarray | None, PriorMap | 
     prior = None
     if msg["prior_ids"].shape[0]:
         prior = PriorMap(msg["prior_ids"], msg["prior_mean"], msg["prior_cov"])
-    return pack, msg["ids"] if msg["known"] else None, prior, msg["poses"]
+    return pack, msg["ids"] if msg["known"] else None, prior, msg["poses"], msg["log_w"]

@@ -37,8 +37,10 @@ from fastslam.net.keys import check_name
 # (FilterConfig.unmatched_nis); 8: known association's slice request without the poses; 9: a
 # track_job carries the frames without observations since its poses (the workers predict);
 # 10: the logical shards of the particle set (FilterConfig.shards), which place resampled copies;
-# 11: workers keep their rows' maps (held_job, rows_request, map_rows)
-WIRE_VERSION = 11
+# 11: workers keep their rows' maps (held_job, rows_request, map_rows); 12: the pose
+# covariance's consider term (the sensor's map_* noise, FilterConfig.consider_map_error, the
+# pose's map_term, what the workers' rows hold of the landmarks seen, the rows' weights)
+WIRE_VERSION = 12
 MIB = 1 << 20
 
 
@@ -103,6 +105,8 @@ _ROBOT_FIELDS = {
     "bearing_std_rad": Num(float, lo=0.0),
     "max_range_m": Num(float, lo=0.0),
     "fov_rad": Num(float, lo=0.0),
+    "map_range_std_m": Num(float, lo=0.0),  # 0: range_std_m's (SensorConfig)
+    "map_bearing_std_rad": Num(float, lo=0.0),
     "initial_pose": Arr(F8, (3,)),
 }
 _FILTER_FIELDS = {
@@ -119,6 +123,7 @@ _FILTER_FIELDS = {
     "order": Str(choices=("resample_first", "draw_first")),
     "unmatched_nis": Num(float, lo=0.0),  # 0: gate_new's (FilterConfig None)
     "shards": Num(int, lo=1, hi=MAX_SHARDS),
+    "consider_map_error": Num(bool),
 }
 # FilterConfig fields that may be None, sent as 0 (their own checks keep 0 out of use).
 _NONE_AS_ZERO = frozenset({"unmatched_nis"})
@@ -127,8 +132,11 @@ _NONE_AS_ZERO = frozenset({"unmatched_nis"})
 _PRIOR_FIELDS = {"prior_map": Str(max_len=128), "prior_map_sha256": Str(max_len=64)}
 _SENSOR_FIELDS = {
     k: _ROBOT_FIELDS[k]
-    for k in ("range_std_m", "range_std_per_m", "bearing_std_rad", "max_range_m", "fov_rad")
-}
+    for k in (
+        "range_std_m", "range_std_per_m", "bearing_std_rad", "max_range_m", "fov_rad",
+        "map_range_std_m", "map_bearing_std_rad",
+    )
+}  # fmt: skip
 # The filter settings a worker's job needs (FilterConfig fields of the same names).
 JOB_FILTER_FIELDS = (
     "association", "gate_accept", "gate_new", "candidate_margin_m", "order", "seed",
@@ -148,6 +156,10 @@ _TRACK_RESULT = {
     "slots": Arr(I8, ("P", "Z"), lo=-1),
     "associated": Arr(B1, ("P", "Z")),
     "new": Arr(B1, ("P", "Z")),
+    # Known association, from workers that keep their rows' maps: what the rows hold of each
+    # observation's landmark (fastslam.core.consider.held_moments; H = 0: not sent).
+    "held_centre": Arr(F8, ("H", 2)),
+    "held_spread": Arr(F8, ("H",)),
 }
 
 SCHEMAS: dict[str, Schema] = {
@@ -192,6 +204,8 @@ SCHEMAS: dict[str, Schema] = {
             "t_s": Num(float),
             "mean": Arr(F8, (3,)),
             "cov": Arr(F8, (3, 3)),
+            # The consider term in `cov` (fastslam.core.consider): the mixture's is the rest.
+            "map_term": Arr(F8, (3, 3)),
             "particles": Num(int, lo=1),
             "map_seq": Num(int, lo=-1),
             "resampled": Num(bool),
@@ -210,6 +224,7 @@ SCHEMAS: dict[str, Schema] = {
             "t_s": Arr(F8, ("K",)),
             "mean": Arr(F8, ("K", 3)),
             "cov": Arr(F8, ("K", 3, 3)),
+            "map_term": Arr(F8, ("K", 3, 3)),
             "map_seq": Arr(I8, ("K",), lo=-1),
             "resampled": Arr(B1, ("K",)),
             "tracker_s": Arr(F8, ("K",)),
@@ -341,7 +356,7 @@ SCHEMAS: dict[str, Schema] = {
             "with_prior": Num(bool),
         }
     ),
-    # mapper -> worker: the rows' poses after the record, their maps as a pack
+    # mapper -> worker: the rows' poses and log-weights after the record, their maps as a pack
     # (fastslam.core.map_pack.MapPack: child and root numbers of the pack, 0 empty, < 0 the
     # prior map's nodes named in `base_keys`), with known association every identity's slot
     # (`ids`, by slot), and the prior map if asked for (else M = 0).
@@ -360,6 +375,7 @@ SCHEMAS: dict[str, Schema] = {
             "leaf": Arr(F8, ("K", "B", 8), infinite=True),
             "leaf_box": Arr(F8, ("K", 2, 2), infinite=True),
             "poses": Arr(F8, ("N", 3)),
+            "log_w": Arr(F8, ("N",)),
             "base_keys": Arr(I8, ("J",), lo=0),
             "known": Num(bool),
             "ids": Arr(I8, ("S",)),
@@ -749,6 +765,8 @@ def sensor_fields(s: SensorConfig) -> dict[str, Any]:
         "bearing_std_rad": s.bearing_std_rad,
         "max_range_m": s.max_range_m,
         "fov_rad": s.fov_rad,
+        "map_range_std_m": s.map_range_std_m,
+        "map_bearing_std_rad": s.map_bearing_std_rad,
     }
 
 
@@ -760,6 +778,8 @@ def sensor_from(msg: Message) -> SensorConfig:
             msg["max_range_m"],
             msg["fov_rad"],
             msg["range_std_per_m"],
+            msg["map_range_std_m"],
+            msg["map_bearing_std_rad"],
         )
     except ValueError as exc:
         raise WireError(f"{msg.kind}: {exc}") from None

@@ -67,6 +67,10 @@ MRCLAM_ROBOT_MODEL = RobotModel(
         bearing_std_rad=0.0083,
         max_range_m=9.0,
         fov_rad=1.2,
+        # The consider term's placement noise: R inflated for the correlation of the errors
+        # in time (MRCLAM_CORRELATED_ROBOT_MODEL's, below).
+        map_range_std_m=0.32,
+        map_bearing_std_rad=0.019,
     ),
 )
 

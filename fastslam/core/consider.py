@@ -1,0 +1,161 @@
+"""The map's inherited error, added to the published pose covariance as a consider term
+(docs/ALGORITHM.md, "The pose covariance's consider term"; measured in docs/accuracy.md).
+
+FastSLAM's pose covariance, the weighted particle mixture's, holds the map's error only as far
+as the particles still differ in their maps. Resampling soon leaves every particle with one
+ancestor's map, and the error that map took in while its landmarks were first placed is then in
+no particle (Bailey, Nieto and Nebot, "Consistency of the FastSLAM algorithm", ICRA 2006). A
+pose localised against those landmarks inherits it. The term keeps that error in the manner of
+a Schmidt (consider) filter's states: carried, never updated by the data.
+
+- **A landmark's inherited covariance** `A_i (3, 3)` is fixed at the frame that first sees
+  it: that frame's published covariance (the mixture's plus the term), plus the covariance of
+  the measurement that placed it, `J R J^T` in the position block (J the Jacobian of the
+  landmark's position in range and bearing; R the sensor's `map_*_std` where its errors are
+  correlated in time, else its own).
+- **What the particles still hold of it** is the trace `h_i` of the landmark's position
+  covariance over the weighted particles as the frame reads it (their mixture: the mean of
+  their own covariances plus the spread of their means), `held_moments` on any rows and
+  `combine_held` over blocks of rows, so that the cloud's workers each send three numbers a
+  landmark and the tracker adds them up.
+- **A frame's term** is the mean over the known landmarks the frame sees of the share of
+  `A_i` the particles no longer hold, `(1 - h_i / tr(A_i[:2, :2]))` clipped to [0, 1], times
+  `A_i`; it is kept through the frames that see none. The map's errors are not averaged down
+  over several landmarks: landmarks placed from one stretch of path share its error.
+- **The published covariance** is the mixture's plus the term.
+
+Known association only (FilterConfig.consider_map_error): the frame's identities say which
+landmarks it sees. Shapes: K landmarks placed so far, Z observations of a frame, n rows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fastslam.core.config import FilterConfig, SensorConfig
+from fastslam.core.estimate import PoseEstimate
+from fastslam.core.frames import Frame
+
+
+def placement_cov(pose: np.ndarray, z: np.ndarray, sensor: SensorConfig) -> np.ndarray:
+    """`(Z, 2, 2)`: the covariance of the landmark positions that observations `z (Z, 2)`
+    (range, bearing) from `pose (3,)` place, `J R J^T`, J = d(x, y)/d(range, bearing)."""
+    rng, phi = z[:, 0], pose[2] + z[:, 1]
+    c, s = np.cos(phi), np.sin(phi)
+    jac = np.stack([np.stack([c, -rng * s], -1), np.stack([s, rng * c], -1)], -2)
+    r = sensor.map_obs_covs(z)
+    return jac @ r @ np.swapaxes(jac, -1, -2)
+
+
+def held_moments(
+    mean: np.ndarray, cov: np.ndarray, log_w: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Over rows with log-weights `log_w (n,)` (any constant added), each observation's
+    landmark as the rows read it, `mean (n, Z, 2)`, `cov (n, Z, 2, 2)`: the weighted mean
+    position `(Z, 2)` and the weighted mean of `tr(cov) + |mean - that mean|^2` `(Z,)` (the
+    trace of the rows' mixture covariance)."""
+    w = np.exp(log_w - np.max(log_w))
+    w /= np.sum(w)
+    centre = np.einsum("p,pzk->zk", w, mean)
+    d = mean - centre
+    spread = cov[..., 0, 0] + cov[..., 1, 1] + d[..., 0] ** 2 + d[..., 1] ** 2
+    return centre, w @ spread
+
+
+def combine_held(parts: list[tuple[float, np.ndarray, np.ndarray]]) -> np.ndarray:
+    """`(Z,)`: the trace of each landmark's mixture covariance over the whole set, from blocks
+    of rows `(weight, centre (Z, 2), spread (Z,))`: each block's `held_moments` and its share
+    of the set's weight (the parallel form of the variance, Chan, Golub and LeVeque 1983)."""
+    total = sum(w for w, _, _ in parts)
+    centre = sum(w * c for w, c, _ in parts) / total
+    return sum(w * (s + np.sum((c - centre) ** 2, axis=-1)) for w, c, s in parts) / total
+
+
+@dataclass(frozen=True, eq=False)
+class MapError:
+    """The term's state: the landmarks placed so far, `ids (K,)` (sorted), their inherited
+    covariances `inherited (K, 3, 3)`, and the term of the last frame that saw one `(3, 3)`."""
+
+    ids: np.ndarray
+    inherited: np.ndarray
+    term: np.ndarray
+
+    @staticmethod
+    def empty() -> MapError:
+        return MapError(np.zeros(0, np.int64), np.zeros((0, 3, 3)), np.zeros((3, 3)))
+
+    def frame_term(self, z_ids: np.ndarray, held: np.ndarray | None) -> np.ndarray:
+        """`(3, 3)`: the term of a frame seeing `z_ids (Z,)`, whose landmarks the particles hold
+        by `held (Z,)` (None: no observations; the term is kept)."""
+        if held is None or self.ids.shape[0] == 0 or z_ids.shape[0] == 0:
+            return self.term
+        at = np.minimum(np.searchsorted(self.ids, z_ids), self.ids.shape[0] - 1)
+        seen = self.ids[at] == z_ids
+        if not seen.any():
+            return self.term
+        a = self.inherited[at[seen]]
+        lost = np.clip(1.0 - held[seen] / (a[:, 0, 0] + a[:, 1, 1]), 0.0, 1.0)
+        return np.mean(lost[:, None, None] * a, axis=0)
+
+    def placed(
+        self,
+        term: np.ndarray,
+        pose: np.ndarray,
+        cov: np.ndarray,
+        z: np.ndarray,
+        z_ids: np.ndarray,
+        sensor: SensorConfig,
+    ) -> MapError:
+        """After a frame whose term is `term` and published estimate `pose (3,)`, `cov (3, 3)`
+        (the term included): the landmarks it sees first take `cov` plus their placement."""
+        _, first = np.unique(z_ids, return_index=True)  # a landmark seen twice: once
+        new = np.zeros(z_ids.shape[0], dtype=bool)
+        new[first] = True
+        new &= ~np.isin(z_ids, self.ids)
+        if not new.any():
+            return MapError(self.ids, self.inherited, term)
+        a = np.repeat(cov[None], int(new.sum()), axis=0)
+        a[:, :2, :2] += placement_cov(pose, z[new], sensor)
+        ids = np.concatenate([self.ids, z_ids[new]])
+        order = np.argsort(ids, kind="stable")
+        return MapError(ids[order], np.concatenate([self.inherited, a])[order], term)
+
+
+def publish(
+    error: MapError,
+    mean: np.ndarray,
+    cov: np.ndarray,
+    z: np.ndarray,
+    z_ids: np.ndarray,
+    held: np.ndarray | None,
+    sensor: SensorConfig,
+) -> tuple[MapError, np.ndarray]:
+    """The term's state after a frame and the frame's published covariance `(3, 3)`: the
+    mixture's `cov` plus the term, from the estimate `mean (3,)`, the frame's observations `z
+    (Z, 2)` of `z_ids (Z,)` and what the particles hold of them, `held (Z,)` (None for a frame
+    without observations)."""
+    term = error.frame_term(z_ids, held)
+    published = cov + term
+    return error.placed(term, mean, published, z, z_ids, sensor), published
+
+
+def applies(cfg: FilterConfig) -> bool:
+    """Whether a run of `cfg` publishes the term (known association, and asked for)."""
+    return cfg.consider_map_error and cfg.association == "known"
+
+
+def published(
+    error: MapError,
+    cfg: FilterConfig,
+    sensor: SensorConfig,
+    estimate: PoseEstimate,
+    frame: Frame,
+    held: np.ndarray | None,
+) -> tuple[MapError, np.ndarray]:
+    """`publish` for a frame of a run of `cfg` (its mixture's covariance alone where the term
+    does not apply)."""
+    if not applies(cfg):
+        return error, estimate.cov
+    return publish(error, estimate.mean, estimate.cov, frame.z, frame.z_ids, held, sensor)
