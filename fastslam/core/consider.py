@@ -37,6 +37,7 @@ import numpy as np
 from fastslam.core.config import FilterConfig, SensorConfig
 from fastslam.core.estimate import PoseEstimate
 from fastslam.core.frames import Frame
+from fastslam.core.kernels import held_moments_kernel
 
 
 def placement_cov(pose: np.ndarray, z: np.ndarray, sensor: SensorConfig) -> np.ndarray:
@@ -55,13 +56,18 @@ def held_moments(
     """Over rows with log-weights `log_w (n,)` (any constant added), each observation's
     landmark as the rows read it, `mean (n, Z, 2)`, `cov (n, Z, 2, 2)`: the weighted mean
     position `(Z, 2)` and the weighted mean of `tr(cov) + |mean - that mean|^2` `(Z,)` (the
-    trace of the rows' mixture covariance)."""
+    trace of the rows' mixture covariance). Compiled
+    (`fastslam.core.kernels.held_moments_kernel`): on a worker's critical path, as numpy's
+    temporaries it took 0.2-1 ms at 5,000 rows."""
     w = np.exp(log_w - np.max(log_w))
     w /= np.sum(w)
-    centre = np.einsum("p,pzk->zk", w, mean)
-    d = mean - centre
-    spread = cov[..., 0, 0] + cov[..., 1, 1] + d[..., 0] ** 2 + d[..., 1] ** 2
-    return centre, w @ spread
+    z = mean.shape[1]
+    centre, spread = np.empty((z, 2)), np.empty(z)
+    held_moments_kernel(
+        np.ascontiguousarray(mean, dtype=np.float64), np.ascontiguousarray(cov, dtype=np.float64),
+        w, centre, spread,
+    )  # fmt: skip
+    return centre, spread
 
 
 def combine_held(parts: list[tuple[float, np.ndarray, np.ndarray]]) -> np.ndarray:

@@ -853,3 +853,23 @@ def known_slots_kernel(base_keys, base_slots, tail_keys, tail_slots, size, ids, 
             slot = size + new
             new += 1
         out[j] = slot
+
+
+@njit(cache=True)
+def held_moments_kernel(mean, cov, weights, centre, spread):
+    """Over rows with normalised `weights (n,)`, each column's weighted mean of `mean (n, Z,
+    2)` into `centre (Z, 2)` and weighted mean of tr(cov) + |mean - centre|^2 into `spread
+    (Z,)` (fastslam.core.consider.held_moments); two passes a column, the spread about the
+    centre (a column at a time measured faster than the rows in order, here)."""
+    for j in range(mean.shape[1]):
+        cx = cy = 0.0
+        for p in range(mean.shape[0]):
+            cx += weights[p] * mean[p, j, 0]
+            cy += weights[p] * mean[p, j, 1]
+        s = 0.0
+        for p in range(mean.shape[0]):
+            dx = mean[p, j, 0] - cx
+            dy = mean[p, j, 1] - cy
+            s += weights[p] * (cov[p, j, 0, 0] + cov[p, j, 1, 1] + dx * dx + dy * dy)
+        centre[j, 0], centre[j, 1] = cx, cy
+        spread[j] = s
