@@ -92,13 +92,20 @@ class MapError:
     def empty() -> MapError:
         return MapError(np.zeros(0, np.int64), np.zeros((0, 3, 3)), np.zeros((3, 3)))
 
+    def _known(self, z_ids: np.ndarray) -> np.ndarray:
+        """`(Z,)`: which of `z_ids` are placed already (`ids` is sorted)."""
+        if self.ids.shape[0] == 0:
+            return np.zeros(z_ids.shape[0], dtype=bool)
+        at = np.minimum(np.searchsorted(self.ids, z_ids), self.ids.shape[0] - 1)
+        return self.ids[at] == z_ids
+
     def frame_term(self, z_ids: np.ndarray, held: np.ndarray | None) -> np.ndarray:
         """`(3, 3)`: the term of a frame seeing `z_ids (Z,)`, whose landmarks the particles hold
         by `held (Z,)` (None: no observations; the term is kept)."""
         if held is None or self.ids.shape[0] == 0 or z_ids.shape[0] == 0:
             return self.term
         at = np.minimum(np.searchsorted(self.ids, z_ids), self.ids.shape[0] - 1)
-        seen = self.ids[at] == z_ids
+        seen = self._known(z_ids)
         if not seen.any():
             return self.term
         a = self.inherited[at[seen]]
@@ -116,10 +123,14 @@ class MapError:
     ) -> MapError:
         """After a frame whose term is `term` and published estimate `pose (3,)`, `cov (3, 3)`
         (the term included): the landmarks it sees first take `cov` plus their placement."""
-        _, first = np.unique(z_ids, return_index=True)  # a landmark seen twice: once
-        new = np.zeros(z_ids.shape[0], dtype=bool)
-        new[first] = True
-        new &= ~np.isin(z_ids, self.ids)
+        if z_ids.shape[0] == 0:  # a frame without observations (most): nothing placed
+            return self if term is self.term else MapError(self.ids, self.inherited, term)
+        new = ~self._known(z_ids)
+        if new.any():  # a landmark seen twice in its first frame is placed once
+            _, first = np.unique(z_ids[new], return_index=True)
+            keep = np.zeros(int(new.sum()), dtype=bool)
+            keep[first] = True
+            new[new] = keep
         if not new.any():
             return MapError(self.ids, self.inherited, term)
         a = np.repeat(cov[None], int(new.sum()), axis=0)
