@@ -1,10 +1,10 @@
 """How long the particles' pose covariance stays honest, per particle count
 (docs/accuracy.md, "Consistency of the pose covariance"): the filter's own mixture, without the
-consider term that the published covariance adds (benchmarks.consider_term measures that).
+consider term that the published covariance adds (`--published`: with it).
 
     python -m benchmarks.consistency [--particles 100 1000 10000] [--seeds 20]
         [--sources webmap world] [--max-time-s S] [--jobs 2] [--plot docs/consistency.png]
-        [--json PATH] [--quick]
+        [--json PATH] [--quick] [--published]
 
 For each source and particle count, `--seeds` seeded runs (the world simulated with seed s
 and filtered with seed s, known association, the simulation's own noise model), and their
@@ -59,10 +59,13 @@ def scenario(source: str) -> Scenario:
     raise ValueError(f"unknown source {source!r}")
 
 
-def one_run(source: str, particles: int, seed: int, max_time_s: float | None):
-    """(t_s (T,), NEES (T,), wall_s) of one seeded run."""
+def one_run(
+    source: str, particles: int, seed: int, max_time_s: float | None, published: bool = False
+):
+    """(t_s (T,), NEES (T,), wall_s) of one seeded run; `published`: of the covariance with
+    the consider term."""
     rec = simulate(scenario(source), seed, max_time_s=max_time_s)
-    cfg = FilterConfig(particles=particles, seed=seed, consider_map_error=False)
+    cfg = FilterConfig(particles=particles, seed=seed, consider_map_error=published)
     result = run_filter(rec, cfg, progress=False, innovations=False)
     nees = pose_nees(result.poses, result.pose_covs, rec.truth_poses)
     return result.t_s, nees, result.wall_s
@@ -102,12 +105,12 @@ def curve(source: str, particles: int, runs: list) -> Curve:
     return Curve(source, particles, len(runs), t_s[keep], anees, lo, hi, h, censored, in_95, wall)
 
 
-def measure(sources, particles, seeds, max_time_s, jobs) -> list[Curve]:
+def measure(sources, particles, seeds, max_time_s, jobs, published=False) -> list[Curve]:
     keys = [(s, p, k) for s in sources for p in particles for k in range(seeds)]
     # The dearest first, so that the pool's last job is a short one.
     order = sorted(keys, key=lambda key: -key[1])
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futures = {key: pool.submit(one_run, *key, max_time_s) for key in order}
+        futures = {key: pool.submit(one_run, *key, max_time_s, published) for key in order}
         done = {key: f.result() for key, f in futures.items()}
     return [
         curve(s, p, [done[(s, p, k)] for k in range(seeds)]) for s in sources for p in particles
@@ -165,13 +168,18 @@ def main() -> None:
     parser.add_argument("--plot", type=Path, default=None, help="PNG of the curves")
     parser.add_argument("--json", type=Path, default=None, help="the summary as JSON")
     parser.add_argument("--quick", action="store_true", help="smoke size: 2 counts, 3 seeds, 15 s")
+    parser.add_argument(
+        "--published", action="store_true", help="the published covariance: the consider term in"
+    )
     args = parser.parse_args()
     if args.quick:
         args.particles, args.seeds, args.max_time_s = [10, 100], 3, 15.0
     if args.seeds < 1 or min(args.particles) < 1:
         parser.error("seeds and particles must be positive")
     began = time.perf_counter()
-    curves = measure(args.sources, args.particles, args.seeds, args.max_time_s, args.jobs)
+    curves = measure(
+        args.sources, args.particles, args.seeds, args.max_time_s, args.jobs, args.published
+    )
     print(table(curves))
     print(f"\n{time.perf_counter() - began:.0f} s in all")
     if args.plot is not None:
