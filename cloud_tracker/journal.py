@@ -27,7 +27,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from cloud_tracker.track import Track
-from fastslam.core.consider import applies
+from fastslam.core.consider import applies, created_by
 from fastslam.net import keys, wire
 from fastslam.net.journal import Journal, JournalError, read
 from fastslam.net.messages import frame_from, record_from
@@ -121,17 +121,19 @@ def _replay(entries: list[dict], robot: str, staleness: int) -> Track | None:
         if seq != track.next_seq:
             raise ValueError(f"entry for frame {seq} where frame {track.next_seq} was next")
         frame = frame_from(wire.decode(entry["frame"], "frame"))
+        record = None
         if entry["record"] is None:
             track.coast_frame(frame)
         else:
-            track.take_record(record_from(wire.decode(entry["record"], "record")))
+            record = record_from(wire.decode(entry["record"], "record"))
+            track.take_record(record)
             track.note_record(seq, staleness)
         track.remember_pose(seq, entry["pose"])
         if applies(track.cfg):  # the consider term as the frame left it, from its pose
             pose = wire.decode(entry["pose"], "pose")
             track.error = track.error.placed(
                 pose["map_term"], pose["mean"], pose["cov"], frame.z, frame.z_ids,
-                track.model.sensor,
+                created_by(record), track.model.sensor,
             )  # fmt: skip
         track.next_seq = seq + 1
     return track

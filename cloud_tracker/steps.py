@@ -126,7 +126,9 @@ class Stepper:
                 ])  # fmt: skip
             else:  # (a worker that kept no maps): the term of the frame before is kept
                 self.counters.add("held_moments_missing")
-        tr.error, cov = published(tr.error, tr.cfg, tr.model.sensor, done.estimate, frame, held)
+        tr.error, cov = published(
+            tr.error, tr.cfg, tr.model.sensor, done.estimate, frame, held, done.record
+        )
         record = done.record
         prev = tr.last_record
         tr.take_record(record)

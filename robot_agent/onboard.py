@@ -52,7 +52,7 @@ class OnboardFilter:
         wall0, cpu0 = time.perf_counter(), time.thread_time()
         self.state, info = step(self.state, frame, self.robot, self.cfg)
         self.error, cov = published(
-            self.error, self.cfg, self.robot.sensor, info.estimate, frame, info.held
+            self.error, self.cfg, self.robot.sensor, info.estimate, frame, info.held, info.record
         )
         wall, cpu = time.perf_counter() - wall0, time.thread_time() - cpu0
         if wait and self.cpu_factor > 1.0:

@@ -26,13 +26,19 @@ def frame(seq, z, ids):
     return Frame.make(seq, 0.1 * seq, 0.1, [1.0, 0.0], z, ids)
 
 
-def published_covs(poses, covs, frames, sensor, held):
+def published_covs(poses, covs, frames, sensor, held, prior=()):
     """Each frame's published covariance, frame after frame; `held[k]` what the particles
-    hold of frame k's landmarks (zeros: nothing, the whole inherited covariance is lost)."""
-    error, out = MapError.empty(), []
+    hold of frame k's landmarks (zeros: nothing, the whole inherited covariance is lost).
+    A landmark is created at its first sighting, unless it is one of `prior`'s."""
+    error, out, mapped = MapError.empty(), [], set(prior)
     for k, f in enumerate(frames):
         h = held[k] if f.z.shape[0] else None
-        error, cov = publish(error, poses[k], covs[k], f.z, f.z_ids, h, sensor)
+        created = np.array([i not in mapped for i in f.z_ids.tolist()], dtype=bool)
+        created &= np.unique(f.z_ids, return_index=True)[1][
+            np.searchsorted(np.unique(f.z_ids), f.z_ids)
+        ] == np.arange(f.z_ids.shape[0])  # the first of a landmark seen twice
+        mapped |= set(f.z_ids.tolist())
+        error, cov = publish(error, poses[k], covs[k], f.z, f.z_ids, h, created, sensor)
         out.append(cov)
     return np.array(out)
 
@@ -66,7 +72,7 @@ def test_a_sequence_by_hand():
 def test_a_landmark_seen_twice_in_its_first_frame_is_placed_once():
     error, _ = publish(
         MapError.empty(), np.zeros(3), np.eye(3) * 1e-2, np.array([[2.0, 0.0], [2.1, 0.0]]),
-        np.array([4, 4]), np.zeros(2), SENSOR,
+        np.array([4, 4]), np.zeros(2), np.array([True, False]), SENSOR,
     )  # fmt: skip
     assert error.ids.tolist() == [4]
     np.testing.assert_allclose(error.inherited[0][0, 0], 1e-2 + 0.2**2)
@@ -168,3 +174,15 @@ def test_the_term_leaves_the_estimates_alone_and_widens_the_covariance():
         progress=False,
     )
     np.testing.assert_array_equal(plain.pose_covs, bare.pose_covs)  # known association only
+
+
+def test_a_prior_maps_landmarks_add_nothing():
+    """Every particle holds a prior map's landmark with its covariance, and resampling takes
+    none of it away: seen again, it adds nothing, where one the run placed does."""
+    poses = np.zeros((3, 3))
+    covs = np.stack([np.eye(3) * 1e-2] * 3)
+    frames = [frame(0, [[2.0, 0.0], [3.0, 0.2]], [7, 8]), frame(1, [[2.0, 0.0]], [7])]
+    frames.append(frame(2, [[3.0, 0.2]], [8]))
+    got = published_covs(poses, covs, frames, SENSOR, nothing_held(frames), prior=[7])
+    np.testing.assert_allclose(got[1], covs[1], atol=1e-15)  # 7: the prior's
+    assert np.trace(got[2] - covs[2]) > 0.04  # 8: placed by the run

@@ -45,7 +45,9 @@ def test_the_journal_replays_to_the_onboard_state(tmp_path, order):
     error, widest = MapError.empty(), 0.0
     for frame in frames[:-1]:
         state, info = step(state, frame, model, cfg)
-        error, cov = published(error, cfg, model.sensor, info.estimate, frame, info.held)
+        error, cov = published(
+            error, cfg, model.sensor, info.estimate, frame, info.held, info.record
+        )
         pose = wire.encode("pose", pose_fields(frame, info.estimate.mean, cov, error.term))
         widest = max(widest, float(np.trace(error.term)))
         record = None

@@ -8,11 +8,13 @@ no particle (Bailey, Nieto and Nebot, "Consistency of the FastSLAM algorithm", I
 pose localised against those landmarks inherits it. The term keeps that error in the manner of
 a Schmidt (consider) filter's states: carried, never updated by the data.
 
-- **A landmark's inherited covariance** `A_i (3, 3)` is fixed at the frame that first sees
-  it: that frame's published covariance (the mixture's plus the term), plus the covariance of
-  the measurement that placed it, `J R J^T` in the position block (J the Jacobian of the
-  landmark's position in range and bearing; R the sensor's `map_*_std` where its errors are
-  correlated in time, else its own).
+- **A landmark's inherited covariance** `A_i (3, 3)` is fixed at the frame whose observation
+  creates it in the particles' maps: that frame's published covariance (the mixture's plus
+  the term), plus the covariance of the measurement that placed it, `J R J^T` in the
+  position block (J the Jacobian of the landmark's position in range and bearing; R the
+  sensor's `map_*_std` where its errors are correlated in time, else its own). A prior
+  map's landmarks are not placed by the run: every particle holds the same prior, with its
+  covariance, and no resampling takes that away, so they add nothing.
 - **What the particles still hold of it** is the trace `h_i` of the landmark's position
   covariance over the weighted particles as the frame reads it (their mixture: the mean of
   their own covariances plus the spread of their means), `held_moments` on any rows and
@@ -119,18 +121,15 @@ class MapError:
         cov: np.ndarray,
         z: np.ndarray,
         z_ids: np.ndarray,
+        created: np.ndarray | None,
         sensor: SensorConfig,
     ) -> MapError:
         """After a frame whose term is `term` and published estimate `pose (3,)`, `cov (3, 3)`
-        (the term included): the landmarks it sees first take `cov` plus their placement."""
-        if z_ids.shape[0] == 0:  # a frame without observations (most): nothing placed
+        (the term included): the landmarks its observations `created (Z,)` in the particles'
+        maps (None: none) take `cov` plus their placement."""
+        if created is None or not created.any():  # most frames: nothing placed
             return self if term is self.term else MapError(self.ids, self.inherited, term)
-        new = ~self._known(z_ids)
-        if new.any():  # a landmark seen twice in its first frame is placed once
-            _, first = np.unique(z_ids[new], return_index=True)
-            keep = np.zeros(int(new.sum()), dtype=bool)
-            keep[first] = True
-            new[new] = keep
+        new = created & ~self._known(z_ids)
         if not new.any():
             return MapError(self.ids, self.inherited, term)
         a = np.repeat(cov[None], int(new.sum()), axis=0)
@@ -147,15 +146,23 @@ def publish(
     z: np.ndarray,
     z_ids: np.ndarray,
     held: np.ndarray | None,
+    created: np.ndarray | None,
     sensor: SensorConfig,
 ) -> tuple[MapError, np.ndarray]:
     """The term's state after a frame and the frame's published covariance `(3, 3)`: the
     mixture's `cov` plus the term, from the estimate `mean (3,)`, the frame's observations `z
-    (Z, 2)` of `z_ids (Z,)` and what the particles hold of them, `held (Z,)` (None for a frame
-    without observations)."""
+    (Z, 2)` of `z_ids (Z,)`, what the particles hold of them, `held (Z,)`, and which of them
+    created a landmark, `created (Z,)` (both None for a frame without observations)."""
     term = error.frame_term(z_ids, held)
     published = cov + term
-    return error.placed(term, mean, published, z, z_ids, sensor), published
+    return error.placed(term, mean, published, z, z_ids, created, sensor), published
+
+
+def created_by(record) -> np.ndarray | None:
+    """`(Z,)`: which observations of a step record (`fastslam.core.mapping.StepRecord`; None
+    for a frame without observations) created a landmark (known association: in every
+    particle's map alike)."""
+    return None if record is None else record.new.any(axis=0)
 
 
 def applies(cfg: FilterConfig) -> bool:
@@ -170,9 +177,13 @@ def published(
     estimate: PoseEstimate,
     frame: Frame,
     held: np.ndarray | None,
+    record=None,
 ) -> tuple[MapError, np.ndarray]:
-    """`publish` for a frame of a run of `cfg` (its mixture's covariance alone where the term
-    does not apply)."""
+    """`publish` for a frame of a run of `cfg` with its step record (None for a frame without
+    observations): its mixture's covariance alone where the term does not apply."""
     if not applies(cfg):
         return error, estimate.cov
-    return publish(error, estimate.mean, estimate.cov, frame.z, frame.z_ids, held, sensor)
+    return publish(
+        error, estimate.mean, estimate.cov, frame.z, frame.z_ids, held, created_by(record),
+        sensor,
+    )  # fmt: skip

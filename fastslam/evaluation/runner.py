@@ -99,7 +99,7 @@ def run_filter(
             untimed_s += time.perf_counter() - began
         poses[i] = info.estimate.mean
         error, covs[i] = published(
-            error, cfg, recording.robot.sensor, info.estimate, frame, info.held
+            error, cfg, recording.robot.sensor, info.estimate, frame, info.held, info.record
         )
         resamples += info.ancestors is not None
         if viewer is not None:
