@@ -28,8 +28,7 @@ import numpy as np
 
 from fastslam.core.config import FilterConfig
 from fastslam.core.frames import truncate
-from fastslam.core.site import MergeConfig, RunView, SiteMap, merge
-from fastslam.core.state import spatial_order
+from fastslam.core.site import MergeConfig, RunView, SiteMap, merge, prior_origin
 from fastslam.evaluation import metrics
 from fastslam.evaluation.runner import ASSIGNMENT_GATE_M, RunResult, evaluate, run_filter
 from fastslam.sources.mrclam import load_mrclam
@@ -41,14 +40,9 @@ UNKNOWN_GATES = {"gate_accept": 9.21, "gate_new": 50.0, "existence_miss": 0.15}
 
 
 def run_origin(result: RunResult, prior: SiteMap) -> np.ndarray:
-    """`(N,)` site id each landmark of an unknown-association run continues, -1 for its own:
-    a run's first slots are its prior map's landmarks in `spatial_order`
-    (fastslam.core.state)."""
-    slots = result.landmarks.ids
-    if len(prior) == 0:
-        return np.full(slots.shape[0], -1, dtype=np.int64)
-    by_slot = prior.ids[spatial_order(prior.means)]
-    return np.where(slots < len(prior), by_slot[np.minimum(slots, len(prior) - 1)], -1)
+    """`(N,)` site id each landmark of an unknown-association run continues, -1 for its own
+    (`fastslam.core.site.prior_origin`, which the mapper uses too)."""
+    return prior_origin(result.landmarks.ids, prior)
 
 
 def map_error_m(ids: np.ndarray, means: np.ndarray, recording, association: str) -> float:

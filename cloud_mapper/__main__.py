@@ -36,6 +36,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="directory of the prior maps robots may name in their hello (map.json files)",
     )
+    parser.add_argument(
+        "--state-dir",
+        type=Path,
+        default=None,
+        help="keep the site maps here, one file per site, every version (default: in memory "
+        "only, lost when the mapper stops)",
+    )
 
 
 def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -54,6 +61,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             apply_delay_s=args.apply_delay_s,
             viz=viz,
             maps_dir=args.maps_dir,
+            state_dir=args.state_dir,
             service_id=args.id,
             direct=not args.via_router,
         )

@@ -20,12 +20,19 @@ import uuid
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from urllib.parse import parse_qs
 
 import numpy as np
 
+from cloud_mapper.map_queries import (
+    READY_TIMEOUT_S,
+    delete_reply,
+    map_reply,
+    merge_reply,
+    robot_map_reply,
+)
 from cloud_mapper.priors import PriorMapRefused, PriorMaps
 from cloud_mapper.rows import ApplierPriority, remember, rows_reply
+from cloud_mapper.sites import SiteError, SiteStore
 from fastslam.apps.viz import log_map
 from fastslam.core.config import FilterConfig, RobotModel
 from fastslam.core.estimate import MapEstimate, state_map
@@ -38,6 +45,7 @@ from fastslam.core.mapping import (
     candidates,
     known_slices,
 )
+from fastslam.core.site import SiteMap
 from fastslam.core.state import ParticleState, PriorMap, initial_state
 from fastslam.core.warmup import warm_up
 from fastslam.net import keys, wire
@@ -47,8 +55,6 @@ from fastslam.net.transport import Counters, Inbox, answer_queries, open_service
 
 log = logging.getLogger("cloud_mapper")
 
-MAP_PAGE = 10_000  # landmarks per map reply unless the query asks for fewer
-READY_TIMEOUT_S = 10.0
 MAX_FUTURE_RECORDS = 10_000
 
 
@@ -61,7 +67,8 @@ class RobotMap:
     model: RobotModel
     cfg: FilterConfig
     state: ParticleState
-    session: tuple  # what a start that resumes must match: model, cfg, prior map name, digest
+    # What a start that resumes must match: model, cfg, prior map name, digest, site, version.
+    session: tuple
     seq: int = -1
     received: deque[StepRecord] = field(default_factory=deque)
     future: dict[int, StepRecord] = field(default_factory=dict)
@@ -79,6 +86,11 @@ class RobotMap:
     history: deque[tuple[int, ParticleState]] = field(default_factory=deque)
     prior: PriorMap | None = None
     base: BaseIndex | None = None
+    # The site the session started from ("": none) and that version of it, which the merge at
+    # the end of the run subtracts; the merge's record and reply, once merged.
+    site: str = ""
+    site_start: SiteMap | None = None
+    merged: tuple[int, bytes] | None = None
 
     @property
     def last_seq(self) -> int:
@@ -153,10 +165,12 @@ class Mapper:
         viz=None,
         maps_dir: Path | None = None,
         members: Membership | None = None,
+        state_dir: Path | None = None,
     ) -> None:
         self.session = session
         self.members = members  # None: this mapper serves every robot
         self.priors = PriorMaps(maps_dir)
+        self.sites = SiteStore(state_dir)  # cloud_mapper.sites; None: in memory only
         self.viz = viz  # fastslam.apps.viz.BackgroundLog, or None
         self.stop = stop
         self.apply_delay_s = apply_delay_s
@@ -191,22 +205,34 @@ class Mapper:
         if msg["robot"] != robot:
             raise wire.WireError(f"start.robot {msg['robot']!r} on the key of {robot!r}")
         model, cfg = wire.robot_from(msg), wire.filter_from(msg)
-        prior = None
-        if msg["prior_map"]:
-            try:
+        prior, site, start = None, msg["site"], None
+        try:
+            if msg["prior_map"] and site:
+                raise SiteError("a session starts from a prior map or from a site, not both")
+            if msg["prior_map"]:
                 prior = self.priors.get(msg["prior_map"], msg["prior_map_sha256"])
-            except PriorMapRefused as exc:
-                log.warning("robot %s: %s", robot, exc)
-                return wire.ack(False, str(exc))
-        session = (model, cfg, msg["prior_map"], msg["prior_map_sha256"])
+            if site:
+                start = self.sites.start(site, cfg.association, msg["site_version"])
+                prior = start.prior() if len(start) else None
+        except (PriorMapRefused, SiteError) as exc:
+            log.warning("robot %s: %s", robot, exc)
+            return wire.ack(False, str(exc))
+        version = -1 if start is None else start.version
+        session = (model, cfg, msg["prior_map"], msg["prior_map_sha256"], site, version)
+        started = {
+            "robot": robot,
+            "site_version": version,
+            "site_landmarks": 0 if start is None else len(start),
+        }
         with self.cond:
             rm = self.robots.get(robot)
             if msg["resume"] and rm is not None and rm.session == session:
                 log.info("robot %s: maps kept, records up to %d", robot, rm.last_seq)
-                return wire.encode("started", {"robot": robot, "last_seq": rm.last_seq})
+                return wire.encode("started", {**started, "last_seq": rm.last_seq})
         state = initial_state(model, cfg, prior)
         base = BaseIndex.of(state.landmarks) if prior is not None and prior.ids.size else None
-        rm = RobotMap(robot, model, cfg, state, session, prior=prior, base=base)
+        rm = RobotMap(robot, model, cfg, state, session, prior=prior, base=base, site=site)
+        rm.site_start = start
         remember(rm, -1, state)
         with self.cond:
             self.robots[robot] = rm
@@ -216,11 +242,13 @@ class Mapper:
             robot,
             cfg.particles,
             cfg.association,
-            f"prior map {msg['prior_map']} ({len(prior.ids)} landmarks)"
+            f"site {site} version {version} ({started['site_landmarks']} landmarks)"
+            if site
+            else f"prior map {msg['prior_map']} ({len(prior.ids)} landmarks)"
             if prior
             else "no prior map",
         )
-        return wire.encode("started", {"robot": robot, "last_seq": -1})
+        return wire.encode("started", {**started, "last_seq": -1})
 
     def _record(self, query, key: str) -> bytes | None:
         robot = keys.robot_of(key)
@@ -312,7 +340,13 @@ class Mapper:
     # map server thread
 
     def serve_maps(self) -> None:
-        answer_queries(self.map_reads, self.stop, {"map": self._map}, log, self.counters)
+        handlers = {
+            "map": lambda q, k: robot_map_reply(self, q, k),
+            "site_merge": lambda q, k: merge_reply(self, q, k),
+            "site_map": lambda q, k: map_reply(self, q, k),
+            "site_delete": lambda q, k: delete_reply(self, q, k),
+        }
+        answer_queries(self.map_reads, self.stop, handlers, log, self.counters)
 
     def _ready(
         self, robot: str, min_seq: int, received: int = -1, wait_s: float = READY_TIMEOUT_S
@@ -374,61 +408,6 @@ class Mapper:
         self.counters.add("rows_served", msg["rows"].shape[0])
         return rows_reply(rm, history, msg)
 
-    def _map(self, query, key: str) -> bytes | None:
-        """A page of the assembled map; with `near=x,y&radius=r` only the landmarks within r
-        of (x, y) (the robot's fallback asks for the map round it, not a whole city's); with
-        `min_seq=Q` the map after record Q or a later one, waited for at most `wait_s`
-        (default READY_TIMEOUT_S; a client that asks often asks for less, so that its queries
-        do not pile up here while the map is not there)."""
-        robot = keys.robot_of(key)
-        if self._other(robot):
-            return None
-        params = {k: v[-1] for k, v in parse_qs(str(query.parameters)).items()}
-        try:
-            start = int(params.get("start", 0))
-            count = int(params.get("count", MAP_PAGE))
-            min_seq = int(params.get("min_seq", -1))
-            wait_s = float(params.get("wait_s", READY_TIMEOUT_S))
-            near = [float(v) for v in params["near"].split(",")] if "near" in params else None
-            radius = float(params["radius"]) if "radius" in params else None
-        except ValueError:
-            raise wire.WireError(f"map parameters must be numbers: {params}") from None
-        if start < 0 or not 0 < count <= MAP_PAGE:
-            raise wire.WireError(f"map page start={start} count={count} out of range")
-        if not 0.0 <= wait_s <= READY_TIMEOUT_S:  # also NaN
-            raise wire.WireError(f"map wait_s={wait_s} not in [0, {READY_TIMEOUT_S}]")
-        if (near is None) != (radius is None) or (
-            near is not None and (len(near) != 2 or not np.isfinite([*near, radius]).all())
-        ):
-            raise wire.WireError("map parameters near=x,y and radius=r go together, finite")
-        rm = self._ready(robot, min_seq, wait_s=wait_s)
-        with self.cond:
-            state, seq, cfg, assembled = rm.state, rm.seq, rm.cfg, rm.assembled
-        if assembled is not None and assembled[0] == seq:
-            est = assembled[1]
-        else:
-            est = state_map(state, cfg.association)
-            with self.cond:
-                rm.assembled = (seq, est)
-        ids, means, covs = est.ids, est.means, est.covs
-        if near is not None:
-            keep = np.sum((means - np.asarray(near)) ** 2, axis=1) <= radius * radius
-            ids, means, covs = ids[keep], means[keep], covs[keep]
-        page = slice(start, start + count)
-        return wire.encode(
-            "map",
-            {
-                "robot": robot,
-                "map_seq": seq,
-                "association": cfg.association,
-                "total": len(ids),
-                "start": start,
-                "ids": ids[page],
-                "mean": means[page],
-                "cov": covs[page],
-            },
-        )
-
 
 def run(
     connect: str = "tcp/127.0.0.1:7447",
@@ -439,16 +418,18 @@ def run(
     viz=None,
     maps_dir: Path | None = None,
     direct: bool = True,
+    state_dir: Path | None = None,
 ) -> MapperStats:
     """Serve every robot's maps until `stop` is set. `apply_delay_s` delays each record's
     application, standing for a slower mapper (the staleness study); `maps_dir` holds the
-    prior maps that robots may name."""
+    prior maps that robots may name; `state_dir` the site maps (cloud_mapper.sites; None:
+    they are kept in memory only)."""
     stop = stop or threading.Event()
     warm_up()  # compiled kernels ready before this service says it is
     session = open_service(connect, config_file, direct, stop)
     service_id = service_id or f"m{uuid.uuid4().hex[:8]}"
     members = Membership(session, "mapper", service_id)
-    mapper = Mapper(session, stop, apply_delay_s, viz, maps_dir, members)
+    mapper = Mapper(session, stop, apply_delay_s, viz, maps_dir, members, state_dir)
     threads = [
         threading.Thread(target=fn, name=f"mapper-{fn.__name__}", daemon=True)
         for fn in (mapper.receive, mapper.apply, mapper.serve, mapper.serve_maps)
@@ -462,6 +443,13 @@ def run(
             session.declare_queryable(keys.ALL_MAPPER_SLICES, mapper.reads.callback("slices")),
             session.declare_queryable(keys.ALL_MAPPER_ROWS, mapper.reads.callback("rows")),
             session.declare_queryable(keys.ALL_MAPS, mapper.map_reads.callback("map")),
+            session.declare_queryable(
+                keys.ALL_SITE_MERGES, mapper.map_reads.callback("site_merge")
+            ),
+            session.declare_queryable(keys.ALL_SITE_MAPS, mapper.map_reads.callback("site_map")),
+            session.declare_queryable(
+                keys.ALL_SITE_DELETES, mapper.map_reads.callback("site_delete")
+            ),
             session.liveliness().declare_token(keys.service_token("mapper", service_id)),
         ]
         for t in threads:

@@ -253,6 +253,17 @@ class SiteStore:
                 )
             return site
 
+    def start(self, name: str, association: str, version: int = -1) -> SiteMap:
+        """What a session at site `name` starts from: version `version` (-1: the current one,
+        the site made empty if there is none); SiteError if that cannot be."""
+        with self.lock:
+            if version < 0:
+                return self.open(name, association).current
+            start = self.version(name, version)
+            if self._sites[name].association != association:
+                raise SiteError(f"site {name!r} maps with the other association")
+            return start
+
     def version(self, name: str, version: int) -> SiteMap:
         """Version `version` of site `name`; SiteError if it is not kept."""
         with self.lock:

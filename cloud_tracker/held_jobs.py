@@ -40,7 +40,7 @@ def held_jobs(
                 take_rows(tr.assoc, parents), parents,
             )  # fmt: skip
         fields = held_job_fields(
-            tr.robot, tr.epoch, frame.seq, lo, hi, tr.model, tr.cfg, tr.prior,
+            tr.robot, tr.epoch, frame.seq, lo, hi, tr.model, tr.cfg, tr.has_prior,
             None if own else poses, pose_cov, moves, frame, tr.last_record, step,
         )  # fmt: skip
         jobs.append((lo, hi, fields))

@@ -113,6 +113,7 @@ def _replay(entries: list[dict], robot: str, staleness: int) -> Track | None:
         wire.robot_from(hello),
         wire.filter_from(welcome),
         (hello["prior_map"], hello["prior_map_sha256"]),
+        wire.site_start_from(welcome),
     )
     for entry in entries[1:]:
         seq = entry["seq"]

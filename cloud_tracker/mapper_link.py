@@ -48,9 +48,13 @@ class MapperLink:
         # (robot, seq, the record encoded or (record, prev seq); None: resynchronise)
         self.records: queue.SimpleQueue[tuple[str, int, object]] = queue.SimpleQueue()
 
-    def start(self, robot, model, cfg, prior, resume: bool) -> int | str:
-        """Open the robot's maps on the mapper (from its prior map, if it names one); `resume`
-        keeps the maps it has of this session. The mapper's newest record, or why not."""
+    def start(
+        self, robot, model, cfg, prior, resume: bool, site: tuple[str, int] = ("", -1)
+    ) -> wire.Message | str:
+        """Open the robot's maps on the mapper (from its prior map, if it names one, or from
+        version `site[1]` of site `site[0]`: -1, the current one); `resume` keeps the maps it
+        has of this session. The mapper's `started` (its newest record, the site version the
+        maps start from), or why not."""
         start = wire.encode(
             "start",
             {
@@ -59,6 +63,8 @@ class MapperLink:
                 **wire.robot_fields(model),
                 **wire.filter_fields(cfg),
                 **wire.prior_fields(*prior),
+                "site": site[0],
+                "site_version": site[1],
             },
         )
         try:
@@ -74,7 +80,9 @@ class MapperLink:
             return f"the mapper refused the session: {exc}"
         if msg is None:
             return "tracker stopping"
-        return msg["last_seq"]
+        if bool(site[0]) != (msg["site_version"] >= 0) or site[1] not in (-1, msg["site_version"]):
+            return f"the mapper started site {site[0]!r} at version {msg['site_version']}"
+        return msg
 
     def slices(self, tr: Track, frame: Frame, poses: np.ndarray, min_seq: int):
         request = wire.encode(
@@ -151,10 +159,11 @@ class MapperLink:
         tr, journal = self.tracks.get(robot), self.journals.get(robot)
         if tr is None or journal is None:
             return
-        last = self.start(robot, tr.model, tr.cfg, tr.prior, True)
-        if isinstance(last, str):
-            log.error("robot %s: maps not reopened: %s", robot, last)
+        started = self.start(robot, tr.model, tr.cfg, tr.prior, True, tr.site[:2])
+        if isinstance(started, str):
+            log.error("robot %s: maps not reopened: %s", robot, started)
             return
+        last = started["last_seq"]
         sent = 0
         for seq, data in journal.records_after(last):
             ack = request_until(

@@ -204,11 +204,14 @@ class Tracker:
             raise wire.WireError(f"hello.robot {msg['robot']!r} on the key of {robot!r}")
         model = wire.robot_from(msg)
         prior = (msg["prior_map"], msg["prior_map_sha256"])
+        if msg["site"] and prior[0]:
+            raise wire.WireError("a session starts from a prior map or from a site, not both")
         tr = self.tracks.get(robot)
         if msg["resume"] and tr is None and self.state_dir is not None:
             self.recover({robot})  # taken over from another tracker: its journal, if any
             tr = self.tracks.get(robot)
-        if msg["resume"] and tr is not None and (tr.model, tr.prior) == (model, prior):
+        same = tr is not None and (tr.model, tr.prior, tr.site[0]) == (model, prior, msg["site"])
+        if msg["resume"] and same:
             log.info("robot %s: session resumed at frame %d", robot, tr.next_seq)
             return self._welcome(tr)
         why_not = self.load.decide(robot, msg["frame_rate_hz"])
@@ -218,11 +221,12 @@ class Tracker:
             self.counters.add("sessions_refused")
             log.warning("robot %s: session refused: %s", robot, why_not)
             return wire.ack(False, why_not)
-        refused = self.mapper.start(robot, model, self.cfg, prior, False)
-        if isinstance(refused, str):
-            log.warning("robot %s: session refused: %s", robot, refused)
-            return wire.ack(False, refused)
-        tr = self.tracks[robot] = Track.start(robot, model, self.cfg, prior)
+        started = self.mapper.start(robot, model, self.cfg, prior, False, (msg["site"], -1))
+        if isinstance(started, str):
+            log.warning("robot %s: session refused: %s", robot, started)
+            return wire.ack(False, started)
+        site = (msg["site"], started["site_version"], started["site_landmarks"])
+        tr = self.tracks[robot] = Track.start(robot, model, self.cfg, prior, site)
         self.load.admit(robot, msg["frame_rate_hz"])
         self.poses.declare(robot)
         welcome = self._welcome(tr)
@@ -232,11 +236,17 @@ class Tracker:
             )
             journal.begin(data, welcome)
         why = "a new run" if not msg["resume"] else "this tracker did not have the session"
-        log.info("robot %s: session started (%s motion; %s)", robot, model.motion.kind, why)
+        at = f"; site {site[0]} version {site[1]}, {site[2]} landmarks" if site[0] else ""
+        log.info("robot %s: session started (%s motion; %s%s)", robot, model.motion.kind, why, at)
         return welcome
 
     def _welcome(self, tr: Track) -> bytes:
-        fields = {"robot": tr.robot, "next_seq": tr.next_seq, **wire.filter_fields(tr.cfg)}
+        fields = {
+            "robot": tr.robot,
+            "next_seq": tr.next_seq,
+            **wire.filter_fields(tr.cfg),
+            **wire.site_start_fields(tr.site),
+        }
         return wire.encode("welcome", fields)
 
     def _frame(self, sample, key: str) -> bool:

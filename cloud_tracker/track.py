@@ -31,7 +31,8 @@ class Track:
     """poses `(P, 3)`, the prediction covariance since the last draw `(P, 3, 3)` (`drawn`:
     all zero), normalised log-weights `(P,)`, and the frames without observations since
     (`coast`, as `fastslam.core.filter.step` keeps them: the poses have not moved through
-    them); `prior`: the session's prior map (file name, SHA-256; "" for none);
+    them); `prior`: the session's prior map (file name, SHA-256; "" for none); `site`: the
+    site it started from (name, version, its landmarks; "", -1, 0 for none);
     `record_seqs`: the newest K + 1 records (staleness K); `record`: the newest record and
     `record_base` the one before it (-1: none), which the workers that keep the maps bring
     theirs up to (from `tracked` and `assoc`); `epoch`: names the session for them (their
@@ -50,6 +51,7 @@ class Track:
     record_seqs: deque[int] = field(default_factory=deque)
     recent_poses: OrderedDict[int, bytes] = field(default_factory=OrderedDict)
     early: dict[int, tuple] = field(default_factory=dict)  # seq: (Frame, its bytes)
+    site: tuple[str, int, int] = ("", -1, 0)
     record: StepRecord | None = None
     record_base: int = -1
     # The workers' tracking that made `record` (proposals or draws, association, every row),
@@ -64,7 +66,13 @@ class Track:
     _weights: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
 
     @staticmethod
-    def start(robot: str, model: RobotModel, cfg: FilterConfig, prior: tuple[str, str]) -> Track:
+    def start(
+        robot: str,
+        model: RobotModel,
+        cfg: FilterConfig,
+        prior: tuple[str, str],
+        site: tuple[str, int, int] = ("", -1, 0),
+    ) -> Track:
         p = cfg.particles
         return Track(
             robot,
@@ -74,7 +82,13 @@ class Track:
             np.tile(np.asarray(model.initial_pose, dtype=float), (p, 1)),
             np.zeros((p, 3, 3)),
             np.full(p, -np.log(p)),
+            site=site,
         )
+
+    @property
+    def has_prior(self) -> bool:
+        """Whether the session's maps start from landmarks (a prior map, or a site's)."""
+        return bool(self.prior[0]) or self.site[2] > 0
 
     def weights(self) -> np.ndarray:
         """`weights_from_log(log_w)`, computed once for each new `log_w` (which is replaced,

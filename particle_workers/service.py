@@ -127,7 +127,7 @@ def compute_held(job: wire.Message, held: HeldMaps) -> bytes:
     robot, lo, hi = job["robot"], job["lo"], job["hi"]
     try:
         maps = held.maps(
-            robot, job["epoch"], lo, hi, job["map_seq"], step, bool(job["prior_map"]), sensor,
+            robot, job["epoch"], lo, hi, job["map_seq"], step, job["has_prior"], sensor,
             cfg,
         )  # fmt: skip
     except ValueError as exc:  # WireError included: the step does not fit, or no maps

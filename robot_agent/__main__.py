@@ -53,6 +53,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "file of the same name and content",
     )
     parser.add_argument(
+        "--site",
+        default=None,
+        help="a site's map kept by the mapper (a name): start from its current map, and merge "
+        "this run's map into it at the end (not with --prior-map)",
+    )
+    parser.add_argument(
         "--resume",
         action="store_true",
         help="started again after being killed: continue the session the cloud has (its "
@@ -134,6 +140,15 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.print_description:
         print(json.dumps(description(recording.robot), indent=2))
         return 0
+    if args.site is not None:
+        try:
+            check_name(args.site, "site name")
+        except ValueError as exc:
+            parser.error(f"--site: {exc}")
+        if args.prior_map is not None:
+            parser.error("--site and --prior-map: a run starts from one map or the other")
+        if args.policy == "onboard":
+            parser.error("--site needs the cloud (the site's map is the mapper's)")
     prior = load_prior(args, parser)  # checked here, whichever computer runs the filter
     if prior is not None:
         try:
@@ -202,6 +217,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                     power_profile=profile,
                     energy_policy=args.policy == "energy",
                     miss_target=args.miss_target,
+                    site=args.site,
                 )
             except SessionRefused as exc:
                 print(f"{args.robot_id}: the cloud refused the session: {exc}", file=sys.stderr)

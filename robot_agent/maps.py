@@ -1,5 +1,6 @@
 """The mapper's map, fetched page by page: the whole map at the end of a run (fetch_map), one
-query's pages (map_pages), and the fallback's neighbourhood kept fresh (refresh_map)."""
+query's pages (map_pages), and the fallback's neighbourhood kept fresh (refresh_map); and the
+run's map merged into its site at the end (merge_into_site)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import threading
 import numpy as np
 
 from fastslam.core.estimate import MapEstimate
-from fastslam.net import keys
+from fastslam.net import keys, wire
 from fastslam.net.transport import Refused, request, request_until
 from robot_agent.deadline import Fallback
 from robot_agent.link import CloudLink
@@ -53,6 +54,40 @@ def fetch_map(session, robot_id: str, min_seq: int, stop: threading.Event) -> Ma
         np.concatenate(means).reshape(-1, 2),
         np.concatenate(covs).reshape(-1, 2, 2),
     )
+
+
+MERGE_TIMEOUT_S = 30.0  # a merge of a large map takes a while: asked again after this
+
+
+def merge_into_site(
+    session,
+    robot_id: str,
+    site: tuple[str, int, int],
+    last_seq: int,
+    poses: np.ndarray,
+    stop: threading.Event,
+) -> wire.Message | str | None:
+    """Ask the mapper to merge the robot's map after record `last_seq` (the run's last) into
+    the site its session started from (`site`: name, version, landmarks, as the welcome
+    said); `poses (T, 3)` the run's trajectory. The mapper's `site_merged`, why it refused,
+    or None if stopped."""
+    request = wire.encode(
+        "site_merge",
+        {
+            "robot": robot_id,
+            "site": site[0],
+            "site_version": site[1],
+            "last_seq": last_seq,
+            "poses": poses,
+        },
+    )
+    try:
+        return request_until(
+            session, keys.site_merge(robot_id), request, "site_merged", stop,
+            timeout_s=MERGE_TIMEOUT_S, what="the site merge",
+        )  # fmt: skip
+    except Refused as exc:
+        return exc.detail
 
 
 def map_pages(

@@ -120,8 +120,10 @@ def finish(
     decider: Decider | None = None,
     profile: PowerProfile | None = None,
     cpu_factor: float = 1.0,
+    site: dict | None = None,
 ):
-    """The run's outputs; with `profile`, its energy too."""
+    """The run's outputs; with `profile`, its energy too; `site`: the site's metrics (the
+    versions the run started from and merged into)."""
     frames = recording.frames
     if decider is None:
         used = {
@@ -192,6 +194,7 @@ def finish(
         **{f"count_{k}": v for k, v in counters.snapshot().items()},
         **({} if decider is None else decider.summary()),
         **energy,
+        **(site or {}),
     }
     metrics = extra
     if out_dir is not None:

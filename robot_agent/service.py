@@ -42,7 +42,7 @@ from robot_agent.decider import Decider
 from robot_agent.energy_policy import EnergyDecider
 from robot_agent.link import CloudLink, NetLink
 from robot_agent.live_view import LiveView
-from robot_agent.maps import fetch_map, refresh_map
+from robot_agent.maps import fetch_map, merge_into_site, refresh_map
 from robot_agent.onboard import OnboardFilter
 from robot_agent.outputs import (
     RobotRun,
@@ -80,6 +80,7 @@ def run(
     power_profile: PowerProfile | None = None,
     energy_policy: bool = False,
     miss_target: float = 0.05,
+    site: str | None = None,
 ) -> RobotRun | None:
     """Drive one run through the cloud (the `cloud` policy); None if stopped before it ended.
     `uplink` and `downlink` model the robot's network link (default: ideal). The robot's CPU
@@ -98,6 +99,11 @@ def run(
     latency.csv, no latency), and the robot sends from the frame the tracker takes next. If
     the cloud has no such session, the run starts from the beginning.
 
+    `site`: the session starts from the site's current map (kept by the mapper) and, at the
+    end of the run, the run's map is merged into it (robot_agent.maps.merge_into_site); the
+    metrics say from which version and into which (`site_version_start`, `site_version`).
+    Raises SessionRefused if the cloud refuses it (e.g. a corrupt site).
+
     `power_profile` (fastslam.evaluation.energy): count the robot's energy per frame, into
     latency.csv and the metrics (docs/energy.md). `energy_policy` (with `fallback_cfg`, a
     deadline and a profile): the `energy` policy instead of the `deadline` one, each frame
@@ -106,6 +112,10 @@ def run(
     if realtime_factor < 0:
         raise ValueError(f"realtime factor must be >= 0, got {realtime_factor}")
     keys.check_name(robot_id)
+    if site is not None:
+        keys.check_name(site, "site name")
+        if prior_map is not None:
+            raise ValueError("a run starts from a prior map or from a site, not both")
     stop = stop or threading.Event()
     counters = Counters()
     if fallback_cfg is not None:
@@ -127,11 +137,20 @@ def run(
             "frame_rate_hz": frame_rate_hz(recording, realtime_factor),
             **wire.robot_fields(recording.robot),
             **prior,
+            "site": site or "",
         }
         welcome, link.prober = hello_until_welcome(session, description, resume, stop)
         if welcome is None:
             return None
         cfg = wire.filter_from(welcome)
+        at_site = wire.site_start_from(welcome)
+        if at_site[0] != (site or ""):
+            raise wire.WireError(f"welcome: site {at_site[0]!r}, the robot asked for {site!r}")
+        if site is not None:
+            log.info(
+                "robot %s: at site %s, from its version %d (%d landmarks)",
+                robot_id, site, at_site[1], at_site[2],
+            )  # fmt: skip
         start_at = welcome["next_seq"]
         if start_at and not resume:
             raise wire.WireError(f"welcome: a new session starting at frame {start_at}")
@@ -188,6 +207,33 @@ def run(
         landmarks = fetch_map(session, robot_id, last_obs, stop)
         if landmarks is None:
             return None
+        site_metrics = None
+        if site is not None:
+            trajectory = np.array([link.poses[f.seq].mean for f in recording.frames])
+            merged = merge_into_site(
+                session, robot_id, at_site, last_obs, trajectory.reshape(-1, 3), stop
+            )
+            if merged is None:
+                return None
+            site_metrics = {
+                "site": site,
+                "site_version_start": at_site[1],
+                "site_landmarks_start": at_site[2],
+            }
+            if isinstance(merged, str):
+                log.error("robot %s: the run's map was not merged into site %s: %s",
+                          robot_id, site, merged)  # fmt: skip
+                site_metrics["site_merge_refused"] = merged
+            else:
+                log.info(
+                    "robot %s: merged into site %s: version %d, %d landmarks (%d added)",
+                    robot_id, site, merged["version"], merged["landmarks"], merged["added"],
+                )  # fmt: skip
+                site_metrics |= {
+                    "site_version": merged["version"],
+                    "site_landmarks": merged["landmarks"],
+                    "site_added": merged["added"],
+                }
     finally:
         refresh_stop.set()
         if refresher is not None:
@@ -205,6 +251,7 @@ def run(
         decider,
         power_profile,
         cpu_factor,
+        site_metrics,
     )
 
 

@@ -60,7 +60,7 @@ def description_model(path: Path) -> RobotModel:
             if name in fields:
                 fields[name] = np.asarray(fields[name], dtype=np.float64)
         fields = {**fields, "robot": "description", "resume": False, "frame_rate_hz": 0.0}
-        fields = {**wire.prior_fields(), **fields}
+        fields = {**wire.prior_fields(), "site": "", **fields}
         return wire.robot_from(wire.decode(wire.encode("hello", fields), "hello"))
     except (OSError, ValueError, TypeError) as exc:
         raise ValueError(f"{path}: not a robot description: {exc}") from None

@@ -202,6 +202,7 @@ def run(
             "frame_rate_hz": frame_rate_hz,
             **wire.robot_fields(robot),
             **wire.prior_fields(),
+            "site": "",  # sites: not yet for ROS 2 robots
         }
         welcome, prober = hello_until_welcome(session, description, False, stop)
         if welcome is None:

@@ -67,6 +67,8 @@ def test_an_applier_bug_stops_the_mapper(endpoint, monkeypatch):
             **wire.robot_fields(model),
             **wire.filter_fields(cfg),
             **wire.prior_fields("", ""),
+            "site": "",
+            "site_version": -1,
         }
         started = request_until(
             client, keys.mapper_start(ROBOT), wire.encode("start", start), "started", give_up,

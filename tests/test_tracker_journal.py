@@ -38,8 +38,11 @@ def test_the_journal_replays_to_the_onboard_state(tmp_path, order):
     journal = SessionJournal(tmp_path, ROBOT)
     hello = {"robot": ROBOT, "resume": False, "frame_rate_hz": 40.0, **wire.robot_fields(model)}
     journal.begin(
-        wire.encode("hello", {**hello, **wire.prior_fields("", "")}),
-        wire.encode("welcome", {"robot": ROBOT, "next_seq": 0, **wire.filter_fields(cfg)}),
+        wire.encode("hello", {**hello, **wire.prior_fields("", ""), "site": ""}),
+        wire.encode(
+            "welcome",
+            {"robot": ROBOT, "next_seq": 0, **wire.filter_fields(cfg), **wire.site_start_fields()},
+        ),
     )
     state, prev, checked, longest = initial_state(model, cfg), -1, 0, 0
     error, widest = MapError.empty(), 0.0

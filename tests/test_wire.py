@@ -130,9 +130,17 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
     filt = wire.filter_fields(FILTER)
     prior = wire.prior_fields("world_map.json", "ab" * 32)
     if kind == "hello":
-        return {"robot": "robot_1", "resume": True, "frame_rate_hz": 40.0, **robot, **prior}
+        return {
+            "robot": "robot_1", "resume": True, "frame_rate_hz": 40.0, **robot, **prior,
+            "site": "yard",
+        }  # fmt: skip
     if kind == "welcome":
-        return {"robot": "robot_1", "next_seq": 12, **filt}
+        return {
+            "robot": "robot_1",
+            "next_seq": 12,
+            **filt,
+            **wire.site_start_fields(("yard", 3, 40)),
+        }
     if kind == "frame":
         return {
             "seq": 12,
@@ -159,7 +167,10 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "map_wait_s": 0.001,
         }
     if kind == "start":
-        return {"robot": "robot_1", "resume": False, **robot, **filt, **prior}
+        return {
+            "robot": "robot_1", "resume": False, **robot, **filt, **prior, "site": "",
+            "site_version": -1,
+        }  # fmt: skip
     if kind == "poses":
         k = 4
         return {
@@ -176,7 +187,7 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "map_wait_s": rng.uniform(0, 0.01, k),
         }
     if kind == "started":
-        return {"robot": "robot_1", "last_seq": 41}
+        return {"robot": "robot_1", "last_seq": 41, "site_version": 3, "site_landmarks": 40}
     if kind == "slice_request":
         return {
             "seq": 12,
@@ -225,7 +236,7 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             **wire.motion_fields(ROBOT.motion),
             **wire.sensor_fields(ROBOT.sensor),
             **{k: wire.filter_value(FILTER, k) for k in wire.HELD_FILTER_FIELDS},
-            **prior,
+            "has_prior": True,
             "poses": np.zeros((0, 3)),
             "pose_cov": np.zeros((0, 3, 3)),
             "controls": np.array([[1.5, -0.2], [1.4, 0.1]]),
@@ -298,6 +309,34 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "ids": np.arange(2, 2 + M),
             "mean": rng.normal(0.0, 10.0, (M, 2)),
             "cov": _spd(rng, (M,), 2),
+        }
+    if kind == "site_merge":
+        return {
+            "robot": "robot_1",
+            "site": "yard",
+            "site_version": 3,
+            "last_seq": 41,
+            "poses": rng.normal(size=(7, 3)),
+        }
+    if kind == "site_merged":
+        return {
+            "site": "yard", "from_version": 3, "version": 5, "landmarks": 44, "continued": 30,
+            "matched": 0, "added": 4, "removed": 0,
+        }  # fmt: skip
+    if kind == "site_map":
+        return {
+            "site": "yard",
+            "version": 5,
+            "versions": np.arange(6),
+            "association": "unknown",
+            "next_id": 60,
+            "total": 10,
+            "start": 2,
+            "ids": np.arange(2, 2 + M),
+            "mean": rng.normal(0.0, 10.0, (M, 2)),
+            "cov": _spd(rng, (M,), 2),
+            "existence": rng.uniform(0.0, 3.0, M),
+            "seen": np.arange(M),
         }
     if kind == "ack":
         return {"ok": False, "detail": "refused: frame 3 repeated"}
@@ -395,7 +434,7 @@ def assert_conforms(msg: Message, expected: tuple[str, ...], dims: dict | None =
         else:
             assert type(v) is str and len(v) <= spec.max_len, name
             assert spec.choices is None or v in spec.choices, name
-            if spec.name:
+            if spec.name and not (spec.empty and v == ""):
                 assert NAME_RE.fullmatch(v) and v not in RESERVED, name
     for name, spec, v in arrays:  # bounds once every dimension is known
         if v.size and spec.lo is not None:
@@ -666,6 +705,8 @@ def test_robot_and_filter_conversion_round_trip(motion):
         **wire.robot_fields(robot),
         **wire.filter_fields(cfg),
         **wire.prior_fields(),
+        "site": "",
+        "site_version": -1,
     }
     msg = decode(encode("start", fields), "start")
     assert wire.robot_from(msg) == robot
@@ -1626,7 +1667,8 @@ def _scalar_strategy(spec: Num | Str):
         if spec.choices is not None:
             return st.sampled_from(spec.choices)
         if spec.name:
-            return st.from_regex(NAME_RE, fullmatch=True).filter(lambda s: s not in RESERVED)
+            names = st.from_regex(NAME_RE, fullmatch=True).filter(lambda s: s not in RESERVED)
+            return names | st.just("") if spec.empty else names
         return st.text(max_size=40) | st.just("é" * spec.max_len)
     if spec.kind is bool:
         return st.booleans()

@@ -34,7 +34,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from fastslam.core.angles import wrap_angle
-from fastslam.core.state import PriorMap
+from fastslam.core.state import PriorMap, spatial_order
 
 Correlation = Literal["auto", "unknown"]
 
@@ -290,6 +290,17 @@ def assign(cost: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
     rows, cols = rows[keep], cols[keep]
     real = cost[rows, cols] <= gate
     return rows[real].astype(np.int64), cols[real].astype(np.int64)
+
+
+def prior_origin(slots: np.ndarray, prior: SiteMap) -> np.ndarray:
+    """`(N,)` the site id each landmark of an unknown-association run from `prior` continues,
+    -1 for one it made, from its slots `(N,)`: a run's first slots are its prior map's
+    landmarks in `spatial_order` (fastslam.core.state)."""
+    slots = np.asarray(slots, dtype=np.int64)
+    if len(prior) == 0:
+        return np.full(slots.shape[0], -1, dtype=np.int64)
+    by_slot = prior.ids[spatial_order(prior.means)]
+    return np.where(slots < len(prior), by_slot[np.minimum(slots, len(prior) - 1)], -1)
 
 
 def _sym(a: np.ndarray) -> np.ndarray:

@@ -1,7 +1,7 @@
 """The one table of Zenoh key expressions every service uses (documented in docs/wire.md).
 
-Robots live at `fastslam/<robot>/...`; the names `workers` and `services` are reserved for
-the compute pool and the services' liveliness tokens.
+Robots live at `fastslam/<robot>/...`; the names `workers`, `services` and `sites` are
+reserved for the compute pool, the services' liveliness tokens and the site maps.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import re
 
 ROOT = "fastslam"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # where services look for the router by default
-RESERVED_NAMES = frozenset({"workers", "services"})
+RESERVED_NAMES = frozenset({"workers", "services", "sites"})
 _NAME = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 _MAP_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
 
@@ -75,6 +75,23 @@ def mapper_rows(robot: str) -> str:
     return f"{ROOT}/{check_name(robot)}/mapper/rows"
 
 
+def site_merge(robot: str) -> str:
+    """Queryable (mapper): a robot at the end of its run asks that its map be merged into the
+    site its session started from; the reply says the site's new version."""
+    return f"{ROOT}/{check_name(robot)}/site"
+
+
+def site_map(site: str) -> str:
+    """Queryable (mapper): a site's map, in pages (`?start=&count=&version=`); with `*` for
+    the site, one reply per site (a listing)."""
+    return f"{ROOT}/sites/{check_name(site, 'site name')}/map"
+
+
+def site_delete(site: str) -> str:
+    """Queryable (mapper): remove a site and its versions; the reply acknowledges it."""
+    return f"{ROOT}/sites/{check_name(site, 'site name')}/delete"
+
+
 def worker_token(worker: str) -> str:
     """Liveliness token of a particle worker."""
     return f"{ROOT}/workers/{check_name(worker, 'worker id')}"
@@ -100,6 +117,9 @@ ALL_MAPPER_RECORDS = f"{ROOT}/*/mapper/record"
 ALL_MAPPER_SLICES = f"{ROOT}/*/mapper/slices"
 ALL_MAPPER_ROWS = f"{ROOT}/*/mapper/rows"
 ALL_WORKERS = f"{ROOT}/workers/*"
+ALL_SITE_MERGES = f"{ROOT}/*/site"
+ALL_SITE_MAPS = f"{ROOT}/sites/*/map"
+ALL_SITE_DELETES = f"{ROOT}/sites/*/delete"
 
 
 def robot_of(key: str) -> str:
@@ -108,6 +128,15 @@ def robot_of(key: str) -> str:
     if len(parts) < 3 or parts[0] != ROOT:
         raise ValueError(f"not a robot key: {key!r}")
     return check_name(parts[1])
+
+
+def site_of(key: str) -> str:
+    """The site name in `fastslam/sites/<site>/...`; ValueError for any other key (a
+    wildcard included)."""
+    parts = str(key).split("/")
+    if len(parts) < 4 or parts[:2] != [ROOT, "sites"]:
+        raise ValueError(f"not a site key: {key!r}")
+    return check_name(parts[2], "site name")
 
 
 def worker_of(key: str) -> str:

@@ -39,8 +39,10 @@ from fastslam.net.keys import check_name
 # 10: the logical shards of the particle set (FilterConfig.shards), which place resampled copies;
 # 11: workers keep their rows' maps (held_job, rows_request, map_rows); 12: the pose
 # covariance's consider term (the sensor's map_* noise, FilterConfig.consider_map_error, the
-# pose's map_term, what the workers' rows hold of the landmarks seen, the rows' weights)
-WIRE_VERSION = 12
+# pose's map_term, what the workers' rows hold of the landmarks seen, the rows' weights); 13:
+# site maps (the hello names a site, the welcome the version the session starts from;
+# site_merge, site_map; held_job says whether the session has a prior map instead of naming it)
+WIRE_VERSION = 13
 MIB = 1 << 20
 
 
@@ -71,11 +73,13 @@ class Num:
 
 @dataclass(frozen=True)
 class Str:
-    """A string: from `choices`, or a key-safe name (`name=True`), or any up to `max_len`."""
+    """A string: from `choices`, or a key-safe name (`name=True`; `empty=True`: or ""), or any
+    up to `max_len`."""
 
     choices: tuple[str, ...] | None = None
     name: bool = False
     max_len: int = 256
+    empty: bool = False
 
 
 @dataclass(frozen=True)
@@ -130,6 +134,12 @@ _NONE_AS_ZERO = frozenset({"unmatched_nis"})
 # A session's prior map, by name in the mapper's maps directory and the SHA-256 of the file the
 # robot means ("" and "": none).
 _PRIOR_FIELDS = {"prior_map": Str(max_len=128), "prior_map_sha256": Str(max_len=64)}
+# A session at a site ("": none): it starts from the site's map, and its map is merged into
+# the site when it ends (docs/ARCHITECTURE.md, "Site maps").
+_SITE = Str(name=True, empty=True, max_len=64)
+# The site version a session starts from (-1: no site; in a start, -1: the current one) and
+# how many landmarks that version has.
+_SITE_START = {"site": _SITE, "site_version": Num(int, lo=-1), "site_landmarks": Num(int, lo=0)}
 _SENSOR_FIELDS = {
     k: _ROBOT_FIELDS[k]
     for k in (
@@ -174,13 +184,15 @@ SCHEMAS: dict[str, Schema] = {
             "frame_rate_hz": Num(float, lo=0.0, hi=1e6),
             **_ROBOT_FIELDS,
             **_PRIOR_FIELDS,
+            "site": _SITE,
         },
         max_bytes=64 * 1024,
     ),
     # tracker -> robot: the reply to hello; `next_seq`: the frame the tracker takes next (0
-    # for a new session), the robot sends from there.
+    # for a new session), the robot sends from there; the site version the session started
+    # from (-1: no site) and its landmarks.
     "welcome": Schema(
-        {"robot": Str(name=True), "next_seq": Num(int, lo=0), **_FILTER_FIELDS},
+        {"robot": Str(name=True), "next_seq": Num(int, lo=0), **_FILTER_FIELDS, **_SITE_START},
         max_bytes=64 * 1024,
     ),
     # robot -> tracker (fastslam/<robot>/frame).
@@ -233,7 +245,8 @@ SCHEMAS: dict[str, Schema] = {
         }
     ),
     # tracker -> mapper (fastslam/<robot>/mapper/start): open the robot's maps; `resume` keeps
-    # the maps the mapper has for this same session (else they start again).
+    # the maps the mapper has for this same session (else they start again). With a `site`
+    # the maps start from its version `site_version` (-1: the current one, a new session).
     "start": Schema(
         {
             "robot": Str(name=True),
@@ -241,11 +254,22 @@ SCHEMAS: dict[str, Schema] = {
             **_ROBOT_FIELDS,
             **_FILTER_FIELDS,
             **_PRIOR_FIELDS,
+            "site": _SITE,
+            "site_version": Num(int, lo=-1),
         }
     ),
     # mapper -> tracker: the reply to start; the newest record in order the mapper holds (-1:
-    # none), so a tracker sends the records after it.
-    "started": Schema({"robot": Str(name=True), "last_seq": Num(int, lo=-1)}, max_bytes=1024),
+    # none), so a tracker sends the records after it; the site version the maps started from
+    # (-1: no site) and its landmarks.
+    "started": Schema(
+        {
+            "robot": Str(name=True),
+            "last_seq": Num(int, lo=-1),
+            "site_version": Num(int, lo=-1),
+            "site_landmarks": Num(int, lo=0),
+        },
+        max_bytes=1024,
+    ),
     # tracker -> mapper (fastslam/<robot>/mapper/slices): the slices for frame `seq`, of the
     # map after record `min_seq` or later, once every record up to `last_record` (the
     # tracker's newest) has arrived, for its `particles` particles. `poses`: their predicted
@@ -326,7 +350,7 @@ SCHEMAS: dict[str, Schema] = {
             **_MOTION_FIELDS,
             **_SENSOR_FIELDS,
             **{k: _FILTER_FIELDS[k] for k in HELD_FILTER_FIELDS},
-            **_PRIOR_FIELDS,
+            "has_prior": Num(bool),  # the session's maps start from landmarks (a prior, a site)
             "poses": Arr(F8, ("P", 3)),
             "pose_cov": Arr(F8, ("Pv", 3, 3)),
             "controls": Arr(F8, ("K", 2)),
@@ -423,6 +447,54 @@ SCHEMAS: dict[str, Schema] = {
             "ids": Arr(I8, ("M",)),
             "mean": Arr(F8, ("M", 2)),
             "cov": Arr(F8, ("M", 2, 2)),
+        }
+    ),
+    # robot -> mapper (fastslam/<robot>/site), at the end of its run: merge the robot's map
+    # after record `last_seq` into `site`, which the session started from at `site_version`;
+    # `poses` is the run's trajectory (where it could see: landmarks of the site in view that
+    # it did not observe lose existence, with unknown association).
+    "site_merge": Schema(
+        {
+            "robot": Str(name=True),
+            "site": Str(name=True, max_len=64),
+            "site_version": Num(int, lo=0),
+            "last_seq": Num(int, lo=-1),
+            "poses": Arr(F8, ("T", 3)),
+        }
+    ),
+    # mapper -> robot: the reply to site_merge: the site's version made by the merge and its
+    # landmarks, and what the merge did (fastslam.core.site.MergeReport's counts).
+    "site_merged": Schema(
+        {
+            "site": Str(name=True, max_len=64),
+            "from_version": Num(int, lo=0),
+            "version": Num(int, lo=1),
+            "landmarks": Num(int, lo=0),
+            "continued": Num(int, lo=0),
+            "matched": Num(int, lo=0),
+            "added": Num(int, lo=0),
+            "removed": Num(int, lo=0),
+        },
+        max_bytes=1024,
+    ),
+    # mapper -> anyone (fastslam/sites/<site>/map): landmarks start .. start + M of `total` of
+    # the site's map at `version` (`versions`: those kept), with each landmark's existence
+    # (log-odds) and the number of runs that observed it; `next_id`: the id a new landmark of
+    # unknown association gets.
+    "site_map": Schema(
+        {
+            "site": Str(name=True, max_len=64),
+            "version": Num(int, lo=0),
+            "versions": Arr(I8, ("V",), lo=0),
+            "association": Str(choices=("known", "unknown")),
+            "next_id": Num(int, lo=0),
+            "total": Num(int, lo=0),
+            "start": Num(int, lo=0),
+            "ids": Arr(I8, ("M",)),
+            "mean": Arr(F8, ("M", 2)),
+            "cov": Arr(F8, ("M", 2, 2)),
+            "existence": Arr(F8, ("M",)),
+            "seen": Arr(I8, ("M",), lo=0),
         }
     ),
     # any reply: acknowledged (`ok`) or refused with a reason.
@@ -525,14 +597,14 @@ def _array_checker(name: str, spec: Arr):
 def _scalar_checker(name: str, spec: Num | Str):
     """`check(value, dims)`: `value` validated against `spec` (floats as float)."""
     if isinstance(spec, Str):
-        max_len, choices, is_name = spec.max_len, spec.choices, spec.name
+        max_len, choices, is_name, empty = spec.max_len, spec.choices, spec.name, spec.empty
 
         def check_str(value: Any, dims: dict[str, int]) -> str:
             if not isinstance(value, str) or len(value) > max_len:
                 raise WireError(f"{name}: expected a string of at most {max_len} characters")
             if choices is not None and value not in choices:
                 raise WireError(f"{name}: {value!r} is not one of {', '.join(choices)}")
-            if is_name:
+            if is_name and not (empty and value == ""):
                 try:
                     check_name(value)
                 except ValueError as exc:
@@ -833,6 +905,20 @@ def filter_from(msg: Message) -> FilterConfig:
 
 def prior_fields(name: str = "", sha256: str = "") -> dict[str, Any]:
     return {"prior_map": name, "prior_map_sha256": sha256}
+
+
+def site_start_fields(site: tuple[str, int, int] = ("", -1, 0)) -> dict[str, Any]:
+    """A welcome's site fields: (name, version started from, its landmarks)."""
+    return {"site": site[0], "site_version": site[1], "site_landmarks": site[2]}
+
+
+def site_start_from(msg: Message) -> tuple[str, int, int]:
+    """The (site, version, landmarks) a welcome names, checked: a site and a version, or
+    neither."""
+    site = (msg["site"], msg["site_version"], msg["site_landmarks"])
+    if bool(site[0]) != (site[1] >= 0):
+        raise WireError(f"{msg.kind}: site {site[0]!r} with version {site[1]}")
+    return site
 
 
 # The start of a refusal's detail when the mapper holds no maps of the robot (it restarted):

@@ -346,6 +346,9 @@ def key_expressions() -> dict[str, str]:
         "mapper_record": keys.mapper_record(R),
         "mapper_slices": keys.mapper_slices(R),
         "mapper_rows": keys.mapper_rows(R),
+        "site_merge": keys.site_merge(R),
+        "site_map": keys.site_map("SITEX"),
+        "site_delete": keys.site_delete("SITEX"),
         "worker_token": keys.worker_token(W),
         "worker_job": keys.worker_job(W),
         "service_token": keys.service_token("KINDX", "IDX"),
@@ -356,15 +359,16 @@ def key_expressions() -> dict[str, str]:
         if callable(v)
         and not n.startswith("_")
         and v.__module__ == keys.__name__
-        and n not in ("check_name", "check_map_name", "robot_of", "worker_of")
+        and n not in ("check_name", "check_map_name", "robot_of", "worker_of", "site_of")
     ]
     assert sorted(public) == sorted(got), f"a key function is not documented: {public}"
-    assert {"workers", "services"} == keys.RESERVED_NAMES
+    assert {"workers", "services", "sites"} == keys.RESERVED_NAMES
     return {
         n: v.replace(R, "<robot>")
         .replace(W, "<id>")
         .replace("KINDX", "<kind>")
         .replace("IDX", "<id>")
+        .replace("SITEX", "<site>")
         for n, v in got.items()
     }
 
