@@ -107,3 +107,77 @@ def test_robots_one_after_another_at_a_site(tmp_path, association, kill):
     assert sorted(site.versions) == [0, 1, 2] and site.association == association
     for v in (1, 2):
         assert_same_site(site.versions[v], versions[v])
+
+
+def big_site(count: int, version: int) -> SiteMap:
+    rng = np.random.default_rng(version)
+    ids = np.arange(count, dtype=np.int64) * 3
+    covs = np.broadcast_to(np.diag([0.04, 0.09]), (count, 2, 2)).copy()
+    return SiteMap(
+        ids, rng.normal(0.0, 100.0, (count, 2)), covs, rng.uniform(0.0, 3.0, count),
+        rng.integers(0, 5, count), version, int(ids[-1]) + 1,
+    )  # fmt: skip
+
+
+def test_the_site_command_lists_shows_exports_and_deletes(tmp_path):
+    """`fastslam site` against a mapper whose --state-dir holds a site of three pages
+    (versions 0-2) and a corrupt one: the corrupt one is listed with its reason and refuses a
+    robot's session, saying why; export writes the map.json that --prior-map reads."""
+    from fastslam.apps import sites
+    from fastslam.sources.prior import load_prior_map
+
+    state = tmp_path / "mapper_state"
+    store = SiteStore(state)
+    store.open("yard", "known")
+    store.commit("yard", big_site(25_000, 1))  # three pages of 10,000
+    store.commit("yard", big_site(40, 2))
+    (state / "broken.site").write_bytes(b"\x81\xa6format\xa4none")
+    cloud = Cloud(tmp_path / "logs")
+
+    def site(*args) -> tuple[int, str]:
+        import io
+
+        out = io.StringIO()
+        action, *rest = args
+        name = rest[0] if rest else None
+        file = rest[1] if len(rest) > 1 else None
+        version = int(rest[2]) if len(rest) > 2 else None
+        status = sites.run(action, name, file, version, cloud.endpoint, timeout_s=5.0, out=out)
+        return status, out.getvalue()
+
+    try:
+        cloud.router()
+        cloud.service("mapper", "cloud_mapper", "--state-dir", state)
+        cloud.service("tracker", "cloud_tracker", "--particles", 10)
+        cloud.wait_log("mapper", "mapper ready", 60.0)
+        cloud.wait_log("tracker", "tracker ready", 60.0)
+        status, listing = site("list")
+        assert status == 0
+        lines = listing.splitlines()
+        assert lines[0].startswith("broken: site 'broken': ") and "corrupt" in lines[0], listing
+        assert lines[1] == "yard: version 2, 40 landmarks, known association, versions kept 3"
+        status, shown = site("show", "yard")
+        assert status == 0 and shown.splitlines()[0].startswith("site yard: version 2 (kept: 0")
+        assert len(shown.splitlines()) == 2 + 40
+        for version, expected in ((1, big_site(25_000, 1)), (None, big_site(40, 2))):
+            path = tmp_path / f"v{version}.json"
+            assert site("export", "yard", path, *([version] if version else []))[0] == 0
+            prior = load_prior_map(path)
+            np.testing.assert_array_equal(prior.ids, expected.ids)
+            np.testing.assert_array_equal(prior.means, expected.means)
+            np.testing.assert_array_equal(prior.covs, expected.covs)
+        assert site("export", "yard", tmp_path / "x.json", 7)[0] == 1  # not kept
+        # A robot naming the corrupt site is refused, saying why; the file is left as it was.
+        cloud.robot(tmp_path / "r", 2.0, 1, "--site", "broken", name="r_broken")
+        assert cloud.wait("r_broken", 60.0) == 1, cloud.tails()
+        said = cloud.log("r_broken")
+        assert "the cloud refused the session" in said and "broken.site is corrupt" in said, said
+        assert (state / "broken.site").read_bytes() == b"\x81\xa6format\xa4none"
+        status, done = site("delete", "yard")
+        assert status == 0 and "deleted" in done
+        assert site("delete", "yard")[0] == 1  # no such site
+        assert site("show", "yard")[0] == 1
+        assert site("list")[1].splitlines()[0].startswith("broken:")
+        assert not (state / "yard.site").exists()
+    finally:
+        cloud.close()

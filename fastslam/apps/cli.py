@@ -650,6 +650,13 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     router.add_argument("--listen", default=None, help="endpoint, e.g. tcp/127.0.0.1:7447")
     router.set_defaults(handler=cmd_router)
 
+    site = sub.add_parser("site", help="the site maps the mappers keep: list, show, export, delete")
+    if command in (None, "site"):
+        from fastslam.apps import sites
+
+        sites.add_arguments(site)
+        site.set_defaults(handler=sites.handle)
+
     for name, module, text in SERVICES:
         service = sub.add_parser(name, help=text)
         if command in (None, name):
