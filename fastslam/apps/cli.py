@@ -289,6 +289,15 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.workers < 1:
         parser.error("--workers must be >= 1")
     load_prior(args, parser)  # a bad map is an error here, not in the demo's robot
+    if args.site is not None:
+        from fastslam.net.keys import check_name
+
+        try:
+            check_name(args.site, "site name")
+        except ValueError as exc:
+            parser.error(f"--site: {exc}")
+        if args.prior_map is not None:
+            parser.error("--site and --prior-map: a run starts from one map or the other")
     if args.scenario is None and args.mrclam is None and args.victoria is None:
         args.scenario = demo.default_scenario()  # its gates, with unknown association
     robot_args = link_argv(args) + policy_argv(args)
@@ -296,8 +305,8 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         defaults = build_parser("demo").parse_args(["demo"])
         if link_argv(args) + policy_argv(args) != link_argv(defaults) + policy_argv(defaults):
             parser.error("--ros2: the link emulation and the policies are `fastslam robot`'s")
-        if args.prior_map is not None or args.rerun is not None:
-            parser.error("--ros2 takes no --prior-map or --rerun yet")
+        if args.prior_map is not None or args.rerun is not None or args.site is not None:
+            parser.error("--ros2 takes no --prior-map, --site or --rerun yet")
         robot_args = []
     power_profile(args, parser)  # a bad profile is an error here, not in the demo's robot
     if args.power_profile is not None:
@@ -322,6 +331,8 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 tracker_args=[*gate_argv(gate_overrides(args)), "--order", args.order],
                 rerun=demo_rerun_target(args, parser),
                 prior_map=args.prior_map,
+                site=args.site,
+                sites_dir=args.sites_dir,
                 ros2=args.ros2,
                 via_router=args.via_router,
                 worker_hosts=args.worker_hosts,
@@ -345,9 +356,24 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         f"{m['particles']} particles), {accuracy_text(m)}\n"
         f"latency per step p50 {m['latency_p50_ms']:.2f} ms, p95 {m['latency_p95_ms']:.2f} ms; "
         f"observation steps p50 {m['obs_latency_p50_ms']:.2f} ms, "
-        f"p95 {m['obs_latency_p95_ms']:.2f} ms; {m['wall_s']:.1f} s -> {args.out}" + energy
+        f"p95 {m['obs_latency_p95_ms']:.2f} ms; {m['wall_s']:.1f} s -> {args.out}"
+        + energy
+        + site_text(m)
     )
     return 0
+
+
+def site_text(m: dict) -> str:
+    """The site line of a run's summary ("" without a site)."""
+    if "site" not in m:
+        return ""
+    if "site_version" not in m:
+        return f"\nsite {m['site']}: the run's map was not merged ({m.get('site_merge_refused')})"
+    return (
+        f"\nsite {m['site']}: from version {m['site_version_start']} "
+        f"({m['site_landmarks_start']} landmarks) to version {m['site_version']} "
+        f"({m['site_landmarks']} landmarks)"
+    )
 
 
 def energy_text(m: dict) -> str:
@@ -552,6 +578,18 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     demo.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory")
     demo.add_argument(
         "--prior-map", type=Path, default=None, help="start from this map (a run's map.json)"
+    )
+    demo.add_argument(
+        "--site",
+        default=None,
+        help="start from this site's map and merge the run's map into it at the end (the "
+        "mapper keeps the sites in --sites-dir, so the next demo at the site starts from it)",
+    )
+    demo.add_argument(
+        "--sites-dir",
+        type=Path,
+        default=Path("out/sites"),
+        help="the mapper's --state-dir with --site (default out/sites)",
     )
     demo.add_argument(
         "--policy",

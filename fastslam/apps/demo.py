@@ -87,6 +87,7 @@ class Cloud:
         tracker_args: list[str] | None = None,
         via_router: bool = False,
         hosts: Hosts | None = None,
+        state_dir: Path | None = None,
     ) -> None:
         """A router on loopback `port`, then the mapper (with the prior maps in `maps_dir`),
         the tracker and `workers` particle workers connected to it (linked directly, or
@@ -106,6 +107,7 @@ class Cloud:
                 "--apply-delay-s",
                 str(mapper_delay_s),
                 *(["--maps-dir", str(maps_dir)] if maps_dir is not None else []),
+                *(["--state-dir", str(state_dir)] if state_dir is not None else []),
                 *rerun_args("mapper"),
             ],
             log_dir,
@@ -187,6 +189,8 @@ def run(
     tracker_args: list[str] | None = None,
     rerun=None,
     prior_map: Path | None = None,
+    site: str | None = None,
+    sites_dir: Path | None = None,
     ros2: bool = False,
     measure_cpu: bool = False,
     via_router: bool = False,
@@ -196,6 +200,8 @@ def run(
     """Run the demo; returns the robot's metrics (also in `out/metrics.json`). `rerun`: a
     fastslam.apps.viz.RerunTarget (save: a directory), or None. `prior_map`: the robot's
     session starts from this map (the mapper gets its directory as its maps directory).
+    `site`: the session starts from this site's map and merges into it at the end; the
+    mapper keeps the sites in `sites_dir` (its --state-dir), so that they outlive the demo.
     `ros2`: the robot is the replaying ROS 2 robot (ros2_adapter.robot), served by the
     adapter (ros2_adapter), which are the cloud's robot side for it. `measure_cpu`: the robot
     starts once the services are ready, and `out/cpu.json` gets the CPU seconds each service
@@ -248,6 +254,7 @@ def run(
             tracker_args,
             via_router,
             net,
+            None if site is None else Path(sites_dir or "out/sites"),
         )
         if mrclam is not None:
             source = ["--mrclam", str(mrclam), "--robot", str(robot)]
@@ -285,6 +292,7 @@ def run(
                 "--realtime-factor",
                 str(realtime_factor),
                 *(["--prior-map", str(prior_map)] if prior_map is not None else []),
+                *(["--site", site] if site is not None else []),
                 *(robot_args or []),
             ],
             log_dir,
