@@ -46,6 +46,29 @@ def offline(association: str):
     return runs, versions
 
 
+def assert_merged_once(cloud: Cloud, robot: str, seed: int) -> None:
+    """A robot's merge asked again (its reply lost) gets the same reply and changes nothing;
+    one naming another version than its session started from is refused, saying why."""
+    from fastslam.net import keys, wire
+    from fastslam.net.transport import Refused, request
+
+    frames = simulate(load_scenario(SCENARIO), seed, max_time_s=MAX_TIME_S).frames
+    last = max(f.seq for f in frames if f.z.shape[0])
+    fields = {"robot": robot, "site": "yard", "last_seq": last, "poses": np.zeros((1, 3))}
+    session = cloud.client()
+    try:
+        same = wire.encode("site_merge", {**fields, "site_version": 0})
+        again = request(session, keys.site_merge(robot), same, "site_merged", 10.0)
+        assert again is not None and (again["from_version"], again["version"]) == (0, 1)
+        other = wire.encode("site_merge", {**fields, "site_version": 3})
+        said = "started from site 'yard' version 0, not site 'yard' version 3"
+        with pytest.raises(Refused, match=said):
+            request(session, keys.site_merge(robot), other, "site_merged", 10.0)
+    finally:
+        session.close()
+    cloud.wait_log("mapper", "site yard: robot robot_a's map merged .from version 0.: version 1")
+
+
 def assert_same_site(a: SiteMap, b: SiteMap, tol: float = 1e-9) -> None:
     assert (a.version, a.next_id) == (b.version, b.next_id)
     np.testing.assert_array_equal(a.ids, b.ids)
@@ -82,6 +105,8 @@ def test_robots_one_after_another_at_a_site(tmp_path, association, kill):
             cloud.robot(out, MAX_TIME_S, seed, "--realtime-factor", 0, "--site", "yard",
                         "--robot-id", name, name=name)  # fmt: skip
             assert cloud.wait(name, 180.0) == 0, cloud.tails()
+            if k == 0 and not kill:
+                assert_merged_once(cloud, name, seed)
         mapper = "mapper2" if kill else "mapper"
         assert "site yard: read" in cloud.log(mapper) or not kill, cloud.log(mapper)
     finally:
