@@ -206,3 +206,19 @@ def test_the_site_command_lists_shows_exports_and_deletes(tmp_path):
         assert not (state / "yard.site").exists()
     finally:
         cloud.close()
+
+
+@pytest.mark.parametrize(
+    ("args", "said"),
+    [
+        (["--site", "a/b"], "--site: site name must be"),
+        (["--site", "yard", "--prior-map", "x.json"], "one map or the other"),
+        (["--site", "yard", "--policy", "onboard"], "needs the cloud"),
+    ],
+)
+def test_the_robot_refuses_a_site_it_cannot_use(args, said, capsys):
+    from robot_agent.__main__ import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--scenario", str(SCENARIO), "--max-time-s", "1", *args])
+    assert exc.value.code == 2 and said in capsys.readouterr().err

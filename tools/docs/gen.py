@@ -317,6 +317,8 @@ def wire_tables() -> str:
             else:
                 if spec.choices:
                     b = " or ".join(f"`{c}`" for c in spec.choices)
+                elif spec.name and name == "site":
+                    b = "a site name (see Key expressions)" + (', or "": none' if spec.empty else "")
                 elif spec.name:
                     b = "a robot id (see Key expressions)"
                 else:
