@@ -16,6 +16,7 @@ ROBOT_KEYS = {
     keys.mapper_start: ("fastslam/r1/mapper/start", keys.ALL_MAPPER_STARTS),
     keys.mapper_record: ("fastslam/r1/mapper/record", keys.ALL_MAPPER_RECORDS),
     keys.mapper_slices: ("fastslam/r1/mapper/slices", keys.ALL_MAPPER_SLICES),
+    keys.site_merge: ("fastslam/r1/site", keys.ALL_SITE_MERGES),
 }
 BAD_NAMES = [
     "",
@@ -183,3 +184,23 @@ def test_check_name_is_exactly_the_documented_set(text):
     else:
         with pytest.raises(ValueError):
             keys.check_name(text)
+
+
+def test_site_keys():
+    import zenoh
+
+    assert keys.site_map("yard") == "fastslam/sites/yard/map"
+    assert keys.site_delete("yard") == "fastslam/sites/yard/delete"
+    assert keys.site_of("fastslam/sites/yard/map") == "yard"
+    for key in ("fastslam/sites/*/map", "fastslam/yard/map", "fastslam/sites"):
+        with pytest.raises(ValueError):
+            keys.site_of(key)
+    with pytest.raises(ValueError, match="reserved"):
+        keys.map_("sites")  # no robot's keys can meet the sites'
+    for name in BAD_NAMES:
+        with pytest.raises(ValueError):
+            keys.site_map(name)
+    sites = zenoh.KeyExpr(keys.ALL_SITE_MAPS)
+    assert sites.intersects(zenoh.KeyExpr(keys.site_map("yard")))
+    for robot_wide in (keys.ALL_MAPS, keys.ALL_SITE_MERGES, keys.ALL_MAPPER_STARTS):
+        assert not sites.intersects(zenoh.KeyExpr(robot_wide))

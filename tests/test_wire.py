@@ -53,7 +53,7 @@ P, Z, C, M = 5, 3, 4, 6
 ALL_KINDS = tuple(SCHEMAS)
 NUMPY_DTYPE = {"<f8": np.dtype(np.float64), "<i8": np.dtype(np.int64), "|b1": np.dtype(bool)}
 NAME_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
-RESERVED = {"workers", "services"}
+RESERVED = {"workers", "services", "sites"}
 
 
 # --- valid messages --------------------------------------------------------------------------

@@ -73,13 +73,14 @@ class Num:
 
 @dataclass(frozen=True)
 class Str:
-    """A string: from `choices`, or a key-safe name (`name=True`; `empty=True`: or ""), or any
-    up to `max_len`."""
+    """A string: from `choices`, or a key-safe name (`name=True`, of a robot or of what
+    `what` says; `empty=True`: or ""), or any up to `max_len`."""
 
     choices: tuple[str, ...] | None = None
     name: bool = False
     max_len: int = 256
     empty: bool = False
+    what: str = "robot id"
 
 
 @dataclass(frozen=True)
@@ -136,7 +137,8 @@ _NONE_AS_ZERO = frozenset({"unmatched_nis"})
 _PRIOR_FIELDS = {"prior_map": Str(max_len=128), "prior_map_sha256": Str(max_len=64)}
 # A session at a site ("": none): it starts from the site's map, and its map is merged into
 # the site when it ends (docs/ARCHITECTURE.md, "Site maps").
-_SITE = Str(name=True, empty=True, max_len=64)
+_SITE = Str(name=True, empty=True, max_len=64, what="site name")
+_SITE_NAME = Str(name=True, max_len=64, what="site name")
 # The site version a session starts from (-1: no site; in a start, -1: the current one) and
 # how many landmarks that version has.
 _SITE_START = {"site": _SITE, "site_version": Num(int, lo=-1), "site_landmarks": Num(int, lo=0)}
@@ -456,7 +458,7 @@ SCHEMAS: dict[str, Schema] = {
     "site_merge": Schema(
         {
             "robot": Str(name=True),
-            "site": Str(name=True, max_len=64),
+            "site": _SITE_NAME,
             "site_version": Num(int, lo=0),
             "last_seq": Num(int, lo=-1),
             "poses": Arr(F8, ("T", 3)),
@@ -466,7 +468,7 @@ SCHEMAS: dict[str, Schema] = {
     # landmarks, and what the merge did (fastslam.core.site.MergeReport's counts).
     "site_merged": Schema(
         {
-            "site": Str(name=True, max_len=64),
+            "site": _SITE_NAME,
             "from_version": Num(int, lo=0),
             "version": Num(int, lo=1),
             "landmarks": Num(int, lo=0),
@@ -483,7 +485,7 @@ SCHEMAS: dict[str, Schema] = {
     # unknown association gets.
     "site_map": Schema(
         {
-            "site": Str(name=True, max_len=64),
+            "site": _SITE_NAME,
             "version": Num(int, lo=0),
             "versions": Arr(I8, ("V",), lo=0),
             "association": Str(choices=("known", "unknown")),
@@ -598,6 +600,7 @@ def _scalar_checker(name: str, spec: Num | Str):
     """`check(value, dims)`: `value` validated against `spec` (floats as float)."""
     if isinstance(spec, Str):
         max_len, choices, is_name, empty = spec.max_len, spec.choices, spec.name, spec.empty
+        what = spec.what
 
         def check_str(value: Any, dims: dict[str, int]) -> str:
             if not isinstance(value, str) or len(value) > max_len:
@@ -606,7 +609,7 @@ def _scalar_checker(name: str, spec: Num | Str):
                 raise WireError(f"{name}: {value!r} is not one of {', '.join(choices)}")
             if is_name and not (empty and value == ""):
                 try:
-                    check_name(value)
+                    check_name(value, what)
                 except ValueError as exc:
                     raise WireError(f"{name}: {exc}") from None
             return value

@@ -317,10 +317,9 @@ def wire_tables() -> str:
             else:
                 if spec.choices:
                     b = " or ".join(f"`{c}`" for c in spec.choices)
-                elif spec.name and name == "site":
-                    b = "a site name (see Key expressions)" + (', or "": none' if spec.empty else "")
                 elif spec.name:
-                    b = "a robot id (see Key expressions)"
+                    b = f"a {spec.what} (see Key expressions)"
+                    b += ', or "": none' if spec.empty else ""
                 else:
                     b = f"at most {spec.max_len} characters"
                 out.append(f"| `{name}`{opt} | str | | {b} |")
