@@ -15,12 +15,21 @@ from fastslam.core.site import MergeConfig, RunView, SiteMap, merge, prior_origi
 from fastslam.evaluation.runner import run_filter
 from fastslam.sources.scenario import load_scenario
 from fastslam.sources.simulator import simulate
-from tests.cloud_harness import SCENARIO, Cloud, assert_same_run, cli_gates
+from tests.cloud_harness import (
+    SCENARIO,
+    Cloud,
+    PoseWatch,
+    assert_same_run,
+    cli_gates,
+    wait_until,
+)
 
-MAX_TIME_S = 20.0
 PARTICLES = 30
 FILTER_SEED = 3
-SEEDS = (4, 5)  # the two robots' drives (simulation seeds) through the one world
+# The two robots' drives through the one world: simulation seeds and how far they go (B past
+# where A stopped: it continues A's landmarks and adds its own).
+SEEDS = (4, 5)
+MAX_TIMES_S = (20.0, 40.0)
 
 
 def offline(association: str):
@@ -31,8 +40,8 @@ def offline(association: str):
     )
     merging = MergeConfig(association=association)
     site, runs, versions = SiteMap.empty(), [], [SiteMap.empty()]
-    for seed in SEEDS:
-        recording = simulate(load_scenario(SCENARIO), seed, max_time_s=MAX_TIME_S)
+    for seed, max_time_s in zip(SEEDS, MAX_TIMES_S, strict=True):
+        recording = simulate(load_scenario(SCENARIO), seed, max_time_s=max_time_s)
         start = site
         result = run_filter(
             recording, cfg, progress=False, prior=start.prior() if len(start) else None
@@ -52,7 +61,7 @@ def assert_merged_once(cloud: Cloud, robot: str, seed: int) -> None:
     from fastslam.net import keys, wire
     from fastslam.net.transport import Refused, request
 
-    frames = simulate(load_scenario(SCENARIO), seed, max_time_s=MAX_TIME_S).frames
+    frames = simulate(load_scenario(SCENARIO), seed, max_time_s=MAX_TIMES_S[0]).frames
     last = max(f.seq for f in frames if f.z.shape[0])
     fields = {"robot": robot, "site": "yard", "last_seq": last, "poses": np.zeros((1, 3))}
     session = cloud.client()
@@ -102,7 +111,7 @@ def test_robots_one_after_another_at_a_site(tmp_path, association, kill):
                 cloud.service("mapper2", "cloud_mapper", "--state-dir", state)
                 cloud.wait_log("mapper2", "mapper ready", 60.0)
             name = f"robot_{'ab'[k]}"
-            cloud.robot(out, MAX_TIME_S, seed, "--realtime-factor", 0, "--site", "yard",
+            cloud.robot(out, MAX_TIMES_S[k], seed, "--realtime-factor", 0, "--site", "yard",
                         "--robot-id", name, name=name)  # fmt: skip
             assert cloud.wait(name, 180.0) == 0, cloud.tails()
             if k == 0 and not kill:
@@ -118,6 +127,7 @@ def test_robots_one_after_another_at_a_site(tmp_path, association, kill):
     assert [m["site_version_start"] for m in metrics] == [0, 1]
     assert [m["site_version"] for m in metrics] == [1, 2]
     assert metrics[1]["site_landmarks_start"] == len(versions[1]) > 0
+    assert len(versions[2]) > len(versions[1])  # B mapped more than A: both are in the site
     assert "at site yard, from its version 1" in (tmp_path / "logs" / "robot_b.log").read_text()
     for out, result in zip(outs, runs, strict=True):
         assert_same_run(out, result)
@@ -132,6 +142,48 @@ def test_robots_one_after_another_at_a_site(tmp_path, association, kill):
     assert sorted(site.versions) == [0, 1, 2] and site.association == association
     for v in (1, 2):
         assert_same_site(site.versions[v], versions[v])
+
+
+def test_a_mapper_killed_mid_run_reopens_the_maps_from_the_version_the_run_started_from(tmp_path):
+    """Robot B runs from version 1; the mapper is SIGKILLed mid-run and started again. The
+    tracker (its journal) opens B's maps again from version 1, which the mapper reads back
+    from its --state-dir; B's run and merge equal the run without the kill."""
+    state = tmp_path / "mapper_state"
+    runs, versions = offline("known")
+    store = SiteStore(state)  # version 1 as robot A's merge left it (test above)
+    store.open("yard", "known")
+    store.commit("yard", versions[1])
+    cloud = Cloud(tmp_path / "logs")
+    out = tmp_path / "b"
+    try:
+        cloud.router()
+        cloud.service("mapper", "cloud_mapper", "--state-dir", state)
+        cloud.service(
+            "tracker", "cloud_tracker", "--particles", PARTICLES, "--seed", FILTER_SEED,
+            "--state-dir", tmp_path / "tracker_state",
+        )  # fmt: skip
+        cloud.worker("w0")
+        watch = PoseWatch(cloud, "robot_b")
+        try:
+            # At 4 x real time (10 s), so that the kill comes mid-run.
+            cloud.robot(out, MAX_TIMES_S[1], SEEDS[1], "--realtime-factor", 4, "--site", "yard",
+                        "--robot-id", "robot_b", name="robot_b")  # fmt: skip
+            wait_until(lambda: watch.seq >= 300, 90.0, "the run to get going")
+            cloud.kill("mapper")
+            at_kill = watch.seq
+            cloud.service("mapper2", "cloud_mapper", "--state-dir", state)
+            assert cloud.wait("robot_b", 180.0) == 0, cloud.tails()
+        finally:
+            watch.close()
+        assert at_kill < MAX_TIMES_S[1] / 0.025 - 400, "the kill came too late to test anything"
+        said = rf"robot robot_b: .*site yard version 1 \({len(versions[1])} landmarks\)"
+        cloud.wait_log("mapper2", said)
+    finally:
+        cloud.close()
+    assert_same_run(out, runs[1])
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert (metrics["site_version_start"], metrics["site_version"]) == (1, 2)
+    assert_same_site(SiteStore(state).get("yard").versions[2], versions[2])
 
 
 def big_site(count: int, version: int) -> SiteMap:
