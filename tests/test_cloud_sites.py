@@ -186,6 +186,52 @@ def test_a_mapper_killed_mid_run_reopens_the_maps_from_the_version_the_run_start
     assert_same_site(SiteStore(state).get("yard").versions[2], versions[2])
 
 
+def test_two_robots_at_once_both_from_the_empty_site(tmp_path):
+    """Two robots at the same time, both from version 0: their merges go one after the other,
+    each subtracting the version it started from, so the site holds both runs' evidence, the
+    same to rounding whichever merged first (docs/ALGORITHM.md, "Merging a run into a site
+    map")."""
+    state = tmp_path / "mapper_state"
+    cfg = FilterConfig(particles=PARTICLES, seed=FILTER_SEED)
+    results = [
+        run_filter(simulate(load_scenario(SCENARIO), seed, max_time_s=t), cfg, progress=False)
+        for seed, t in zip(SEEDS, MAX_TIMES_S, strict=True)
+    ]
+    cloud = Cloud(tmp_path / "logs")
+    outs = [tmp_path / "a", tmp_path / "b"]
+    try:
+        cloud.router()
+        cloud.service("mapper", "cloud_mapper", "--state-dir", state)
+        cloud.service("tracker", "cloud_tracker", "--particles", PARTICLES, "--seed", FILTER_SEED)
+        cloud.worker("w0")
+        for k, (seed, out) in enumerate(zip(SEEDS, outs, strict=True)):
+            name = f"robot_{'ab'[k]}"
+            cloud.robot(out, MAX_TIMES_S[k], seed, "--realtime-factor", 0, "--site", "yard",
+                        "--robot-id", name, name=name)  # fmt: skip
+        for name in ("robot_a", "robot_b"):
+            assert cloud.wait(name, 180.0) == 0, cloud.tails()
+    finally:
+        cloud.close()
+    metrics = [json.loads((out / "metrics.json").read_text()) for out in outs]
+    assert [m["site_version_start"] for m in metrics] == [0, 0]
+    assert sorted(m["site_version"] for m in metrics) == [1, 2]
+    for out, result in zip(outs, results, strict=True):
+        assert_same_run(out, result)
+
+    def merged(order):
+        site, empty = SiteMap.empty(), SiteMap.empty()
+        for result in order:
+            lm = result.landmarks
+            site, _ = merge(site, lm.ids, lm.means, lm.covs, empty, MergeConfig())
+        return site
+
+    in_order = results if metrics[0]["site_version"] == 1 else results[::-1]
+    site = SiteStore(state).get("yard")
+    assert_same_site(site.current, merged(in_order))
+    assert_same_site(site.current, merged(in_order[::-1]))  # either order: the same
+    np.testing.assert_array_equal(site.current.ids, np.union1d(*(r.landmarks.ids for r in results)))
+
+
 def big_site(count: int, version: int) -> SiteMap:
     rng = np.random.default_rng(version)
     ids = np.arange(count, dtype=np.int64) * 3
