@@ -95,7 +95,10 @@ def merge_reply(mapper, query, key: str) -> bytes | None:
     last = msg["last_seq"]
     rm = mapper._ready(robot, last, last)
     with mapper.cond:
-        state, seq, merged = rm.state, rm.seq, rm.merged
+        merged = rm.merged
+        # The maps after `last`: the newest, or kept among the newest few (a ROS 2 robot
+        # stopping while frames after its last pose were still being tracked).
+        state = rm.state if rm.seq == last else next((s for q, s in rm.history if q == last), None)
     start = rm.site_start
     if start is None or (rm.site, start.version) != (msg["site"], msg["site_version"]):
         started = f"site {rm.site!r} version {start.version}" if start is not None else "no site"
@@ -108,8 +111,11 @@ def merge_reply(mapper, query, key: str) -> bytes | None:
             raise wire.WireError(f"robot {robot!r}: merged already, after record {merged[0]}")
         mapper.counters.add("site_merges_repeated")
         return merged[1]
-    if seq != last:
-        raise wire.WireError(f"robot {robot!r}: the maps are after record {seq}, not {last}")
+    if state is None:
+        raise wire.WireError(
+            f"robot {robot!r}: the maps after record {last} are no longer kept (the newest: "
+            f"after record {rm.seq})"
+        )
     association = rm.cfg.association
     est = state_map(state, association)
     origin = prior_origin(est.ids, start) if association == "unknown" else None

@@ -48,6 +48,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=0.0,
         help="frames a second, for admission (0: unknown)",
     )
+    parser.add_argument(
+        "--site",
+        default=None,
+        help="a site's map kept by the mapper: start from it, and merge the run's map into it "
+        "when the adapter stops",
+    )
 
 
 def description_model(path: Path) -> RobotModel:
@@ -87,6 +93,13 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     setup_logging(args.verbose)
     keep_freed_memory()  # MB-sized buffers every frame (fastslam.apps.memory)
     robot = robot_model(args, parser)
+    if args.site is not None:
+        from fastslam.net.keys import check_name
+
+        try:
+            check_name(args.site, "site name")
+        except ValueError as exc:
+            parser.error(f"--site: {exc}")
     name = NodeName(args.domain, args.namespace or f"/{args.robot_id}", "fastslam_cloud")
     with stop_on_signals(threading.Event()) as stop:
         try:
@@ -101,6 +114,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 args.map_every_s,
                 args.hold_s,
                 args.frame_rate_hz,
+                args.site,
             )
         except SessionRefused as exc:
             print(f"{args.robot_id}: the cloud refused the session: {exc}", file=sys.stderr)

@@ -25,6 +25,7 @@ import time
 from collections import deque
 from pathlib import Path
 
+import numpy as np
 import zenoh
 
 from fastslam.core.config import RobotModel
@@ -44,7 +45,7 @@ from fastslam.ros2.types import (
     RosTypes,
 )
 from robot_agent.link import CloudLink
-from robot_agent.maps import map_pages
+from robot_agent.maps import MERGE_TIMEOUT_S, map_pages, merge_into_site
 from robot_agent.resend import resend_overdue
 from robot_agent.session import hello_until_welcome
 
@@ -169,6 +170,32 @@ class Adapter:
                 self.map_pub.put(map_message(self.types, stamps[record], landmarks))
 
 
+def merge_at_stop(adapter: Adapter, robot_id: str, site, counters: Counters) -> None:
+    """The run's map (after the newest observation whose pose went out) merged into its site,
+    the trajectory of the poses published; given MERGE_TIMEOUT_S (the adapter is stopping)."""
+    poses = [adapter.link.poses[seq].mean for seq in range(adapter.published)]
+    give_up = threading.Event()
+    timer = threading.Timer(MERGE_TIMEOUT_S, give_up.set)
+    timer.start()
+    try:
+        trajectory = np.array(poses).reshape(-1, 3)
+        merged = merge_into_site(
+            adapter.session, robot_id, site, adapter.observed_published, trajectory, give_up
+        )
+    finally:
+        timer.cancel()
+    if merged is None or isinstance(merged, str):
+        counters.add("site_merge_refused")
+        log.error("robot %s: the run's map was not merged into site %s: %s", robot_id, site[0],
+                  merged or "no answer")  # fmt: skip
+        return
+    counters.add("site_merged")
+    log.info(
+        "robot %s: merged into site %s: version %d, %d landmarks (%d added)",
+        robot_id, site[0], merged["version"], merged["landmarks"], merged["added"],
+    )  # fmt: skip
+
+
 def run(
     robot: RobotModel,
     robot_id: str = "robot1",
@@ -180,11 +207,15 @@ def run(
     map_every_s: float = 0.5,
     hold_s: float = 0.5,
     frame_rate_hz: float = 0.0,
+    site: str | None = None,
 ) -> Counters:
     """Serve one ROS 2 robot until `stop`; returns the counters (frames, rejections).
 
     `hold_s`: a frame waits for the other topic at most this long after its own message came
-    (a robot that sees no landmarks may publish none), then goes as it is."""
+    (a robot that sees no landmarks may publish none), then goes as it is. `site`: the session
+    starts from the site's current map, and when the adapter stops, the map after the newest
+    observation whose pose it published is merged into the site (docs/ARCHITECTURE.md, "Site
+    maps")."""
     keys.check_name(robot_id)
     stop = stop or threading.Event()
     name = name or NodeName(namespace=f"/{robot_id}")
@@ -202,11 +233,14 @@ def run(
             "frame_rate_hz": frame_rate_hz,
             **wire.robot_fields(robot),
             **wire.prior_fields(),
-            "site": "",  # sites: not yet for ROS 2 robots
+            "site": site or "",
         }
         welcome, prober = hello_until_welcome(session, description, False, stop)
         if welcome is None:
             return counters
+        at_site = wire.site_start_from(welcome)
+        if site is not None:
+            log.info("robot %s: at site %s, from its version %d (%d landmarks)", robot_id, *at_site)
         log.info(
             "robot %s: welcomed (%d particles); ROS node %s in %s, domain %d",
             robot_id, welcome["particles"], name.name, name.namespace, name.domain,
@@ -233,6 +267,8 @@ def run(
             adapter.publish_poses()
             resend_overdue(adapter.link, resend_s)
         mapper.join(timeout=5.0)
+        if site is not None:
+            merge_at_stop(adapter, robot_id, at_site, counters)
         counters.add("frames", len(adapter.frames))
         log.info(
             "stopped after %d frames (%d poses published); counts %s",

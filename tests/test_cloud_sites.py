@@ -320,3 +320,37 @@ def test_the_robot_refuses_a_site_it_cannot_use(args, said, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["--scenario", str(SCENARIO), "--max-time-s", "1", *args])
     assert exc.value.code == 2 and said in capsys.readouterr().err
+
+
+def test_a_ros2_robot_at_a_site_merges_when_the_adapter_stops(tmp_path):
+    """`fastslam ros2 --site`: the replaying ROS 2 robot's run, through the adapter, is merged
+    into the site when the adapter stops, as robot_agent's is at its end."""
+    from tests.cloud_harness import onboard
+
+    state, out = tmp_path / "mapper_state", tmp_path / "out"
+    seed, max_time_s = SEEDS[0], MAX_TIMES_S[0]
+    cloud = Cloud(tmp_path / "logs")
+    try:
+        cloud.router()
+        cloud.service("mapper", "cloud_mapper", "--state-dir", state)
+        cloud.service("tracker", "cloud_tracker", "--particles", PARTICLES, "--seed", FILTER_SEED)
+        cloud.worker("w0")
+        cloud.service("adapter", "ros2_adapter", "--scenario", SCENARIO, "--seed", seed,
+                      "--site", "yard")  # fmt: skip
+        cloud.wait_log("adapter", "listening on")
+        cloud.service(
+            "rosrobot", "ros2_adapter.robot", "--scenario", SCENARIO, "--seed", seed,
+            "--max-time-s", max_time_s, "--out", out,
+        )  # fmt: skip
+        assert cloud.wait("rosrobot", 180.0) == 0, cloud.tails()
+        assert cloud.stop("adapter", 60.0) == 0, cloud.tails()
+        said = cloud.log("adapter")
+        assert "at site yard, from its version 0" in said
+        assert "merged into site yard: version 1" in said, said
+    finally:
+        cloud.close()
+    result = onboard(max_time_s, PARTICLES, seed, "known", filter_seed=FILTER_SEED)
+    assert_same_run(out, result)
+    lm, empty = result.landmarks, SiteMap.empty()
+    expected, _ = merge(empty, lm.ids, lm.means, lm.covs, empty, MergeConfig())
+    assert_same_site(SiteStore(state).get("yard").current, expected)
