@@ -354,3 +354,18 @@ def test_a_ros2_robot_at_a_site_merges_when_the_adapter_stops(tmp_path):
     lm, empty = result.landmarks, SiteMap.empty()
     expected, _ = merge(empty, lm.ids, lm.means, lm.covs, empty, MergeConfig())
     assert_same_site(SiteStore(state).get("yard").current, expected)
+
+
+def test_two_demos_at_one_site(tmp_path):
+    """`fastslam demo --site NAME --sites-dir DIR` twice: the second run starts from the first's
+    merge, which its mapper read back from DIR."""
+    from tests.cloud_harness import run_demo
+
+    sites_dir = tmp_path / "sites"
+    for k in range(2):
+        run_demo(tmp_path / f"d{k}", 10.0, PARTICLES, FILTER_SEED, "--workers", 1,
+                 "--site", "yard", "--sites-dir", sites_dir)  # fmt: skip
+    metrics = [json.loads((tmp_path / f"d{k}" / "metrics.json").read_text()) for k in range(2)]
+    assert [(m["site_version_start"], m["site_version"]) for m in metrics] == [(0, 1), (1, 2)]
+    assert metrics[1]["site_landmarks_start"] == metrics[0]["site_landmarks"] > 0
+    assert sorted(SiteStore(sites_dir).get("yard").versions) == [0, 1, 2]
