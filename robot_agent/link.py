@@ -117,6 +117,9 @@ class CloudLink:
         # whose waiters grow it more (at 100 ms each way and 5 % loss, to minutes).
         self.last_resend_s = -math.inf
         self.prober: Prober | None = None
+        # The tracker's newest welcome (a tracker that restarted may have opened the session
+        # again): the site version the session's maps started from is its.
+        self.welcome = None
         # For the robot's energy (docs/energy.md): when each frame began (link time, and the
         # process's CPU time then), and what the radio sent (frames, resends and lost ones
         # included) and took in (poses, map pages), each as (when, bytes): a byte counts in

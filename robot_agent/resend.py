@@ -27,6 +27,7 @@ def resend_overdue(link: CloudLink, resend_s: float) -> None:
     frames (it restarted) gets every one from the frame it names."""
     welcome = link.prober.take() if link.prober is not None else None
     if welcome is not None:
+        link.welcome = welcome
         log.info("the tracker takes frame %d next: sending from there", welcome["next_seq"])
         link.rewind(welcome["next_seq"])
     if not link.outstanding:

@@ -142,6 +142,7 @@ def run(
         welcome, link.prober = hello_until_welcome(session, description, resume, stop)
         if welcome is None:
             return None
+        link.welcome = welcome
         cfg = wire.filter_from(welcome)
         at_site = wire.site_start_from(welcome)
         if at_site[0] != (site or ""):
@@ -210,6 +211,7 @@ def run(
         site_metrics = None
         if site is not None:
             trajectory = np.array([link.poses[f.seq].mean for f in recording.frames])
+            at_site = wire.site_start_from(link.welcome)
             merged = merge_into_site(
                 session, robot_id, at_site, last_obs, trajectory.reshape(-1, 3), stop
             )

@@ -144,46 +144,73 @@ def test_robots_one_after_another_at_a_site(tmp_path, association, kill):
         assert_same_site(site.versions[v], versions[v])
 
 
-def test_a_mapper_killed_mid_run_reopens_the_maps_from_the_version_the_run_started_from(tmp_path):
-    """Robot B runs from version 1; the mapper is SIGKILLed mid-run and started again. The
-    tracker (its journal) opens B's maps again from version 1, which the mapper reads back
-    from its --state-dir; B's run and merge equal the run without the kill."""
-    state = tmp_path / "mapper_state"
+@pytest.mark.parametrize("killed", ["mapper", "tracker"])
+def test_a_service_killed_mid_run_reopens_the_maps_from_the_version_the_run_started_from(
+    tmp_path, killed
+):
+    """Robot B runs from version 1, and the mapper or the tracker is SIGKILLed mid-run and
+    started again. Before the mapper's kill robot C, from version 1 too, ends and makes
+    version 2: the tracker's journal still opens B's maps from version 1, which the new
+    mapper reads back from its --state-dir, and B's merge makes version 3 from it. B's run
+    and merge equal the run without the kill; C's equal the offline ones."""
+    state, out, c_out = tmp_path / "mapper_state", tmp_path / "b", tmp_path / "c"
     runs, versions = offline("known")
     store = SiteStore(state)  # version 1 as robot A's merge left it (test above)
     store.open("yard", "known")
     store.commit("yard", versions[1])
+    c_seed, c_time_s = 6, 10.0
+    cfg = FilterConfig(particles=PARTICLES, seed=FILTER_SEED)
+    c_rec = simulate(load_scenario(SCENARIO), c_seed, max_time_s=c_time_s)
+    c_run = run_filter(c_rec, cfg, progress=False, prior=versions[1].prior())
+    tracker = ("cloud_tracker", "--particles", PARTICLES, "--seed", FILTER_SEED,
+               "--state-dir", tmp_path / "tracker_state")  # fmt: skip
     cloud = Cloud(tmp_path / "logs")
-    out = tmp_path / "b"
     try:
         cloud.router()
         cloud.service("mapper", "cloud_mapper", "--state-dir", state)
-        cloud.service(
-            "tracker", "cloud_tracker", "--particles", PARTICLES, "--seed", FILTER_SEED,
-            "--state-dir", tmp_path / "tracker_state",
-        )  # fmt: skip
+        cloud.service("tracker", *tracker)
         cloud.worker("w0")
         watch = PoseWatch(cloud, "robot_b")
         try:
-            # At 4 x real time (10 s), so that the kill comes mid-run.
-            cloud.robot(out, MAX_TIMES_S[1], SEEDS[1], "--realtime-factor", 4, "--site", "yard",
+            # At twice real time (20 s), so that the kill comes mid-run.
+            cloud.robot(out, MAX_TIMES_S[1], SEEDS[1], "--realtime-factor", 2, "--site", "yard",
                         "--robot-id", "robot_b", name="robot_b")  # fmt: skip
-            wait_until(lambda: watch.seq >= 300, 90.0, "the run to get going")
-            cloud.kill("mapper")
+            wait_until(lambda: watch.seq >= 100, 90.0, "the run to get going")
+            if killed == "mapper":
+                cloud.robot(c_out, c_time_s, c_seed, "--realtime-factor", 0, "--site", "yard",
+                            "--robot-id", "robot_c", name="robot_c")  # fmt: skip
+                assert cloud.wait("robot_c", 120.0) == 0, cloud.tails()
+            cloud.kill(killed)
             at_kill = watch.seq
-            cloud.service("mapper2", "cloud_mapper", "--state-dir", state)
+            cloud.service(f"{killed}2", *(("cloud_mapper", "--state-dir", state)
+                                          if killed == "mapper" else tracker))  # fmt: skip
             assert cloud.wait("robot_b", 180.0) == 0, cloud.tails()
         finally:
             watch.close()
         assert at_kill < MAX_TIMES_S[1] / 0.025 - 400, "the kill came too late to test anything"
-        said = rf"robot robot_b: .*site yard version 1 \({len(versions[1])} landmarks\)"
-        cloud.wait_log("mapper2", said)
+        if killed == "mapper":
+            said = rf"robot robot_b: .*site yard version 1 \({len(versions[1])} landmarks\)"
+            cloud.wait_log("mapper2", said)
+        else:
+            cloud.wait_log("tracker2", "robot robot_b: session recovered")
     finally:
         cloud.close()
     assert_same_run(out, runs[1])
-    metrics = json.loads((out / "metrics.json").read_text())
-    assert (metrics["site_version_start"], metrics["site_version"]) == (1, 2)
-    assert_same_site(SiteStore(state).get("yard").versions[2], versions[2])
+    b = json.loads((out / "metrics.json").read_text())
+    site = SiteStore(state).get("yard")
+    merging, lm, c_lm = MergeConfig(), runs[1].landmarks, c_run.landmarks
+    if killed == "tracker":
+        assert (b["site_version_start"], b["site_version"]) == (1, 2)
+        assert_same_site(site.versions[2], versions[2])
+        return
+    assert_same_run(c_out, c_run)
+    c = json.loads((c_out / "metrics.json").read_text())
+    assert (c["site_version_start"], c["site_version"]) == (1, 2)
+    assert (b["site_version_start"], b["site_version"]) == (1, 3)
+    v2, _ = merge(versions[1], c_lm.ids, c_lm.means, c_lm.covs, versions[1], merging)
+    v3, _ = merge(v2, lm.ids, lm.means, lm.covs, versions[1], merging)
+    assert_same_site(site.versions[2], v2)
+    assert_same_site(site.versions[3], v3)
 
 
 def test_two_robots_at_once_both_from_the_empty_site(tmp_path):
