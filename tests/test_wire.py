@@ -497,7 +497,7 @@ def test_wire_layout(kind, nested):
     """The documented layout: v, type, and arrays as {dtype, shape, data} little-endian C order."""
     fields = valid_fields(kind, nested)
     raw = unpacked(kind, nested)
-    assert raw["v"] == WIRE_VERSION == 12
+    assert raw["v"] == WIRE_VERSION == 13
     assert raw["type"] == kind
     for name, spec in SCHEMAS[kind].fields.items():
         if isinstance(spec, Arr):
@@ -767,12 +767,12 @@ def test_not_a_map(raw):
 
 
 @pytest.mark.parametrize(
-    "version", [0, 1, 11, 13, -1, 2**64 - 1, True, 12.0, "12", None, b"\x0c", [12]]
+    "version", [0, 1, 12, 14, -1, 2**64 - 1, True, 13.0, "13", None, b"\x0d", [13]]
 )
 def test_wrong_version(version):
     raw = unpacked("frame")
     raw["v"] = version
-    rejects(raw, "frame", r"wire version .*speaks 12")
+    rejects(raw, "frame", r"wire version .*speaks 13")
 
 
 def test_missing_version():
