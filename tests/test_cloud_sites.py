@@ -396,3 +396,15 @@ def test_two_demos_at_one_site(tmp_path):
     assert [(m["site_version_start"], m["site_version"]) for m in metrics] == [(0, 1), (1, 2)]
     assert metrics[1]["site_landmarks_start"] == metrics[0]["site_landmarks"] > 0
     assert sorted(SiteStore(sites_dir).get("yard").versions) == [0, 1, 2]
+
+
+def test_demo_ros2_at_a_site(tmp_path):
+    """`fastslam demo --ros2 --site NAME`: the adapter is stopped first, and merges the ROS 2
+    robot's run while the mapper still runs."""
+    from tests.cloud_harness import run_demo
+
+    sites_dir, out = tmp_path / "sites", tmp_path / "d"
+    run_demo(out, 10.0, PARTICLES, FILTER_SEED, "--workers", 1, "--ros2",
+             "--site", "yard", "--sites-dir", sites_dir)  # fmt: skip
+    assert "merged into site yard: version 1" in (out / "logs" / "adapter.log").read_text()
+    assert sorted(SiteStore(sites_dir).get("yard").versions) == [0, 1]

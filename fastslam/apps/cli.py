@@ -305,8 +305,8 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         defaults = build_parser("demo").parse_args(["demo"])
         if link_argv(args) + policy_argv(args) != link_argv(defaults) + policy_argv(defaults):
             parser.error("--ros2: the link emulation and the policies are `fastslam robot`'s")
-        if args.prior_map is not None or args.rerun is not None or args.site is not None:
-            parser.error("--ros2 takes no --prior-map, --site or --rerun yet")
+        if args.prior_map is not None or args.rerun is not None:
+            parser.error("--ros2 takes no --prior-map or --rerun yet")
         robot_args = []
     power_profile(args, parser)  # a bad profile is an error here, not in the demo's robot
     if args.power_profile is not None:

@@ -159,6 +159,17 @@ class Cloud:
             if proc.poll() is None:
                 proc.send_signal(signal.SIGINT)
 
+    def stop_first(self, name: str, timeout_s: float) -> None:
+        """Stop process `name` (SIGINT) and wait for it, before the others: the ROS 2 adapter
+        at a site merges its run when it stops, which needs the mapper."""
+        for own, proc in self.procs:
+            if own == name and proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(timeout=timeout_s)
+                except subprocess.TimeoutExpired:
+                    log.warning("%s did not stop in %.0f s", name, timeout_s)
+
     def stop(self) -> None:
         self.interrupt()
         deadline = time.monotonic() + STOP_GRACE_S
@@ -275,8 +286,11 @@ def run(
         robot_module = "robot_agent"
         if ros2:
             robot_module = "ros2_adapter.robot"
+            at_site = ["--site", site] if site is not None else []
             cloud.start(
-                "adapter", ["ros2_adapter", *conn, *description, "--seed", str(seed)], log_dir
+                "adapter",
+                ["ros2_adapter", *conn, *description, "--seed", str(seed), *at_site],
+                log_dir,
             )
         robot_proc = cloud.start(
             "robot",
@@ -292,7 +306,7 @@ def run(
                 "--realtime-factor",
                 str(realtime_factor),
                 *(["--prior-map", str(prior_map)] if prior_map is not None else []),
-                *(["--site", site] if site is not None else []),
+                *(["--site", site] if site is not None and not ros2 else []),
                 *(robot_args or []),
             ],
             log_dir,
@@ -320,6 +334,8 @@ def run(
         if watch is not None:
             watch.close(robot_proc is not None and robot_proc.poll() == 0)
         say("stopping the services")
+        if ros2 and site is not None:
+            cloud.stop_first("adapter", 40.0)  # its merge (robot_agent.maps.MERGE_TIMEOUT_S)
         cloud.stop()
         if net is not None:
             net.close()
