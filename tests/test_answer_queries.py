@@ -75,3 +75,37 @@ def test_a_handler_bug_is_refused_and_the_loop_goes_on(endpoint, caplog):
         del queryable
         server.close()
         client.close()
+
+
+def test_a_peer_of_another_wire_version_is_a_refusal_naming_both(endpoint):
+    """A robot of this build meeting a cloud of a later wire version is refused, saying both
+    versions (the cloud's own refusal of the hello included), instead of asking forever."""
+    import msgpack
+
+    from fastslam.sources.scenario import load_scenario
+    from fastslam.sources.simulator import simulate
+    from robot_agent.service import run
+    from robot_agent.session import SessionRefused
+    from tests.cloud_harness import SCENARIO
+
+    newer = wire.WIRE_VERSION + 1
+    said = f"wire version {wire.WIRE_VERSION}, this build speaks {newer}"
+    refusal = msgpack.packb({"v": newer, "type": "ack", "ok": False, "detail": said})
+    cloud = open_client(endpoint)
+    try:
+        queryable = cloud.declare_queryable(  # noqa: F841 (held: it lives as long as this)
+            "fastslam/robot1/session", lambda query: query.reply(query.key_expr, refusal)
+        )
+        wait_until(lambda: bool(list(cloud.get("fastslam/robot1/session", timeout=1.0))),
+                   10.0, "the queryable")  # fmt: skip
+        recording = simulate(load_scenario(SCENARIO), 0, max_time_s=1.0)
+        with pytest.raises(SessionRefused) as exc:
+            run(recording, "robot1", endpoint, 0.0)
+    finally:
+        cloud.close()
+    assert f"the other side speaks wire version {newer}, this build {wire.WIRE_VERSION}" in str(
+        exc.value
+    )
+    assert f"(it says: {said})" in str(exc.value)
+    assert wire.other_version(wire.ack(False, "x")) is None  # this build's own: not that
+    assert wire.other_version(b"\xc1") is None

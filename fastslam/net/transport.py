@@ -315,7 +315,8 @@ def request(
     replies, each logged). The query goes to every matching queryable (instances that do not
     serve the robot answer nothing, fastslam.net.membership); an answer wins over a refusal
     (`ack` with ok false). A refusal is returned where an `ack` is expected, else raises
-    Refused."""
+    Refused. A reply in another wire version (a peer older or newer than this build) is a
+    refusal saying both versions: asking again would get the same."""
     kinds = (expected,) if isinstance(expected, str) else tuple(expected)
     selector = f"{key}?{parameters}" if parameters else key
     refusal = None
@@ -330,10 +331,12 @@ def request(
         if answer.ok is None:
             log.debug("error reply on %s: %s", key, payload_bytes(answer.err)[:200])
             continue
+        data = answer.ok.payload.to_bytes()
         try:
-            msg = wire.decode(answer.ok.payload.to_bytes(), (*kinds, "ack"))
+            msg = wire.decode(data, (*kinds, "ack"))
         except wire.WireError as exc:
             log.warning("invalid reply on %s: %s", key, exc)
+            refusal = refusal or wire.other_version(data)
             continue
         if msg.kind == "ack" and not msg["ok"]:
             refusal = refusal or msg

@@ -931,5 +931,28 @@ NO_SESSION = "no session for robot"
 RECORDS_MISSING = "records missing for robot"
 
 
+def other_version(data: bytes) -> Message | None:
+    """A refusal (`ack`, not ok) for a payload of another wire version than this build's,
+    saying both (None for any other payload): a peer of another version cannot be talked to,
+    and an `ack` is what it would have sent, however it says it."""
+    try:
+        raw = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True)
+    except Exception:  # msgpack raises several unrelated types on garbage
+        return None
+    version = raw.get("v") if isinstance(raw, dict) else None
+    if type(version) is not int or version == WIRE_VERSION:
+        return None
+    detail = raw.get("detail") if raw.get("type") == "ack" else None
+    said = f" (it says: {detail[:2000]})" if isinstance(detail, str) and detail else ""
+    return Message(
+        "ack",
+        {
+            "ok": False,
+            "detail": f"the other side speaks wire version {version}, this build {WIRE_VERSION}"
+            + said,
+        },
+    )
+
+
 def ack(ok: bool = True, detail: str = "") -> bytes:
     return encode("ack", {"ok": ok, "detail": detail[:4096]})
