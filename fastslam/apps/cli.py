@@ -289,6 +289,15 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.workers < 1:
         parser.error("--workers must be >= 1")
     load_prior(args, parser)  # a bad map is an error here, not in the demo's robot
+    if args.site is not None:
+        from fastslam.net.keys import check_name
+
+        try:
+            check_name(args.site, "site name")
+        except ValueError as exc:
+            parser.error(f"--site: {exc}")
+        if args.prior_map is not None:
+            parser.error("--site and --prior-map: a run starts from one map or the other")
     if args.scenario is None and args.mrclam is None and args.victoria is None:
         args.scenario = demo.default_scenario()  # its gates, with unknown association
     robot_args = link_argv(args) + policy_argv(args)
@@ -322,6 +331,8 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 tracker_args=[*gate_argv(gate_overrides(args)), "--order", args.order],
                 rerun=demo_rerun_target(args, parser),
                 prior_map=args.prior_map,
+                site=args.site,
+                sites_dir=args.sites_dir,
                 ros2=args.ros2,
                 via_router=args.via_router,
                 worker_hosts=args.worker_hosts,
@@ -345,9 +356,24 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         f"{m['particles']} particles), {accuracy_text(m)}\n"
         f"latency per step p50 {m['latency_p50_ms']:.2f} ms, p95 {m['latency_p95_ms']:.2f} ms; "
         f"observation steps p50 {m['obs_latency_p50_ms']:.2f} ms, "
-        f"p95 {m['obs_latency_p95_ms']:.2f} ms; {m['wall_s']:.1f} s -> {args.out}" + energy
+        f"p95 {m['obs_latency_p95_ms']:.2f} ms; {m['wall_s']:.1f} s -> {args.out}"
+        + energy
+        + site_text(m)
     )
     return 0
+
+
+def site_text(m: dict) -> str:
+    """The site line of a run's summary ("" without a site)."""
+    if "site" not in m:
+        return ""
+    if "site_version" not in m:
+        return f"\nsite {m['site']}: the run's map was not merged ({m.get('site_merge_refused')})"
+    return (
+        f"\nsite {m['site']}: from version {m['site_version_start']} "
+        f"({m['site_landmarks_start']} landmarks) to version {m['site_version']} "
+        f"({m['site_landmarks']} landmarks)"
+    )
 
 
 def energy_text(m: dict) -> str:
@@ -554,6 +580,18 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         "--prior-map", type=Path, default=None, help="start from this map (a run's map.json)"
     )
     demo.add_argument(
+        "--site",
+        default=None,
+        help="start from this site's map and merge the run's map into it at the end (the "
+        "mapper keeps the sites in --sites-dir, so the next demo at the site starts from it)",
+    )
+    demo.add_argument(
+        "--sites-dir",
+        type=Path,
+        default=Path("out/sites"),
+        help="the mapper's --state-dir with --site (default out/sites)",
+    )
+    demo.add_argument(
         "--policy",
         choices=("cloud", "deadline", "energy"),
         default="cloud",
@@ -649,6 +687,13 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     router.add_argument("--config", type=Path, default=None, help="router config (JSON5)")
     router.add_argument("--listen", default=None, help="endpoint, e.g. tcp/127.0.0.1:7447")
     router.set_defaults(handler=cmd_router)
+
+    site = sub.add_parser("site", help="the site maps the mappers keep: list, show, export, delete")
+    if command in (None, "site"):
+        from fastslam.apps import sites
+
+        sites.add_arguments(site)
+        site.set_defaults(handler=sites.handle)
 
     for name, module, text in SERVICES:
         service = sub.add_parser(name, help=text)
