@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import hashlib
 import logging
-import os
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +24,7 @@ import msgpack
 import numpy as np
 
 from fastslam.core.site import SiteMap
+from fastslam.evaluation.outputs import write_bytes
 from fastslam.net.keys import check_name
 
 log = logging.getLogger("cloud_mapper")
@@ -165,26 +165,6 @@ def decode_site(data: bytes, name: str) -> Site:
     return site
 
 
-def _write_atomically(path: Path, data: bytes) -> None:
-    """`data` in `path`, whole or not at all: a temporary file beside it, flushed to disk,
-    renamed over it, and the directory flushed (so the rename survives a power loss too)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_native_id()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 class SiteStore:
     """The sites of one mapper: in `directory` (its `--state-dir`; None: in memory only). One
     lock over every site: a merge reads the current version and writes the next one under it,
@@ -306,7 +286,7 @@ class SiteStore:
 
     def _save(self, site: Site) -> None:
         if self.directory is not None:
-            _write_atomically(self._path(site.name), encode_site(site))
+            write_bytes(self._path(site.name), encode_site(site), durable=True)
         self._sites[site.name] = site
 
 

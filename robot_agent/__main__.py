@@ -120,6 +120,7 @@ def description(robot) -> dict:
 
 
 def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from fastslam.apps import cli
     from fastslam.apps.cli import association_of, energy_text, load_prior, load_source
     from fastslam.core.config import FilterConfig
     from fastslam.net.keys import check_map_name, check_name
@@ -140,15 +141,9 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.print_description:
         print(json.dumps(description(recording.robot), indent=2))
         return 0
-    if args.site is not None:
-        try:
-            check_name(args.site, "site name")
-        except ValueError as exc:
-            parser.error(f"--site: {exc}")
-        if args.prior_map is not None:
-            parser.error("--site and --prior-map: a run starts from one map or the other")
-        if args.policy == "onboard":
-            parser.error("--site needs the cloud (the site's map is the mapper's)")
+    cli.check_site(args, parser)
+    if args.site is not None and args.policy == "onboard":
+        parser.error("--site needs the cloud (the site's map is the mapper's)")
     prior = load_prior(args, parser)  # checked here, whichever computer runs the filter
     if prior is not None:
         try:

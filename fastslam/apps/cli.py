@@ -157,6 +157,20 @@ def filter_config(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         parser.error(str(exc))
 
 
+def check_site(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
+    """--site: a valid site name, and not with --prior-map (parser errors)."""
+    if args.site is None:
+        return
+    from fastslam.net.keys import check_name
+
+    try:
+        check_name(args.site, "site name")
+    except ValueError as exc:
+        parser.error(f"--site: {exc}")
+    if args.prior_map is not None:
+        parser.error("--site and --prior-map: a run starts from one map or the other")
+
+
 def load_prior(args: argparse.Namespace, parser: argparse.ArgumentParser):
     """The map named by --prior-map (None without); parser errors name the bad field."""
     if args.prior_map is None:
@@ -289,15 +303,7 @@ def cmd_demo(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.workers < 1:
         parser.error("--workers must be >= 1")
     load_prior(args, parser)  # a bad map is an error here, not in the demo's robot
-    if args.site is not None:
-        from fastslam.net.keys import check_name
-
-        try:
-            check_name(args.site, "site name")
-        except ValueError as exc:
-            parser.error(f"--site: {exc}")
-        if args.prior_map is not None:
-            parser.error("--site and --prior-map: a run starts from one map or the other")
+    check_site(args, parser)
     if args.scenario is None and args.mrclam is None and args.victoria is None:
         args.scenario = demo.default_scenario()  # its gates, with unknown association
     robot_args = link_argv(args) + policy_argv(args)

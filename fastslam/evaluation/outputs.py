@@ -25,8 +25,9 @@ TUM_HEADER = "# timestamp x y z qx qy qz qw"
 _TUM_ROW = "%r %r %r 0.0 0.0 0.0 %r %r\n"  # t x y z qx qy qz qw, z = qx = qy = 0
 
 
-def write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write `data` to `path` atomically (see the module)."""
+def write_bytes(path: str | os.PathLike, data: bytes, durable: bool = False) -> None:
+    """Write `data` to `path` atomically (see the module); `durable`: its directory flushed
+    too, so that the rename survives a power loss (a service's state, not a run's outputs)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
@@ -42,6 +43,12 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+    if durable:
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
 
 def _atomic_write_text(path: str | os.PathLike, text: str) -> None:
