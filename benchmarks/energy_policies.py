@@ -2,6 +2,7 @@
 
     python -m benchmarks.energy_policies [--seconds 20] [--particles 500] [--delays 0,100]
         [--power-profile pi4-wifi] [--cpu-factor 8] [--deadline-ms 20] [--out DIR]
+        [--warm-up-s 3]
 
 The same seconds of example_webmap at real time, on a robot `--cpu-factor` times slower than
 this machine: onboard (the robot's filter, `--particles`), and through a cloud of 2 workers
@@ -12,13 +13,21 @@ CPU time times the profile's compute power, and the deadline misses: frames whos
 estimate came after the deadline, and frames whose cloud pose did. Then the acceptance
 checks: at each delay the energy policy's energy <= 1.05 x the lower of onboard and cloud,
 and its misses at most the deadline policy's + 2 points.
+
+Each policy's run is measured in a process of its own, right after a run of the same policy
+over the first `--warm-up-s` seconds (its own cloud too), so that every measured run starts
+from the same state of the process: the robot's CPU is its process's, and what a process did
+before (its first Zenoh session, the imports and caches a first run fills, an earlier run's
+garbage) otherwise lands in one policy's count and not another's.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import tempfile
 import threading
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from fastslam.apps.study_common import StudyCloud, StudyConfig, robot_id, webmap
@@ -77,6 +86,31 @@ def drive(rec, policy, endpoint, args, profile, link=None) -> dict:
     }
 
 
+def measured(policy: str, delay: float, args: argparse.Namespace) -> dict:
+    """`drive`'s row of one policy at one delay, in this process after its warm-up run."""
+    profile = load_profile(args.power_profile)
+    link = LinkConfig(delay_ms=delay, jitter_ms=0.2 * delay)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        logs = args.out or Path(tmp)
+        for tag, seconds in (("warm_up", args.warm_up_s), ("run", args.seconds)):
+            rec = webmap(StudyConfig(seed=args.seed), seconds)
+            if policy == "onboard":
+                rows.append(drive(rec, policy, None, args, profile))
+                continue
+            # A cloud each: the tracker admits a robot only once the last one has gone.
+            where = logs / f"energy_{policy}_{delay:g}_{tag}"
+            with StudyCloud(where, args.particles, 2, args.seed) as cloud:
+                rows.append(drive(rec, policy, cloud.endpoint, args, profile, link))
+    return rows[-1]
+
+
+def in_own_process(policy: str, delay: float, args: argparse.Namespace) -> dict:
+    spawn = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=1, mp_context=spawn) as pool:
+        return pool.submit(measured, policy, delay, args).result()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0)
@@ -87,22 +121,18 @@ def main() -> None:
     parser.add_argument("--deadline-ms", type=float, default=20.0)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--out", type=Path, default=None, help="services' logs (default: temp)")
+    parser.add_argument(
+        "--warm-up-s", type=float, default=3.0, help="the unmeasured run before each measured one"
+    )
     args = parser.parse_args()
     profile = load_profile(args.power_profile)
-    rec = webmap(StudyConfig(seed=args.seed), args.seconds)
     delays = [float(d) for d in args.delays.split(",")]
-    onboard = drive(rec, "onboard", None, args, profile)
+    onboard = in_own_process("onboard", 0.0, args)
     results = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        logs = args.out or Path(tmp)
-        for delay in delays:
-            link = LinkConfig(delay_ms=delay, jitter_ms=0.2 * delay)
-            results[delay] = [onboard]
-            for policy in ("cloud", "deadline", "energy"):
-                # A cloud each: the tracker admits a robot only once the last one has gone.
-                where = logs / f"energy_{policy}_{delay:g}"
-                with StudyCloud(where, args.particles, 2, args.seed) as cloud:
-                    results[delay].append(drive(rec, policy, cloud.endpoint, args, profile, link))
+    for delay in delays:
+        results[delay] = [onboard]
+        for policy in ("cloud", "deadline", "energy"):
+            results[delay].append(in_own_process(policy, delay, args))
     print(
         f"{args.seconds:g} s of example_webmap at real time, {args.particles} particles, "
         f"--robot-cpu-factor {args.cpu_factor:g}, --power-profile {profile.name}, "
