@@ -54,10 +54,21 @@ class PoseBook:
     def republish(self, robot: str, pose: bytes) -> None:
         self._publishers[robot].put(pose)
 
-    def publish(self, tr: Track, seq: int, pose: bytes) -> None:
+    def publish(self, tr: Track, seq: int, pose: bytes, quiet: bool = False) -> None:
+        """Put frame `seq`'s pose; a quiet frame's waits for the next one put, and they go
+        together as one `poses` message (one message for the robot to take in, not one a
+        frame: each costs a robot's CPU)."""
         with self._poses_lock:  # the pose query thread reads both
             tr.remember_pose(seq, pose)
             self._latest[tr.robot] = pose
+        if quiet:
+            tr.quiet_poses.append(pose)
+            return
+        if tr.quiet_poses:
+            data = poses_message(tr.robot, [*tr.quiet_poses, pose])
+            tr.quiet_poses.clear()
+            self.counters.add("quiet_poses_sent")
+            pose = data
         self._publishers[tr.robot].put(pose)
 
     def answer_queries(self) -> None:
@@ -112,21 +123,26 @@ class PoseBook:
                 f"poses {lo}..{hi - 1} of {robot} are not all kept here (without --state-dir "
                 f"the tracker keeps the last {RECENT_POSES})"
             )
-        msgs = [wire.decode(d, "pose") for d in data]
-        col = lambda name, dtype=float: np.array([m[name] for m in msgs], dtype=dtype)  # noqa: E731
-        return wire.encode(
-            "poses",
-            {
-                "robot": robot,
-                "seq": col("seq", np.int64),
-                "t_s": col("t_s"),
-                "mean": col("mean").reshape(-1, 3),
-                "cov": col("cov").reshape(-1, 3, 3),
-                "map_term": col("map_term").reshape(-1, 3, 3),
-                "map_seq": col("map_seq", np.int64),
-                "resampled": col("resampled", bool),
-                "tracker_s": col("tracker_s"),
-                "workers_s": col("workers_s"),
-                "map_wait_s": col("map_wait_s"),
-            },
-        )
+        return poses_message(robot, data)
+
+
+def poses_message(robot: str, data: list[bytes]) -> bytes:
+    """One `poses` message of the `pose` messages `data`, in their order."""
+    msgs = [wire.decode(d, "pose") for d in data]
+    col = lambda name, dtype=float: np.array([m[name] for m in msgs], dtype=dtype)  # noqa: E731
+    return wire.encode(
+        "poses",
+        {
+            "robot": robot,
+            "seq": col("seq", np.int64),
+            "t_s": col("t_s"),
+            "mean": col("mean").reshape(-1, 3),
+            "cov": col("cov").reshape(-1, 3, 3),
+            "map_term": col("map_term").reshape(-1, 3, 3),
+            "map_seq": col("map_seq", np.int64),
+            "resampled": col("resampled", bool),
+            "tracker_s": col("tracker_s"),
+            "workers_s": col("workers_s"),
+            "map_wait_s": col("map_wait_s"),
+        },
+    )

@@ -278,14 +278,14 @@ class Tracker:
                 self.counters.add("out_of_order_frames")
                 raise wire.WireError(f"frame {frame.seq} out of order (next is {tr.next_seq})")
             self.counters.add("early_frames")
-            tr.early[frame.seq] = (frame, payload_bytes(sample))
+            tr.early[frame.seq] = (frame, payload_bytes(sample), msg["quiet"])
             return False
         observed = frame.z.shape[0] > 0
-        self.steps.process(tr, frame, payload_bytes(sample))
+        self.steps.process(tr, frame, payload_bytes(sample), msg["quiet"])
         while tr.next_seq in tr.early and self.tracks.get(robot) is tr:
-            frame, data = tr.early.pop(tr.next_seq)
+            frame, data, quiet = tr.early.pop(tr.next_seq)
             observed |= frame.z.shape[0] > 0
-            self.steps.process(tr, frame, data)
+            self.steps.process(tr, frame, data, quiet)
         for seq in [s for s in tr.early if s < tr.next_seq]:
             del tr.early[seq]
         return observed

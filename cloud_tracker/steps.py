@@ -63,7 +63,9 @@ class Stepper:
         self.held = staleness == 0
         self.resynced: dict[str, float] = {}  # robot: when its maps were last sent again
 
-    def process(self, tr: Track, frame: Frame, frame_data: bytes) -> None:
+    def process(self, tr: Track, frame: Frame, frame_data: bytes, quiet: bool = False) -> None:
+        """Take `frame` (its wire bytes `frame_data`; `quiet`: its pose may wait, the wire's
+        `frame`)."""
         start = time.perf_counter()
         if frame.z.shape[0] == 0:
             # O(1): the estimate from the moments of the set as last drawn; the particles
@@ -75,7 +77,7 @@ class Stepper:
             pose = self._pose(
                 tr, frame, est.mean, cov, tr.error, tr.last_record, False, start, 0, 0
             )
-            self._conclude(tr, frame, frame_data, pose, None)
+            self._conclude(tr, frame, frame_data, pose, None, quiet)
             return
         controls, dt_s = coast_moves(tr.coast, frame.control, frame.dt_s)
         if self.held:  # the workers keep the maps and predict their own rows
@@ -146,7 +148,7 @@ class Stepper:
             workers_s,
             map_wait_s,
         )
-        self._conclude(tr, frame, frame_data, pose, (record, prev))
+        self._conclude(tr, frame, frame_data, pose, (record, prev), quiet)
 
     def _conclude(
         self,
@@ -155,6 +157,7 @@ class Stepper:
         frame_data: bytes,
         pose: bytes,
         record: tuple[StepRecord, int] | None,
+        quiet: bool = False,
     ) -> None:
         """Journal the frame, then publish its pose and send its record (with the seq of the
         record before it): what the robot or the mapper hears of is always in the journal."""
@@ -167,7 +170,7 @@ class Stepper:
             self.journal_s += time.perf_counter() - began
             self.journaled += 1
         tr.next_seq = frame.seq + 1
-        self.poses.publish(tr, frame.seq, pose)
+        self.poses.publish(tr, frame.seq, pose, quiet)
         if record is not None:
             # Off this thread: the next frame need not wait for the acknowledgement (the
             # mapper orders records by prev_seq, and the next slice request waits for the map

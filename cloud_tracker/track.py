@@ -50,7 +50,9 @@ class Track:
     next_seq: int = 0
     record_seqs: deque[int] = field(default_factory=deque)
     recent_poses: OrderedDict[int, bytes] = field(default_factory=OrderedDict)
-    early: dict[int, tuple] = field(default_factory=dict)  # seq: (Frame, its bytes)
+    early: dict[int, tuple] = field(default_factory=dict)  # seq: (Frame, its bytes, quiet)
+    # The poses of quiet frames (the wire's `frame`) not put yet: they go with the next one.
+    quiet_poses: list[bytes] = field(default_factory=list)
     site: tuple[str, int, int] = ("", -1, 0)
     record: StepRecord | None = None
     record_base: int = -1

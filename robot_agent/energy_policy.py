@@ -273,8 +273,11 @@ class EnergyDecider(Decider):
         n = len(self.owed) if at_most is None else min(at_most, len(self.owed))
         for k in range(n):
             frame = self.owed.popleft()
-            link.send(frame, urgent=False)
-            if probe and k == 0 and not self.sending_owed:
+            watched = probe and k == 0 and not self.sending_owed
+            # Quiet but the last and a probe's: their poses come back with the last one's,
+            # one message for the robot to take in instead of one each (each costs its CPU).
+            link.send(frame, urgent=False, quiet=not watched and k < n - 1)
+            if watched:
                 self.watch[frame.seq] = link.sent[frame.seq]
         self.sending_owed = bool(self.owed)
         return True
@@ -408,7 +411,7 @@ class EnergyDecider(Decider):
 
     def flush(self, link: CloudLink) -> None:
         self.radio_awake = True
-        self._send_owed(link)
+        self._send_owed(link, probe=False)  # the run's end: no round trip left to measure
 
     def summary(self) -> dict:
         choices = list(self.choices.values())

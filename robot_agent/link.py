@@ -42,6 +42,13 @@ class NetLink:
         return NetLink(Link(up, seed, Stream.LINK_UP), Link(down, seed, Stream.LINK_DOWN))
 
 
+# A `poses` message's columns that a PoseRecord takes (and the seq).
+POSE_COLUMNS = (
+    "seq", "t_s", "mean", "cov", "map_term", "tracker_s", "workers_s", "map_wait_s", "map_seq",
+    "resampled",
+)  # fmt: skip
+
+
 @dataclass(frozen=True)
 class PoseRecord:
     mean: np.ndarray
@@ -104,6 +111,7 @@ class CloudLink:
         self.sent: dict[int, float] = {}
         self.resends: dict[int, int] = {}
         self.outstanding: dict[int, object] = {}  # frames sent whose pose is not back
+        self.quiet: set[int] = set()  # frames sent quiet (the wire's `frame`)
         self.last_sent: dict[int, float] = {}
         self.quiet_rounds = 0  # resend rounds since the oldest outstanding frame changed
         self.timer_seq, self.timer_t = -1, 0.0  # the oldest outstanding frame, since when
@@ -138,19 +146,23 @@ class CloudLink:
         self.started[seq] = self.now()
         self.started_cpu[seq] = time.process_time()
 
-    def send(self, frame, urgent: bool = True) -> None:
+    def send(self, frame, urgent: bool = True, quiet: bool = False) -> None:
         """Send `frame` (again, if it went before); `urgent`: someone waits for its pose (else
-        Zenoh may batch it with others)."""
+        Zenoh may batch it with others); `quiet`: its pose may wait for the next frame's that
+        is not quiet (the wire's `frame`; a frame sent again is never quiet)."""
         pub = self._pub if urgent else self._pub_batched
         if frame.seq in self.sent:
             self.resends[frame.seq] = self.resends.get(frame.seq, 0) + 1
             self.counters.add("resent_frames")
             self.last_resend_s = self.now()
+            quiet = False
         else:
             self.sent[frame.seq] = self.now()
             self.outstanding[frame.seq] = frame
+            if quiet:
+                self.quiet.add(frame.seq)
         self.last_sent[frame.seq] = self.now()
-        data = wire.encode("frame", frame_fields(frame, self.now()))
+        data = wire.encode("frame", frame_fields(frame, self.now(), quiet))
         self.sent_bytes.append((self.now(), len(data)))
         if self.net is None:
             pub.put(data)
@@ -222,21 +234,34 @@ class CloudLink:
         """A pose that reached the robot at link time `received` (it may be taken in later)."""
         data = payload_bytes(sample)
         try:
-            msg = wire.decode(data, "pose")
+            msg = wire.decode(data, ("pose", "poses"))
             if msg["robot"] != self.robot_id:
                 raise wire.WireError(f"pose of robot {msg['robot']!r}")
         except wire.WireError as exc:
             reject(log, self.counters, self.key, str(exc))
             return
-        seq = msg["seq"]
-        if seq not in self.sent:
-            return
-        self.received_bytes.append((received, len(data)))
+        if msg.kind == "pose":
+            entries = [msg.fields]
+        else:  # quiet frames' poses, and the next frame's (the wire's `frame`)
+            entries = [{n: msg[n][k] for n in POSE_COLUMNS} for k in range(msg["seq"].shape[0])]
+        counted = False
+        for entry in entries:
+            seq = int(entry["seq"])
+            if seq not in self.sent:
+                continue
+            if not counted:
+                self.received_bytes.append((received, len(data)))
+                counted = True
+            self._take_pose(seq, entry, received)
+
+    def _take_pose(self, seq: int, msg: dict, received: float) -> None:
         if seq in self.poses:  # sent again to a tracker that starts from an earlier frame
             self.outstanding.pop(seq, None)
             return
-        if not self.resends.get(seq) and self.sent[seq] > self.last_resend_s:
-            self._sample_round_trip(received - self.sent[seq])  # Karn, and no resend since
+        # Karn, and no resend since; a quiet frame's pose waited for another's on purpose.
+        sampled = not self.resends.get(seq) and self.sent[seq] > self.last_resend_s
+        if sampled and seq not in self.quiet:
+            self._sample_round_trip(received - self.sent[seq])
         if self.view is not None:  # the latency latency.csv gives this pose
             self.view.arrived(seq, msg["t_s"], msg["mean"], received - self.sent[seq])
         self.outstanding.pop(seq, None)
@@ -246,11 +271,11 @@ class CloudLink:
             msg["cov"],
             msg["map_term"],
             received,
-            msg["tracker_s"],
-            msg["workers_s"],
-            msg["map_wait_s"],
-            msg["map_seq"],
-            msg["resampled"],
+            float(msg["tracker_s"]),
+            float(msg["workers_s"]),
+            float(msg["map_wait_s"]),
+            int(msg["map_seq"]),
+            bool(msg["resampled"]),
         )
 
     def _sample_round_trip(self, r: float) -> None:

@@ -233,7 +233,7 @@ def test_plain_client_gets_pose_and_map(attacked_run):
     _, out, _, plain = attacked_run
     (pose_bytes,) = plain["pose"]
     pose = msgpack.unpackb(pose_bytes)
-    assert pose["v"] == 13 and pose["type"] == "pose" and pose["robot"] == ROBOT
+    assert pose["v"] == 14 and pose["type"] == "pose" and pose["robot"] == ROBOT
     t_s, poses = read_tum(out / "estimate.tum")
     assert pose["seq"] == len(t_s) - 1 and pose["t_s"] == t_s[-1]
     np.testing.assert_allclose(decode_array(pose["mean"])[:2], poses[-1, :2], atol=1e-12)

@@ -114,6 +114,7 @@ class FakeLink:
         self.t = 0.0
         self.sent: dict[int, float] = {}
         self.urgent: list[bool] = []
+        self.quiet: list[bool] = []
         self.started: dict[int, float] = {}
         self.started_cpu: dict[int, float] = {}
         self.poses: dict = {}
@@ -122,9 +123,10 @@ class FakeLink:
     def now(self) -> float:
         return self.t
 
-    def send(self, frame, urgent: bool = True) -> None:
+    def send(self, frame, urgent: bool = True, quiet: bool = False) -> None:
         self.sent.setdefault(frame.seq, self.t)
         self.urgent.append(urgent)
+        self.quiet.append(quiet)
 
 
 def test_no_probes_while_the_cloud_cannot_win_yet_every_owed_frame_goes():
@@ -156,8 +158,16 @@ def test_no_probes_while_the_cloud_cannot_win_yet_every_owed_frame_goes():
     bursts = {int(t // PROBE_S) for t in link.sent.values()}
     assert bursts == {1, 2, 3, 4} and 0 < len(link.sent) < len(frames)  # each second, 5 s
     assert not any(link.urgent)  # nobody waits for them: Zenoh may batch them
+    # The poses of a frame's owed ones come back in one message: all but its last are quiet.
+    by_time: dict[float, list[bool]] = {}
+    for seq, quiet in zip(sorted(link.sent), link.quiet, strict=True):
+        by_time.setdefault(link.sent[seq], []).append(quiet)
+    assert all(q == [True] * (len(q) - 1) + [False] for q in by_time.values())
+    before = len(link.quiet)
     decider.flush(link)
     assert sorted(link.sent) == list(range(len(frames))) and len(link.urgent) == len(frames)
+    flushed = link.quiet[before:]
+    assert len(flushed) > 1 and flushed == [True] * (len(flushed) - 1) + [False]
     # A dearer onboard frame (13 mJ against the cloud's 9): the cloud could win, p counts.
     for _ in range(200):
         decider.cost_j["onboard"].add(0.013)

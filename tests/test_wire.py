@@ -150,6 +150,7 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "z": np.array([[2.0, 0.1], [4.5, -0.7], [0.3, 1.2]]),
             "z_ids": np.array([4, -1, 9]),
             "sent_s": 1.7e9,
+            "quiet": False,
         }
     if kind == "pose":
         return {
@@ -497,7 +498,7 @@ def test_wire_layout(kind, nested):
     """The documented layout: v, type, and arrays as {dtype, shape, data} little-endian C order."""
     fields = valid_fields(kind, nested)
     raw = unpacked(kind, nested)
-    assert raw["v"] == WIRE_VERSION == 13
+    assert raw["v"] == WIRE_VERSION == 14
     assert raw["type"] == kind
     for name, spec in SCHEMAS[kind].fields.items():
         if isinstance(spec, Arr):
@@ -767,12 +768,12 @@ def test_not_a_map(raw):
 
 
 @pytest.mark.parametrize(
-    "version", [0, 1, 12, 14, -1, 2**64 - 1, True, 13.0, "13", None, b"\x0d", [13]]
+    "version", [0, 1, 13, 15, -1, 2**64 - 1, True, 14.0, "14", None, b"\x0e", [14]]
 )
 def test_wrong_version(version):
     raw = unpacked("frame")
     raw["v"] = version
-    rejects(raw, "frame", r"wire version .*speaks 13")
+    rejects(raw, "frame", r"wire version .*speaks 14")
 
 
 def test_missing_version():

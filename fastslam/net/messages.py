@@ -40,7 +40,8 @@ class HeldStep:
     parents: np.ndarray
 
 
-def frame_fields(frame: Frame, sent_s: float) -> dict:
+def frame_fields(frame: Frame, sent_s: float, quiet: bool = False) -> dict:
+    """A frame message; `quiet`: its pose may wait for the next frame's (the wire's `frame`)."""
     return {
         "seq": frame.seq,
         "t_s": frame.t_s,
@@ -49,6 +50,7 @@ def frame_fields(frame: Frame, sent_s: float) -> dict:
         "z": frame.z,
         "z_ids": frame.z_ids,
         "sent_s": sent_s,
+        "quiet": quiet,
     }
 
 

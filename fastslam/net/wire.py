@@ -41,8 +41,9 @@ from fastslam.net.keys import check_name
 # covariance's consider term (the sensor's map_* noise, FilterConfig.consider_map_error, the
 # pose's map_term, what the workers' rows hold of the landmarks seen, the rows' weights); 13:
 # site maps (the hello names a site, the welcome the version the session starts from;
-# site_merge, site_map; held_job says whether the session has a prior map instead of naming it)
-WIRE_VERSION = 13
+# site_merge, site_map; held_job says whether the session has a prior map instead of naming it);
+# 14: a frame may be quiet (its pose goes with the next one the robot waits for, in a `poses`)
+WIRE_VERSION = 14
 MIB = 1 << 20
 
 
@@ -197,7 +198,9 @@ SCHEMAS: dict[str, Schema] = {
         {"robot": Str(name=True), "next_seq": Num(int, lo=0), **_FILTER_FIELDS, **_SITE_START},
         max_bytes=64 * 1024,
     ),
-    # robot -> tracker (fastslam/<robot>/frame).
+    # robot -> tracker (fastslam/<robot>/frame). `quiet`: nobody waits for its pose (the energy
+    # policy's owed frames): the tracker keeps it and publishes it with the next frame's that
+    # is not quiet, all in one `poses` message.
     "frame": Schema(
         {
             "seq": Num(int, lo=0, hi=2**62),
@@ -207,6 +210,7 @@ SCHEMAS: dict[str, Schema] = {
             "z": Arr(F8, ("Z", 2)),
             "z_ids": Arr(I8, ("Z",), hi=ID_LIMIT),
             "sent_s": Num(float),
+            "quiet": Num(bool),
         },
         max_bytes=1 * MIB,
     ),
@@ -230,7 +234,8 @@ SCHEMAS: dict[str, Schema] = {
         max_bytes=64 * 1024,
     ),
     # tracker -> anyone (fastslam/<robot>/pose?from=S&count=N): the poses of frames S .. S+K-1
-    # (a robot started again with --resume writes its whole run from them).
+    # (a robot started again with --resume writes its whole run from them); and on
+    # fastslam/<robot>/pose, the poses of quiet frames with the next frame's after them.
     "poses": Schema(
         {
             "robot": Str(name=True),
