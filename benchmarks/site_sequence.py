@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from fastslam.core.config import FilterConfig
+from fastslam.core.consider import site_covs
 from fastslam.core.frames import truncate
 from fastslam.core.site import MergeConfig, RunView, SiteMap, merge, prior_origin
 from fastslam.evaluation import metrics
@@ -43,6 +44,28 @@ def run_origin(result: RunResult, prior: SiteMap) -> np.ndarray:
     """`(N,)` site id each landmark of an unknown-association run continues, -1 for its own
     (`fastslam.core.site.prior_origin`, which the mapper uses too)."""
     return prior_origin(result.landmarks.ids, prior)
+
+
+# How a run's landmark covariances go to the site: the particles' mixture, or with the map's
+# inherited error (fastslam.core.consider.site_covs, by its share rule) of the landmarks the run
+# placed ("lost", "whole", "max") or of every landmark it saw, a prior's included ("sighted-").
+LANDMARK_COVS = ("mixture", "lost", "whole", "max", "sighted-lost", "sighted-max")
+
+
+def handed_covs(result: RunResult, how: str) -> np.ndarray:
+    """`(N, 2, 2)`: the covariances of `result`'s final map as it hands them to the site, by
+    `how` (LANDMARK_COVS); the mixture's where the run has no consider term (unknown
+    association)."""
+    lm = result.landmarks
+    if how == "mixture" or result.map_error is None:
+        return lm.covs
+    error = result.sighted if how.startswith("sighted-") else result.map_error
+    return site_covs(lm.ids, lm.covs, error, how.removeprefix("sighted-"))
+
+
+def variant_key(run_error_m: float, how: str) -> str:
+    """The key of a merge variant in the results (the run error alone for the mixture)."""
+    return str(run_error_m) if how == "mixture" else f"{run_error_m} {how}"
 
 
 def map_error_m(ids: np.ndarray, means: np.ndarray, recording, association: str) -> float:
@@ -67,9 +90,11 @@ def chain(
     particles: int,
     max_time_s: float | None,
     run_errors_m: list[float],
+    landmark_covs: list[str],
 ) -> dict:
-    """One mode and seed: every robot alone, then per run error (MergeConfig.run_error_m) the
-    sequence and all at once."""
+    """One mode and seed: every robot alone, then per run error (MergeConfig.run_error_m) and
+    way of handing the runs' covariances to the site (LANDMARK_COVS) the sequence and all at
+    once. With unknown association only the mixture is run (no consider term)."""
     gates = UNKNOWN_GATES if mode == "unknown" else {}
     cfg = FilterConfig(particles=particles, seed=seed, association=mode, **gates)
     cache: dict[int, object] = {}
@@ -95,7 +120,9 @@ def chain(
         map_error_m(a.landmarks.ids, a.landmarks.means, truth, mode) for a in alone
     ]
     out["sequence"], out["together"] = {}, {}
-    for run_error_m in run_errors_m:
+    hows = landmark_covs if mode == "known" else ["mixture"]
+    for run_error_m, how in [(s, h) for s in run_errors_m for h in hows]:
+        key = variant_key(run_error_m, how)
         merging = MergeConfig(association=mode, run_error_m=run_error_m)
         # The robots one after another.
         site = SiteMap.empty()
@@ -108,8 +135,9 @@ def chain(
                 result = run_filter(recording(robot), cfg, progress=False, prior=start.prior())
             lm = result.landmarks
             origin = run_origin(result, start) if mode == "unknown" else None
+            covs = handed_covs(result, how)
             site, report = merge(
-                site, lm.ids, lm.means, lm.covs, start, merging, origin=origin, view=view(result)
+                site, lm.ids, lm.means, covs, start, merging, origin=origin, view=view(result)
             )
             ate.append(evaluate(result)["ate_rmse_m"])
             counts.append(len(site))
@@ -125,7 +153,7 @@ def chain(
                     "run_landmarks": len(lm.ids),
                 }
             )
-        out["sequence"][str(run_error_m)] = {
+        out["sequence"][key] = {
             "ate_m": ate,
             "landmarks": counts,
             "wall_s": walls,
@@ -140,25 +168,25 @@ def chain(
             for res in alone:
                 lm = res.landmarks
                 together, _ = merge(
-                    together, lm.ids, lm.means, lm.covs, empty, merging_all, view=view(res)
-                )
+                    together, lm.ids, lm.means, handed_covs(res, how), empty, merging_all,
+                    view=view(res),
+                )  # fmt: skip
             entry = {
                 "landmarks": len(together),
                 "error_m": map_error_m(together.ids, together.means, truth, mode),
             }
             if mode == "known":
-                # Per identity: the site's determinant over the best single robot's.
+                # Per identity: the site's determinant over the best single robot's (as the
+                # robots hand their maps to the site).
                 ratios = []
+                maps = [(a.landmarks.ids, handed_covs(a, how)) for a in alone]
                 for i, ident in enumerate(together.ids):
-                    maps = [a.landmarks for a in alone]
-                    dets = [
-                        np.linalg.det(m.covs[m.ids == ident][0]) for m in maps if ident in m.ids
-                    ]
+                    dets = [np.linalg.det(c[ids == ident][0]) for ids, c in maps if ident in ids]
                     ratios.append(float(np.linalg.det(together.covs[i]) / min(dets)))
                 entry["det_ratio_max"] = max(ratios) if ratios else float("nan")
                 entry["det_ratio_median"] = float(np.median(ratios)) if ratios else float("nan")
                 entry["no_less_certain"] = int(sum(r <= 1.0 + 1e-9 for r in ratios))
-            out["together"][f"{run_error_m} {name}"] = entry
+            out["together"][f"{key} {name}"] = entry
     out["wall_s"] = time.perf_counter() - began
     return out
 
@@ -171,14 +199,18 @@ def fmt(values, spec="{:.2f}") -> str:
     return ", ".join(spec.format(v) for v in values)
 
 
-def report(results: list[dict], robots: list[int], run_errors_m: list[float]) -> None:
-    """The tables of docs/accuracy.md from the chains' results."""
+def report(results: list[dict], robots: list[int], keys: list[str]) -> None:
+    """The tables of docs/accuracy.md from the chains' results, per merge variant `keys`
+    (`variant_key`; a variant that a mode has not run is left out of its rows)."""
     modes = [m for m in ("known", "unknown") if any(r["mode"] == m for r in results)]
     runs = {
         m: sorted((r for r in results if r["mode"] == m), key=lambda r: r["seed"]) for m in modes
     }
-    keys = [str(e) for e in run_errors_m]
-    print("\nMean ATE m over filter seeds; at the site, per run error s (MergeConfig.run_error_m)")
+    have = {m: [k for k in keys if all(k in r["sequence"] for r in runs[m])] for m in modes}
+    print(
+        "\nMean ATE m over filter seeds; at the site, per run error s (MergeConfig.run_error_m) "
+        "and the runs' landmark covariances (mixture unless named)"
+    )
     print(
         "\n| mode | robot | alone: per seed | mean | "
         + " | ".join(f"site, s = {k} m: per seed | mean" for k in keys)
@@ -191,6 +223,9 @@ def report(results: list[dict], robots: list[int], run_errors_m: list[float]) ->
             a = [r["alone_ate_m"][k] for r in runs[mode]]
             cells = []
             for key in keys:
+                if key not in have[mode]:
+                    cells.append("- | -")
+                    continue
                 s = [r["sequence"][key]["ate_m"][k] for r in runs[mode]]
                 summary[mode, key, k] = mean(s)
                 cells.append(f"{fmt(s)} | {mean(s):.2f}")
@@ -205,7 +240,7 @@ def report(results: list[dict], robots: list[int], run_errors_m: list[float]) ->
     for mode in modes:
         rs = runs[mode]
         alone_err = mean([mean(r["alone_error_m"]) for r in rs])
-        for key in keys:
+        for key in have[mode]:
             seq = [r["sequence"][key] for r in rs]
             info = [r["together"][f"{key} info"] for r in rs]
             ci = [r["together"][f"{key} ci"] for r in rs]
@@ -220,7 +255,7 @@ def report(results: list[dict], robots: list[int], run_errors_m: list[float]) ->
             )
     if "known" in modes:
         print("\nAll at once, known association: landmarks no less certain than the best robot's")
-        for key in keys:
+        for key in have["known"]:
             for name in ("info", "ci"):
                 entries = [(r["seed"], r["together"][f"{key} {name}"]) for r in runs["known"]]
                 print(
@@ -235,7 +270,7 @@ def report(results: list[dict], robots: list[int], run_errors_m: list[float]) ->
     later = range(1, len(robots))
     if "known" not in modes or len(robots) < 2:
         return
-    for key in keys:
+    for key in have["known"]:
         alone_known = mean([summary["known", "alone", k] for k in later])
         site_known = mean([summary["known", key, k] for k in later])
         print(
@@ -246,16 +281,20 @@ def report(results: list[dict], robots: list[int], run_errors_m: list[float]) ->
             for k in later:
                 known_alone = summary["known", "alone", k]
                 bound = max(1.5 * known_alone, known_alone + 0.3)
-                got = summary["unknown", key, k]
+                # Unknown association has no consider term: its runs hand the mixture.
+                got = summary.get(("unknown", key, k), summary.get(("unknown", key.split()[0], k)))
+                if got is None:
+                    continue
                 print(
                     f"  unknown, robot {robots[k]} at the site: {got:.3f} m, bound {bound:.3f} m "
                     f"({'met' if got <= bound else 'not met'})"
                 )
 
 
-def joined(paths: list[Path]) -> tuple[list[dict], list[float]]:
-    """The chains of several --json files, one per mode and seed with every run error that
-    any file has for it; and the run errors every chain has."""
+def joined(paths: list[Path]) -> tuple[list[dict], list[str]]:
+    """The chains of several --json files, one per mode and seed with every merge variant
+    that any file has for it; and every variant's key (`report` leaves out of a mode's rows
+    the variants that some of its chains lack)."""
     chains: dict[tuple[str, int], dict] = {}
     for path in paths:
         for r in json.loads(path.read_text()):
@@ -266,8 +305,13 @@ def joined(paths: list[Path]) -> tuple[list[dict], list[float]]:
                 chains[key]["sequence"].update(r["sequence"])
                 chains[key]["together"].update(r["together"])
     results = list(chains.values())
-    common = set.intersection(*(set(r["sequence"]) for r in results))
-    return results, sorted(float(k) for k in common)
+    keys = set().union(*(set(r["sequence"]) for r in results))
+
+    def order(key: str) -> tuple[float, int]:
+        s, _, how = key.partition(" ")
+        return float(s), LANDMARK_COVS.index(how or "mixture")
+
+    return results, sorted(keys, key=order)
 
 
 def main() -> None:
@@ -288,6 +332,16 @@ def main() -> None:
         default=[0.0],
         help="MergeConfig.run_error_m values to compare",
     )
+    parser.add_argument(
+        "--landmark-cov",
+        nargs="+",
+        default=["mixture"],
+        choices=LANDMARK_COVS,
+        help="how the runs hand their landmark covariances to the site (known association; "
+        "fastslam.core.consider.site_covs): the mixture, or with the map's inherited error of "
+        "the landmarks the run placed by the share rule lost / whole / max, or of every "
+        "landmark it saw (sighted-)",
+    )
     parser.add_argument("--json", type=Path, default=None, help="write every number here")
     parser.add_argument(
         "--tables",
@@ -301,8 +355,8 @@ def main() -> None:
     )
     args = parser.parse_args()
     if args.tables:
-        results, run_errors = joined(args.tables)
-        report(results, results[0]["robots"], run_errors)
+        results, keys = joined(args.tables)
+        report(results, results[0]["robots"], keys)
         return
     if args.quick:
         args.dataset, args.robots, args.max_time_s = EXCERPT, [1, 1], 60.0
@@ -316,6 +370,7 @@ def main() -> None:
             args.particles,
             args.max_time_s,
             args.run_error_m,
+            args.landmark_cov,
         )
         for seed in range(args.first_seed, args.first_seed + args.seeds)
         for mode in args.association
@@ -337,7 +392,9 @@ def main() -> None:
             )
             if args.json is not None:
                 args.json.write_text(json.dumps(results, indent=1))
-    report(results, args.robots, args.run_error_m)
+    keys = [variant_key(s, h) for s in args.run_error_m for h in args.landmark_cov]
+    keys += [str(s) for s in args.run_error_m if str(s) not in keys]  # unknown: the mixture
+    report(results, args.robots, keys)
 
 
 if __name__ == "__main__":

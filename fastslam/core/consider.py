@@ -33,6 +33,7 @@ landmarks it sees. Shapes: K landmarks placed so far, Z observations of a frame,
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -187,3 +188,68 @@ def published(
         error, estimate.mean, estimate.cov, frame.z, frame.z_ids, held, created_by(record),
         sensor,
     )  # fmt: skip
+
+
+def sighted_by(
+    sighted: MapError,
+    term: np.ndarray,
+    mean: np.ndarray,
+    cov: np.ndarray,
+    frame: Frame,
+    sensor: SensorConfig,
+) -> MapError:
+    """`sighted` after a frame with the published estimate `mean (3,)`, `cov (3, 3)` and term
+    `term (3, 3)`: every landmark the frame observes for the first time in the run, a prior
+    map's too, takes `cov` plus its placement, as `MapError.placed` does for the landmarks the
+    run creates. Not part of the published covariance (a prior's landmarks add nothing to it);
+    a site merge reads it (`site_covs`)."""
+    if frame.z.shape[0] == 0:
+        return sighted
+    every = np.ones(frame.z.shape[0], dtype=bool)
+    return sighted.placed(term, mean, cov, frame.z, frame.z_ids, every, sensor)
+
+
+SiteShare = Literal["lost", "whole", "max"]
+
+
+def site_covs(
+    ids: np.ndarray, covs: np.ndarray, error: MapError, share: SiteShare = "lost"
+) -> np.ndarray:
+    """`(N, 2, 2)`: a run's final landmark covariances `covs (N, 2, 2)` (the particles'
+    mixture, per identity `ids (N,)`) with the map's inherited error that the particles no
+    longer hold, as the run hands its map to a site (docs/ALGORITHM.md, "Merging a run into a
+    site map"). For a landmark of `error` (`MapError.ids`, inherited position covariance
+    `A = inherited[:, :2, :2]`), with `C` its mixture covariance:
+
+    - "lost": `C + clip(1 - tr C / tr A, 0, 1) A`, the share the pose term adds per frame
+      (`MapError.frame_term`): where the particles still hold as much as A, nothing is added;
+    - "whole": `C + A`;
+    - "max": the least upper bound of C and A in the basis that whitens C,
+      `L V max(D, I) V^T L^T` with `C = L L^T` and `L^-1 A L^-T = V D V^T`: at least C and
+      at least A in every direction (in the Loewner order).
+
+    Landmarks not in `error` (a prior's, with `MapError` of the landmarks the run placed)
+    keep C."""
+    ids = np.asarray(ids, dtype=np.int64)
+    covs = np.asarray(covs, dtype=np.float64)
+    out = covs.copy()
+    if error.ids.shape[0] == 0 or ids.shape[0] == 0:
+        return out
+    at = np.minimum(np.searchsorted(error.ids, ids), error.ids.shape[0] - 1)
+    has = error.ids[at] == ids
+    c, a = covs[has], error.inherited[at[has], :2, :2]
+    if share == "lost":
+        lost = np.clip(1.0 - np.trace(c, axis1=1, axis2=2) / np.trace(a, axis1=1, axis2=2), 0, 1)
+        out[has] = c + lost[:, None, None] * a
+    elif share == "whole":
+        out[has] = c + a
+    elif share == "max":
+        low = np.linalg.cholesky(c)
+        inv = np.linalg.inv(low)
+        lam, vec = np.linalg.eigh(inv @ a @ np.swapaxes(inv, -1, -2))
+        root = low @ vec
+        up = np.einsum("nik,nk,njk->nij", root, np.maximum(lam, 1.0), root)
+        out[has] = 0.5 * (up + np.swapaxes(up, -1, -2))
+    else:
+        raise ValueError(f"share must be 'lost', 'whole' or 'max', got {share!r}")
+    return out

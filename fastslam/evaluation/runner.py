@@ -16,7 +16,7 @@ from tqdm import tqdm
 
 from fastslam.core.coast import shown_poses
 from fastslam.core.config import FilterConfig
-from fastslam.core.consider import MapError, published
+from fastslam.core.consider import MapError, applies, published, sighted_by
 from fastslam.core.estimate import MapEstimate, state_map
 from fastslam.core.filter import step
 from fastslam.core.frames import FIX_MATCH_S, Recording
@@ -42,7 +42,11 @@ class RunResult:
     estimate), the final map, and the number of resampling events; `nis (N,)`, the NIS of
     each associated observation in frame order (`fastslam.evaluation.innovations`), or None
     where the run did not compute it (through the cloud: the innovations stay in the
-    workers)."""
+    workers). `map_error`: the consider term's state after the last frame
+    (`fastslam.core.consider.MapError`: the landmarks the run placed and their inherited
+    covariances), and `sighted`: the same for every landmark the run observed, a prior map's
+    included, fixed at its first sighting in this run (neither enters the estimates); both None
+    where the term does not apply (unknown association, or not asked for)."""
 
     recording: Recording
     config: FilterConfig
@@ -53,6 +57,8 @@ class RunResult:
     resamples: int
     wall_s: float
     nis: np.ndarray | None = None
+    map_error: MapError | None = None
+    sighted: MapError | None = None
 
 
 def run_filter(
@@ -77,6 +83,9 @@ def run_filter(
     covs = np.empty((n, 3, 3))
     state = initial_state(recording.robot, cfg, prior)
     error = MapError.empty()  # the pose covariance's consider term (fastslam.core.consider)
+    # Every landmark's first sighting in this run, a prior's too: what a site merge takes as
+    # the run's own error floor for it (fastslam.core.consider.site_covs). Not published.
+    sighted = MapError.empty() if applies(cfg) else None
     resamples = 0
     untimed_s = 0.0
     nis: list[np.ndarray] = []
@@ -101,6 +110,11 @@ def run_filter(
         error, covs[i] = published(
             error, cfg, recording.robot.sensor, info.estimate, frame, info.held, info.record
         )
+        if sighted is not None and frame.z.shape[0]:
+            began = time.perf_counter()
+            sighted = sighted_by(sighted, error.term, info.estimate.mean, covs[i], frame,
+                                 recording.robot.sensor)  # fmt: skip
+            untimed_s += time.perf_counter() - began
         resamples += info.ancestors is not None
         if viewer is not None:
             began = time.perf_counter()
@@ -124,7 +138,10 @@ def run_filter(
     landmarks = state_map(state, cfg.association)
     t_s = np.array([f.t_s for f in frames])
     all_nis = (np.concatenate(nis) if nis else np.zeros(0)) if innovations else None
-    return RunResult(recording, cfg, t_s, poses, covs, landmarks, resamples, wall_s, all_nis)
+    return RunResult(
+        recording, cfg, t_s, poses, covs, landmarks, resamples, wall_s, all_nis,
+        error if applies(cfg) else None, sighted,
+    )  # fmt: skip
 
 
 def evaluate(result: RunResult) -> dict:
