@@ -10,7 +10,9 @@ robots before it left, its final map merged in: `fastslam.core.site.merge`); and
 covariance intersection). The first robot of the sequence starts from the empty site with the
 same seed, so its run is its run alone and is not repeated. Unknown association uses the
 settings of docs/accuracy.md ("MRCLAM Dataset 6, unknown association"): gates 9.21 / 50,
-existence miss 0.15. Runs go to at most `--workers` processes (default 2), one per mode and
+existence miss 0.15. With known association each run hands the site its landmarks with the
+map's inherited error (`--landmark-cov lost`, the default: fastslam.core.consider.site_covs);
+`--landmark-cov mixture` the particles' mixture alone, as the cloud's mapper merges today. Runs go to at most `--workers` processes (default 2), one per mode and
 seed. `--json FILE` keeps every number.
 """
 
@@ -335,7 +337,7 @@ def main() -> None:
     parser.add_argument(
         "--landmark-cov",
         nargs="+",
-        default=["mixture"],
+        default=["lost"],
         choices=LANDMARK_COVS,
         help="how the runs hand their landmark covariances to the site (known association; "
         "fastslam.core.consider.site_covs): the mixture, or with the map's inherited error of "
