@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from fastslam.core.config import FilterConfig
-from fastslam.core.consider import site_covs
+from fastslam.core.consider import placed_error, site_covs
 from fastslam.core.frames import truncate
 from fastslam.core.site import MergeConfig, RunView, SiteMap, merge, prior_origin
 from fastslam.evaluation import metrics
@@ -55,15 +55,18 @@ def run_origin(result: RunResult, prior: SiteMap) -> np.ndarray:
 LANDMARK_COVS = ("mixture", "lost", "whole", "max", "sighted-lost", "sighted-max")
 
 
-def handed_covs(result: RunResult, how: str) -> np.ndarray:
+def handed_covs(result: RunResult, how: str, prior: SiteMap) -> np.ndarray:
     """`(N, 2, 2)`: the covariances of `result`'s final map as it hands them to the site, by
     `how` (LANDMARK_COVS); the mixture's where the run has no consider term (unknown
-    association)."""
-    lm = result.landmarks
-    if how == "mixture" or result.map_error is None:
+    association). The landmarks it placed are taken from its first sightings less its prior
+    `prior`'s, as the cloud's mapper takes them from the robot's merge request."""
+    lm, seen = result.landmarks, result.sighted
+    if how == "mixture" or seen is None:
         return lm.covs
-    error = result.sighted if how.startswith("sighted-") else result.map_error
-    return site_covs(lm.ids, lm.covs, error, how.removeprefix("sighted-"))
+    if how.startswith("sighted-"):
+        return site_covs(lm.ids, lm.covs, seen, how.removeprefix("sighted-"))
+    error = placed_error(seen.ids, seen.inherited[:, :2, :2], prior.ids)
+    return site_covs(lm.ids, lm.covs, error, how)
 
 
 def variant_key(run_error_m: float, how: str) -> str:
@@ -138,7 +141,7 @@ def chain(
                 result = run_filter(recording(robot), cfg, progress=False, prior=start.prior())
             lm = result.landmarks
             origin = run_origin(result, start) if mode == "unknown" else None
-            covs = handed_covs(result, how)
+            covs = handed_covs(result, how, start)
             site, report = merge(
                 site, lm.ids, lm.means, covs, start, merging, origin=origin, view=view(result)
             )
@@ -171,7 +174,7 @@ def chain(
             for res in alone:
                 lm = res.landmarks
                 together, _ = merge(
-                    together, lm.ids, lm.means, handed_covs(res, how), empty, merging_all,
+                    together, lm.ids, lm.means, handed_covs(res, how, empty), empty, merging_all,
                     view=view(res),
                 )  # fmt: skip
             entry = {
@@ -182,7 +185,7 @@ def chain(
                 # Per identity: the site's determinant over the best single robot's (as the
                 # robots hand their maps to the site).
                 ratios = []
-                maps = [(a.landmarks.ids, handed_covs(a, how)) for a in alone]
+                maps = [(a.landmarks.ids, handed_covs(a, how, empty)) for a in alone]
                 for i, ident in enumerate(together.ids):
                     dets = [np.linalg.det(c[ids == ident][0]) for ids, c in maps if ident in ids]
                     ratios.append(float(np.linalg.det(together.covs[i]) / min(dets)))

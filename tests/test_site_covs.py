@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from fastslam.core.config import FilterConfig
-from fastslam.core.consider import MapError, site_covs
+from fastslam.core.consider import MapError, placed_error, site_covs
 from fastslam.core.state import PriorMap
 from fastslam.evaluation.runner import run_filter
 from fastslam.sources.scenario import load_scenario
@@ -129,6 +129,10 @@ def test_a_runs_final_consider_state():
     again = run_filter(recording, cfg, progress=False, prior=prior)
     assert not np.isin(again.map_error.ids, half).any()
     assert np.isin(half, again.sighted.ids).all()
+    # What a robot sends (its first sightings) less its prior is what the run placed.
+    placed = placed_error(again.sighted.ids, again.sighted.inherited[:, :2, :2], half)
+    np.testing.assert_array_equal(placed.ids, again.map_error.ids)
+    np.testing.assert_array_equal(placed.inherited[:, :2, :2], again.map_error.inherited[:, :2, :2])
     unknown = run_filter(recording, FilterConfig(particles=20, seed=1, association="unknown"),
                          progress=False)  # fmt: skip
     assert unknown.map_error is None and unknown.sighted is None

@@ -253,3 +253,18 @@ def site_covs(
     else:
         raise ValueError(f"share must be 'lost', 'whole' or 'max', got {share!r}")
     return out
+
+
+def placed_error(ids: np.ndarray, position_covs: np.ndarray, prior_ids: np.ndarray) -> MapError:
+    """The landmarks a run placed and their inherited position covariances, from every
+    landmark it observed, `ids (K,)`, with the inherited position covariance of its first
+    sighting in the run, `position_covs (K, 2, 2)` (`RunResult.sighted`, or what a robot
+    sends with its site merge), less those of its prior map, `prior_ids`: a prior's landmark
+    is not placed by the run. For `site_covs` (its heading rows are left 0: it reads the
+    position block only)."""
+    ids = np.asarray(ids, dtype=np.int64)
+    keep = ~np.isin(ids, np.asarray(prior_ids, dtype=np.int64))
+    order = np.argsort(ids[keep], kind="stable")
+    a = np.zeros((int(keep.sum()), 3, 3))
+    a[:, :2, :2] = np.asarray(position_covs, dtype=np.float64)[keep][order]
+    return MapError(ids[keep][order], a, np.zeros((3, 3)))
