@@ -13,6 +13,7 @@ import numpy as np
 import zenoh
 
 from cloud_mapper.sites import SiteError, SiteStore
+from fastslam.core.consider import placed_error, site_covs
 from fastslam.core.estimate import state_map
 from fastslam.core.site import MergeConfig, RunView, merge, prior_origin
 from fastslam.net import keys, wire
@@ -118,6 +119,15 @@ def merge_reply(mapper, query, key: str) -> bytes | None:
         )
     association = rm.cfg.association
     est = state_map(state, association)
+    covs = est.covs
+    if association == "known" and "inherited_ids" in msg.fields:
+        # The robot's first sightings less the site's landmarks: what the run placed, with
+        # the map's inherited error its particles no longer hold (docs/ALGORITHM.md,
+        # "Merging a run into a site map"), as the offline site benchmark hands them.
+        if "inherited" not in msg.fields:  # their lengths the schema checks (K)
+            raise wire.WireError("site_merge: inherited_ids without inherited")
+        error = placed_error(msg["inherited_ids"], msg["inherited"], start.ids)
+        covs = site_covs(est.ids, est.covs, error)
     origin = prior_origin(est.ids, start) if association == "unknown" else None
     sensor = rm.model.sensor
     view = RunView(msg["poses"], sensor.max_range_m, sensor.fov_rad)
@@ -127,7 +137,7 @@ def merge_reply(mapper, query, key: str) -> bytes | None:
         if site is None:
             raise SiteError(f"site {rm.site!r}: no such site (deleted while the robot ran)")
         new, report = merge(
-            site.current, est.ids, est.means, est.covs, start,
+            site.current, est.ids, est.means, covs, start,
             MergeConfig(association=association), origin, view,
         )  # fmt: skip
         store.commit(rm.site, new)

@@ -9,6 +9,7 @@ import threading
 
 import numpy as np
 
+from fastslam.core.consider import MapError, sighted_by
 from fastslam.core.estimate import MapEstimate
 from fastslam.net import keys, wire
 from fastslam.net.transport import Refused, request, request_until
@@ -56,6 +57,18 @@ def fetch_map(session, robot_id: str, min_seq: int, stop: threading.Event) -> Ma
     )
 
 
+def sighted_error(frames, poses, sensor) -> tuple[np.ndarray, np.ndarray]:
+    """Every landmark a run observed `(K,)` and the inherited position covariance of its first
+    sighting `(K, 2, 2)`, from its `frames` and the published poses it received for them
+    (`poses[seq]`: `PoseRecord`, the consider term `map_term` included in `cov`), as
+    `run_filter` keeps them (`RunResult.sighted`)."""
+    seen = MapError.empty()
+    for f in frames:
+        pr = poses[f.seq]
+        seen = sighted_by(seen, pr.map_term, pr.mean, pr.cov, f, sensor)
+    return seen.ids, seen.inherited[:, :2, :2]
+
+
 MERGE_TIMEOUT_S = 30.0  # a merge of a large map takes a while: asked again after this
 
 
@@ -66,21 +79,25 @@ def merge_into_site(
     last_seq: int,
     poses: np.ndarray,
     stop: threading.Event,
+    inherited: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> wire.Message | str | None:
     """Ask the mapper to merge the robot's map after record `last_seq` (the run's last) into
     the site its session started from (`site`: name, version, landmarks, as the welcome
-    said); `poses (T, 3)` the run's trajectory. The mapper's `site_merged`, why it refused,
-    or None if stopped."""
-    request = wire.encode(
-        "site_merge",
-        {
-            "robot": robot_id,
-            "site": site[0],
-            "site_version": site[1],
-            "last_seq": last_seq,
-            "poses": poses,
-        },
-    )
+    said); `poses (T, 3)` the run's trajectory; `inherited`: every landmark the run observed
+    `(K,)` and the inherited position covariance of its first sighting `(K, 2, 2)`
+    (`sighted_error`; None: the mapper merges the particles' mixture). The mapper's
+    `site_merged`, why it refused, or None if stopped."""
+    fields = {
+        "robot": robot_id,
+        "site": site[0],
+        "site_version": site[1],
+        "last_seq": last_seq,
+        "poses": poses,
+    }
+    if inherited is not None:
+        fields["inherited_ids"] = np.ascontiguousarray(inherited[0], dtype=np.int64)
+        fields["inherited"] = np.ascontiguousarray(inherited[1], dtype=np.float64).reshape(-1, 2, 2)
+    request = wire.encode("site_merge", fields)
     try:
         return request_until(
             session, keys.site_merge(robot_id), request, "site_merged", stop,

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from fastslam.core.config import FilterConfig
+from fastslam.core.consider import applies
 from fastslam.core.estimate import state_map
 from fastslam.core.frames import Recording
 from fastslam.core.state import PriorMap
@@ -42,7 +43,7 @@ from robot_agent.decider import Decider
 from robot_agent.energy_policy import EnergyDecider
 from robot_agent.link import CloudLink, NetLink
 from robot_agent.live_view import LiveView
-from robot_agent.maps import fetch_map, merge_into_site, refresh_map
+from robot_agent.maps import fetch_map, merge_into_site, refresh_map, sighted_error
 from robot_agent.onboard import OnboardFilter
 from robot_agent.outputs import (
     RobotRun,
@@ -212,8 +213,15 @@ def run(
         if site is not None:
             trajectory = np.array([link.poses[f.seq].mean for f in recording.frames])
             at_site = wire.site_start_from(link.welcome)
+            # With the consider term, the map's inherited error goes with the map (the mapper
+            # holds the particles' maps, not the term).
+            inherited = (
+                sighted_error(recording.frames, link.poses, recording.robot.sensor)
+                if applies(cfg)
+                else None
+            )
             merged = merge_into_site(
-                session, robot_id, at_site, last_obs, trajectory.reshape(-1, 3), stop
+                session, robot_id, at_site, last_obs, trajectory.reshape(-1, 3), stop, inherited
             )
             if merged is None:
                 return None

@@ -11,6 +11,7 @@ import pytest
 
 from cloud_mapper.sites import SiteStore
 from fastslam.core.config import FilterConfig
+from fastslam.core.consider import placed_error, site_covs
 from fastslam.core.site import MergeConfig, RunView, SiteMap, merge, prior_origin
 from fastslam.evaluation.runner import run_filter
 from fastslam.sources.scenario import load_scenario
@@ -32,6 +33,17 @@ SEEDS = (4, 5)
 MAX_TIMES_S = (20.0, 40.0)
 
 
+def handed(result, start: SiteMap) -> np.ndarray:
+    """`(N, 2, 2)`: the covariances a robot's run hands the site it started from at `start`:
+    with known association, those of the landmarks it placed with the map's inherited error
+    (the robot sends its first sightings, the mapper takes the site's out:
+    cloud_mapper.map_queries); with unknown association the mixture."""
+    lm, seen = result.landmarks, result.sighted
+    if seen is None:
+        return lm.covs
+    return site_covs(lm.ids, lm.covs, placed_error(seen.ids, seen.inherited[:, :2, :2], start.ids))
+
+
 def offline(association: str):
     """The sequence without the cloud: robot A from the empty site, its map merged (version
     1), robot B from version 1 and its map merged (version 2)."""
@@ -49,7 +61,10 @@ def offline(association: str):
         lm, sensor = result.landmarks, recording.robot.sensor
         origin = prior_origin(lm.ids, start) if association == "unknown" else None
         view = RunView(result.poses, sensor.max_range_m, sensor.fov_rad)
-        site, _ = merge(site, lm.ids, lm.means, lm.covs, start, merging, origin, view)
+        covs = handed(result, start)
+        if association == "known" and len(start) == 0:
+            assert np.trace(covs - lm.covs, axis1=1, axis2=2).min() > 1e-3  # not the mixture
+        site, _ = merge(site, lm.ids, lm.means, covs, start, merging, origin, view)
         runs.append(result)
         versions.append(site)
     return runs, versions
@@ -207,8 +222,9 @@ def test_a_service_killed_mid_run_reopens_the_maps_from_the_version_the_run_star
     c = json.loads((c_out / "metrics.json").read_text())
     assert (c["site_version_start"], c["site_version"]) == (1, 2)
     assert (b["site_version_start"], b["site_version"]) == (1, 3)
-    v2, _ = merge(versions[1], c_lm.ids, c_lm.means, c_lm.covs, versions[1], merging)
-    v3, _ = merge(v2, lm.ids, lm.means, lm.covs, versions[1], merging)
+    c_covs, covs = handed(c_run, versions[1]), handed(runs[1], versions[1])
+    v2, _ = merge(versions[1], c_lm.ids, c_lm.means, c_covs, versions[1], merging)
+    v3, _ = merge(v2, lm.ids, lm.means, covs, versions[1], merging)
     assert_same_site(site.versions[2], v2)
     assert_same_site(site.versions[3], v3)
 
@@ -249,7 +265,7 @@ def test_two_robots_at_once_both_from_the_empty_site(tmp_path):
         site, empty = SiteMap.empty(), SiteMap.empty()
         for result in order:
             lm = result.landmarks
-            site, _ = merge(site, lm.ids, lm.means, lm.covs, empty, MergeConfig())
+            site, _ = merge(site, lm.ids, lm.means, handed(result, empty), empty, MergeConfig())
         return site
 
     in_order = results if metrics[0]["site_version"] == 1 else results[::-1]
@@ -379,6 +395,7 @@ def test_a_ros2_robot_at_a_site_merges_when_the_adapter_stops(tmp_path):
     result = onboard(max_time_s, PARTICLES, seed, "known", filter_seed=FILTER_SEED)
     assert_same_run(out, result)
     lm, empty = result.landmarks, SiteMap.empty()
+    # The ROS 2 adapter sends no inherited covariances: the mapper merges the mixture.
     expected, _ = merge(empty, lm.ids, lm.means, lm.covs, empty, MergeConfig())
     assert_same_site(SiteStore(state).get("yard").current, expected)
 

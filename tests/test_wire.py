@@ -317,6 +317,8 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "site_version": 3,
             "last_seq": 41,
             "poses": rng.normal(size=(7, 3)),
+            "inherited_ids": np.array([2, 5, 9, 11]),
+            "inherited": _spd(rng, (4,), 2),
         }
     if kind == "site_merged":
         return {
@@ -497,7 +499,7 @@ def test_wire_layout(kind, nested):
     """The documented layout: v, type, and arrays as {dtype, shape, data} little-endian C order."""
     fields = valid_fields(kind, nested)
     raw = unpacked(kind, nested)
-    assert raw["v"] == WIRE_VERSION == 13
+    assert raw["v"] == WIRE_VERSION == 14
     assert raw["type"] == kind
     for name, spec in SCHEMAS[kind].fields.items():
         if isinstance(spec, Arr):
@@ -767,12 +769,12 @@ def test_not_a_map(raw):
 
 
 @pytest.mark.parametrize(
-    "version", [0, 1, 12, 14, -1, 2**64 - 1, True, 13.0, "13", None, b"\x0d", [13]]
+    "version", [0, 1, 13, 15, -1, 2**64 - 1, True, 14.0, "14", None, b"\x0e", [14]]
 )
 def test_wrong_version(version):
     raw = unpacked("frame")
     raw["v"] = version
-    rejects(raw, "frame", r"wire version .*speaks 13")
+    rejects(raw, "frame", r"wire version .*speaks 14")
 
 
 def test_missing_version():
@@ -819,6 +821,7 @@ def test_type_not_expected():
         (k, n, name)
         for k, n in CASES
         for name in [*SCHEMAS[k].fields, *([NESTED[k][0]] if k in NESTED else [])]
+        if name not in SCHEMAS[k].optional
     ],
 )
 def test_missing_field(kind, nested, name):
@@ -1814,3 +1817,16 @@ def test_the_packers_bound_follows_the_arrays_on_a_large_message():
     packed = len(msgpack.packb(raw, use_bin_type=True))
     assert packed <= wire._packed_bound(raw) <= packed + 4096
     assert wire.decode(wire.encode("map", fields), "map")["ids"].shape == (m,)
+
+
+def test_a_site_merge_without_inherited_covariances():
+    """The inherited covariances are optional (a ROS 2 robot, unknown association): without
+    them the message decodes without them; with one of the two arrays' lengths differing it
+    is refused."""
+    fields = valid_fields("site_merge", None)
+    bare = {k: v for k, v in fields.items() if not k.startswith("inherited")}
+    msg = decode(encode("site_merge", bare), "site_merge")
+    assert "inherited_ids" not in msg.fields and msg["last_seq"] == 41
+    uneven = dict(fields, inherited_ids=np.array([2, 5, 9]))
+    with pytest.raises(WireError, match="dimension K"):
+        decode(encode("site_merge", uneven), "site_merge")

@@ -41,8 +41,9 @@ from fastslam.net.keys import check_name
 # covariance's consider term (the sensor's map_* noise, FilterConfig.consider_map_error, the
 # pose's map_term, what the workers' rows hold of the landmarks seen, the rows' weights); 13:
 # site maps (the hello names a site, the welcome the version the session starts from;
-# site_merge, site_map; held_job says whether the session has a prior map instead of naming it)
-WIRE_VERSION = 13
+# site_merge, site_map; held_job says whether the session has a prior map instead of naming it);
+# 14: a site_merge may carry the inherited covariances of the run's first sightings
+WIRE_VERSION = 14
 MIB = 1 << 20
 
 
@@ -454,7 +455,11 @@ SCHEMAS: dict[str, Schema] = {
     # robot -> mapper (fastslam/<robot>/site), at the end of its run: merge the robot's map
     # after record `last_seq` into `site`, which the session started from at `site_version`;
     # `poses` is the run's trajectory (where it could see: landmarks of the site in view that
-    # it did not observe lose existence, with unknown association).
+    # it did not observe lose existence, with unknown association). Known association, with
+    # the consider term: `inherited_ids` (K,), every landmark the run observed, and `inherited`
+    # (K, 2, 2), the inherited position covariance of its first sighting in the run
+    # (fastslam.core.consider.sighted_by); the mapper hands the site the run's landmarks with
+    # the map's inherited error (consider.placed_error, site_covs). Without them: the mixture.
     "site_merge": Schema(
         {
             "robot": Str(name=True),
@@ -462,7 +467,10 @@ SCHEMAS: dict[str, Schema] = {
             "site_version": Num(int, lo=0),
             "last_seq": Num(int, lo=-1),
             "poses": Arr(F8, ("T", 3)),
-        }
+            "inherited_ids": Arr(I8, ("K",), lo=0),
+            "inherited": Arr(F8, ("K", 2, 2)),
+        },
+        optional=frozenset({"inherited_ids", "inherited"}),
     ),
     # mapper -> robot: the reply to site_merge: the site's version made by the merge and its
     # landmarks, and what the merge did (fastslam.core.site.MergeReport's counts).

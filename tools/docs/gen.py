@@ -403,7 +403,7 @@ def latency_columns() -> tuple[str, ...]:
 def render(tmpl: str) -> str:
     from fastslam.net import wire
 
-    assert wire.WIRE_VERSION == 13, "tools/docs/example.py checks the wire version: update it"
+    assert wire.WIRE_VERSION == 14, "tools/docs/example.py checks the wire version: update it"
 
     def sub(m: re.Match) -> str:
         tag, _, arg = m.group(1).partition(":")
