@@ -12,7 +12,7 @@ same seed, so its run is its run alone and is not repeated. Unknown association 
 settings of docs/accuracy.md ("MRCLAM Dataset 6, unknown association"): gates 9.21 / 50,
 existence miss 0.15. With known association each run hands the site its landmarks with the
 map's inherited error (`--landmark-cov lost`, the default: fastslam.core.consider.site_covs);
-`--landmark-cov mixture` the particles' mixture alone, as the cloud's mapper merges today.
+as the cloud's mapper does; `--landmark-cov mixture` the particles' mixture alone.
 Runs go to at most `--workers` processes (default 2), one per mode and seed. `--json FILE`
 keeps every number.
 """
