@@ -43,6 +43,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="keep the site maps here, one file per site, every version (default: in memory "
         "only, lost when the mapper stops)",
     )
+    parser.add_argument(
+        "--site-grants",
+        type=Path,
+        default=None,
+        metavar="ROUTER_CONFIG",
+        help="the secured router's config file (secured_tls.json5 or secured.json5): a "
+        "robot's session at a site it is not granted there is refused (default: every robot "
+        "may use every site)",
+    )
 
 
 def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -52,6 +61,14 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     keep_freed_memory()  # MB-sized buffers every frame (fastslam.apps.memory)
     if args.maps_dir is not None and not args.maps_dir.is_dir():
         parser.error(f"--maps-dir {args.maps_dir}: not a directory")
+    grants = None
+    if args.site_grants is not None:
+        from cloud_mapper.grants import SiteGrants
+
+        try:
+            grants = SiteGrants.from_file(args.site_grants)
+        except ValueError as exc:
+            parser.error(f"--site-grants: {exc}")
     viz = open_rerun(args, parser)
     with stop_on_signals(threading.Event()) as stop:
         stats = run(
@@ -62,6 +79,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             viz=viz,
             maps_dir=args.maps_dir,
             state_dir=args.state_dir,
+            grants=grants,
             service_id=args.id,
             direct=not args.via_router,
         )

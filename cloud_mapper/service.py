@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cloud_mapper.grants import SiteGrants
 from cloud_mapper.map_queries import (
     READY_TIMEOUT_S,
     delete_reply,
@@ -166,8 +167,10 @@ class Mapper:
         maps_dir: Path | None = None,
         members: Membership | None = None,
         state_dir: Path | None = None,
+        grants: SiteGrants | None = None,
     ) -> None:
         self.session = session
+        self.grants = grants  # cloud_mapper.grants; None: every robot may use every site
         self.members = members  # None: this mapper serves every robot
         self.priors = PriorMaps(maps_dir)
         self.sites = SiteStore(state_dir)  # cloud_mapper.sites; None: in memory only
@@ -197,6 +200,14 @@ class Mapper:
                 log.info("robot %s: now mapped by %s", robot, self.members.owner(robot))
         return True
 
+    def check_grant(self, robot: str, site: str) -> None:
+        """SiteError unless `robot` is granted `site` (cloud_mapper.grants): its hello and
+        merge come on its own keys, so the router cannot tell; this mapper acts for it."""
+        why = None if self.grants is None else self.grants.refusal(robot, site)
+        if why is not None:
+            self.counters.add("sites_not_granted")
+            raise SiteError(why)
+
     def _start(self, query, key: str) -> bytes | None:
         robot = keys.robot_of(key)
         if self._other(robot):
@@ -212,6 +223,7 @@ class Mapper:
             if msg["prior_map"]:
                 prior = self.priors.get(msg["prior_map"], msg["prior_map_sha256"])
             if site:
+                self.check_grant(robot, site)
                 start = self.sites.start(site, cfg.association, msg["site_version"])
                 prior = start.prior() if len(start) else None
         except (PriorMapRefused, SiteError) as exc:
@@ -419,17 +431,19 @@ def run(
     maps_dir: Path | None = None,
     direct: bool = True,
     state_dir: Path | None = None,
+    grants: SiteGrants | None = None,
 ) -> MapperStats:
     """Serve every robot's maps until `stop` is set. `apply_delay_s` delays each record's
     application, standing for a slower mapper (the staleness study); `maps_dir` holds the
     prior maps that robots may name; `state_dir` the site maps (cloud_mapper.sites; None:
-    they are kept in memory only)."""
+    they are kept in memory only); `grants` which robots may use which sites (None: all
+    of them)."""
     stop = stop or threading.Event()
     warm_up()  # compiled kernels ready before this service says it is
     session = open_service(connect, config_file, direct, stop)
     service_id = service_id or f"m{uuid.uuid4().hex[:8]}"
     members = Membership(session, "mapper", service_id)
-    mapper = Mapper(session, stop, apply_delay_s, viz, maps_dir, members, state_dir)
+    mapper = Mapper(session, stop, apply_delay_s, viz, maps_dir, members, state_dir, grants)
     threads = [
         threading.Thread(target=fn, name=f"mapper-{fn.__name__}", daemon=True)
         for fn in (mapper.receive, mapper.apply, mapper.serve, mapper.serve_maps)
