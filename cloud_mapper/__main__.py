@@ -41,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         help="keep the site maps here, one file per site, every version (default: in memory "
-        "only, lost when the mapper stops)",
+        "only, lost when the mapper stops); mappers sharing one serve its sites between them",
     )
     parser.add_argument(
         "--site-grants",

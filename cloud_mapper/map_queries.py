@@ -7,6 +7,7 @@ its last record, as a map query does."""
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from urllib.parse import parse_qs
 
 import numpy as np
@@ -14,15 +15,19 @@ import zenoh
 
 from cloud_mapper.sites import SiteError, SiteStore
 from fastslam.core.estimate import state_map
-from fastslam.core.site import MergeConfig, RunView, merge, prior_origin
+from fastslam.core.site import MergeConfig, RunView, SiteMap, merge, prior_origin
 from fastslam.net import keys, wire
-from fastslam.net.transport import payload_bytes
+from fastslam.net.membership import site_member
+from fastslam.net.transport import Refused, payload_bytes, request
 
 log = logging.getLogger("cloud_mapper")
 
 MAP_PAGE = 10_000  # landmarks per map reply unless the query asks for fewer
 READY_TIMEOUT_S = 10.0
 SITE_PAGE = 10_000  # landmarks per site_map reply unless the query asks for fewer
+# How long a mapper waits for the one serving a site (a merge at 10^5 landmarks and its
+# write take about 0.8 s, behind other merges into the site).
+SITE_TIMEOUT_S = 30.0
 
 
 def robot_map_reply(mapper, query, key: str) -> bytes | None:
@@ -120,40 +125,181 @@ def merge_reply(mapper, query, key: str) -> bytes | None:
     est = state_map(state, association)
     origin = prior_origin(est.ids, start) if association == "unknown" else None
     sensor = rm.model.sensor
-    view = RunView(msg["poses"], sensor.max_range_m, sensor.fov_rad)
-    store: SiteStore = mapper.sites
-    with store.lock:  # the current version read and the next one written as one
-        site = store.get(rm.site)
-        if site is None:
-            raise SiteError(f"site {rm.site!r}: no such site (deleted while the robot ran)")
-        new, report = merge(
-            site.current, est.ids, est.means, est.covs, start,
-            MergeConfig(association=association), origin, view,
-        )  # fmt: skip
-        store.commit(rm.site, new)
-    reply = wire.encode(
-        "site_merged",
-        {
-            "site": rm.site,
-            "from_version": start.version,
-            "version": new.version,
-            "landmarks": len(new),
-            "continued": len(report.continued),
-            "matched": len(report.matched),
-            "added": len(report.added),
-            "removed": len(report.removed),
-        },
-    )
+    run = SiteRun(
+        robot, rm.site, start.version, last, association, est.ids, est.means, est.covs, origin,
+        RunView(msg["poses"], sensor.max_range_m, sensor.fov_rad),
+    )  # fmt: skip
+    reply = merge_run(mapper, run) if not site_other(mapper, rm.site) else _merge_there(mapper, run)
     with mapper.cond:
         rm.merged = (last, reply)
+    return reply
+
+
+@dataclass(frozen=True)
+class SiteRun:
+    """A robot's run to merge into a site (`site_run` on the wire): its session's map at the
+    end, from version `from_version` (fastslam.core.site.merge's arguments)."""
+
+    robot: str
+    site: str
+    from_version: int
+    last_seq: int
+    association: str
+    ids: np.ndarray
+    means: np.ndarray
+    covs: np.ndarray
+    origin: np.ndarray | None
+    view: RunView
+
+
+def site_other(mapper, site: str) -> bool:
+    """Whether `site` is another mapper's to serve (store, merge, answer): the one whose id
+    hashes highest with it among the live mappers, as for robots (fastslam.net.membership)."""
+    return mapper.members is not None and not mapper.members.mine(site_member(site))
+
+
+def _ask(mapper, site: str, key: str, data: bytes, expected: str) -> wire.Message:
+    """The serving mapper's answer about `site`; SiteError saying why there is none."""
+    owner = mapper.members.owner(site_member(site))
+    try:
+        msg = request(mapper.session, key, data, expected, SITE_TIMEOUT_S)
+    except Refused as exc:
+        raise SiteError(f"site {site!r}: its mapper {owner} refused: {exc}") from None
+    if msg is None:
+        raise SiteError(f"site {site!r}: its mapper {owner} did not answer")
+    return msg
+
+
+def open_site(mapper, site: str, association: str, version: int) -> SiteMap:
+    """Version `version` of `site` for a session to start from (-1: the current one, the site
+    made empty if there is none), here or from the mapper that serves it."""
+    if not site_other(mapper, site):
+        with mapper.sites.writing(site):
+            return mapper.sites.start(site, association, version)
+    fields = {"site": site, "association": association, "site_version": version}
+    msg = _ask(
+        mapper, site, keys.mapper_site_open(site), wire.encode("site_open", fields), "site_map"
+    )
+    if msg["site"] != site or msg["start"] != 0 or msg["ids"].shape[0] != msg["total"]:
+        raise SiteError(f"site {site!r}: its mapper sent another site or a part of it")
+    return SiteMap(
+        ids=msg["ids"], means=msg["mean"], covs=msg["cov"], existence=msg["existence"],
+        seen=msg["seen"], version=msg["version"], next_id=msg["next_id"],
+    )  # fmt: skip
+
+
+def _merge_there(mapper, run: SiteRun) -> bytes:
+    origin = np.zeros(0, np.int64) if run.origin is None else run.origin
+    fields = {
+        "robot": run.robot, "site": run.site, "site_version": run.from_version,
+        "last_seq": run.last_seq, "association": run.association, "ids": run.ids,
+        "mean": run.means, "cov": run.covs, "origin": origin, "poses": run.view.poses,
+        "max_range_m": run.view.max_range_m, "fov_rad": run.view.fov_rad,
+    }  # fmt: skip
+    data = wire.encode("site_run", fields)
+    msg = _ask(mapper, run.site, keys.mapper_site_merge(run.site), data, "site_merged")
+    return wire.encode("site_merged", {k: msg[k] for k in wire.SCHEMAS["site_merged"].fields})
+
+
+def merge_run(mapper, run: SiteRun) -> bytes:
+    """Merge `run` into its site (this mapper serves it) and write the new version; the
+    `site_merged` reply. The same run again (a lost reply, asked again) gets the same reply
+    and is merged once."""
+    store: SiteStore = mapper.sites
+    memo = (run.site, run.robot, run.from_version, run.last_seq)
+    with store.writing(run.site):  # the current version read and the next one written as one
+        done = mapper.site_runs.get(memo)
+        if done is not None:
+            mapper.counters.add("site_merges_repeated")
+            return done
+        site = store.get(run.site)
+        if site is None:
+            raise SiteError(f"site {run.site!r}: no such site (deleted while the robot ran)")
+        if site.association != run.association:
+            raise SiteError(f"site {run.site!r} maps with {site.association} association")
+        start = store.version(run.site, run.from_version)
+        new, report = merge(
+            site.current, run.ids, run.means, run.covs, start,
+            MergeConfig(association=run.association), run.origin, run.view,
+        )  # fmt: skip
+        store.commit(run.site, new)
+        reply = wire.encode(
+            "site_merged",
+            {
+                "site": run.site,
+                "from_version": start.version,
+                "version": new.version,
+                "landmarks": len(new),
+                "continued": len(report.continued),
+                "matched": len(report.matched),
+                "added": len(report.added),
+                "removed": len(report.removed),
+            },
+        )
+        mapper.site_runs[memo] = reply
     mapper.counters.add("site_merges")
     log.info(
         "site %s: robot %s's map merged (from version %d): version %d, %d landmarks (%d "
         "continued, %d matched, %d added, %d removed)",
-        rm.site, robot, start.version, new.version, len(new), len(report.continued),
+        run.site, run.robot, start.version, new.version, len(new), len(report.continued),
         len(report.matched), len(report.added), len(report.removed),
     )  # fmt: skip
     return reply
+
+
+def site_open_reply(mapper, query, key: str) -> bytes | None:
+    """Another mapper's `site_open`: the version whole, as one `site_map`."""
+    site = keys.site_of(key)
+    if site_other(mapper, site):
+        return None
+    msg = wire.decode(payload_bytes(query), "site_open")
+    if msg["site"] != site:
+        raise wire.WireError(f"site_open.site {msg['site']!r} on the key of {site!r}")
+    store: SiteStore = mapper.sites
+    with store.writing(site):
+        the = store.start(site, msg["association"], msg["site_version"])
+        kept = sorted(store.get(site).versions)
+    return _site_map(site, the, kept, msg["association"], 0, len(the))
+
+
+def site_run_reply(mapper, query, key: str) -> bytes | None:
+    """Another mapper's `site_run`: merged here, this mapper serving the site."""
+    site = keys.site_of(key)
+    if site_other(mapper, site):
+        return None
+    msg = wire.decode(payload_bytes(query), "site_run")
+    if msg["site"] != site:
+        raise wire.WireError(f"site_run.site {msg['site']!r} on the key of {site!r}")
+    m, known = msg["ids"].shape[0], msg["association"] == "known"
+    if msg["origin"].shape[0] != (0 if known else m):
+        raise wire.WireError("site_run.origin: empty with known association, one per landmark else")
+    run = SiteRun(
+        msg["robot"], site, msg["site_version"], msg["last_seq"], msg["association"],
+        msg["ids"], msg["mean"], msg["cov"], None if known else msg["origin"],
+        RunView(msg["poses"], msg["max_range_m"], msg["fov_rad"]),
+    )  # fmt: skip
+    return merge_run(mapper, run)
+
+
+def _site_map(name: str, the: SiteMap, kept, association: str, start: int, count: int) -> bytes:
+    page = slice(start, start + count)
+    return wire.encode(
+        "site_map",
+        {
+            "site": name,
+            "version": the.version,
+            "versions": kept,
+            "association": association,
+            "next_id": the.next_id,
+            "total": len(the),
+            "start": start,
+            "ids": the.ids[page],
+            "mean": the.means[page],
+            "cov": the.covs[page],
+            "existence": the.existence[page],
+            "seen": the.seen[page],
+        },
+    )
 
 
 def _page(store: SiteStore, name: str, params: dict[str, str]) -> bytes:
@@ -171,24 +317,7 @@ def _page(store: SiteStore, name: str, params: dict[str, str]) -> bytes:
             raise wire.WireError(f"site {name!r}: no such site")
         kept = sorted(site.versions)
         the = site.current if version is None else store.version(name, version)
-    page = slice(start, start + count)
-    return wire.encode(
-        "site_map",
-        {
-            "site": name,
-            "version": the.version,
-            "versions": kept,
-            "association": site.association,
-            "next_id": the.next_id,
-            "total": len(the),
-            "start": start,
-            "ids": the.ids[page],
-            "mean": the.means[page],
-            "cov": the.covs[page],
-            "existence": the.existence[page],
-            "seen": the.seen[page],
-        },
-    )
+    return _site_map(name, the, kept, site.association, start, count)
 
 
 def map_reply(mapper, query, key: str) -> bytes | None:
@@ -197,14 +326,16 @@ def map_reply(mapper, query, key: str) -> bytes | None:
     own key (a corrupt site's a refusal saying why), and none if there is none."""
     params = {k: v[-1] for k, v in parse_qs(str(query.parameters)).items()}
     try:
-        return _page(mapper.sites, keys.site_of(key), params)
+        name = keys.site_of(key)
     except ValueError:
         if "*" not in key:
             raise
+    else:
+        return None if site_other(mapper, name) else _page(mapper.sites, name, params)
     asked = zenoh.KeyExpr(key)
     for name in mapper.sites.names():
         own = keys.site_map(name)
-        if not asked.intersects(zenoh.KeyExpr(own)):
+        if not asked.intersects(zenoh.KeyExpr(own)) or site_other(mapper, name):
             continue
         try:
             data = _page(mapper.sites, name, params)
@@ -217,7 +348,11 @@ def map_reply(mapper, query, key: str) -> bytes | None:
 def delete_reply(mapper, query, key: str) -> bytes:
     """Remove a site (named exactly: no wildcard)."""
     name = keys.site_of(key)
-    if not mapper.sites.delete(name):
+    if site_other(mapper, name):
+        return None
+    with mapper.sites.writing(name):
+        deleted = mapper.sites.delete(name)
+    if not deleted:
         raise wire.WireError(f"site {name!r}: no such site")
     mapper.counters.add("sites_deleted")
     return wire.ack(True, f"site {name!r} deleted")

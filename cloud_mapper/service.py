@@ -1,7 +1,7 @@
 """The mapper: owns each robot's per-particle maps, applies step records strictly in order,
 serves map slices to the tracker and the assembled map to anyone.
 
-Four threads share one lock: the *receiver* validates, orders and acknowledges records (so the
+Five threads share one lock: the *receiver* validates, orders and acknowledges records (so the
 tracker never waits for a landmark update), the *applier* applies them in sequence, the
 *server* answers the tracker's slice queries and the *map server* everyone's map queries, both
 from the newest applied map. (A map query may wait for a record the tracker has not sent yet;
@@ -29,7 +29,10 @@ from cloud_mapper.map_queries import (
     delete_reply,
     map_reply,
     merge_reply,
+    open_site,
     robot_map_reply,
+    site_open_reply,
+    site_run_reply,
 )
 from cloud_mapper.priors import PriorMapRefused, PriorMaps
 from cloud_mapper.rows import ApplierPriority, remember, rows_reply
@@ -183,6 +186,13 @@ class Mapper:
         self.writes = Inbox()
         self.reads = Inbox()  # slice queries
         self.map_reads = Inbox()  # map queries
+        # Other mappers' queries about the sites this one serves: on a thread of their own
+        # that asks nothing of anyone, so two mappers asking each other cannot wait on each
+        # other (cloud_mapper.map_queries.open_site, merge_run).
+        self.site_reads = Inbox()
+        # The runs merged here, by (site, robot, version started from, last record): their
+        # replies, so that a run asked again is merged once.
+        self.site_runs: dict[tuple[str, str, int, int], bytes] = {}
         self.priority = ApplierPriority()
 
     # receiver thread
@@ -224,7 +234,7 @@ class Mapper:
                 prior = self.priors.get(msg["prior_map"], msg["prior_map_sha256"])
             if site:
                 self.check_grant(robot, site)
-                start = self.sites.start(site, cfg.association, msg["site_version"])
+                start = open_site(self, site, cfg.association, msg["site_version"])
                 prior = start.prior() if len(start) else None
         except (PriorMapRefused, SiteError) as exc:
             log.warning("robot %s: %s", robot, exc)
@@ -360,6 +370,15 @@ class Mapper:
         }
         answer_queries(self.map_reads, self.stop, handlers, log, self.counters)
 
+    # site server thread
+
+    def serve_sites(self) -> None:
+        handlers = {
+            "site_open": lambda q, k: site_open_reply(self, q, k),
+            "site_run": lambda q, k: site_run_reply(self, q, k),
+        }
+        answer_queries(self.site_reads, self.stop, handlers, log, self.counters)
+
     def _ready(
         self, robot: str, min_seq: int, received: int = -1, wait_s: float = READY_TIMEOUT_S
     ) -> RobotMap:
@@ -446,7 +465,13 @@ def run(
     mapper = Mapper(session, stop, apply_delay_s, viz, maps_dir, members, state_dir, grants)
     threads = [
         threading.Thread(target=fn, name=f"mapper-{fn.__name__}", daemon=True)
-        for fn in (mapper.receive, mapper.apply, mapper.serve, mapper.serve_maps)
+        for fn in (
+            mapper.receive,
+            mapper.apply,
+            mapper.serve,
+            mapper.serve_maps,
+            mapper.serve_sites,
+        )
     ]
     held: list = []
     try:
@@ -463,6 +488,12 @@ def run(
             session.declare_queryable(keys.ALL_SITE_MAPS, mapper.map_reads.callback("site_map")),
             session.declare_queryable(
                 keys.ALL_SITE_DELETES, mapper.map_reads.callback("site_delete")
+            ),
+            session.declare_queryable(
+                keys.ALL_MAPPER_SITE_OPENS, mapper.site_reads.callback("site_open")
+            ),
+            session.declare_queryable(
+                keys.ALL_MAPPER_SITE_MERGES, mapper.site_reads.callback("site_run")
             ),
             session.liveliness().declare_token(keys.service_token("mapper", service_id)),
         ]

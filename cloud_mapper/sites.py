@@ -13,10 +13,13 @@ it. Without a state directory the sites live in the mapper's memory only.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import logging
 import os
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -196,6 +199,10 @@ class SiteStore:
             self.directory.mkdir(parents=True, exist_ok=True)
         self.lock = threading.RLock()
         self._sites: dict[str, Site] = {}
+        # What each site's file was when it was read or written (inode, mtime, size): a
+        # directory shared by several mappers may have been written by another since, when
+        # the site was another mapper's (docs/ARCHITECTURE.md, "Site maps").
+        self._stamps: dict[str, tuple[int, int, int]] = {}
 
     def _path(self, name: str) -> Path:
         assert self.directory is not None
@@ -204,9 +211,10 @@ class SiteStore:
     def names(self) -> list[str]:
         """Every site, sorted (the files of the directory, corrupt ones too)."""
         with self.lock:
-            names = set(self._sites)
-            if self.directory is not None:
-                names |= {p.name[: -len(SUFFIX)] for p in self.directory.glob(f"*{SUFFIX}")}
+            if self.directory is None:
+                names = set(self._sites)
+            else:
+                names = {p.name[: -len(SUFFIX)] for p in self.directory.glob(f"*{SUFFIX}")}
             return sorted(n for n in names if _valid(n))
 
     def get(self, name: str) -> Site | None:
@@ -215,12 +223,19 @@ class SiteStore:
         check_name(name, "site name")
         with self.lock:
             site = self._sites.get(name)
-            if site is not None or self.directory is None:
+            if self.directory is None:
                 return site
             path = self._path(name)
             try:
+                # The stamp before the bytes: a file replaced between the two is read again
+                # at the next use, never taken for the one read.
+                stamp = _stamp(path)
+                if site is not None and self._stamps.get(name) == stamp:
+                    return site
                 data = path.read_bytes()
-            except FileNotFoundError:
+            except FileNotFoundError:  # deleted, here or by another mapper sharing the directory
+                self._sites.pop(name, None)
+                self._stamps.pop(name, None)
                 return None
             except OSError as exc:
                 raise SiteError(f"site {name!r}: {path} cannot be read: {exc}") from None
@@ -228,7 +243,7 @@ class SiteStore:
                 site = decode_site(data, name)
             except SiteError as exc:
                 raise SiteError(f"site {name!r}: {path} is corrupt: {exc}") from None
-            self._sites[name] = site
+            self._sites[name], self._stamps[name] = site, stamp
             log.info(
                 "site %s: read %s, versions %s, %d landmarks",
                 name, path, sorted(site.versions), len(site.current),
@@ -295,6 +310,7 @@ class SiteStore:
         check_name(name, "site name")
         with self.lock:
             had = self._sites.pop(name, None) is not None
+            self._stamps.pop(name, None)
             if self.directory is not None:
                 path = self._path(name)
                 if path.exists():
@@ -306,8 +322,32 @@ class SiteStore:
 
     def _save(self, site: Site) -> None:
         if self.directory is not None:
-            _write_atomically(self._path(site.name), encode_site(site))
+            path = self._path(site.name)
+            _write_atomically(path, encode_site(site))
+            self._stamps[site.name] = _stamp(path)
         self._sites[site.name] = site
+
+    @contextmanager
+    def writing(self, name: str) -> Iterator[None]:
+        """This process's lock, and with a directory an exclusive lock on the site's lock
+        file there, which mappers sharing the directory take too: a merge reads the current
+        version and writes the next one under it, even while two mappers both take the site
+        for theirs (the moment their views of the live mappers differ)."""
+        with self.lock:
+            if self.directory is None:
+                yield
+                return
+            fd = os.open(self.directory / f".{name}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX)
+                yield
+            finally:
+                os.close(fd)  # releases the lock
+
+
+def _stamp(path: Path) -> tuple[int, int, int]:
+    st = path.stat()
+    return st.st_ino, st.st_mtime_ns, st.st_size
 
 
 def _valid(name: str) -> bool:

@@ -137,6 +137,9 @@ def test_only_the_granted_robot_uses_the_site_behind_the_tls_router(tmp_path):
         get_until_answered(r1, keys.site_map("yard"))
         assert [m["version"] for m in site_header(r1)] == [1]
         assert_refused(r1, keys.site_delete("yard"), allowed="fastslam/robot1/echo")
+        # Nor reach the mappers' own keys of the site (a merge of any map it likes).
+        for key in (keys.mapper_site_merge("yard"), keys.mapper_site_open("yard")):
+            assert_refused(r1, key, allowed="fastslam/robot1/echo")
         # robot2 gets nothing of the site: neither by name nor in a listing.
         for key in (keys.site_map("yard"), f"{keys.site_map('yard')}?count=0", keys.ALL_SITE_MAPS):
             assert_refused(r2, key, allowed="fastslam/robot2/echo")

@@ -123,3 +123,19 @@ def test_in_memory_without_a_directory():
     merged_twice(store)
     assert store.names() == ["yard"] and store.get("yard").current.version == 2
     assert store.delete("yard") and store.names() == []
+
+
+def test_a_store_sharing_the_directory_reads_what_another_wrote_since(tmp_path):
+    """Two mappers on one --state-dir, the site moving from one to the other and back: each
+    reads the versions the other wrote meanwhile, and sees a site the other deleted gone."""
+    a, b = SiteStore(tmp_path), SiteStore(tmp_path)
+    site = a.open("yard", "known")
+    assert b.get("yard").current.version == 0  # b has it cached now
+    v1, _ = merge(site.current, *run_map([1, 2, 3]), site.current, MergeConfig())
+    with a.writing("yard"):
+        a.commit("yard", v1)
+    assert sorted(b.get("yard").versions) == [0, 1]
+    assert_same_map(b.version("yard", 1), v1)
+    with b.writing("yard"):
+        b.delete("yard")
+    assert a.get("yard") is None and a.names() == []

@@ -338,6 +338,23 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "existence": rng.uniform(0.0, 3.0, M),
             "seen": np.arange(M),
         }
+    if kind == "site_open":
+        return {"site": "yard", "association": "known", "site_version": -1}
+    if kind == "site_run":
+        return {
+            "robot": "robot1",
+            "site": "yard",
+            "site_version": 2,
+            "last_seq": 40,
+            "association": "unknown",
+            "ids": np.arange(M),
+            "mean": rng.normal(0.0, 10.0, (M, 2)),
+            "cov": _spd(rng, (M,), 2),
+            "origin": np.full(M, -1),
+            "poses": rng.normal(0.0, 1.0, (7, 3)),
+            "max_range_m": 20.0,
+            "fov_rad": 3.0,
+        }
     if kind == "ack":
         return {"ok": False, "detail": "refused: frame 3 repeated"}
     raise AssertionError(f"no valid fields for {kind!r}: add them")
@@ -497,7 +514,7 @@ def test_wire_layout(kind, nested):
     """The documented layout: v, type, and arrays as {dtype, shape, data} little-endian C order."""
     fields = valid_fields(kind, nested)
     raw = unpacked(kind, nested)
-    assert raw["v"] == WIRE_VERSION == 13
+    assert raw["v"] == WIRE_VERSION == 14
     assert raw["type"] == kind
     for name, spec in SCHEMAS[kind].fields.items():
         if isinstance(spec, Arr):
@@ -767,12 +784,12 @@ def test_not_a_map(raw):
 
 
 @pytest.mark.parametrize(
-    "version", [0, 1, 12, 14, -1, 2**64 - 1, True, 13.0, "13", None, b"\x0d", [13]]
+    "version", [0, 1, 13, 15, -1, 2**64 - 1, True, 14.0, "14", None, b"\x0e", [14]]
 )
 def test_wrong_version(version):
     raw = unpacked("frame")
     raw["v"] = version
-    rejects(raw, "frame", r"wire version .*speaks 13")
+    rejects(raw, "frame", r"wire version .*speaks 14")
 
 
 def test_missing_version():

@@ -92,6 +92,17 @@ def site_delete(site: str) -> str:
     return f"{ROOT}/sites/{check_name(site, 'site name')}/delete"
 
 
+def mapper_site_open(site: str) -> str:
+    """Queryable (the mapper serving the site): another mapper asks for the version a session
+    starts from."""
+    return f"{ROOT}/sites/{check_name(site, 'site name')}/mapper/open"
+
+
+def mapper_site_merge(site: str) -> str:
+    """Queryable (the mapper serving the site): another mapper has it merge a robot's run."""
+    return f"{ROOT}/sites/{check_name(site, 'site name')}/mapper/merge"
+
+
 def worker_token(worker: str) -> str:
     """Liveliness token of a particle worker."""
     return f"{ROOT}/workers/{check_name(worker, 'worker id')}"
@@ -120,6 +131,8 @@ ALL_WORKERS = f"{ROOT}/workers/*"
 ALL_SITE_MERGES = f"{ROOT}/*/site"
 ALL_SITE_MAPS = f"{ROOT}/sites/*/map"
 ALL_SITE_DELETES = f"{ROOT}/sites/*/delete"
+ALL_MAPPER_SITE_OPENS = f"{ROOT}/sites/*/mapper/open"
+ALL_MAPPER_SITE_MERGES = f"{ROOT}/sites/*/mapper/merge"
 
 
 def robot_of(key: str) -> str:

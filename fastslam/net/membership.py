@@ -36,6 +36,12 @@ def owner(instances, robot: str) -> str | None:
     return max(instances, key=lambda i: (weight(i, robot), i), default=None)
 
 
+def site_member(site: str) -> str:
+    """What the mappers hash in place of a robot id to agree on the one that serves `site`
+    (stores, merges and answers it): never a robot id, which has no '/'."""
+    return f"sites/{keys.check_name(site, 'site name')}"
+
+
 class Membership:
     """The live instances of one kind of service, this one included, kept current by a
     liveliness subscriber (history: those already up)."""

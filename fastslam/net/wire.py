@@ -41,8 +41,9 @@ from fastslam.net.keys import check_name
 # covariance's consider term (the sensor's map_* noise, FilterConfig.consider_map_error, the
 # pose's map_term, what the workers' rows hold of the landmarks seen, the rows' weights); 13:
 # site maps (the hello names a site, the welcome the version the session starts from;
-# site_merge, site_map; held_job says whether the session has a prior map instead of naming it)
-WIRE_VERSION = 13
+# site_merge, site_map; held_job says whether the session has a prior map instead of naming it);
+# 14: a site served by one mapper among several (site_open, site_run between mappers)
+WIRE_VERSION = 14
 MIB = 1 << 20
 
 
@@ -497,6 +498,38 @@ SCHEMAS: dict[str, Schema] = {
             "cov": Arr(F8, ("M", 2, 2)),
             "existence": Arr(F8, ("M",)),
             "seen": Arr(I8, ("M",), lo=0),
+        }
+    ),
+    # mapper -> the mapper that serves the site (fastslam/sites/<site>/mapper/open): the
+    # version a session starts from (-1: the current one, the site made empty if there is
+    # none); the reply is that version whole, as one `site_map`.
+    "site_open": Schema(
+        {
+            "site": _SITE_NAME,
+            "association": Str(choices=("known", "unknown")),
+            "site_version": Num(int, lo=-1),
+        },
+        max_bytes=1024,
+    ),
+    # mapper -> the mapper that serves the site (fastslam/sites/<site>/mapper/merge): merge a
+    # robot's map at the end of its run (`robot`'s session, started from `site_version`) into
+    # the site (fastslam.core.site.merge): its landmarks; with unknown association `origin`,
+    # the site landmark each continues (-1: none; empty with known association); the run's
+    # trajectory and the sensor's range and field of view (RunView). The reply: site_merged.
+    "site_run": Schema(
+        {
+            "robot": Str(name=True),
+            "site": _SITE_NAME,
+            "site_version": Num(int, lo=0),
+            "last_seq": Num(int, lo=-1),
+            "association": Str(choices=("known", "unknown")),
+            "ids": Arr(I8, ("M",)),
+            "mean": Arr(F8, ("M", 2)),
+            "cov": Arr(F8, ("M", 2, 2)),
+            "origin": Arr(I8, ("K",), lo=-1),
+            "poses": Arr(F8, ("T", 3)),
+            "max_range_m": Num(float, lo=0.0),
+            "fov_rad": Num(float, lo=0.0),
         }
     ),
     # any reply: acknowledged (`ok`) or refused with a reason.

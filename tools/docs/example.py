@@ -9,7 +9,7 @@ ROUTER, ROBOT = "tcp/127.0.0.1:7447", "robot1"
 
 def decode(payload, expected):
     msg = msgpack.unpackb(payload.to_bytes(), raw=False)
-    if msg.get("v") != 13:
+    if msg.get("v") != 14:
         raise ValueError(f"wire version {msg.get('v')}")
     if msg["type"] == "ack":  # a refusal: {"ok": False, "detail": "..."}
         raise RuntimeError(msg["detail"])

@@ -350,6 +350,8 @@ def key_expressions() -> dict[str, str]:
         "site_merge": keys.site_merge(R),
         "site_map": keys.site_map("SITEX"),
         "site_delete": keys.site_delete("SITEX"),
+        "mapper_site_open": keys.mapper_site_open("SITEX"),
+        "mapper_site_merge": keys.mapper_site_merge("SITEX"),
         "worker_token": keys.worker_token(W),
         "worker_job": keys.worker_job(W),
         "service_token": keys.service_token("KINDX", "IDX"),
@@ -403,7 +405,7 @@ def latency_columns() -> tuple[str, ...]:
 def render(tmpl: str) -> str:
     from fastslam.net import wire
 
-    assert wire.WIRE_VERSION == 13, "tools/docs/example.py checks the wire version: update it"
+    assert wire.WIRE_VERSION == 14, "tools/docs/example.py checks the wire version: update it"
 
     def sub(m: re.Match) -> str:
         tag, _, arg = m.group(1).partition(":")
