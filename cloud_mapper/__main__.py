@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import threading
 from pathlib import Path
 
@@ -44,6 +45,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "only, lost when the mapper stops); mappers sharing one serve its sites between them",
     )
     parser.add_argument(
+        "--site-merge-s",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="merge each site session's map into its site every S seconds while it runs, "
+        "adding only what it learnt since (known association; default 0: at the end only)",
+    )
+    parser.add_argument(
         "--site-grants",
         type=Path,
         default=None,
@@ -69,6 +78,8 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             grants = SiteGrants.from_file(args.site_grants)
         except ValueError as exc:
             parser.error(f"--site-grants: {exc}")
+    if not (args.site_merge_s >= 0 and math.isfinite(args.site_merge_s)):
+        parser.error(f"--site-merge-s {args.site_merge_s}: must be finite and >= 0")
     viz = open_rerun(args, parser)
     with stop_on_signals(threading.Event()) as stop:
         stats = run(
@@ -80,6 +91,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             maps_dir=args.maps_dir,
             state_dir=args.state_dir,
             grants=grants,
+            site_merge_s=args.site_merge_s,
             service_id=args.id,
             direct=not args.via_router,
         )

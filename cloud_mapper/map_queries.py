@@ -13,9 +13,19 @@ from urllib.parse import parse_qs
 import numpy as np
 import zenoh
 
-from cloud_mapper.sites import SiteError, SiteStore
+from cloud_mapper.sites import RunMark, SiteError, SiteStore
 from fastslam.core.estimate import state_map
-from fastslam.core.site import MergeConfig, RunView, SiteMap, merge, prior_origin
+from fastslam.core.site import (
+    MergeConfig,
+    RunView,
+    SiteMap,
+    evidence,
+    information,
+    merge,
+    moments,
+    prior_origin,
+    soften,
+)
 from fastslam.net import keys, wire
 from fastslam.net.membership import site_member
 from fastslam.net.transport import Refused, payload_bytes, request
@@ -99,6 +109,11 @@ def merge_reply(mapper, query, key: str) -> bytes | None:
         raise wire.WireError(f"site_merge.robot {msg['robot']!r} on the key of {robot!r}")
     last = msg["last_seq"]
     rm = mapper._ready(robot, last, last)
+    with rm.merging:  # not while a merge of the run while it goes on is under way
+        return _merge_at_end(mapper, rm, robot, msg, last)
+
+
+def _merge_at_end(mapper, rm, robot: str, msg, last: int) -> bytes:
     with mapper.cond:
         merged = rm.merged
         # The maps after `last`: the newest, or kept among the newest few (a ROS 2 robot
@@ -135,6 +150,28 @@ def merge_reply(mapper, query, key: str) -> bytes | None:
     return reply
 
 
+def merge_early(mapper, rm) -> None:
+    """Merge `rm`'s map as it is now into its site, the run going on (the mapper's
+    `--site-merge-s`; known association). Its end merges only what it learns after."""
+    with rm.merging:
+        with mapper.cond:
+            if rm.merged is not None or mapper.robots.get(rm.robot) is not rm:
+                return
+            state, seq = rm.state, rm.seq
+        est = state_map(state, "known")
+        sensor = rm.model.sensor
+        run = SiteRun(
+            rm.robot, rm.site, rm.site_start.version, seq, "known", est.ids, est.means,
+            est.covs, None, RunView(np.zeros((0, 3)), sensor.max_range_m, sensor.fov_rad),
+            final=False,
+        )  # fmt: skip
+        if site_other(mapper, rm.site):
+            _merge_there(mapper, run)
+        else:
+            merge_run(mapper, run)
+        rm.early_seq = seq
+
+
 @dataclass(frozen=True)
 class SiteRun:
     """A robot's run to merge into a site (`site_run` on the wire): its session's map at the
@@ -150,6 +187,7 @@ class SiteRun:
     covs: np.ndarray
     origin: np.ndarray | None
     view: RunView
+    final: bool = True  # at the run's end; else a merge while it goes on (--site-merge-s)
 
 
 def site_other(mapper, site: str) -> bool:
@@ -170,13 +208,20 @@ def _ask(mapper, site: str, key: str, data: bytes, expected: str) -> wire.Messag
     return msg
 
 
-def open_site(mapper, site: str, association: str, version: int) -> SiteMap:
-    """Version `version` of `site` for a session to start from (-1: the current one, the site
-    made empty if there is none), here or from the mapper that serves it."""
+def _open_here(store: SiteStore, robot: str, site: str, association: str, version: int):
+    with store.writing(site):
+        start = store.start(site, association, version)
+        if version < 0:  # a new session: the robot's earlier run at the site is over
+            store.end_run(site, robot)
+        return start
+
+
+def open_site(mapper, robot: str, site: str, association: str, version: int) -> SiteMap:
+    """Version `version` of `site` for `robot`'s session to start from (-1: the current one,
+    the site made empty if there is none), here or from the mapper that serves it."""
     if not site_other(mapper, site):
-        with mapper.sites.writing(site):
-            return mapper.sites.start(site, association, version)
-    fields = {"site": site, "association": association, "site_version": version}
+        return _open_here(mapper.sites, robot, site, association, version)
+    fields = {"robot": robot, "site": site, "association": association, "site_version": version}
     msg = _ask(
         mapper, site, keys.mapper_site_open(site), wire.encode("site_open", fields), "site_map"
     )
@@ -191,7 +236,7 @@ def open_site(mapper, site: str, association: str, version: int) -> SiteMap:
 def _merge_there(mapper, run: SiteRun) -> bytes:
     origin = np.zeros(0, np.int64) if run.origin is None else run.origin
     fields = {
-        "robot": run.robot, "site": run.site, "site_version": run.from_version,
+        "final": run.final, "robot": run.robot, "site": run.site, "site_version": run.from_version,
         "last_seq": run.last_seq, "association": run.association, "ids": run.ids,
         "mean": run.means, "cov": run.covs, "origin": origin, "poses": run.view.poses,
         "max_range_m": run.view.max_range_m, "fov_rad": run.view.fov_rad,
@@ -204,9 +249,11 @@ def _merge_there(mapper, run: SiteRun) -> bytes:
 def merge_run(mapper, run: SiteRun) -> bytes:
     """Merge `run` into its site (this mapper serves it) and write the new version; the
     `site_merged` reply. The same run again (a lost reply, asked again) gets the same reply
-    and is merged once."""
+    and is merged once. A run merged before while it went on (`--site-merge-s`) adds only
+    what it has learnt since: its map at that merge stands for the version it started from
+    (docs/ALGORITHM.md, "Merging a run while it goes on")."""
     store: SiteStore = mapper.sites
-    memo = (run.site, run.robot, run.from_version, run.last_seq)
+    memo = (run.site, run.robot, run.from_version, run.last_seq, run.final)
     with store.writing(run.site):  # the current version read and the next one written as one
         done = mapper.site_runs.get(memo)
         if done is not None:
@@ -217,12 +264,21 @@ def merge_run(mapper, run: SiteRun) -> bytes:
             raise SiteError(f"site {run.site!r}: no such site (deleted while the robot ran)")
         if site.association != run.association:
             raise SiteError(f"site {run.site!r} maps with {site.association} association")
+        if not run.final and run.association != "known":
+            raise SiteError("merges while a run goes on need known association")
+        mark = site.runs.get(run.robot)
+        if mark is not None and mark.from_version != run.from_version:
+            mark = None  # another session's, which ended without its final merge
+        if mark is not None and not run.final and run.last_seq <= mark.last_seq:
+            raise SiteError(f"robot {run.robot!r}: merged already after record {mark.last_seq}")
         start = store.version(run.site, run.from_version)
+        cfg = MergeConfig(association=run.association)
+        current = site.current if mark is None else _taken_out(site.current, mark, cfg)
         new, report = merge(
-            site.current, run.ids, run.means, run.covs, start,
-            MergeConfig(association=run.association), run.origin, run.view,
+            current, run.ids, run.means, run.covs, start, cfg, run.origin, run.view,
         )  # fmt: skip
-        store.commit(run.site, new)
+        follow = None if run.final else _put_in(run, start, current, report, cfg)
+        store.commit(run.site, new, run.robot, follow)
         reply = wire.encode(
             "site_merged",
             {
@@ -237,14 +293,74 @@ def merge_run(mapper, run: SiteRun) -> bytes:
             },
         )
         mapper.site_runs[memo] = reply
-    mapper.counters.add("site_merges")
+    mapper.counters.add("site_merges" if run.final else "site_merges_early")
     log.info(
-        "site %s: robot %s's map merged (from version %d): version %d, %d landmarks (%d "
+        "site %s: robot %s's map %s (from version %d%s): version %d, %d landmarks (%d "
         "continued, %d matched, %d added, %d removed)",
-        run.site, run.robot, start.version, new.version, len(new), len(report.continued),
-        len(report.matched), len(report.added), len(report.removed),
+        run.site, run.robot, "merged" if run.final else f"after record {run.last_seq} merged",
+        start.version, "" if mark is None else f", after record {mark.last_seq}",
+        new.version, len(new), len(report.continued), len(report.matched),
+        len(report.added), len(report.removed),
     )  # fmt: skip
     return reply
+
+
+def _taken_out(site: SiteMap, mark: RunMark, cfg: MergeConfig) -> SiteMap:
+    """`site` without what the run's previous merge put in (`mark`): its evidence taken out
+    of the landmarks it continued, the landmarks it added removed (unless another run has
+    fused into one since: then it stays, as the other run's too), and its counts of the
+    landmarks it observed taken back. The same version number: the merge that follows makes
+    the next one."""
+    j, h = information(site.means, site.covs)
+    rows = np.searchsorted(site.ids, mark.evidence_ids)
+    ok = rows < len(site)
+    ok[ok] = site.ids[rows[ok]] == mark.evidence_ids[ok]  # a landmark removed since: gone
+    j[rows[ok]] -= mark.evidence_j[ok]
+    h[rows[ok]] -= mark.evidence_h[ok]
+    means, covs = moments(j, h) if len(site) else (site.means, site.covs)
+    counted = np.isin(site.ids, mark.counted).astype(np.int64)
+    existence = site.existence - cfg.existence_hit * counted
+    seen = site.seen - counted
+    # An added landmark as it was added: nothing else has touched it, so it goes.
+    at = np.searchsorted(mark.added.ids, site.ids).clip(0, max(len(mark.added) - 1, 0))
+    drop = np.zeros(len(site), dtype=bool)
+    if len(mark.added):
+        drop = (
+            (mark.added.ids[at] == site.ids)
+            & np.all(mark.added.means[at] == site.means, axis=1)
+            & np.all(mark.added.covs[at] == site.covs, axis=(1, 2))
+        )
+    keep = ~drop
+    # Means and covariances of the untouched landmarks exactly as they were (no round trip).
+    touched = np.zeros(len(site), dtype=bool)
+    touched[rows[ok]] = True
+    means = np.where(touched[:, None], means, site.means)
+    covs = np.where(touched[:, None, None], covs, site.covs)
+    return SiteMap(
+        site.ids[keep], means[keep], covs[keep], existence[keep], seen[keep],
+        site.version, site.next_id,
+    )  # fmt: skip
+
+
+def _put_in(run: SiteRun, start: SiteMap, before: SiteMap, report, cfg: MergeConfig) -> RunMark:
+    """What `merge` put into the site for `run` (known association): the evidence of the
+    landmarks it continued from `start` that `before` had (computed as merge computes it),
+    the landmarks it added, and those it counted as observed."""
+    cont = np.flatnonzero(np.isin(run.ids, start.ids) & np.isin(run.ids, before.ids))
+    pk = np.searchsorted(start.ids, run.ids[cont])
+    j_e, h_e, _ = evidence(run.means[cont], run.covs[cont], start.means[pk], start.covs[pk])
+    j_e, h_e = soften(j_e, h_e, cfg.run_error_m**2)
+    own = np.flatnonzero(np.isin(run.ids, report.added))
+    m = own.size
+    added = SiteMap(
+        run.ids[own], run.means[own], run.covs[own] + cfg.run_error_m**2 * np.eye(2),
+        np.zeros(m), np.zeros(m, np.int64),
+        next_id=int(run.ids[own].max()) + 1 if m else 0,
+    )  # fmt: skip
+    counted = np.unique(np.concatenate([report.continued, report.matched, report.added]))
+    return RunMark(
+        run.from_version, run.last_seq, run.ids[cont], j_e, h_e, added, counted.astype(np.int64)
+    )
 
 
 def site_open_reply(mapper, query, key: str) -> bytes | None:
@@ -256,8 +372,8 @@ def site_open_reply(mapper, query, key: str) -> bytes | None:
     if msg["site"] != site:
         raise wire.WireError(f"site_open.site {msg['site']!r} on the key of {site!r}")
     store: SiteStore = mapper.sites
-    with store.writing(site):
-        the = store.start(site, msg["association"], msg["site_version"])
+    with store.lock:
+        the = _open_here(store, msg["robot"], site, msg["association"], msg["site_version"])
         kept = sorted(store.get(site).versions)
     return _site_map(site, the, kept, msg["association"], 0, len(the))
 
@@ -276,7 +392,7 @@ def site_run_reply(mapper, query, key: str) -> bytes | None:
     run = SiteRun(
         msg["robot"], site, msg["site_version"], msg["last_seq"], msg["association"],
         msg["ids"], msg["mean"], msg["cov"], None if known else msg["origin"],
-        RunView(msg["poses"], msg["max_range_m"], msg["fov_rad"]),
+        RunView(msg["poses"], msg["max_range_m"], msg["fov_rad"]), msg["final"],
     )  # fmt: skip
     return merge_run(mapper, run)
 

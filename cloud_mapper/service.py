@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 import uuid
 from collections import deque
 from dataclasses import dataclass, field
@@ -28,6 +29,7 @@ from cloud_mapper.map_queries import (
     READY_TIMEOUT_S,
     delete_reply,
     map_reply,
+    merge_early,
     merge_reply,
     open_site,
     robot_map_reply,
@@ -95,6 +97,11 @@ class RobotMap:
     site: str = ""
     site_start: SiteMap | None = None
     merged: tuple[int, bytes] | None = None
+    # Merges while the run goes on (--site-merge-s): the record the last one was after, when
+    # it was tried; held by each merge of the run, early or at its end, so they never cross.
+    early_seq: int = -1
+    early_t: float = field(default_factory=time.monotonic)
+    merging: threading.Lock = field(default_factory=threading.Lock)
 
     @property
     def last_seq(self) -> int:
@@ -171,8 +178,10 @@ class Mapper:
         members: Membership | None = None,
         state_dir: Path | None = None,
         grants: SiteGrants | None = None,
+        site_merge_s: float = 0.0,
     ) -> None:
         self.session = session
+        self.site_merge_s = site_merge_s  # 0: a run is merged into its site at its end only
         self.grants = grants  # cloud_mapper.grants; None: every robot may use every site
         self.members = members  # None: this mapper serves every robot
         self.priors = PriorMaps(maps_dir)
@@ -234,7 +243,7 @@ class Mapper:
                 prior = self.priors.get(msg["prior_map"], msg["prior_map_sha256"])
             if site:
                 self.check_grant(robot, site)
-                start = open_site(self, site, cfg.association, msg["site_version"])
+                start = open_site(self, robot, site, cfg.association, msg["site_version"])
                 prior = start.prior() if len(start) else None
         except (PriorMapRefused, SiteError) as exc:
             log.warning("robot %s: %s", robot, exc)
@@ -370,6 +379,33 @@ class Mapper:
         }
         answer_queries(self.map_reads, self.stop, handlers, log, self.counters)
 
+    # early merger thread
+
+    def merge_early(self) -> None:
+        """Every `site_merge_s`, merge each known-association site session's map into its
+        site while the run goes on (cloud_mapper.map_queries.merge_early); not on the map
+        server's thread, whose merges at the end would wait behind these."""
+        if not self.site_merge_s:
+            return
+        while not self.stop.wait(min(1.0, self.site_merge_s)):
+            now = time.monotonic()
+            with self.cond:
+                due = [
+                    rm
+                    for rm in self.robots.values()
+                    if rm.site
+                    and rm.merged is None
+                    and rm.cfg.association == "known"
+                    and rm.seq > rm.early_seq
+                    and now - rm.early_t >= self.site_merge_s
+                ]
+            for rm in due:
+                rm.early_t = now
+                try:
+                    merge_early(self, rm)
+                except ValueError as exc:  # SiteError, WireError: said, and tried again later
+                    log.warning("robot %s: no merge while it runs: %s", rm.robot, exc)
+
     # site server thread
 
     def serve_sites(self) -> None:
@@ -451,18 +487,22 @@ def run(
     direct: bool = True,
     state_dir: Path | None = None,
     grants: SiteGrants | None = None,
+    site_merge_s: float = 0.0,
 ) -> MapperStats:
     """Serve every robot's maps until `stop` is set. `apply_delay_s` delays each record's
     application, standing for a slower mapper (the staleness study); `maps_dir` holds the
     prior maps that robots may name; `state_dir` the site maps (cloud_mapper.sites; None:
     they are kept in memory only); `grants` which robots may use which sites (None: all
-    of them)."""
+    of them); `site_merge_s` how often a site session's map is merged while it runs (0: at
+    its end only)."""
     stop = stop or threading.Event()
     warm_up()  # compiled kernels ready before this service says it is
     session = open_service(connect, config_file, direct, stop)
     service_id = service_id or f"m{uuid.uuid4().hex[:8]}"
     members = Membership(session, "mapper", service_id)
-    mapper = Mapper(session, stop, apply_delay_s, viz, maps_dir, members, state_dir, grants)
+    mapper = Mapper(
+        session, stop, apply_delay_s, viz, maps_dir, members, state_dir, grants, site_merge_s
+    )
     threads = [
         threading.Thread(target=fn, name=f"mapper-{fn.__name__}", daemon=True)
         for fn in (
@@ -471,6 +511,7 @@ def run(
             mapper.serve,
             mapper.serve_maps,
             mapper.serve_sites,
+            mapper.merge_early,
         )
     ]
     held: list = []

@@ -44,20 +44,49 @@ _ARRAYS = {
     "existence": ("<f8", ()),
     "seen": ("<i8", ()),
 }
+# A RunMark's arrays, and those of the landmarks its merge added.
+_RUN_ARRAYS = {
+    "evidence_ids": ("<i8", ()),
+    "evidence_j": ("<f8", (2, 2)),
+    "evidence_h": ("<f8", (2,)),
+    "counted": ("<i8", ()),
+}
+_ADDED = ("ids", "means", "covs")
 
 
 class SiteError(ValueError):
     """A site that cannot be used (unknown, corrupt, of the other association), and why."""
 
 
+@dataclass(frozen=True, eq=False)
+class RunMark:
+    """A run merged while it goes on (the mapper's `--site-merge-s`), by robot: the version
+    it started from, the record after which its map was last merged, and what that merge put
+    into the site, which the run's next merge takes out again before it adds the run's
+    evidence so far (docs/ALGORITHM.md, "Merging a run while it goes on"): the evidence
+    `evidence_j (K, 2, 2)`, `evidence_h (K, 2)` added to site landmarks `evidence_ids (K,)`,
+    the landmarks it added (`added`, as added), and the site landmarks it counted as observed
+    (`counted`)."""
+
+    from_version: int
+    last_seq: int
+    evidence_ids: np.ndarray
+    evidence_j: np.ndarray
+    evidence_h: np.ndarray
+    added: SiteMap
+    counted: np.ndarray
+
+
 @dataclass
 class Site:
-    """A site: its association mode and the versions kept, by number (the newest is the
-    site's current map)."""
+    """A site: its association mode, the versions kept, by number (the newest is the site's
+    current map), and the runs merged while they go on, by robot (written with the version
+    their merge made, in one file)."""
 
     name: str
     association: str
     versions: dict[int, SiteMap] = field(default_factory=dict)
+    runs: dict[str, RunMark] = field(default_factory=dict)
 
     @property
     def current(self) -> SiteMap:
@@ -102,8 +131,17 @@ def encode_site(site: Site) -> bytes:
         }
         for _, v in sorted(site.versions.items())
     ]
+    runs = {
+        robot: {
+            "from_version": r.from_version,
+            "last_seq": r.last_seq,
+            **{k: _pack_array(getattr(r, k), dt) for k, (dt, _) in _RUN_ARRAYS.items()},
+            **{f"added_{k}": _pack_array(getattr(r.added, k), _ARRAYS[k][0]) for k in _ADDED},
+        }
+        for robot, r in sorted(site.runs.items())
+    }
     body = msgpack.packb(
-        {"site": site.name, "association": site.association, "versions": versions},
+        {"site": site.name, "association": site.association, "versions": versions, "runs": runs},
         use_bin_type=True,
     )
     return msgpack.packb(
@@ -165,6 +203,37 @@ def decode_site(data: bytes, name: str) -> Site:
         covs = arrays["covs"]
         if covs.shape[0] and (np.linalg.eigvalsh(covs)[:, 0] <= 0).any():
             raise SiteError(f"{what}: a covariance that is not positive definite")
+    raw_runs = inner.get("runs", {})  # none in a file written before runs were merged early
+    if not isinstance(raw_runs, dict):
+        raise SiteError("runs: not a map")
+    for robot, raw in raw_runs.items():
+        what = f"runs[{robot!r}]"
+        if not isinstance(robot, str) or not _valid(robot) or not isinstance(raw, dict):
+            raise SiteError(f"{what}: not a robot's run")
+        from_version, last_seq = raw.get("from_version"), raw.get("last_seq")
+        if type(from_version) is not int or from_version not in site.versions:
+            raise SiteError(f"{what}: from_version {from_version!r} is not a version kept")
+        if type(last_seq) is not int or last_seq < -1:
+            raise SiteError(f"{what}: last_seq must be an integer >= -1")
+        arrays = {
+            k: _unpack_array(raw.get(k), f"{what}.{k}", dt, tail)
+            for k, (dt, tail) in _RUN_ARRAYS.items()
+        }
+        added = {
+            k: _unpack_array(raw.get(f"added_{k}"), f"{what}.added_{k}", *_ARRAYS[k])
+            for k in _ADDED
+        }
+        k_ev, m = arrays["evidence_ids"].shape[0], added["ids"].shape[0]
+        if arrays["evidence_j"].shape[0] != k_ev or arrays["evidence_h"].shape[0] != k_ev:
+            raise SiteError(f"{what}: evidence arrays of different lengths")
+        try:
+            added_map = SiteMap(
+                **added, existence=np.zeros(m), seen=np.zeros(m, np.int64),
+                next_id=int(added["ids"].max()) + 1 if m else 0,
+            )  # fmt: skip
+        except ValueError as exc:
+            raise SiteError(f"{what}: {exc}") from None
+        site.runs[robot] = RunMark(from_version, last_seq, **arrays, added=added_map)
     return site
 
 
@@ -203,6 +272,7 @@ class SiteStore:
         # directory shared by several mappers may have been written by another since, when
         # the site was another mapper's (docs/ARCHITECTURE.md, "Site maps").
         self._stamps: dict[str, tuple[int, int, int]] = {}
+        self._flocked: set[str] = set()  # the sites whose lock file this process holds
 
     def _path(self, name: str) -> Path:
         assert self.directory is not None
@@ -291,9 +361,10 @@ class SiteStore:
                 )
             return site.versions[version]
 
-    def commit(self, name: str, new: SiteMap) -> None:
-        """Add version `new` (one after the current) to site `name` and write the file; on
-        a failed write the site is as it was."""
+    def commit(self, name: str, new: SiteMap, robot: str = "", run: RunMark | None = None) -> None:
+        """Add version `new` (one after the current) to site `name`, with `robot`'s run mark
+        set to `run` (None: removed; no robot: the marks as they are), and write the file;
+        on a failed write the site is as it was."""
         with self.lock:
             site = self.get(name)
             if site is None:
@@ -302,8 +373,23 @@ class SiteStore:
                 raise SiteError(
                     f"site {name!r}: version {new.version} after {site.current.version}"
                 )
-            updated = Site(name, site.association, {**site.versions, new.version: new})
+            runs = dict(site.runs)
+            if robot:
+                runs.pop(robot, None)
+                if run is not None:
+                    runs[robot] = run
+            updated = Site(name, site.association, {**site.versions, new.version: new}, runs)
             self._save(updated)
+
+    def end_run(self, name: str, robot: str) -> None:
+        """Forget `robot`'s run mark at site `name`, if any: a new session of the robot has
+        started, so the run it marks is over (merged at its end or never)."""
+        with self.lock:
+            site = self.get(name)
+            if site is not None and robot in site.runs:
+                runs = {r: m for r, m in site.runs.items() if r != robot}
+                self._save(Site(name, site.association, site.versions, runs))
+                log.info("site %s: robot %s's earlier run is over", name, robot)
 
     def delete(self, name: str) -> bool:
         """Remove site `name` (its file too, corrupt or not); whether there was one."""
@@ -334,14 +420,18 @@ class SiteStore:
         version and writes the next one under it, even while two mappers both take the site
         for theirs (the moment their views of the live mappers differ)."""
         with self.lock:
-            if self.directory is None:
+            # Taken again by the thread that holds it: already held (a second flock on
+            # another descriptor of the file would wait for the first for ever).
+            if self.directory is None or name in self._flocked:
                 yield
                 return
             fd = os.open(self.directory / f".{name}.lock", os.O_RDWR | os.O_CREAT, 0o600)
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX)
+                self._flocked.add(name)
                 yield
             finally:
+                self._flocked.discard(name)
                 os.close(fd)  # releases the lock
 
 

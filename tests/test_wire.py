@@ -339,9 +339,10 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "seen": np.arange(M),
         }
     if kind == "site_open":
-        return {"site": "yard", "association": "known", "site_version": -1}
+        return {"robot": "robot1", "site": "yard", "association": "known", "site_version": -1}
     if kind == "site_run":
         return {
+            "final": True,
             "robot": "robot1",
             "site": "yard",
             "site_version": 2,

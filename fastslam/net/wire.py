@@ -501,10 +501,12 @@ SCHEMAS: dict[str, Schema] = {
         }
     ),
     # mapper -> the mapper that serves the site (fastslam/sites/<site>/mapper/open): the
-    # version a session starts from (-1: the current one, the site made empty if there is
-    # none); the reply is that version whole, as one `site_map`.
+    # version `robot`'s session starts from (-1: the current one, the site made empty if there
+    # is none: a new session, which ends the robot's earlier run there); the reply is that
+    # version whole, as one `site_map`.
     "site_open": Schema(
         {
+            "robot": Str(name=True),
             "site": _SITE_NAME,
             "association": Str(choices=("known", "unknown")),
             "site_version": Num(int, lo=-1),
@@ -515,9 +517,12 @@ SCHEMAS: dict[str, Schema] = {
     # robot's map at the end of its run (`robot`'s session, started from `site_version`) into
     # the site (fastslam.core.site.merge): its landmarks; with unknown association `origin`,
     # the site landmark each continues (-1: none; empty with known association); the run's
-    # trajectory and the sensor's range and field of view (RunView). The reply: site_merged.
+    # trajectory and the sensor's range and field of view (RunView); `final`: at the end of
+    # the run (else one of its merges while it goes on, after record `last_seq`). The reply:
+    # site_merged.
     "site_run": Schema(
         {
+            "final": Num(bool),
             "robot": Str(name=True),
             "site": _SITE_NAME,
             "site_version": Num(int, lo=0),
