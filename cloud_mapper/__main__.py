@@ -50,7 +50,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=0.0,
         metavar="S",
         help="merge each site session's map into its site every S seconds while it runs, "
-        "adding only what it learnt since (known association; default 0: at the end only)",
+        "each merge replacing what the session's previous one put in (known association; "
+        "default 0: at the end only)",
     )
     parser.add_argument(
         "--site-grants",

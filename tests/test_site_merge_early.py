@@ -103,9 +103,9 @@ def test_an_early_merge_after_the_same_record_is_refused_and_a_new_session_ends_
 
 
 def test_a_mapper_merging_every_fraction_of_a_second_ends_where_one_merge_would(tmp_path):
-    """`--site-merge-s 0.1` on a real mapper (the robot in lock-step, as offline): the run is merged several times while it goes
-    on, and the site's last version equals the one merge of the same run offline
-    (tests/test_cloud_sites.py's first robot) to 1e-9."""
+    """`--site-merge-s 0.1` on a real mapper (the robot in lock-step, as offline): the run is
+    merged several times while it goes on, and the site's last version equals the one merge
+    of the same run offline (tests/test_cloud_sites.py's first robot) to 1e-9."""
     from tests.cloud_harness import Cloud, assert_same_run
     from tests.test_cloud_sites import (
         FILTER_SEED,
