@@ -1,12 +1,13 @@
 """The mapper: owns each robot's per-particle maps, applies step records strictly in order,
 serves map slices to the tracker and the assembled map to anyone.
 
-Five threads share one lock: the *receiver* validates, orders and acknowledges records (so the
+Six threads share one lock: the *receiver* validates, orders and acknowledges records (so the
 tracker never waits for a landmark update), the *applier* applies them in sequence, the
 *server* answers the tracker's slice queries and the *map server* everyone's map queries, both
 from the newest applied map. (A map query may wait for a record the tracker has not sent yet;
 on the slice server's thread that wait would hold up the very slices the tracker needs to
-send it.) A slice request waits for
+send it.) The *site server* answers other mappers about the sites this one serves, and the
+*early merger* merges site sessions while they run (`--site-merge-s`). A slice request waits for
 the map after record `min_seq` (staleness 0: the record just before it) and maps the tracker's
 particles onto this map through the ancestry of the records received but not yet applied, so
 tracking may run on a map a few steps old (the paper's "previous sub-optimal map").
@@ -199,9 +200,9 @@ class Mapper:
         # that asks nothing of anyone, so two mappers asking each other cannot wait on each
         # other (cloud_mapper.map_queries.open_site, merge_run).
         self.site_reads = Inbox()
-        # The runs merged here, by (site, robot, version started from, last record): their
-        # replies, so that a run asked again is merged once.
-        self.site_runs: dict[tuple[str, str, int, int], bytes] = {}
+        # The runs merged here, by (site, robot, version started from, last record, at its
+        # end): their replies, so that a run asked again is merged once.
+        self.site_runs: dict[tuple[str, str, int, int, bool], bytes] = {}
         self.priority = ApplierPriority()
 
     # receiver thread
@@ -405,6 +406,9 @@ class Mapper:
                     merge_early(self, rm)
                 except ValueError as exc:  # SiteError, WireError: said, and tried again later
                     log.warning("robot %s: no merge while it runs: %s", rm.robot, exc)
+                except Exception:  # a bug: said with its traceback; the merge at the end stays
+                    log.exception("robot %s: a merge while it runs failed", rm.robot)
+                    self.counters.add("handler_errors")
 
     # site server thread
 
