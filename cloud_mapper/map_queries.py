@@ -255,8 +255,8 @@ def merge_run(mapper, run: SiteRun) -> bytes:
     store: SiteStore = mapper.sites
     memo = (run.site, run.robot, run.from_version, run.last_seq, run.final)
     with store.writing(run.site):  # the current version read and the next one written as one
-        done = mapper.site_runs.get(memo)
-        if done is not None:
+        last, done = mapper.site_runs.get((run.site, run.robot), (None, None))
+        if last == memo:
             mapper.counters.add("site_merges_repeated")
             return done
         site = store.get(run.site)
@@ -292,7 +292,7 @@ def merge_run(mapper, run: SiteRun) -> bytes:
                 "removed": len(report.removed),
             },
         )
-        mapper.site_runs[memo] = reply
+        mapper.site_runs[(run.site, run.robot)] = (memo, reply)
     mapper.counters.add("site_merges" if run.final else "site_merges_early")
     log.info(
         "site %s: robot %s's map %s (from version %d%s): version %d, %d landmarks (%d "

@@ -200,9 +200,10 @@ class Mapper:
         # that asks nothing of anyone, so two mappers asking each other cannot wait on each
         # other (cloud_mapper.map_queries.open_site, merge_run).
         self.site_reads = Inbox()
-        # The runs merged here, by (site, robot, version started from, last record, at its
-        # end): their replies, so that a run asked again is merged once.
-        self.site_runs: dict[tuple[str, str, int, int, bool], bytes] = {}
+        # Each robot's newest merge into each site here: (site, robot, version started from,
+        # last record, at its end) and its reply, so that a merge asked again (its reply
+        # lost) is merged once. The newest only: a robot asks again for nothing older.
+        self.site_runs: dict[tuple[str, str], tuple[tuple, bytes]] = {}
         self.priority = ApplierPriority()
 
     # receiver thread

@@ -147,3 +147,12 @@ def test_a_mapper_merging_every_fraction_of_a_second_ends_where_one_merge_would(
         versions[1].seen, got.version, versions[1].next_id,
     )  # fmt: skip
     assert_same_site(got, want)
+
+
+def test_a_merge_asked_again_is_merged_once(tmp_path, run_maps):
+    version1, maps = run_maps
+    mapper = mapper_on(tmp_path, version1)
+    first = merge_run(mapper, run_at(2, maps, True))
+    assert merge_run(mapper, run_at(2, maps, True)) == first  # its reply lost: asked again
+    assert mapper.sites.get("yard").current.version == 2
+    assert mapper.counters.snapshot()["site_merges_repeated"] == 1
