@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import threading
 from pathlib import Path
 
@@ -41,7 +42,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         help="keep the site maps here, one file per site, every version (default: in memory "
-        "only, lost when the mapper stops)",
+        "only, lost when the mapper stops); mappers sharing one serve its sites between them",
+    )
+    parser.add_argument(
+        "--site-merge-s",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="merge each site session's map into its site every S seconds while it runs, "
+        "each merge replacing what the session's previous one put in (known association; "
+        "default 0: at the end only)",
+    )
+    parser.add_argument(
+        "--site-grants",
+        type=Path,
+        default=None,
+        metavar="ROUTER_CONFIG",
+        help="the secured router's config file (secured_tls.json5 or secured.json5): a "
+        "robot's session at a site it is not granted there is refused (default: every robot "
+        "may use every site)",
     )
 
 
@@ -52,6 +71,16 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     keep_freed_memory()  # MB-sized buffers every frame (fastslam.apps.memory)
     if args.maps_dir is not None and not args.maps_dir.is_dir():
         parser.error(f"--maps-dir {args.maps_dir}: not a directory")
+    grants = None
+    if args.site_grants is not None:
+        from cloud_mapper.grants import SiteGrants
+
+        try:
+            grants = SiteGrants.from_file(args.site_grants)
+        except ValueError as exc:
+            parser.error(f"--site-grants: {exc}")
+    if not (args.site_merge_s >= 0 and math.isfinite(args.site_merge_s)):
+        parser.error(f"--site-merge-s {args.site_merge_s}: must be finite and >= 0")
     viz = open_rerun(args, parser)
     with stop_on_signals(threading.Event()) as stop:
         stats = run(
@@ -62,6 +91,8 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             viz=viz,
             maps_dir=args.maps_dir,
             state_dir=args.state_dir,
+            grants=grants,
+            site_merge_s=args.site_merge_s,
             service_id=args.id,
             direct=not args.via_router,
         )

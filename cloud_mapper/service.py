@@ -1,12 +1,13 @@
 """The mapper: owns each robot's per-particle maps, applies step records strictly in order,
 serves map slices to the tracker and the assembled map to anyone.
 
-Four threads share one lock: the *receiver* validates, orders and acknowledges records (so the
+Six threads share one lock: the *receiver* validates, orders and acknowledges records (so the
 tracker never waits for a landmark update), the *applier* applies them in sequence, the
 *server* answers the tracker's slice queries and the *map server* everyone's map queries, both
 from the newest applied map. (A map query may wait for a record the tracker has not sent yet;
 on the slice server's thread that wait would hold up the very slices the tracker needs to
-send it.) A slice request waits for
+send it.) The *site server* answers other mappers about the sites this one serves, and the
+*early merger* merges site sessions while they run (`--site-merge-s`). A slice request waits for
 the map after record `min_seq` (staleness 0: the record just before it) and maps the tracker's
 particles onto this map through the ancestry of the records received but not yet applied, so
 tracking may run on a map a few steps old (the paper's "previous sub-optimal map").
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 import uuid
 from collections import deque
 from dataclasses import dataclass, field
@@ -23,12 +25,17 @@ from pathlib import Path
 
 import numpy as np
 
+from cloud_mapper.grants import SiteGrants
 from cloud_mapper.map_queries import (
     READY_TIMEOUT_S,
     delete_reply,
     map_reply,
+    merge_early,
     merge_reply,
+    open_site,
     robot_map_reply,
+    site_open_reply,
+    site_run_reply,
 )
 from cloud_mapper.priors import PriorMapRefused, PriorMaps
 from cloud_mapper.rows import ApplierPriority, remember, rows_reply
@@ -91,6 +98,11 @@ class RobotMap:
     site: str = ""
     site_start: SiteMap | None = None
     merged: tuple[int, bytes] | None = None
+    # Merges while the run goes on (--site-merge-s): the record the last one was after, when
+    # it was tried; held by each merge of the run, early or at its end, so they never cross.
+    early_seq: int = -1
+    early_t: float = field(default_factory=time.monotonic)
+    merging: threading.Lock = field(default_factory=threading.Lock)
 
     @property
     def last_seq(self) -> int:
@@ -166,8 +178,12 @@ class Mapper:
         maps_dir: Path | None = None,
         members: Membership | None = None,
         state_dir: Path | None = None,
+        grants: SiteGrants | None = None,
+        site_merge_s: float = 0.0,
     ) -> None:
         self.session = session
+        self.site_merge_s = site_merge_s  # 0: a run is merged into its site at its end only
+        self.grants = grants  # cloud_mapper.grants; None: every robot may use every site
         self.members = members  # None: this mapper serves every robot
         self.priors = PriorMaps(maps_dir)
         self.sites = SiteStore(state_dir)  # cloud_mapper.sites; None: in memory only
@@ -180,6 +196,14 @@ class Mapper:
         self.writes = Inbox()
         self.reads = Inbox()  # slice queries
         self.map_reads = Inbox()  # map queries
+        # Other mappers' queries about the sites this one serves: on a thread of their own
+        # that asks nothing of anyone, so two mappers asking each other cannot wait on each
+        # other (cloud_mapper.map_queries.open_site, merge_run).
+        self.site_reads = Inbox()
+        # Each robot's newest merge into each site here: (site, robot, version started from,
+        # last record, at its end) and its reply, so that a merge asked again (its reply
+        # lost) is merged once. The newest only: a robot asks again for nothing older.
+        self.site_runs: dict[tuple[str, str], tuple[tuple, bytes]] = {}
         self.priority = ApplierPriority()
 
     # receiver thread
@@ -197,6 +221,14 @@ class Mapper:
                 log.info("robot %s: now mapped by %s", robot, self.members.owner(robot))
         return True
 
+    def check_grant(self, robot: str, site: str) -> None:
+        """SiteError unless `robot` is granted `site` (cloud_mapper.grants): its hello and
+        merge come on its own keys, so the router cannot tell; this mapper acts for it."""
+        why = None if self.grants is None else self.grants.refusal(robot, site)
+        if why is not None:
+            self.counters.add("sites_not_granted")
+            raise SiteError(why)
+
     def _start(self, query, key: str) -> bytes | None:
         robot = keys.robot_of(key)
         if self._other(robot):
@@ -212,7 +244,8 @@ class Mapper:
             if msg["prior_map"]:
                 prior = self.priors.get(msg["prior_map"], msg["prior_map_sha256"])
             if site:
-                start = self.sites.start(site, cfg.association, msg["site_version"])
+                self.check_grant(robot, site)
+                start = open_site(self, robot, site, cfg.association, msg["site_version"])
                 prior = start.prior() if len(start) else None
         except (PriorMapRefused, SiteError) as exc:
             log.warning("robot %s: %s", robot, exc)
@@ -348,6 +381,45 @@ class Mapper:
         }
         answer_queries(self.map_reads, self.stop, handlers, log, self.counters)
 
+    # early merger thread
+
+    def merge_early(self) -> None:
+        """Every `site_merge_s`, merge each known-association site session's map into its
+        site while the run goes on (cloud_mapper.map_queries.merge_early); not on the map
+        server's thread, whose merges at the end would wait behind these."""
+        if not self.site_merge_s:
+            return
+        while not self.stop.wait(min(1.0, self.site_merge_s)):
+            now = time.monotonic()
+            with self.cond:
+                due = [
+                    rm
+                    for rm in self.robots.values()
+                    if rm.site
+                    and rm.merged is None
+                    and rm.cfg.association == "known"
+                    and rm.seq > rm.early_seq
+                    and now - rm.early_t >= self.site_merge_s
+                ]
+            for rm in due:
+                rm.early_t = now
+                try:
+                    merge_early(self, rm)
+                except ValueError as exc:  # SiteError, WireError: said, and tried again later
+                    log.warning("robot %s: no merge while it runs: %s", rm.robot, exc)
+                except Exception:  # a bug: said with its traceback; the merge at the end stays
+                    log.exception("robot %s: a merge while it runs failed", rm.robot)
+                    self.counters.add("handler_errors")
+
+    # site server thread
+
+    def serve_sites(self) -> None:
+        handlers = {
+            "site_open": lambda q, k: site_open_reply(self, q, k),
+            "site_run": lambda q, k: site_run_reply(self, q, k),
+        }
+        answer_queries(self.site_reads, self.stop, handlers, log, self.counters)
+
     def _ready(
         self, robot: str, min_seq: int, received: int = -1, wait_s: float = READY_TIMEOUT_S
     ) -> RobotMap:
@@ -419,20 +491,33 @@ def run(
     maps_dir: Path | None = None,
     direct: bool = True,
     state_dir: Path | None = None,
+    grants: SiteGrants | None = None,
+    site_merge_s: float = 0.0,
 ) -> MapperStats:
     """Serve every robot's maps until `stop` is set. `apply_delay_s` delays each record's
     application, standing for a slower mapper (the staleness study); `maps_dir` holds the
     prior maps that robots may name; `state_dir` the site maps (cloud_mapper.sites; None:
-    they are kept in memory only)."""
+    they are kept in memory only); `grants` which robots may use which sites (None: all
+    of them); `site_merge_s` how often a site session's map is merged while it runs (0: at
+    its end only)."""
     stop = stop or threading.Event()
     warm_up()  # compiled kernels ready before this service says it is
     session = open_service(connect, config_file, direct, stop)
     service_id = service_id or f"m{uuid.uuid4().hex[:8]}"
     members = Membership(session, "mapper", service_id)
-    mapper = Mapper(session, stop, apply_delay_s, viz, maps_dir, members, state_dir)
+    mapper = Mapper(
+        session, stop, apply_delay_s, viz, maps_dir, members, state_dir, grants, site_merge_s
+    )
     threads = [
         threading.Thread(target=fn, name=f"mapper-{fn.__name__}", daemon=True)
-        for fn in (mapper.receive, mapper.apply, mapper.serve, mapper.serve_maps)
+        for fn in (
+            mapper.receive,
+            mapper.apply,
+            mapper.serve,
+            mapper.serve_maps,
+            mapper.serve_sites,
+            mapper.merge_early,
+        )
     ]
     held: list = []
     try:
@@ -449,6 +534,12 @@ def run(
             session.declare_queryable(keys.ALL_SITE_MAPS, mapper.map_reads.callback("site_map")),
             session.declare_queryable(
                 keys.ALL_SITE_DELETES, mapper.map_reads.callback("site_delete")
+            ),
+            session.declare_queryable(
+                keys.ALL_MAPPER_SITE_OPENS, mapper.site_reads.callback("site_open")
+            ),
+            session.declare_queryable(
+                keys.ALL_MAPPER_SITE_MERGES, mapper.site_reads.callback("site_run")
             ),
             session.liveliness().declare_token(keys.service_token("mapper", service_id)),
         ]

@@ -341,6 +341,24 @@ def valid_fields(kind: str, nested: str = "known_slices", seed: int = 0) -> dict
             "existence": rng.uniform(0.0, 3.0, M),
             "seen": np.arange(M),
         }
+    if kind == "site_open":
+        return {"robot": "robot1", "site": "yard", "association": "known", "site_version": -1}
+    if kind == "site_run":
+        return {
+            "final": True,
+            "robot": "robot1",
+            "site": "yard",
+            "site_version": 2,
+            "last_seq": 40,
+            "association": "unknown",
+            "ids": np.arange(M),
+            "mean": rng.normal(0.0, 10.0, (M, 2)),
+            "cov": _spd(rng, (M,), 2),
+            "origin": np.full(M, -1),
+            "poses": rng.normal(0.0, 1.0, (7, 3)),
+            "max_range_m": 20.0,
+            "fov_rad": 3.0,
+        }
     if kind == "ack":
         return {"ok": False, "detail": "refused: frame 3 repeated"}
     raise AssertionError(f"no valid fields for {kind!r}: add them")
@@ -500,7 +518,7 @@ def test_wire_layout(kind, nested):
     """The documented layout: v, type, and arrays as {dtype, shape, data} little-endian C order."""
     fields = valid_fields(kind, nested)
     raw = unpacked(kind, nested)
-    assert raw["v"] == WIRE_VERSION == 15
+    assert raw["v"] == WIRE_VERSION == 16
     assert raw["type"] == kind
     for name, spec in SCHEMAS[kind].fields.items():
         if isinstance(spec, Arr):
@@ -770,12 +788,12 @@ def test_not_a_map(raw):
 
 
 @pytest.mark.parametrize(
-    "version", [0, 1, 14, 16, -1, 2**64 - 1, True, 15.0, "15", None, b"\x0f", [15]]
+    "version", [0, 1, 15, 17, -1, 2**64 - 1, True, 16.0, "16", None, b"\x10", [16]]
 )
 def test_wrong_version(version):
     raw = unpacked("frame")
     raw["v"] = version
-    rejects(raw, "frame", r"wire version .*speaks 15")
+    rejects(raw, "frame", r"wire version .*speaks 16")
 
 
 def test_missing_version():

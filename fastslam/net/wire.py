@@ -43,8 +43,9 @@ from fastslam.net.keys import check_name
 # site maps (the hello names a site, the welcome the version the session starts from;
 # site_merge, site_map; held_job says whether the session has a prior map instead of naming it);
 # 14: a frame may be quiet (its pose goes with the next one the robot waits for, in a `poses`);
-# 15: a site_merge may carry the inherited covariances of the run's first sightings
-WIRE_VERSION = 15
+# 15: a site_merge may carry the inherited covariances of the run's first sightings; 16: a site
+# served by one mapper among several (site_open, site_run between mappers)
+WIRE_VERSION = 16
 MIB = 1 << 20
 
 
@@ -510,6 +511,43 @@ SCHEMAS: dict[str, Schema] = {
             "cov": Arr(F8, ("M", 2, 2)),
             "existence": Arr(F8, ("M",)),
             "seen": Arr(I8, ("M",), lo=0),
+        }
+    ),
+    # mapper -> the mapper that serves the site (fastslam/sites/<site>/mapper/open): the
+    # version `robot`'s session starts from (-1: the current one, the site made empty if there
+    # is none: a new session, which ends the robot's earlier run there); the reply is that
+    # version whole, as one `site_map`.
+    "site_open": Schema(
+        {
+            "robot": Str(name=True),
+            "site": _SITE_NAME,
+            "association": Str(choices=("known", "unknown")),
+            "site_version": Num(int, lo=-1),
+        },
+        max_bytes=1024,
+    ),
+    # mapper -> the mapper that serves the site (fastslam/sites/<site>/mapper/merge): merge a
+    # robot's map at the end of its run (`robot`'s session, started from `site_version`) into
+    # the site (fastslam.core.site.merge): its landmarks; with unknown association `origin`,
+    # the site landmark each continues (-1: none; empty with known association); the run's
+    # trajectory and the sensor's range and field of view (RunView); `final`: at the end of
+    # the run (else one of its merges while it goes on, after record `last_seq`). The reply:
+    # site_merged.
+    "site_run": Schema(
+        {
+            "final": Num(bool),
+            "robot": Str(name=True),
+            "site": _SITE_NAME,
+            "site_version": Num(int, lo=0),
+            "last_seq": Num(int, lo=-1),
+            "association": Str(choices=("known", "unknown")),
+            "ids": Arr(I8, ("M",)),
+            "mean": Arr(F8, ("M", 2)),
+            "cov": Arr(F8, ("M", 2, 2)),
+            "origin": Arr(I8, ("K",), lo=-1),
+            "poses": Arr(F8, ("T", 3)),
+            "max_range_m": Num(float, lo=0.0),
+            "fov_rad": Num(float, lo=0.0),
         }
     ),
     # any reply: acknowledged (`ok`) or refused with a reason.
