@@ -25,12 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
+from cloud_mapper.early import merge_while_running
 from cloud_mapper.grants import SiteGrants
 from cloud_mapper.map_queries import (
     READY_TIMEOUT_S,
     delete_reply,
     map_reply,
-    merge_early,
     merge_reply,
     open_site,
     robot_map_reply,
@@ -40,24 +40,22 @@ from cloud_mapper.map_queries import (
 from cloud_mapper.priors import PriorMapRefused, PriorMaps
 from cloud_mapper.rows import ApplierPriority, remember, rows_reply
 from cloud_mapper.sites import SiteError, SiteStore
+from cloud_mapper.slices import rows_through, seen_of, slices_reply
 from fastslam.apps.viz import log_map
 from fastslam.core.config import FilterConfig, RobotModel
 from fastslam.core.estimate import MapEstimate, state_map
 from fastslam.core.map_pack import BaseIndex
 from fastslam.core.mapping import (
     KnownSlices,
-    MapSlices,
     StepRecord,
     apply_record,
-    candidates,
-    known_slices,
 )
 from fastslam.core.site import SiteMap
 from fastslam.core.state import ParticleState, PriorMap, initial_state
 from fastslam.core.warmup import warm_up
 from fastslam.net import keys, wire
 from fastslam.net.membership import Membership
-from fastslam.net.messages import record_from, slices_fields
+from fastslam.net.messages import record_from
 from fastslam.net.transport import Counters, Inbox, answer_queries, open_service, payload_bytes
 
 log = logging.getLogger("cloud_mapper")
@@ -124,48 +122,8 @@ class MapperStats:
     counters: dict[str, int]
 
 
-def _rows_through(ancestry: list[np.ndarray], p: int) -> np.ndarray:
-    """The particle of the older map that each current particle descends from."""
-    rows = np.arange(p)
-    for ancestors in reversed(ancestry):
-        rows = ancestors[rows]
-    return rows
-
-
-def _seen(served, map_seq: int, record: StepRecord):
-    """The landmarks that `record` updates, as the slices served for its frame read them from
-    the map it applies to (`apply_record`'s `seen`: of its rows after resampling, unless it
-    resamples after the draw); None if those slices were read from another map."""
-    if served is None or served[:2] != (record.seq, map_seq):
-        return None
-    slices = served[2]
-    if record.ancestors is None or record.resample_after:
-        return slices.mean, slices.cov
-    return slices.mean[record.ancestors], slices.cov[record.ancestors]
-
-
 def _log_state_map(log, robot: str, seq: int, state: ParticleState, association) -> None:
     log_map(log, robot, seq, None, state_map(state, association))
-
-
-def slices_reply(
-    state: ParticleState, cfg: FilterConfig, model: RobotModel, request, map_seq, rows: np.ndarray
-) -> tuple[bytes, MapSlices, bool]:
-    """The reply to a slice request on `state` (the map after record `map_seq`) for the
-    tracker's particles, which descend from its `rows`; the slices, and whether they were
-    read from the whole map as it is (no ancestry between)."""
-    if request["particles"] != rows.shape[0]:
-        raise wire.WireError("slice_request: particle count does not match the robot's")
-    if cfg.association == "unknown" and request["poses"].shape[0] != rows.shape[0]:
-        raise wire.WireError("slice_request: unknown association needs a pose per particle")
-    whole = np.array_equal(rows, np.arange(state.particles))
-    view = state if whole else state.select(rows)
-    if cfg.association == "known":
-        slices = known_slices(view, request["z_ids"])
-    else:
-        slices = candidates(view, request["poses"], model.sensor, cfg.candidate_margin_m)
-    kind, fields = slices_fields(slices, map_seq)
-    return wire.encode(kind, fields), slices, whole
 
 
 class Mapper:
@@ -330,7 +288,7 @@ class Mapper:
                 work.applying = record
                 state, cfg, model = work.state, work.cfg, work.model
                 served, work.served = (work.served, work.seq), None
-            seen = _seen(*served, record)  # outside the lock: it may copy the rows
+            seen = seen_of(*served, record)  # outside the lock: it may copy the rows
             if self.apply_delay_s:
                 self.stop.wait(self.apply_delay_s)  # stands for a slower mapper (study, tests)
             try:
@@ -381,36 +339,6 @@ class Mapper:
         }
         answer_queries(self.map_reads, self.stop, handlers, log, self.counters)
 
-    # early merger thread
-
-    def merge_early(self) -> None:
-        """Every `site_merge_s`, merge each known-association site session's map into its
-        site while the run goes on (cloud_mapper.map_queries.merge_early); not on the map
-        server's thread, whose merges at the end would wait behind these."""
-        if not self.site_merge_s:
-            return
-        while not self.stop.wait(min(1.0, self.site_merge_s)):
-            now = time.monotonic()
-            with self.cond:
-                due = [
-                    rm
-                    for rm in self.robots.values()
-                    if rm.site
-                    and rm.merged is None
-                    and rm.cfg.association == "known"
-                    and rm.seq > rm.early_seq
-                    and now - rm.early_t >= self.site_merge_s
-                ]
-            for rm in due:
-                rm.early_t = now
-                try:
-                    merge_early(self, rm)
-                except ValueError as exc:  # SiteError, WireError: said, and tried again later
-                    log.warning("robot %s: no merge while it runs: %s", rm.robot, exc)
-                except Exception:  # a bug: said with its traceback; the merge at the end stays
-                    log.exception("robot %s: a merge while it runs failed", rm.robot)
-                    self.counters.add("handler_errors")
-
     # site server thread
 
     def serve_sites(self) -> None:
@@ -458,7 +386,7 @@ class Mapper:
         rm = self._ready(robot, msg["min_seq"], msg["last_record"])
         with self.cond:
             state, seq, ancestry = rm.state, rm.seq, rm.pending_ancestry()
-        rows = _rows_through(ancestry, state.particles)
+        rows = rows_through(ancestry, state.particles)
         reply, slices, whole = slices_reply(state, rm.cfg, rm.model, msg, seq, rows)
         if whole and isinstance(slices, KnownSlices):
             with self.cond:
@@ -516,7 +444,7 @@ def run(
             mapper.serve,
             mapper.serve_maps,
             mapper.serve_sites,
-            mapper.merge_early,
+            lambda: merge_while_running(mapper),
         )
     ]
     held: list = []

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from cloud_mapper.service import _rows_through
+from cloud_mapper.slices import rows_through
 from fastslam.core.angles import wrap_angle
 from fastslam.core.config import FilterConfig
 from fastslam.core.estimate import pose_estimate
@@ -69,7 +69,7 @@ def replay(map_seqs: np.ndarray) -> np.ndarray:
             continue
         used = int(map_seqs[i])
         ancestry = [a for seq, a in records if seq > used and a is not None]
-        rows = _rows_through(ancestry, PARTICLES)
+        rows = rows_through(ancestry, PARTICLES)
         view = maps[used].select(rows)
         slices = known_slices(view, frame.z_ids)
         prop, assoc = track_particles(poses, pose_cov, frame.z, slices, sensor, cfg)

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cloud_mapper.service import _rows_through
+from cloud_mapper.slices import rows_through
 from fastslam.core import association
 from fastslam.core.config import FilterConfig
 from fastslam.core.filter import step
@@ -90,8 +90,8 @@ def test_rows_through_composes_ancestries_newest_last():
     a1 = np.array([0, 0, 2, 3])
     a2 = np.array([1, 3, 3, 0])
     # Particle i now descends from a2[i] after record 2, which descends from a1[a2[i]].
-    np.testing.assert_array_equal(_rows_through([a1, a2], 4), a1[a2])
-    np.testing.assert_array_equal(_rows_through([], 4), np.arange(4))
+    np.testing.assert_array_equal(rows_through([a1, a2], 4), a1[a2])
+    np.testing.assert_array_equal(rows_through([], 4), np.arange(4))
 
 
 @pytest.mark.parametrize("z", [0, 1, 2, 5, association._FEW, association._FEW + 1, 200])

@@ -456,7 +456,9 @@ def assert_conforms(msg: Message, expected: tuple[str, ...], dims: dict | None =
             assert type(v) is str and len(v) <= spec.max_len, name
             assert spec.choices is None or v in spec.choices, name
             if spec.name and not (spec.empty and v == ""):
-                assert NAME_RE.fullmatch(v) and v not in RESERVED, name
+                # Only robot ids are kept from the reserved key chunks (keys.check_name).
+                assert NAME_RE.fullmatch(v), name
+                assert spec.what != "robot id" or v not in RESERVED, name
     for name, spec, v in arrays:  # bounds once every dimension is known
         if v.size and spec.lo is not None:
             assert v.min() >= spec.lo, name
