@@ -89,9 +89,13 @@ def test_cloud_misses_every_deadline_while_cut_off(runs):
     after = sent >= RESUMED_S
     miss = np.array([int(r["deadline_miss"]) for r in rows])
     assert miss[during].all()
-    # The cloud policy uses every cloud pose, however late: `late` exactly where it missed.
+    # The cloud policy uses every cloud pose, however late: `late` exactly where it was used
+    # after the deadline, from the frame's start, which is where every miss is (its pose
+    # came after the deadline from the frame's sending, a moment later).
     decision = np.array([r["decision"] for r in rows])
-    np.testing.assert_array_equal(decision == "late", miss == 1)
+    used_s = np.array([float(r["used_latency_s"]) for r in rows])
+    np.testing.assert_array_equal(decision == "late", used_s > DEADLINE_MS / 1e3)
+    assert (decision[miss == 1] == "late").all()
     assert set(decision) <= {"cloud", "late"}
     # Every frame got its pose, the ones sent during the outage included, and once the link
     # is back poses are on time again.
