@@ -82,6 +82,12 @@ def combine_held(parts: list[tuple[float, np.ndarray, np.ndarray]]) -> np.ndarra
     return sum(w * (s + np.sum((c - centre) ** 2, axis=-1)) for w, c, s in parts) / total
 
 
+def lost_share(held: np.ndarray, inherited: np.ndarray) -> np.ndarray:
+    """`(N,)`: the share of each landmark's inherited covariance (its trace `inherited (N,)`)
+    that the particles no longer hold (their mixture's trace `held (N,)`), in [0, 1]."""
+    return np.clip(1.0 - held / inherited, 0.0, 1.0)
+
+
 @dataclass(frozen=True, eq=False)
 class MapError:
     """The term's state: the landmarks placed so far, `ids (K,)` (sorted), their inherited
@@ -95,25 +101,24 @@ class MapError:
     def empty() -> MapError:
         return MapError(np.zeros(0, np.int64), np.zeros((0, 3, 3)), np.zeros((3, 3)))
 
-    def _known(self, z_ids: np.ndarray) -> np.ndarray:
-        """`(Z,)`: which of `z_ids` are placed already (`ids` is sorted)."""
+    def lookup(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For landmarks `ids (N,)`: their rows in `ids`/`inherited` `(N,)` and which of them
+        are placed already `(N,)` (the rows of the others are not theirs)."""
         if self.ids.shape[0] == 0:
-            return np.zeros(z_ids.shape[0], dtype=bool)
-        at = np.minimum(np.searchsorted(self.ids, z_ids), self.ids.shape[0] - 1)
-        return self.ids[at] == z_ids
+            return np.zeros(ids.shape[0], dtype=np.int64), np.zeros(ids.shape[0], dtype=bool)
+        at = np.minimum(np.searchsorted(self.ids, ids), self.ids.shape[0] - 1)
+        return at, self.ids[at] == ids
 
     def frame_term(self, z_ids: np.ndarray, held: np.ndarray | None) -> np.ndarray:
         """`(3, 3)`: the term of a frame seeing `z_ids (Z,)`, whose landmarks the particles hold
         by `held (Z,)` (None: no observations; the term is kept)."""
         if held is None or self.ids.shape[0] == 0 or z_ids.shape[0] == 0:
             return self.term
-        at = np.minimum(np.searchsorted(self.ids, z_ids), self.ids.shape[0] - 1)
-        seen = self._known(z_ids)
+        at, seen = self.lookup(z_ids)
         if not seen.any():
             return self.term
         a = self.inherited[at[seen]]
-        lost = np.clip(1.0 - held[seen] / (a[:, 0, 0] + a[:, 1, 1]), 0.0, 1.0)
-        return np.mean(lost[:, None, None] * a, axis=0)
+        return np.mean(lost_share(held[seen], a[:, 0, 0] + a[:, 1, 1])[:, None, None] * a, axis=0)
 
     def placed(
         self,
@@ -130,7 +135,7 @@ class MapError:
         maps (None: none) take `cov` plus their placement."""
         if created is None or not created.any():  # most frames: nothing placed
             return self if term is self.term else MapError(self.ids, self.inherited, term)
-        new = created & ~self._known(z_ids)
+        new = created & ~self.lookup(z_ids)[1]
         if not new.any():
             return MapError(self.ids, self.inherited, term)
         a = np.repeat(cov[None], int(new.sum()), axis=0)
@@ -235,11 +240,10 @@ def site_covs(
     out = covs.copy()
     if error.ids.shape[0] == 0 or ids.shape[0] == 0:
         return out
-    at = np.minimum(np.searchsorted(error.ids, ids), error.ids.shape[0] - 1)
-    has = error.ids[at] == ids
+    at, has = error.lookup(ids)
     c, a = covs[has], error.inherited[at[has], :2, :2]
     if share == "lost":
-        lost = np.clip(1.0 - np.trace(c, axis1=1, axis2=2) / np.trace(a, axis1=1, axis2=2), 0, 1)
+        lost = lost_share(np.trace(c, axis1=1, axis2=2), np.trace(a, axis1=1, axis2=2))
         out[has] = c + lost[:, None, None] * a
     elif share == "whole":
         out[has] = c + a
