@@ -27,9 +27,16 @@ What a frame costs: its energy above idle power as the accounting counts it
 power above idle, and idle power for CPU time beyond the frame's span), the mean over the
 last COST_WINDOW frames of each kind (cloud answered, cloud late, onboard), measured from
 frame to frame, so that it holds everything the robot did for the frame: the choice itself,
-the waiting, the fallback, the sending and the poses taken in. Before a kind has a sample:
-nothing for a cloud frame (try the cloud first), the fallback's expected step for an
-onboard frame (`fallback_j`), and both for a late one.
+the waiting, the fallback, the sending and the poses taken in; the frame that switched from
+one option to the other pays for the switch and is not a sample. Before a kind has a sample:
+nothing for a cloud frame, the fallback's expected step for an onboard frame (`fallback_j`),
+and both for a late one.
+
+The costs are learnt by trying (a bandit's exploration): each option is taken for its first
+EXPLORE_FRAMES frames (the cloud, then onboard), and the option not taken is taken again for
+as many, its cost measured afresh, once its newest cost is REFRESH_S old, that interval
+doubling after each try that left the choice as it was. A try is made only where the option
+meets the deadline often enough, as the choice itself would ask.
 
 q is the share of the recent frames the fallback answered whose estimate was ready by D,
 apart for the two options (at once, or after the wait for a late cloud pose; before there
@@ -55,7 +62,7 @@ import bisect
 import math
 import threading
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -69,6 +76,17 @@ COST_WINDOW = 200  # frames of each kind a frame's expected cost is the mean of 
 MIN_SAMPLES = 5  # fallback answers before q is their share in time
 PROBE_S = 1.0  # while onboard, the owed frames go to the cloud at least this often
 OWED_PER_FRAME = 8  # owed frames sent in one frame while onboard (a second's: 5 frames)
+# Each option is tried for this many frames before its measured cost is trusted (two seconds
+# at 25 Hz, two probes' cycles of an onboard frame's costs): a cost from a frame or five,
+# one of them the frame that switched, decided whole runs.
+EXPLORE_FRAMES = 50
+# The option not taken is tried again, its cost measured afresh, when its newest cost is
+# older than this: both drift as the map grows and the machine's load changes, and an option
+# not taken is otherwise never measured again. Each try that leaves the choice as it was
+# doubles the interval (up to MAX_REFRESH_S), so that a long run spends a vanishing share of
+# its frames on the dearer option; a try that changes it starts again from REFRESH_S.
+REFRESH_S = 10.0
+MAX_REFRESH_S = 160.0
 
 
 def probe_s(profile: PowerProfile) -> float:
@@ -250,6 +268,12 @@ class EnergyDecider(Decider):
         self.cost_j = {k: RecentMean(COST_WINDOW) for k in ("cloud", "late", "onboard")}
         # Whether the fallback's estimate was ready by the deadline, by the option chosen.
         self.in_time = {"cloud": RecentMean(WINDOW), "onboard": RecentMean(WINDOW)}
+        # Exploration: the option being tried and the frames left of its try, and when each
+        # option's cost was last measured (link time).
+        self.trying: tuple[str, int] | None = None
+        self.measured_s = {"cloud": -math.inf, "onboard": -math.inf}
+        self.refresh_s = REFRESH_S
+        self.refreshed_from: str | None = None  # the option taken before the try going on
 
     def _sample(self, link: CloudLink) -> None:
         if not self.watch:
@@ -301,6 +325,11 @@ class EnergyDecider(Decider):
             self.in_time[choice.option].add(used[3] - link.started[prev] <= self.deadline_s)
         if i == 1:  # not the first frame's cost: it warms the process up
             return
+        before = self.choices.get(frames[i - 2].seq) if i >= 2 else None
+        if before is not None and before.option != choice.option:
+            # The frame that switched pays for the switch (the fallback catching up from the
+            # cloud's pose, or the owed frames going at once), not the option's steady cost.
+            return
         cpu = self.fallback.cpu_factor * (link.started_cpu[seq] - link.started_cpu[prev])
         cost = frame_marginal_j(self.profile, cpu, link.started[seq] - link.started[prev])
         if choice.option == "onboard" or prev in self.carried:
@@ -308,6 +337,44 @@ class EnergyDecider(Decider):
         else:
             kind = "cloud" if used[2] == "cloud" else "late"
         self.cost_j[kind].add(cost)
+        self.measured_s["onboard" if kind == "onboard" else "cloud"] = link.started[prev]
+
+    def _samples(self, option: str) -> int:
+        """How many frames the cost of `option` is measured from."""
+        if option == "onboard":
+            return len(self.cost_j["onboard"])
+        return len(self.cost_j["cloud"]) + len(self.cost_j["late"])
+
+    def _try(self, now: float) -> str | None:
+        """The option to try for this frame, if any: each until it has EXPLORE_FRAMES costs
+        (the cloud first), and the one not taken again, measured afresh, once its cost is
+        older than REFRESH_S."""
+        if self.trying is not None:
+            option, left = self.trying
+            self.trying = (option, left - 1) if left > 1 else None
+            return option
+        for option in ("cloud", "onboard"):
+            if self._samples(option) < EXPLORE_FRAMES:
+                self.trying = (option, EXPLORE_FRAMES - self._samples(option) - 1)
+                return option
+        other = "cloud" if self._last_option == "onboard" else "onboard"
+        if now - self.measured_s[other] > self.refresh_s:
+            for kind in ("onboard",) if other == "onboard" else ("cloud", "late"):
+                self.cost_j[kind] = RecentMean(COST_WINDOW)
+            self.trying = (other, EXPLORE_FRAMES - 1)
+            self.refreshed_from = self._last_option
+            return other
+        return None
+
+    def _chosen(self, seq: int, choice: Choice, trying: str | None) -> None:
+        """Keep frame `seq`'s choice; after a try of the option not taken, the next try
+        comes twice as late if the choice stays as it was, else after REFRESH_S."""
+        if trying is None and self.refreshed_from is not None:
+            same = choice.option == self.refreshed_from
+            self.refresh_s = min(2.0 * self.refresh_s, MAX_REFRESH_S) if same else REFRESH_S
+            self.refreshed_from = None
+        self.choices[seq] = choice
+        self._last_option = choice.option
 
     def cloud_cannot_win(self, period_s: float) -> bool:
         """Whether the cloud could not be the cheaper option even if it answered every frame
@@ -317,7 +384,7 @@ class EnergyDecider(Decider):
         weighs it."""
         onboard, in_time = self.cost_j["onboard"], self.in_time["onboard"]
         e_c = self.cost_j["cloud"].mean()
-        if e_c is None or len(onboard) < MIN_SAMPLES or len(in_time) < MIN_SAMPLES:
+        if e_c is None or len(onboard) < EXPLORE_FRAMES or len(in_time) < MIN_SAMPLES:
             return False
         if in_time.mean() < 1.0 - self.miss_target:
             return False
@@ -328,7 +395,8 @@ class EnergyDecider(Decider):
         self._measure(link, frames, i)
         frame, fb = frames[i], self.fallback
         period_s = self._period_s(link, frames, i)
-        if self.cloud_cannot_win(period_s):
+        trying = self._try(link.now())
+        if trying != "cloud" and self.cloud_cannot_win(period_s):
             # Onboard, without weighing p: the owed frames still go at the probes' times (the
             # cloud's session stays whole), none of them watched, so the robot never wakes
             # for the cloud (`quiet`).
@@ -341,8 +409,7 @@ class EnergyDecider(Decider):
                 math.nan,
                 self.in_time["onboard"].mean(),
             )
-            self.choices[frame.seq] = choice
-            self._last_option = "onboard"
+            self._chosen(frame.seq, choice, trying)
             self.radio_awake = False
             self.owed.append(frame)
             now = link.now()
@@ -375,8 +442,12 @@ class EnergyDecider(Decider):
             q_now,
             q_late,
         )
-        self.choices[frame.seq] = choice
-        self._last_option = choice.option
+        if trying is not None and choice.option != trying:
+            # Tried if it meets the deadline often enough, as the choice itself would ask.
+            meet = choice.meet_cloud if trying == "cloud" else choice.meet_onboard
+            if meet >= 1.0 - self.miss_target:
+                choice = replace(choice, option=trying)
+        self._chosen(frame.seq, choice, trying)
         if choice.option == "cloud":
             self.radio_awake = True
             behind = self._send_owed(link)

@@ -177,6 +177,8 @@ class CloudLink:
 
     def _pump(self) -> None:
         """Release what the emulated link has delivered by now."""
+        if not self._up and not self._down:
+            return
         now = self.now()
         while self._up and self._up[0][0] <= now:
             _, _, data, _, pub = heapq.heappop(self._up)
@@ -190,7 +192,13 @@ class CloudLink:
 
     def drain(self, timeout_s: float) -> None:
         """Take the poses that arrived, waiting up to `timeout_s` for the first."""
-        until = self.now() + max(timeout_s, 0.0)
+        if timeout_s <= 0:  # what is there now (every frame, twice): no wait, one pass
+            self._pump()
+            while (item := self.inbox.get(0.0)) is not None:
+                self.arrive(item[1], self.now() - self.inbox.waited_s)
+            self._pump()
+            return
+        until = self.now() + timeout_s
         while True:
             before = len(self.poses)
             self._pump()
@@ -243,7 +251,15 @@ class CloudLink:
         if msg.kind == "pose":
             entries = [msg.fields]
         else:  # quiet frames' poses, and the next frame's (the wire's `frame`)
-            entries = [{n: msg[n][k] for n in POSE_COLUMNS} for k in range(msg["seq"].shape[0])]
+            # Column by column (a burst's poses, up to a second's: indexing numpy scalars one
+            # at a time cost the robot more than the message's decode).
+            cols = [
+                (n, msg[n].tolist() if msg[n].ndim == 1 else list(msg[n])) for n in POSE_COLUMNS
+            ]
+            entries = [
+                dict(zip(POSE_COLUMNS, row, strict=True))
+                for row in zip(*(c for _, c in cols), strict=True)
+            ]
         counted = False
         for entry in entries:
             seq = int(entry["seq"])

@@ -30,6 +30,7 @@ def stream(
     for i, frame in list(enumerate(frames))[start_at:]:
         if stop.is_set():
             return False
+        watched = None  # what a quiet robot waits for (robot_agent.decider.Decider.quiet)
         if factor > 0:
             due = origin + (frame.t_s - t_first) / factor
             watched = None if decider is None else decider.quiet()
@@ -44,7 +45,8 @@ def stream(
             decider.decide(link, frames, i, stop)
         elif factor == 0:
             await_poses(link, frames[i : i + 1], resend_s, stop)
-        link.drain(0.0)
+        if watched is None:  # (a quiet robot takes in what came at the next frame's start)
+            link.drain(0.0)
         resend_overdue(link, resend_s)
     end_s = link.now()
     if decider is not None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -137,14 +138,15 @@ def test_no_probes_while_the_cloud_cannot_win_yet_every_owed_frame_goes():
     # a few a frame, and the rest at the end, so the cloud gets every frame once.
     from types import SimpleNamespace
 
-    from robot_agent.energy_policy import PROBE_S, EnergyDecider
+    from robot_agent.energy_policy import EXPLORE_FRAMES, PROBE_S, EnergyDecider
 
     fallback = SimpleNamespace(cpu_factor=1.0, at=-1, live=True, expected_s=lambda frames: 0.002)
     decider = EnergyDecider(0.02, fallback, PI, period_s=0.025)
-    for _ in range(10):
+    for _ in range(EXPLORE_FRAMES):
         decider.cost_j["cloud"].add(0.009)
         decider.cost_j["onboard"].add(0.007)
         decider.in_time["onboard"].add(True)
+    decider.measured_s = {"cloud": 0.0, "onboard": 0.0}  # both tried, lately
     assert decider.cloud_cannot_win(0.025)
     link = FakeLink()
     frames = [SimpleNamespace(seq=k, t_s=0.025 * k) for k in range(200)]
@@ -184,3 +186,130 @@ def test_recent_mean_is_the_mean_of_the_window():
         m.add(v)
         window = values[max(k - 4, 0) : k]
         assert m.mean() == pytest.approx(sum(window) / len(window), rel=1e-12)
+
+
+def _drive(decider, frames, cost_j, meet=True):
+    from types import SimpleNamespace
+
+    """Run `decider` over `frames` on a FakeLink where a frame costs `cost_j[option]` joules
+    above idle (as its CPU time: PI at cpu factor 1) and its estimate is used in time
+    (`meet`); the options chosen, in order."""
+    link = FakeLink()
+    per_s = PI.compute_w - PI.cpu_idle_w
+    cpu, options = 0.0, []
+    for i, frame in enumerate(frames):
+        link.t = frame.t_s
+        link.started[frame.seq], link.started_cpu[frame.seq] = link.t, cpu
+        decider.send_now(link, frames, i)
+        option = decider.choices[frame.seq].option
+        options.append(option)
+        # The cloud answers each frame it is sent at once; the fallback's estimate is used
+        # at once (in time) or after the deadline.
+        used_at = link.t + (0.001 if meet else 0.05)
+        decider.used[frame.seq] = (None, None, option, used_at)
+        for seq in decider.watch:
+            link.poses.setdefault(seq, SimpleNamespace(received_s=link.t + 0.002))
+        cpu += cost_j[option] / per_s
+    return options
+
+
+def _fresh(period_s=0.025, fallback_s=0.002):
+    from types import SimpleNamespace
+
+    from robot_agent.energy_policy import EnergyDecider
+
+    fallback = SimpleNamespace(cpu_factor=1.0, at=-1, live=True, expected_s=lambda f: fallback_s)
+    return EnergyDecider(0.02, fallback, PI, period_s=period_s)
+
+
+def runs(options):
+    """`options` as (option, length) runs."""
+    out = []
+    for o in options:
+        if out and out[-1][0] == o:
+            out[-1][1] += 1
+        else:
+            out.append([o, 1])
+    return [tuple(r) for r in out]
+
+
+@pytest.mark.parametrize("cheaper", ["cloud", "onboard"])
+def test_each_option_is_tried_before_its_cost_is_trusted(cheaper):
+    # The cloud's first frames are tried, then onboard's, each EXPLORE_FRAMES frames (the
+    # frame that switched is not a sample): then the cheaper as measured, whichever it is.
+    from types import SimpleNamespace
+
+    from robot_agent.energy_policy import EXPLORE_FRAMES
+
+    frames = [SimpleNamespace(seq=k, t_s=0.025 * k) for k in range(200)]  # 5 s: no refresh
+    cost = {"cloud": 0.006, "onboard": 0.009} if cheaper == "cloud" else {
+        "cloud": 0.009, "onboard": 0.006}  # fmt: skip
+    got = runs(_drive(_fresh(), frames, cost))
+    assert [o for o, _ in got] == ["cloud", "onboard"] + (["cloud"] if cheaper == "cloud" else [])
+    assert EXPLORE_FRAMES <= got[0][1] <= EXPLORE_FRAMES + 3
+    assert got[1][1] >= EXPLORE_FRAMES
+    if cheaper == "cloud":
+        assert got[1][1] <= EXPLORE_FRAMES + 3
+
+
+def test_a_dear_first_frame_after_a_switch_does_not_decide_the_run():
+    # The frame that switched to onboard costs 30 mJ (the fallback catching up), the others
+    # 6 mJ against the cloud's 9: onboard after the tries, not the cloud for good (as when
+    # one such frame was the whole of the onboard option's estimate).
+    from types import SimpleNamespace
+
+    frames = [SimpleNamespace(seq=k, t_s=0.025 * k) for k in range(200)]
+    decider = _fresh()
+    link = FakeLink()
+    per_s = PI.compute_w - PI.cpu_idle_w
+    cpu, options = 0.0, []
+    for i, frame in enumerate(frames):
+        link.t = frame.t_s
+        link.started[frame.seq], link.started_cpu[frame.seq] = link.t, cpu
+        decider.send_now(link, frames, i)
+        option = decider.choices[frame.seq].option
+        decider.used[frame.seq] = (None, None, option, link.t + 0.001)
+        switched = bool(options) and options[-1] != option
+        options.append(option)
+        cpu += (0.030 if switched and option == "onboard" else
+                0.006 if option == "onboard" else 0.009) / per_s  # fmt: skip
+    assert options[-50:] == ["onboard"] * 50
+    assert decider.cost_j["onboard"].mean() == pytest.approx(0.006)
+
+
+def test_the_option_not_taken_is_tried_again_less_and_less_often():
+    # Onboard cheaper throughout: after the first tries the cloud is tried again after
+    # REFRESH_S, then after twice that, and so on (each try leaves the choice as it was);
+    # its cost is measured afresh each time.
+    from types import SimpleNamespace
+
+    from robot_agent.energy_policy import EXPLORE_FRAMES, MAX_REFRESH_S, REFRESH_S
+
+    period = 0.025
+    seconds = REFRESH_S * (1 + 2 + 4) + 8
+    frames = [SimpleNamespace(seq=k, t_s=period * k) for k in range(int(seconds / period))]
+    decider = _fresh(period)
+    options = _drive(decider, frames, {"cloud": 0.009, "onboard": 0.006})
+    starts = [k for k in range(1, len(options)) if options[k] == "cloud" != options[k - 1]]
+    gaps = [(b - a) * period for a, b in itertools.pairwise(starts)]
+    # After the first tries: the cloud's cost REFRESH_S old, then twice, four times that
+    # (counted from the cloud's try before, which lasts EXPLORE_FRAMES frames).
+    assert len(starts) == 3 and REFRESH_S < starts[0] * period <= REFRESH_S + 3
+    for gap, want in zip(gaps, (2 * REFRESH_S, 4 * REFRESH_S), strict=True):
+        assert want < gap <= want + (EXPLORE_FRAMES + 3) * period
+    assert decider.refresh_s == 8 * REFRESH_S <= MAX_REFRESH_S
+    share = options.count("cloud") / len(options)
+    assert share < 0.1  # 50 frames a try
+
+
+def test_a_try_that_misses_the_deadline_too_often_is_not_made():
+    # The fallback, started at once, is late every time (q = 0 as observed): onboard is not
+    # tried; the cloud is kept.
+    from types import SimpleNamespace
+
+    frames = [SimpleNamespace(seq=k, t_s=0.025 * k) for k in range(200)]
+    decider = _fresh()
+    for _ in range(10):
+        decider.in_time["onboard"].add(False)
+    options = _drive(decider, frames, {"cloud": 0.009, "onboard": 0.006})
+    assert set(options) == {"cloud"}

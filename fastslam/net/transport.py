@@ -59,6 +59,9 @@ def client_config(connect: str = DEFAULT_ENDPOINT, config_file: Path | None = No
         "mode": "client",
         "connect": {"endpoints": [connect], "timeout_ms": -1},
         "scouting": _NO_SCOUTING,
+        # A robot (or a tool) and its router are on machines of their own: shared memory,
+        # which only serves one host, would cost the robot its watchdog's thread for nothing.
+        "transport": {"shared_memory": {"enabled": False}},
     }
     return zenoh.Config.from_json5(json.dumps(cfg))
 
@@ -226,6 +229,8 @@ class Inbox:
         return put_bounded
 
     def get(self, timeout_s: float) -> tuple[str, Any] | None:
+        if timeout_s <= 0 and self._queue.empty():  # polled often: no exception to raise
+            return None
         try:
             tag, item, arrived = get_with_timeout(self._queue, timeout_s)
         except queue.Empty:
