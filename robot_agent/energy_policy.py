@@ -33,10 +33,11 @@ nothing for a cloud frame, the fallback's expected step for an onboard frame (`f
 and both for a late one.
 
 The costs are learnt by trying (a bandit's exploration): each option is taken for its first
-EXPLORE_FRAMES frames (the cloud, then onboard), and the option not taken is taken again for
+EXPLORE_FRAMES frames (onboard, then the cloud), and the option not taken is taken again for
 as many, its cost measured afresh, once its newest cost is REFRESH_S old, that interval
 doubling after each try that left the choice as it was. A try is made only where the option
-meets the deadline often enough, as the choice itself would ask.
+meets the deadline often enough, as the choice itself would ask, and could win at all: never
+the cloud where keeping the radio awake alone costs more than an onboard frame (LTE's tail).
 
 q is the share of the recent frames the fallback answered whose estimate was ready by D,
 apart for the two options (at once, or after the wait for a late cloud pose; before there
@@ -345,20 +346,34 @@ class EnergyDecider(Decider):
             return len(self.cost_j["onboard"])
         return len(self.cost_j["cloud"]) + len(self.cost_j["late"])
 
-    def _try(self, now: float) -> str | None:
+    def _could_win(self, option: str, period_s: float) -> bool:
+        """Whether `option` could be the cheaper at all: the cloud unless keeping the radio
+        awake alone costs what an onboard frame does (on LTE its tail: 26.5 mJ a frame at
+        25 Hz), onboard unless the fallback's step alone costs what a cloud frame does."""
+        onboard = self.cost_j["onboard"].mean()
+        step_j = fallback_j(self.profile, self.fallback_s)
+        if option == "cloud":
+            if onboard is None and step_j <= 0.0:
+                return True  # nothing known of onboard yet
+            return keep_awake_j(self.profile, period_s) < (step_j if onboard is None else onboard)
+        cloud = self.cost_j["cloud"].mean()
+        return cloud is None or step_j < keep_awake_j(self.profile, period_s) + cloud
+
+    def _try(self, now: float, period_s: float) -> str | None:
         """The option to try for this frame, if any: each until it has EXPLORE_FRAMES costs
-        (the cloud first), and the one not taken again, measured afresh, once its cost is
-        older than REFRESH_S."""
+        (onboard first: trying it costs no radio, and on LTE one cloud frame keeps the radio
+        in its tail for seconds), and the one not taken again, measured afresh, once its cost
+        is older than REFRESH_S; never one that could not win (`_could_win`)."""
         if self.trying is not None:
             option, left = self.trying
             self.trying = (option, left - 1) if left > 1 else None
             return option
-        for option in ("cloud", "onboard"):
-            if self._samples(option) < EXPLORE_FRAMES:
+        for option in ("onboard", "cloud"):
+            if self._samples(option) < EXPLORE_FRAMES and self._could_win(option, period_s):
                 self.trying = (option, EXPLORE_FRAMES - self._samples(option) - 1)
                 return option
         other = "cloud" if self._last_option == "onboard" else "onboard"
-        if now - self.measured_s[other] > self.refresh_s:
+        if now - self.measured_s[other] > self.refresh_s and self._could_win(other, period_s):
             for kind in ("onboard",) if other == "onboard" else ("cloud", "late"):
                 self.cost_j[kind] = RecentMean(COST_WINDOW)
             self.trying = (other, EXPLORE_FRAMES - 1)
@@ -395,7 +410,7 @@ class EnergyDecider(Decider):
         self._measure(link, frames, i)
         frame, fb = frames[i], self.fallback
         period_s = self._period_s(link, frames, i)
-        trying = self._try(link.now())
+        trying = self._try(link.now(), period_s)
         if trying != "cloud" and self.cloud_cannot_win(period_s):
             # Onboard, without weighing p: the owed frames still go at the probes' times (the
             # cloud's session stays whole), none of them watched, so the robot never wakes

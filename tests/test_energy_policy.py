@@ -235,7 +235,7 @@ def runs(options):
 
 @pytest.mark.parametrize("cheaper", ["cloud", "onboard"])
 def test_each_option_is_tried_before_its_cost_is_trusted(cheaper):
-    # The cloud's first frames are tried, then onboard's, each EXPLORE_FRAMES frames (the
+    # Onboard's first frames are tried, then the cloud's, each EXPLORE_FRAMES frames (the
     # frame that switched is not a sample): then the cheaper as measured, whichever it is.
     from types import SimpleNamespace
 
@@ -245,11 +245,28 @@ def test_each_option_is_tried_before_its_cost_is_trusted(cheaper):
     cost = {"cloud": 0.006, "onboard": 0.009} if cheaper == "cloud" else {
         "cloud": 0.009, "onboard": 0.006}  # fmt: skip
     got = runs(_drive(_fresh(), frames, cost))
-    assert [o for o, _ in got] == ["cloud", "onboard"] + (["cloud"] if cheaper == "cloud" else [])
+    assert [o for o, _ in got] == ["onboard", "cloud"] + (
+        ["onboard"] if cheaper == "onboard" else []
+    )
     assert EXPLORE_FRAMES <= got[0][1] <= EXPLORE_FRAMES + 3
     assert got[1][1] >= EXPLORE_FRAMES
-    if cheaper == "cloud":
+    if cheaper == "onboard":
         assert got[1][1] <= EXPLORE_FRAMES + 3
+
+
+def test_the_cloud_is_not_tried_where_the_radio_alone_costs_more_than_onboard():
+    # LTE at 25 Hz: keeping the radio in its tail costs 26.5 mJ a frame, more than an onboard
+    # frame (6 mJ): the cloud could not win, so it is never tried (one cloud frame would
+    # keep the radio in its tail for 11.6 s), not even when its cost is old.
+    from types import SimpleNamespace
+
+    from robot_agent.energy_policy import REFRESH_S, EnergyDecider
+
+    fallback = SimpleNamespace(cpu_factor=1.0, at=-1, live=True, expected_s=lambda f: 0.002)
+    decider = EnergyDecider(0.02, fallback, LTE, period_s=0.025)
+    frames = [SimpleNamespace(seq=k, t_s=0.025 * k) for k in range(int(1.5 * REFRESH_S / 0.025))]
+    options = _drive(decider, frames, {"cloud": 0.001, "onboard": 0.006})
+    assert set(options) == {"onboard"}
 
 
 def test_a_dear_first_frame_after_a_switch_does_not_decide_the_run():
@@ -292,11 +309,12 @@ def test_the_option_not_taken_is_tried_again_less_and_less_often():
     options = _drive(decider, frames, {"cloud": 0.009, "onboard": 0.006})
     starts = [k for k in range(1, len(options)) if options[k] == "cloud" != options[k - 1]]
     gaps = [(b - a) * period for a, b in itertools.pairwise(starts)]
-    # After the first tries: the cloud's cost REFRESH_S old, then twice, four times that
-    # (counted from the cloud's try before, which lasts EXPLORE_FRAMES frames).
-    assert len(starts) == 3 and REFRESH_S < starts[0] * period <= REFRESH_S + 3
-    for gap, want in zip(gaps, (2 * REFRESH_S, 4 * REFRESH_S), strict=True):
-        assert want < gap <= want + (EXPLORE_FRAMES + 3) * period
+    # The first try after onboard's, then each once the cloud's cost is REFRESH_S old, then
+    # twice, four times that (counted from the end of the try before, EXPLORE_FRAMES long).
+    try_s = EXPLORE_FRAMES * period
+    assert len(starts) == 4 and try_s <= starts[0] * period <= try_s + 3 * period
+    for gap, want in zip(gaps, (REFRESH_S, 2 * REFRESH_S, 4 * REFRESH_S), strict=True):
+        assert want + try_s < gap <= want + try_s + 3 * period
     assert decider.refresh_s == 8 * REFRESH_S <= MAX_REFRESH_S
     share = options.count("cloud") / len(options)
     assert share < 0.1  # 50 frames a try
