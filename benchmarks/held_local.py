@@ -1,8 +1,10 @@
 """The tracker's and n workers' parts of a step in one process, over the wire format, as
 `cloud_tracker.steps` and `particle_workers.service.compute_held` run them when the workers
 keep their rows' maps; the workers' fetches are answered from an onboard run's maps, as the
-mapper would answer them. For the benchmarks that measure a worker's job or a step's bytes
-without a network (`benchmarks.scaling`, `benchmarks.step_bytes`)."""
+mapper would answer them, and the workers make their rows' next update between jobs
+(`HeldMaps.update_idle`), as their answer loop does. For the benchmarks that measure a
+worker's job or a step's bytes without a network (`benchmarks.scaling`,
+`benchmarks.step_bytes`)."""
 
 from __future__ import annotations
 
@@ -74,6 +76,9 @@ class LocalCloud:
             compute_held(wire.decode(job, "held_job"), w)
             for job, w in zip(jobs, self.workers, strict=True)
         ]
+        for w in self.workers:  # between jobs, as the workers' answer loop does
+            while w.update_idle():
+                pass
         parts = [wire.decode(r, "track_result") for r in results]
         tracked, assoc = tracked_of(parts, self.cfg.order)
         finish = conclude_drawn if self.cfg.order == "draw_first" else conclude

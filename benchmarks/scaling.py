@@ -66,7 +66,9 @@ def shard_parts(particles: int, order: str, shards: list[int]) -> dict[int, dict
     filter's state after 30 s of example_webmap, then one observation step through n workers
     in this process (the tracker's jobs, the workers' computation, the conclusion), then the
     next observation frame's job, whose compute brings the worker's maps up to that step's
-    record before it tracks."""
+    record before it tracks: drawing first, only the resampling and the few parents from
+    other workers, the rows' own update made between the jobs (`HeldMaps.update_idle`, off
+    the step's path)."""
     rec = simulate(load_scenario(SCENARIO), 1, max_time_s=40.0)
     cfg = FilterConfig(particles=particles, seed=1, order=order)
     state = initial_state(rec.robot, cfg)

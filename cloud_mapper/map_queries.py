@@ -14,6 +14,7 @@ import numpy as np
 import zenoh
 
 from cloud_mapper.sites import RunMark, SiteError, SiteStore
+from fastslam.apps.viz import log_site
 from fastslam.core.consider import placed_error, site_covs
 from fastslam.core.estimate import state_map
 from fastslam.core.site import (
@@ -230,17 +231,23 @@ def open_site(mapper, robot: str, site: str, association: str, version: int) -> 
     """Version `version` of `site` for `robot`'s session to start from (-1: the current one,
     the site made empty if there is none), here or from the mapper that serves it."""
     if not site_other(mapper, site):
-        return _open_here(mapper.sites, robot, site, association, version)
-    fields = {"robot": robot, "site": site, "association": association, "site_version": version}
-    msg = _ask(
-        mapper, site, keys.mapper_site_open(site), wire.encode("site_open", fields), "site_map"
-    )
-    if msg["site"] != site or msg["start"] != 0 or msg["ids"].shape[0] != msg["total"]:
-        raise SiteError(f"site {site!r}: its mapper sent another site or a part of it")
-    return SiteMap(
-        ids=msg["ids"], means=msg["mean"], covs=msg["cov"], existence=msg["existence"],
-        seen=msg["seen"], version=msg["version"], next_id=msg["next_id"],
-    )  # fmt: skip
+        start = _open_here(mapper.sites, robot, site, association, version)
+    else:
+        fields = {
+            "robot": robot, "site": site, "association": association, "site_version": version,
+        }  # fmt: skip
+        msg = _ask(
+            mapper, site, keys.mapper_site_open(site), wire.encode("site_open", fields), "site_map"
+        )
+        if msg["site"] != site or msg["start"] != 0 or msg["ids"].shape[0] != msg["total"]:
+            raise SiteError(f"site {site!r}: its mapper sent another site or a part of it")
+        start = SiteMap(
+            ids=msg["ids"], means=msg["mean"], covs=msg["cov"], existence=msg["existence"],
+            seen=msg["seen"], version=msg["version"], next_id=msg["next_id"],
+        )  # fmt: skip
+    if mapper.viz is not None:  # the site as the session starts from it, beside its map
+        mapper.viz.put(log_site, site, 0, start)
+    return start
 
 
 def _merge_there(mapper, run: SiteRun) -> bytes:
@@ -289,6 +296,8 @@ def merge_run(mapper, run: SiteRun) -> bytes:
         )  # fmt: skip
         follow = None if run.final else _put_in(run, start, current, report, cfg)
         store.commit(run.site, new, run.robot, follow)
+        if mapper.viz is not None:
+            mapper.viz.put(log_site, run.site, max(run.last_seq, 0), new)
         reply = wire.encode(
             "site_merged",
             {

@@ -7,7 +7,9 @@ serve as they are (a job sent again). A worker that tracked the rows for record 
 its maps after the record before makes the record's rows itself, from its own tracking and
 the tracker's resampling (`fastslam.core.sharded.held_record`), and follows it
 (`fastslam.core.sharded.advance_rows`), taking the maps of parents from other rows from the
-mapper. Anything else (a worker that joins, rows that moved to it, a job retried on it, a
+mapper. Drawing first, the rows' own landmark updates, which do not depend on the
+resampling, are made between jobs (`HeldMaps.update_idle`), so that the next job only
+resamples. Anything else (a worker that joins, rows that moved to it, a job retried on it, a
 robot's new session) comes whole from the mapper. The mapper holds every particle's map
 after every record it has applied, so what is held here is only ever a copy of what it can
 give back.
@@ -26,8 +28,8 @@ from fastslam.core.config import FilterConfig, SensorConfig
 from fastslam.core.identities import IdTable
 from fastslam.core.map_pack import BaseIndex, MapPack, unpack_maps
 from fastslam.core.proposal import Proposal, Sample
-from fastslam.core.sharded import advance_rows, held_record, stack_rows
-from fastslam.core.state import PriorMap, prior_maps
+from fastslam.core.sharded import advance_rows, held_record, resample_updated, stack_rows
+from fastslam.core.state import ParticleState, PriorMap, prior_maps
 from fastslam.core.store import Landmarks
 from fastslam.net.messages import HeldStep
 
@@ -55,6 +57,9 @@ class Tracked:
     # `(n, Z, 2, 2)`, which the record's landmark updates then take instead of reading the
     # map again (`fastslam.core.mapping.apply_record`'s `seen`, as onboard).
     seen: tuple[np.ndarray, np.ndarray] | None = None
+    # The job's models, for the rows' update while the worker waits (`HeldMaps.update_idle`).
+    sensor: SensorConfig | None = None
+    cfg: FilterConfig | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,6 +77,9 @@ class Held:
     poses: np.ndarray
     log_w: np.ndarray
     since: Tracked | None = None
+    # Drawing first: the rows after `since`'s update of their own draws, before the record's
+    # resampling (`fastslam.core.sharded.resample_updated`), made while the worker waited.
+    updated: ParticleState | None = None
 
 
 @dataclass
@@ -85,6 +93,7 @@ class HeldCounts:
     parent_rows: int = 0
     advanced: int = 0
     reused: int = 0
+    updated_idle: int = 0  # records whose rows' own update was made while waiting
 
 
 class HeldMaps:
@@ -92,6 +101,8 @@ class HeldMaps:
         self._fetch = fetch
         self._keep = keep
         self._held: OrderedDict[tuple[str, int, int], Held] = OrderedDict()
+        self._to_update: OrderedDict[tuple[str, int, int], None] = OrderedDict()
+        self._newest: dict[tuple[str, str], int] = {}  # (robot, epoch): newest frame tracked
         self.counts = HeldCounts()
 
     def maps(
@@ -146,7 +157,37 @@ class HeldMaps:
         key = (robot, lo, hi)
         held = self._held.get(key)
         if held is not None:
-            self._held[key] = replace(held, since=since)
+            self._held[key] = replace(held, since=since, updated=None)
+            session = (robot, held.epoch)
+            self._newest[session] = max(self._newest.get(session, -1), since.seq)
+            if isinstance(since.tracked, Sample) and since.cfg is not None:
+                self._to_update[key] = None
+
+    def update_idle(self) -> bool:
+        """While no job waits: the update of the rows tracked last (drawing first, their own
+        draws' landmark updates, which the next record begins with and which do not depend on
+        its resampling), so that the next job only resamples them. One row range a call;
+        whether there was one to update. Its result equals the update the job would make (the
+        same arithmetic, elementwise over rows; `fastslam.core.sharded.resample_updated`)."""
+        while self._to_update:
+            key, _ = self._to_update.popitem()  # the newest first
+            held = self._held.get(key)
+            if held is None or held.since is None or held.updated is not None:
+                continue
+            since = held.since
+            if since.seq < self._newest.get((key[0], held.epoch), -1):
+                continue  # rows this worker no longer serves (its newest job was for others)
+            lo, hi = key[1], key[2]
+            part, _ = held_record(
+                since.seq, since.z, since.z_ids, since.tracked, since.assoc, None, lo, hi,
+                since.cfg,
+            )  # fmt: skip
+            updated = advance_rows(
+                held.landmarks, held.ids, lo, hi, part, None, since.sensor, since.cfg, since.seen
+            )
+            self._held[key] = replace(held, updated=updated)
+            return True
+        return False
 
     def _keep_held(self, key, held: Held) -> None:
         self._held[key] = held
@@ -178,7 +219,11 @@ class HeldMaps:
             if step.ancestors is not None and isinstance(since.tracked, Proposal):
                 mean, cov = mean[step.ancestors - lo], cov[step.ancestors - lo]
             seen = mean, cov
-        state = advance_rows(held.landmarks, held.ids, lo, hi, part, foreign, sensor, cfg, seen)
+        if held.updated is not None:  # the rows' own update made while waiting
+            state = resample_updated(held.updated, held.ids, lo, hi, part, foreign, sensor, cfg)
+            self.counts.updated_idle += 1
+        else:
+            state = advance_rows(held.landmarks, held.ids, lo, hi, part, foreign, sensor, cfg, seen)
         # The rows' weights after the record (fastslam.core.tracking.conclude): uniform after
         # a resampling, else the weights before times the frame's factor.
         if step.ancestors is not None:

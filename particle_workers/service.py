@@ -140,7 +140,7 @@ def compute_held(job: wire.Message, held: HeldMaps) -> bytes:
     slices = map_slices(mine, poses, job["z_ids"], sensor, cfg.association, cfg.candidate_margin_m)
     tracked, assoc = _track(job, poses, pose_cov, slices, sensor, cfg)
     seen = (slices.mean, slices.cov) if isinstance(slices, KnownSlices) else None
-    since = Tracked(job["seq"], job["z"], job["z_ids"], tracked, assoc, seen)
+    since = Tracked(job["seq"], job["z"], job["z_ids"], tracked, assoc, seen, sensor, cfg)
     held.tracked(robot, lo, hi, since)
     # What the rows hold of the landmarks seen, weighed as the tracker will weigh them (the
     # pose covariance's consider term, fastslam.core.consider).
@@ -205,7 +205,8 @@ def run(
             session.liveliness().declare_token(keys.worker_token(worker_id)),
         ]
         log.info("worker %s serving %s", worker_id, key)
-        answer_queries(inbox, stop, {"job": serve}, log, counters)
+        # Between jobs the worker makes its rows' next update (particle_workers.held).
+        answer_queries(inbox, stop, {"job": serve}, log, counters, held.update_idle)
     finally:
         declared.clear()
         session.close()

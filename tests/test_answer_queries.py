@@ -109,3 +109,53 @@ def test_a_peer_of_another_wire_version_is_a_refusal_naming_both(endpoint):
     assert f"(it says: {said})" in str(exc.value)
     assert wire.other_version(wire.ack(False, "x")) is None  # this build's own: not that
     assert wire.other_version(b"\xc1") is None
+
+
+def test_idle_work_runs_between_queries_a_piece_at_a_time(endpoint, caplog):
+    # Each piece of idle work runs only while no query waits, after the queries answered; it
+    # stops when it says there is none left and starts again after the next query; a bug in
+    # it is logged and counted, and the loop goes on answering.
+    server, client = open_client(endpoint), open_client(endpoint)
+    stop, inbox, counters = threading.Event(), Inbox(), Counters()
+    logger = logging.getLogger("test_service")
+    pieces: list[int] = []
+    todo = [3]  # pieces left: three after each query
+    broken = [False]
+
+    def answer(query, key):
+        todo[0] = 3
+        return handler(query, key)
+
+    def idle() -> bool:
+        if broken[0]:
+            raise KeyError("an idle bug")
+        if todo[0] == 0:
+            return False
+        todo[0] -= 1
+        pieces.append(todo[0])
+        return True
+
+    queryable = server.declare_queryable(KEY, inbox.callback("q"))
+    loop = threading.Thread(
+        target=answer_queries, args=(inbox, stop, {"q": answer}, logger, counters, idle)
+    )
+    loop.start()
+    try:
+        wait_until(lambda: reachable(client), 20.0, "the queryable")
+        wait_until(lambda: len(pieces) >= 3, 10.0, "the idle work after the probes")
+        before = len(pieces)
+        assert ask(client, b"one")["ok"]
+        wait_until(lambda: len(pieces) == before + 3, 10.0, "the idle work after a query")
+        assert pieces[-3:] == [2, 1, 0]  # three pieces, then none until the next query
+        broken[0] = True
+        with caplog.at_level(logging.ERROR, logger="test_service"):
+            assert ask(client, b"two")["ok"]
+            wait_until(lambda: counters.snapshot().get("idle_errors") == 1, 10.0, "the bug")
+        assert ask(client, b"three")["detail"] == "three"
+        assert loop.is_alive()
+    finally:
+        stop.set()
+        loop.join(5.0)
+        del queryable
+        server.close()
+        client.close()

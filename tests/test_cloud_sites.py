@@ -402,17 +402,30 @@ def test_a_ros2_robot_at_a_site_merges_when_the_adapter_stops(tmp_path):
 
 def test_two_demos_at_one_site(tmp_path):
     """`fastslam demo --site NAME --sites-dir DIR` twice: the second run starts from the first's
-    merge, which its mapper read back from DIR."""
+    merge, which its mapper read back from DIR. The mapper's Rerun recording shows the site's
+    map as each session starts from it (none the first time) and after its merge."""
+    from collections import Counter
+
+    from rerun.chunk import RrdReader
+
     from tests.cloud_harness import run_demo
 
     sites_dir = tmp_path / "sites"
     for k in range(2):
         run_demo(tmp_path / f"d{k}", 10.0, PARTICLES, FILTER_SEED, "--workers", 1,
-                 "--site", "yard", "--sites-dir", sites_dir)  # fmt: skip
+                 "--site", "yard", "--sites-dir", sites_dir,
+                 "--rerun", f"save:{tmp_path / f'rr{k}'}")  # fmt: skip
     metrics = [json.loads((tmp_path / f"d{k}" / "metrics.json").read_text()) for k in range(2)]
     assert [(m["site_version_start"], m["site_version"]) for m in metrics] == [(0, 1), (1, 2)]
     assert metrics[1]["site_landmarks_start"] == metrics[0]["site_landmarks"] > 0
     assert sorted(SiteStore(sites_dir).get("yard").versions) == [0, 1, 2]
+    for k, logged in enumerate((1, 2)):  # the merge; the second also the version it began at
+        rows = Counter()
+        for chunk in RrdReader(str(tmp_path / f"rr{k}" / "mapper.rrd")).stream():
+            rows[str(chunk.entity_path)] += chunk.num_rows
+        assert rows["/sites/yard/map/landmarks"] == rows["/sites/yard/map/ellipses"] == logged
+        assert rows["/sites/yard/map/version"] == logged
+        assert rows["/robots/robot1/map/landmarks"] > 0  # the session's, beside it
 
 
 def test_demo_ros2_at_a_site(tmp_path):

@@ -47,17 +47,21 @@ def assert_same_maps(held, onboard, lo, hi):
 
 
 @pytest.mark.parametrize(
-    ("association", "order", "with_prior"),
+    ("association", "order", "with_prior", "idle"),
     [
-        ("known", "resample_first", False),
-        ("known", "draw_first", True),
-        ("unknown", "resample_first", True),
-        ("unknown", "draw_first", False),
+        ("known", "resample_first", False, False),
+        ("known", "draw_first", True, False),
+        ("known", "draw_first", True, True),
+        ("unknown", "resample_first", True, False),
+        ("unknown", "draw_first", False, False),
+        ("unknown", "draw_first", False, True),
     ],
 )
 def test_the_step_through_workers_that_keep_maps_is_the_onboard_step(
-    association, order, with_prior
+    association, order, with_prior, idle
 ):
+    # `idle`: each worker makes its rows' next update between jobs, as the service does
+    # while its inbox is empty (HeldMaps.update_idle), on some of the records.
     recording = simulate(load_scenario(SCENARIO), seed=3, max_steps=8 * 120)
     robot = recording.robot
     prior = true_prior(recording, count=20) if with_prior else None
@@ -104,6 +108,9 @@ def test_the_step_through_workers_that_keep_maps_is_the_onboard_step(
             np.testing.assert_allclose(offset, offset[0], rtol=0, atol=1e-9)
             expected_whole += before.get(k) != (lo, hi)
             served[k] = (lo, hi)
+            if idle and records % 3 != 2:  # (and some records without: the job makes it)
+                assert workers[k].update_idle()
+                assert not workers[k].update_idle()
         tracked, assoc = tracked_of(parts, order)
         finish = conclude_drawn if order == "draw_first" else conclude
         done = finish(tr.log_w, tracked, assoc, frame.seq, frame.z, frame.z_ids, cfg)
@@ -128,6 +135,8 @@ def test_the_step_through_workers_that_keep_maps_is_the_onboard_step(
     counts = [w.counts for w in workers]
     assert sum(c.parents for c in counts) > 0  # copies of other workers' particles came in
     assert sum(c.advanced for c in counts) > records  # most jobs needed no whole rows
+    updated_idle = sum(c.updated_idle for c in counts)
+    assert (updated_idle > records // 2) if idle else (updated_idle == 0)
     # Whole rows exactly where a worker did not hold these rows after the record before.
     assert sum(c.whole for c in counts) == expected_whole
 

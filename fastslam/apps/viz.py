@@ -321,6 +321,29 @@ def log_map(log: BackgroundLog, robot, seq, t_s, landmarks) -> None:
         )
 
 
+def log_site(log: BackgroundLog, site: str, seq: int, site_map) -> None:
+    """Mapper: a site's map (fastslam.core.site.SiteMap) as a session starts from it (`seq`
+    0) or after a merge (`seq`: the run's last record), beside the sessions' maps, in the
+    same frame; grey-green, labelled with the landmarks' ids."""
+    rr = log.rr
+    _at(log, seq, None)
+    entity = f"sites/{site}/map"
+    if len(site_map.ids) == 0:
+        log.stream.log(entity, rr.Clear(recursive=True))
+        return
+    colour = [120, 170, 120]
+    labels = [str(i) for i in site_map.ids]
+    log.stream.log(
+        f"{entity}/landmarks",
+        rr.Points2D(site_map.means, colors=colour, radii=0.35, labels=labels),
+    )
+    log.stream.log(
+        f"{entity}/ellipses",
+        rr.LineStrips2D(ellipse_strips(site_map.means, site_map.covs), colors=colour),
+    )
+    log.stream.log(f"{entity}/version", rr.TextLog(f"version {site_map.version}"))
+
+
 def energy_series(robot, latency_rows: list[dict]) -> dict:
     """A robot's energy as Rerun time series (docs/energy.md), for `send_series`: per frame
     its energy (mJ) and each part's, the mean power over the frame (W), and the energy so far

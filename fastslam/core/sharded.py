@@ -237,6 +237,50 @@ def advance_rows(
     return state
 
 
+def resample_updated(
+    updated: ParticleState,
+    ids: IdTable | None,
+    lo: int,
+    hi: int,
+    part: StepRecord,
+    foreign: Landmarks | None,
+    sensor: SensorConfig,
+    cfg: FilterConfig,
+) -> ParticleState:
+    """`advance_rows` drawing first (`part.resample_after`) for rows whose own update is done
+    already: `updated`, `advance_rows` of rows `[lo, hi)` with their own draws and no
+    resampling (what a worker does while it waits for the tracker's resampling); `ids`: the
+    identities before the record. The parents from other rows (`foreign`, as for
+    `advance_rows`) get their update, then the rows follow the ancestry. Elementwise over
+    rows, so it equals `advance_rows` bit for bit."""
+    anc = part.ancestors
+    if anc is None:
+        return updated
+    n = hi - lo
+    parents = foreign_parents(anc, lo, hi)
+    state = updated
+    if parents.size:
+        if foreign is None or foreign.particles != parents.size:
+            raise ValueError(f"{parents.size} parents from other rows, not their maps")
+        theirs = replace(
+            part, ancestors=None, resample_after=False, poses=part.poses[n:],
+            log_w=part.log_w[n:], slots=part.slots[n:], associated=part.associated[n:],
+            new=part.new[n:],
+        )  # fmt: skip
+        k = parents.size
+        moved = ParticleState(theirs.poses, np.zeros((k, 3, 3)), theirs.log_w, foreign, ids)
+        moved = apply_record(moved, theirs, sensor, cfg)
+        state = ParticleState(
+            np.concatenate([updated.poses, moved.poses]),
+            np.zeros((n + k, 3, 3)),
+            np.concatenate([updated.log_w, moved.log_w]),
+            stack_maps([updated.landmarks, moved.landmarks]),
+            updated.ids,
+        )
+    inside = (anc >= lo) & (anc < hi)
+    return state.select(np.where(inside, anc - lo, n + np.searchsorted(parents, anc)))
+
+
 def sharded_step(
     state: ShardedState, frame: Frame, robot: RobotModel, cfg: FilterConfig
 ) -> tuple[ShardedState, StepRecord | None]:

@@ -228,6 +228,9 @@ class Inbox:
 
         return put_bounded
 
+    def empty(self) -> bool:
+        return self._queue.empty()
+
     def get(self, timeout_s: float) -> tuple[str, Any] | None:
         if timeout_s <= 0 and self._queue.empty():  # polled often: no exception to raise
             return None
@@ -266,14 +269,27 @@ def answer_queries(
     handlers: dict[str, Callable[[Any, str], bytes]],
     logger: logging.Logger,
     counters: Counters,
+    idle: Callable[[], bool] | None = None,
 ) -> None:
     """Answer the queries in `inbox` until `stop`: `handlers[tag](query, key)` returns the
     reply (None: none, the query is another instance's); a WireError or ValueError is
     counted, logged and answered with a refusal. Any other exception is a bug here: it is
     logged with its traceback, counted (`handler_errors`) and answered with a refusal too,
     and the service goes on. Were it to end this thread, the process would keep its
-    liveliness token and never answer again: its clients would wait instead of failing over."""
+    liveliness token and never answer again: its clients would wait instead of failing over.
+    `idle()`: work to do while no query waits, a piece a call (whether it did one); an
+    exception from it is logged and counted (`idle_errors`), and it is not called again
+    until the next query."""
+    more = idle is not None
     while not stop.is_set():
+        if more and inbox.empty():
+            try:
+                more = idle()
+            except Exception:
+                logger.exception("idle work")
+                counters.add("idle_errors")
+                more = False
+            continue
         item = inbox.get(0.2)
         if item is None:
             continue
@@ -292,6 +308,7 @@ def answer_queries(
             query.drop()
             continue
         reply(query, answer)
+        more = idle is not None
 
 
 def payload_bytes(obj: Any) -> bytes:
