@@ -28,7 +28,8 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from fastslam.core.config import RobotModel
+from fastslam.core.config import FilterConfig, RobotModel
+from fastslam.core.consider import applies
 from fastslam.core.frames import Frame
 from fastslam.net import keys, wire
 from fastslam.net.transport import Counters, Inbox, client_config, reject
@@ -45,7 +46,7 @@ from fastslam.ros2.types import (
     RosTypes,
 )
 from robot_agent.link import CloudLink
-from robot_agent.maps import MERGE_TIMEOUT_S, map_pages, merge_into_site
+from robot_agent.maps import MERGE_TIMEOUT_S, map_pages, merge_into_site, sighted_error
 from robot_agent.resend import resend_overdue
 from robot_agent.session import hello_until_welcome
 
@@ -170,18 +171,28 @@ class Adapter:
                 self.map_pub.put(map_message(self.types, stamps[record], landmarks))
 
 
-def merge_at_stop(adapter: Adapter, robot_id: str, site, counters: Counters) -> None:
+def merge_at_stop(
+    adapter: Adapter, robot_id: str, site, counters: Counters, cfg: FilterConfig, sensor
+) -> None:
     """The run's map (after the newest observation whose pose went out) merged into its site,
-    the trajectory of the poses published; given MERGE_TIMEOUT_S (the adapter is stopping)."""
-    poses = [adapter.link.poses[seq].mean for seq in range(adapter.published)]
+    the trajectory of the poses published, and with the consider term (the tracker's `cfg`)
+    the inherited error of every landmark the published frames observed, as robot_agent
+    sends them; given MERGE_TIMEOUT_S (the adapter is stopping)."""
+    published = range(adapter.published)
+    poses = [adapter.link.poses[seq].mean for seq in published]
+    inherited = None
+    if applies(cfg):
+        frames = [adapter.frames[seq] for seq in published]
+        inherited = sighted_error(frames, adapter.link.poses, sensor)
     give_up = threading.Event()
     timer = threading.Timer(MERGE_TIMEOUT_S, give_up.set)
     timer.start()
     try:
         trajectory = np.array(poses).reshape(-1, 3)
         merged = merge_into_site(
-            adapter.session, robot_id, site, adapter.observed_published, trajectory, give_up
-        )
+            adapter.session, robot_id, site, adapter.observed_published, trajectory, give_up,
+            inherited,
+        )  # fmt: skip
     finally:
         timer.cancel()
     if merged is None or isinstance(merged, str):
@@ -268,7 +279,8 @@ def run(
             resend_overdue(adapter.link, resend_s)
         mapper.join(timeout=5.0)
         if site is not None:
-            merge_at_stop(adapter, robot_id, at_site, counters)
+            cfg = wire.filter_from(welcome)
+            merge_at_stop(adapter, robot_id, at_site, counters, cfg, robot.sensor)
         counters.add("frames", len(adapter.frames))
         log.info(
             "stopped after %d frames (%d poses published); counts %s",

@@ -367,7 +367,8 @@ def test_the_robot_refuses_a_site_it_cannot_use(args, said, capsys):
 
 def test_a_ros2_robot_at_a_site_merges_when_the_adapter_stops(tmp_path):
     """`fastslam ros2 --site`: the replaying ROS 2 robot's run, through the adapter, is merged
-    into the site when the adapter stops, as robot_agent's is at its end."""
+    into the site when the adapter stops, as robot_agent's is at its end, with the same
+    inherited covariances."""
     from tests.cloud_harness import onboard
 
     state, out = tmp_path / "mapper_state", tmp_path / "out"
@@ -395,8 +396,9 @@ def test_a_ros2_robot_at_a_site_merges_when_the_adapter_stops(tmp_path):
     result = onboard(max_time_s, PARTICLES, seed, "known", filter_seed=FILTER_SEED)
     assert_same_run(out, result)
     lm, empty = result.landmarks, SiteMap.empty()
-    # The ROS 2 adapter sends no inherited covariances: the mapper merges the mixture.
-    expected, _ = merge(empty, lm.ids, lm.means, lm.covs, empty, MergeConfig())
+    # The adapter sends the inherited covariances of the landmarks the published frames
+    # observed, as robot_agent does: the site holds what the run placed with them.
+    expected, _ = merge(empty, lm.ids, lm.means, handed(result, empty), empty, MergeConfig())
     assert_same_site(SiteStore(state).get("yard").current, expected)
 
 

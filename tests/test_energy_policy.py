@@ -9,13 +9,13 @@ import pytest
 
 from fastslam.evaluation.energy import PROFILES, FrameUsage, frame_energy
 from robot_agent.energy_policy import (
-    RoundTrips,
     choose,
     fallback_j,
     frame_marginal_j,
     keep_awake_j,
     probe_s,
 )
+from robot_agent.recent import RoundTrips
 
 PI, LTE = PROFILES["pi4-wifi"], PROFILES["jetson-nano-lte"]
 
@@ -177,7 +177,7 @@ def test_no_probes_while_the_cloud_cannot_win_yet_every_owed_frame_goes():
 
 
 def test_recent_mean_is_the_mean_of_the_window():
-    from robot_agent.energy_policy import RecentMean
+    from robot_agent.recent import RecentMean
 
     m = RecentMean(4)
     assert m.mean() is None

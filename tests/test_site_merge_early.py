@@ -47,7 +47,7 @@ def mapper_on(tmp_path, version1):
     store = SiteStore(tmp_path)
     store.open("yard", "known")
     store.commit("yard", version1)
-    return SimpleNamespace(sites=store, site_runs={}, counters=Counters())
+    return SimpleNamespace(sites=store, site_runs={}, counters=Counters(), viz=None)
 
 
 def run_at(k, maps, final):
