@@ -189,11 +189,13 @@ def test_recent_mean_is_the_mean_of_the_window():
 
 
 def _drive(decider, frames, cost_j, meet=True):
+    """Run `decider` over `frames` on a FakeLink where a frame costs `cost_j[option]` joules
+    above idle (or `cost_j(option, switched)`, `switched`: the option differs from the frame
+    before's), as its CPU time on PI at cpu factor 1, and its estimate is used in time
+    (`meet`); the options chosen, in order."""
     from types import SimpleNamespace
 
-    """Run `decider` over `frames` on a FakeLink where a frame costs `cost_j[option]` joules
-    above idle (as its CPU time: PI at cpu factor 1) and its estimate is used in time
-    (`meet`); the options chosen, in order."""
+    cost = cost_j if callable(cost_j) else (lambda option, switched: cost_j[option])
     link = FakeLink()
     per_s = PI.compute_w - PI.cpu_idle_w
     cpu, options = 0.0, []
@@ -202,6 +204,7 @@ def _drive(decider, frames, cost_j, meet=True):
         link.started[frame.seq], link.started_cpu[frame.seq] = link.t, cpu
         decider.send_now(link, frames, i)
         option = decider.choices[frame.seq].option
+        switched = bool(options) and options[-1] != option
         options.append(option)
         # The cloud answers each frame it is sent at once; the fallback's estimate is used
         # at once (in time) or after the deadline.
@@ -209,7 +212,7 @@ def _drive(decider, frames, cost_j, meet=True):
         decider.used[frame.seq] = (None, None, option, used_at)
         for seq in decider.watch:
             link.poses.setdefault(seq, SimpleNamespace(received_s=link.t + 0.002))
-        cpu += cost_j[option] / per_s
+        cpu += cost(option, switched) / per_s
     return options
 
 
@@ -275,21 +278,14 @@ def test_a_dear_first_frame_after_a_switch_does_not_decide_the_run():
     # one such frame was the whole of the onboard option's estimate).
     from types import SimpleNamespace
 
+    def cost(option: str, switched: bool) -> float:
+        if option == "onboard":
+            return 0.030 if switched else 0.006
+        return 0.009
+
     frames = [SimpleNamespace(seq=k, t_s=0.025 * k) for k in range(200)]
     decider = _fresh()
-    link = FakeLink()
-    per_s = PI.compute_w - PI.cpu_idle_w
-    cpu, options = 0.0, []
-    for i, frame in enumerate(frames):
-        link.t = frame.t_s
-        link.started[frame.seq], link.started_cpu[frame.seq] = link.t, cpu
-        decider.send_now(link, frames, i)
-        option = decider.choices[frame.seq].option
-        decider.used[frame.seq] = (None, None, option, link.t + 0.001)
-        switched = bool(options) and options[-1] != option
-        options.append(option)
-        cpu += (0.030 if switched and option == "onboard" else
-                0.006 if option == "onboard" else 0.009) / per_s  # fmt: skip
+    options = _drive(decider, frames, cost)
     assert options[-50:] == ["onboard"] * 50
     assert decider.cost_j["onboard"].mean() == pytest.approx(0.006)
 
