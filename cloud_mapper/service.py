@@ -476,8 +476,11 @@ def run(
         log.info("mapper ready")
         stop.wait()
     finally:
+        # Two seconds for all of them (the applier may be in a record, at idle priority on a
+        # loaded machine): the stop's own grace is the demo's and the tests' (STOP_GRACE_S).
+        until = time.monotonic() + 2.0
         for t in threads:
-            t.join(timeout=2.0)
+            t.join(timeout=max(until - time.monotonic(), 0.0))
         held.clear()
         session.close()
     with mapper.cond:

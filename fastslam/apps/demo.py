@@ -27,7 +27,7 @@ from fastslam.apps.progress import say as progress_say
 
 log = logging.getLogger("fastslam.apps.demo")
 
-STOP_GRACE_S = 5.0
+STOP_GRACE_S = 10.0
 
 
 def default_scenario() -> Path:
