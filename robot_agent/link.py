@@ -253,13 +253,8 @@ class CloudLink:
         else:  # quiet frames' poses, and the next frame's (the wire's `frame`)
             # Column by column (a burst's poses, up to a second's: indexing numpy scalars one
             # at a time cost the robot more than the message's decode).
-            cols = [
-                (n, msg[n].tolist() if msg[n].ndim == 1 else list(msg[n])) for n in POSE_COLUMNS
-            ]
-            entries = [
-                dict(zip(POSE_COLUMNS, row, strict=True))
-                for row in zip(*(c for _, c in cols), strict=True)
-            ]
+            cols = [msg[n].tolist() if msg[n].ndim == 1 else list(msg[n]) for n in POSE_COLUMNS]
+            entries = [dict(zip(POSE_COLUMNS, row, strict=True)) for row in zip(*cols, strict=True)]
         counted = False
         for entry in entries:
             seq = int(entry["seq"])
