@@ -227,9 +227,10 @@ class PoseWatch:
 
 def run_demo(
     out: Path, max_time_s: float, particles: int, seed: int, *args, timeout_s: float = 300.0
-) -> None:
-    """`fastslam demo` on the first `max_time_s` of the example world, as a real process. One
-    still running after `timeout_s` is interrupted (it then stops its services) and fails."""
+) -> str:
+    """`fastslam demo` on the first `max_time_s` of the example world, as a real process; its
+    output. One still running after `timeout_s` is interrupted (it then stops its services)
+    and fails."""
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -265,6 +266,7 @@ def run_demo(
             f"fastslam demo still running after {timeout_s} s:\n{output}"
         ) from None
     assert proc.returncode == 0, output
+    return output
 
 
 def cli_gates(association: str) -> dict[str, float]:

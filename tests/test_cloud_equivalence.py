@@ -28,7 +28,7 @@ SEED = 3
 )
 def test_demo_equals_onboard(tmp_path, workers, association, order):
     out = tmp_path / "demo"
-    run_demo(
+    said = run_demo(
         out, MAX_TIME_S, PARTICLES, SEED, "--workers", workers, "--association", association,
         "--order", order,
     )  # fmt: skip
@@ -48,7 +48,7 @@ def test_demo_equals_onboard(tmp_path, workers, association, order):
     # workers' blocks changed, a worker joining late or a job retried elsewhere), and the
     # mapper applied every record off the step (reading the landmarks again).
     mapper_log = (out / "logs" / "mapper.log").read_text()
-    assert "'records_read_again'" in mapper_log, mapper_log[-2000:]
+    assert "'records_read_again'" in mapper_log, mapper_log[-2000:] + "\ndemo:\n" + said[-2000:]
     crossed = 0
     for i in range(workers):
         log = (out / "logs" / f"worker{i}.log").read_text()

@@ -27,7 +27,7 @@ from fastslam.apps.progress import say as progress_say
 
 log = logging.getLogger("fastslam.apps.demo")
 
-STOP_GRACE_S = 10.0
+STOP_GRACE_S = 20.0
 
 
 def default_scenario() -> Path:
@@ -171,15 +171,23 @@ class Cloud:
                     log.warning("%s did not stop in %.0f s", name, timeout_s)
 
     def stop(self) -> None:
-        self.interrupt()
+        """Stop every process (SIGINT), the router last, so that the services close their
+        sessions while it still routes; STOP_GRACE_S for all of them, then each left is
+        killed."""
         deadline = time.monotonic() + STOP_GRACE_S
-        for name, proc in reversed(self.procs):
-            try:
-                proc.wait(timeout=max(deadline - time.monotonic(), 0.1))
-            except subprocess.TimeoutExpired:
-                log.warning("%s did not stop; killing it", name)
-                proc.kill()
-                proc.wait()
+        services = [(n, p) for n, p in self.procs if n != "router"]
+        routers = [(n, p) for n, p in self.procs if n == "router"]
+        for group in (services, routers):
+            for _, proc in reversed(group):
+                if proc.poll() is None:
+                    proc.send_signal(signal.SIGINT)
+            for name, proc in reversed(group):
+                try:
+                    proc.wait(timeout=max(deadline - time.monotonic(), 0.1))
+                except subprocess.TimeoutExpired:
+                    log.warning("%s did not stop; killing it", name)
+                    proc.kill()
+                    proc.wait()
 
 
 def run(
