@@ -481,8 +481,12 @@ def run(
         until = time.monotonic() + 2.0
         for t in threads:
             t.join(timeout=max(until - time.monotonic(), 0.0))
+        with mapper.cond:
+            robots = {r: rm.seq for r, rm in mapper.robots.items()}
+        stats = MapperStats(robots, mapper.counters.snapshot())
+        # Said before the session closes: a close that does not return (a peer gone at the
+        # same moment) still leaves the counts in the log when the process is killed.
+        log.info("mapper stopping: %s %s", stats.robots, stats.counters)
         held.clear()
         session.close()
-    with mapper.cond:
-        robots = {r: rm.seq for r, rm in mapper.robots.items()}
-    return MapperStats(robots, mapper.counters.snapshot())
+    return stats
