@@ -52,7 +52,7 @@ class RoundTrips:
     def p_within(self, wait_s: float, pending_ages_s=()) -> float:
         """The share of the recent round trips within `wait_s`, counting the frames still
         outstanding for longer than `wait_s` (their ages in `pending_ages_s`) as late ones;
-        1 before any is known (try the cloud first)."""
+        1 before any is known (nothing yet says the cloud is late)."""
         late_pending = sum(1 for age in pending_ages_s if age > wait_s)
         n = len(self._sorted) + late_pending
         if n == 0:
