@@ -106,9 +106,7 @@ def merge_reply(mapper, query, key: str) -> bytes | None:
     robot = keys.robot_of(key)
     if mapper._other(robot):
         return None
-    msg = wire.decode(payload_bytes(query), "site_merge")
-    if msg["robot"] != robot:
-        raise wire.WireError(f"site_merge.robot {msg['robot']!r} on the key of {robot!r}")
+    msg = wire.decode_on_key(payload_bytes(query), "site_merge", "robot", robot)
     last = msg["last_seq"]
     rm = mapper._ready(robot, last, last)
     with rm.merging:  # not while a merge of the run while it goes on is under way
@@ -387,9 +385,7 @@ def site_open_reply(mapper, query, key: str) -> bytes | None:
     site = keys.site_of(key)
     if site_other(mapper, site):
         return None
-    msg = wire.decode(payload_bytes(query), "site_open")
-    if msg["site"] != site:
-        raise wire.WireError(f"site_open.site {msg['site']!r} on the key of {site!r}")
+    msg = wire.decode_on_key(payload_bytes(query), "site_open", "site", site)
     store: SiteStore = mapper.sites
     with store.lock:
         the = _open_here(store, msg["robot"], site, msg["association"], msg["site_version"])
@@ -402,9 +398,7 @@ def site_run_reply(mapper, query, key: str) -> bytes | None:
     site = keys.site_of(key)
     if site_other(mapper, site):
         return None
-    msg = wire.decode(payload_bytes(query), "site_run")
-    if msg["site"] != site:
-        raise wire.WireError(f"site_run.site {msg['site']!r} on the key of {site!r}")
+    msg = wire.decode_on_key(payload_bytes(query), "site_run", "site", site)
     m, known = msg["ids"].shape[0], msg["association"] == "known"
     if msg["origin"].shape[0] != (0 if known else m):
         raise wire.WireError("site_run.origin: empty with known association, one per landmark else")

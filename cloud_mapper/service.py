@@ -191,9 +191,7 @@ class Mapper:
         robot = keys.robot_of(key)
         if self._other(robot):
             return None
-        msg = wire.decode(payload_bytes(query), "start")
-        if msg["robot"] != robot:
-            raise wire.WireError(f"start.robot {msg['robot']!r} on the key of {robot!r}")
+        msg = wire.decode_on_key(payload_bytes(query), "start", "robot", robot)
         model, cfg = wire.robot_from(msg), wire.filter_from(msg)
         prior, site, start = None, msg["site"], None
         try:
@@ -397,9 +395,7 @@ class Mapper:
         robot = keys.robot_of(key)
         if self._other(robot):
             return None
-        msg = wire.decode(payload_bytes(query), "rows_request")
-        if msg["robot"] != robot:
-            raise wire.WireError(f"rows_request.robot {msg['robot']!r} on the key of {robot!r}")
+        msg = wire.decode_on_key(payload_bytes(query), "rows_request", "robot", robot)
         with self.cond:
             self.priority.want(robot, msg["map_seq"])
         rm = self._ready(robot, msg["map_seq"])

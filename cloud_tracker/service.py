@@ -198,10 +198,8 @@ class Tracker:
     def _hello(self, query, key: str) -> bytes | None:
         """The reply to a hello; None: hold it (no measurement to admit it by yet)."""
         data = payload_bytes(query)
-        msg = wire.decode(data, "hello")
         robot = keys.robot_of(key)
-        if msg["robot"] != robot:
-            raise wire.WireError(f"hello.robot {msg['robot']!r} on the key of {robot!r}")
+        msg = wire.decode_on_key(data, "hello", "robot", robot)
         model = wire.robot_from(msg)
         prior = (msg["prior_map"], msg["prior_map_sha256"])
         if msg["site"] and prior[0]:

@@ -1851,3 +1851,13 @@ def test_a_site_merge_without_inherited_covariances():
     uneven = dict(fields, inherited_ids=np.array([2, 5, 9]))
     with pytest.raises(WireError, match="dimension K"):
         decode(encode("site_merge", uneven), "site_merge")
+
+
+def test_a_request_naming_another_robot_or_site_than_its_key_is_refused():
+    fields = {"robot": "robot1", "site": "yard", "association": "known", "site_version": -1}
+    data = wire.encode("site_open", fields)
+    assert wire.decode_on_key(data, "site_open", "site", "yard")["robot"] == "robot1"
+    with pytest.raises(wire.WireError, match=r"site_open\.site 'yard' on the key of 'dock'"):
+        wire.decode_on_key(data, "site_open", "site", "dock")
+    with pytest.raises(wire.WireError, match=r"site_open\.robot 'robot1' on the key of 'r2'"):
+        wire.decode_on_key(data, "site_open", "robot", "r2")

@@ -864,6 +864,15 @@ def decode(data: bytes, expected: str | tuple[str, ...]) -> Message:
 # Conversions between configuration dataclasses and message fields.
 
 
+def decode_on_key(data: bytes, expected: str, field: str, named: str) -> Message:
+    """`decode` a request that came on the key of `named` (a robot or a site): its `field`
+    must name the same (WireError saying both, else)."""
+    msg = decode(data, expected)
+    if msg[field] != named:
+        raise WireError(f"{expected}.{field} {msg[field]!r} on the key of {named!r}")
+    return msg
+
+
 def motion_fields(m: MotionConfig) -> dict[str, Any]:
     return {
         "motion_kind": m.kind,
