@@ -98,7 +98,7 @@ def handle(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         )
     if viz is not None:
         viz.close()
-    print(f"mapper stopped: {stats.robots} {stats.counters}")
+    print("mapper stopped")  # its counts were logged before its session closed
     return 1 if stats.counters.get("applier_errors") else 0
 
 
